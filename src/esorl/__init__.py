@@ -1,0 +1,61 @@
+"""esorl: ESO-based reinforcement-learning disturbance-rejection control.
+
+The method of "ESO-based reinforcement learning and disturbance rejection" (Sections II-III): an
+extended state observer estimates the state and the total uncertainty of a plant in normal form, the
+control cancels the estimated uncertainty, and an actor-critic learns the optimal policy of the
+nominal system online by simulation of experience on a fixed grid of points.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from ._basis import Basis as Basis  # noqa: E402
+from ._basis import grid as grid  # noqa: E402
+from ._controller import ControlLaw as ControlLaw  # noqa: E402
+from ._controller import ControllerState as ControllerState  # noqa: E402
+from ._errors import CheckpointError as CheckpointError  # noqa: E402
+from ._errors import ConfigError as ConfigError  # noqa: E402
+from ._errors import ExpressionError as ExpressionError  # noqa: E402
+from ._learning import Learner as Learner  # noqa: E402
+from ._learning import LearningGains as LearningGains  # noqa: E402
+from ._observer import ESO as ESO  # noqa: E402
+from ._observer import gains_from_poles as gains_from_poles  # noqa: E402
+from ._observer import is_hurwitz as is_hurwitz  # noqa: E402
+from ._observer import observer_matrix as observer_matrix  # noqa: E402
+from ._plant import Cost as Cost  # noqa: E402
+from ._plant import NominalModel as NominalModel  # noqa: E402
+from ._plant import Plant as Plant  # noqa: E402
+from ._result import SimulationResult as SimulationResult  # noqa: E402
+from ._saturation import s as s  # noqa: E402
+from ._saturation import saturate as saturate  # noqa: E402
+from ._simulate import ClosedLoop as ClosedLoop  # noqa: E402
+from ._simulate import SolverOptions as SolverOptions  # noqa: E402
+from ._simulate import simulate as simulate  # noqa: E402
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Basis",
+    "CheckpointError",
+    "ClosedLoop",
+    "ConfigError",
+    "ControlLaw",
+    "ControllerState",
+    "Cost",
+    "ESO",
+    "ExpressionError",
+    "Learner",
+    "LearningGains",
+    "NominalModel",
+    "Plant",
+    "SimulationResult",
+    "SolverOptions",
+    "gains_from_poles",
+    "grid",
+    "is_hurwitz",
+    "observer_matrix",
+    "s",
+    "saturate",
+    "simulate",
+]

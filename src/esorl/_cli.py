@@ -1,0 +1,131 @@
+"""Command-line interface: ``esorl run``, ``esorl check``."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from ._errors import ConfigError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="ESO-based reinforcement-learning disturbance-rejection control (esorl).",
+)
+console = Console()
+
+
+def _load(path: Path):
+    from ._experiment import load_experiment
+
+    try:
+        return load_experiment(path)
+    except ConfigError as err:
+        console.print(f"[bold red]configuration error[/]: {err}")
+        raise typer.Exit(2) from None
+
+
+def _progress() -> Progress:
+    return Progress(
+        SpinnerColumn(),
+        TextColumn("{task.description}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    )
+
+
+@app.command()
+def run(
+    file: Path = typer.Argument(..., help="Experiment TOML file."),
+    out: Path = typer.Option(Path("out"), "--out", "-o", help="Output directory."),
+    t_final: float | None = typer.Option(None, help="Override [simulation] t_final (s)."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
+) -> None:
+    """Simulate an experiment and write figures, series.npz and summary.json to OUT."""
+    t_start = time.perf_counter()
+    with _progress() as prog:
+        task = prog.add_task(f"loading {file}", total=None)
+        exp = _load(file)
+        prog.update(task, description=f"compiling and simulating '{exp.name}'")
+        kwargs = {} if t_final is None else {"t_final": t_final}
+        try:
+            result = exp.run(**kwargs)
+        except ConfigError as err:
+            console.print(f"[bold red]configuration error[/]: {err}")
+            raise typer.Exit(2) from None
+        prog.update(task, description="writing results")
+        result.meta["wall_total_s"] = time.perf_counter() - t_start
+        result.save(out)
+        if exp.source is not None:
+            shutil.copyfile(exp.source, out / "experiment.toml")
+        if not no_figures:
+            prog.update(task, description="drawing figures")
+            result.plot(out)
+        prog.update(task, description="done")
+    _print_summary(result.summary(), out)
+    if not result.ok:
+        raise typer.Exit(1)
+
+
+def _print_summary(s: dict, out: Path) -> None:
+    t = Table(title=f"{s['name']}: {s['status']}", show_header=False)
+    for key in (
+        "theta_c",
+        "theta_ref",
+        "theta_err_max",
+        "t_converged_1pct",
+        "x_final",
+        "x_absmax_last_10pct",
+        "a4_min",
+        "bellman_rms_final",
+        "gamma_freeze_t",
+        "J",
+        "n_steps",
+        "wall_s",
+    ):
+        v = s.get(key)
+        if isinstance(v, list):
+            v = "[" + ", ".join(f"{a:.6g}" for a in v) + "]"
+        elif isinstance(v, float):
+            v = f"{v:.6g}"
+        t.add_row(key, str(v))
+    console.print(t)
+    console.print(f"results written to [bold]{out}[/]")
+
+
+@app.command()
+def check(
+    file: Path = typer.Argument(..., help="Experiment TOML file."),
+    as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
+) -> None:
+    """Validate an experiment and report A3 (eq. 29), A4 (eq. 30) and the ESO bounds."""
+    exp = _load(file)
+    report = exp.check()
+    if as_json:
+        console.print_json(json.dumps([c.as_dict() for c in report]))
+        return
+    t = Table(title=f"{exp.name}: checks (no simulation)")
+    for col in ("check", "value", "requirement", "result", "note"):
+        t.add_column(col)
+    for c in report:
+        t.add_row(
+            c.name, c.value, c.requirement, "[green]pass[/]" if c.ok else "[red]FAIL[/]", c.note
+        )
+    console.print(f"[green]{file} is valid[/]")
+    console.print(t)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,331 @@
+"""Closed-loop simulation of plant (eq. 1) + controller as one ODE, solved with diffrax.
+
+The pure core is :meth:`ClosedLoop.derivative` (``t, state -> derivative``) on a single trajectory.
+The switch of eq. (16) (Γ frozen once ‖Γ‖ reaches ς1) is located as an event by default, so that Γ
+freezes at exactly ς1 whatever the step size; divergence is an event too and stops the solve.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax import Array
+
+from . import _validate as V
+from ._controller import ControlLaw, ControllerState
+from ._learning import gamma_norm
+from ._plant import Plant
+
+SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
+    "tsit5": dfx.Tsit5,
+    "dopri5": dfx.Dopri5,
+    "dopri8": dfx.Dopri8,
+    "bosh3": dfx.Bosh3,
+    "heun": dfx.Heun,
+    "midpoint": dfx.Midpoint,
+    "ralston": dfx.Ralston,
+    "euler": dfx.Euler,
+}
+
+
+class LoopState(NamedTuple):
+    """State of the closed loop: plant x, z, the controller state and the accumulated cost J."""
+
+    x: Array
+    z: Array
+    ctrl: ControllerState
+    J: Array
+
+
+class ClosedLoop(eqx.Module):
+    """Plant + controller: ``u`` (eq. 27) drives the plant (eq. 1) and the ESO (eq. eso)."""
+
+    plant: Plant
+    controller: ControlLaw
+
+    def derivative(self, t: Array, s: LoopState, gamma_active: Array | bool | None) -> LoopState:
+        """Right-hand side of the whole closed loop.
+
+        ``J`` integrates the paper's running cost r(x, û0) = Q(x) + R û0² (eq. 24).
+        """
+        c = self.controller
+        u = c.control(s.ctrl)
+        dx, dz = self.plant.derivative(t, s.x, s.z, u)
+        dc = c.derivative(s.ctrl, self.plant.output(s.x), u, gamma_active)
+        dJ = c.learner.cost.r(s.x, c.policy(s.ctrl))
+        return LoopState(dx, dz, dc, dJ)
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """How the closed-loop ODE is solved.
+
+    Parameters
+    ----------
+    solver : str
+        One of :data:`SOLVERS` (``"tsit5"`` default; adaptive unless ``dt`` is given).
+    rtol, atol : float
+        Tolerances of the adaptive PID controller.
+    dt : float, optional
+        Fixed step size; when given, the solve uses a constant step.
+    max_steps : int
+        Step budget of the solve (adaptive).
+    save_dt : float
+        Spacing of the saved time series.
+    divergence_bound : float
+        The solve stops when any state component exceeds this magnitude (or is not finite).
+    gamma_switch : str
+        ``"event"``: the indicator of eq. (16) is located as an event (exact freeze at ς1);
+        ``"indicator"``: evaluated literally in the right-hand side at every stage.
+    """
+
+    solver: str = "tsit5"
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    dt: float | None = None
+    max_steps: int = 200_000
+    save_dt: float = 0.01
+    divergence_bound: float = 1e6
+    gamma_switch: str = "event"
+
+    def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise V.fail("solver", self.solver, f"one of {', '.join(SOLVERS)}")
+        V.positive("rtol", self.rtol)
+        V.positive("atol", self.atol)
+        if self.dt is not None:
+            V.positive("dt", self.dt)
+        elif self.solver in ("euler", "heun", "midpoint", "ralston"):
+            if self.solver == "euler":
+                raise V.fail("dt", None, "a fixed step size for the solver 'euler'")
+        V.scalar("max_steps", self.max_steps, low=1, low_open=False, integer=True)
+        V.positive("save_dt", self.save_dt)
+        V.positive("divergence_bound", self.divergence_bound)
+        if self.gamma_switch not in ("event", "indicator"):
+            raise V.fail("gamma_switch", self.gamma_switch, "'event' or 'indicator'")
+
+
+def _step_control(opts: SolverOptions) -> tuple[Any, float | None]:
+    if opts.dt is not None:
+        return dfx.ConstantStepSize(), opts.dt
+    return dfx.PIDController(rtol=opts.rtol, atol=opts.atol), None
+
+
+def step_budget(opts: SolverOptions, t_final: float) -> int:
+    """``max_steps`` of one solve: the fixed-step count, or the adaptive budget."""
+    if opts.dt is not None:
+        return int(math.ceil(t_final / opts.dt)) + 16
+    return int(opts.max_steps)
+
+
+def _too_large(y: LoopState, bound: float) -> Array:
+    """True when a component of x, z or the controller state is not below ``bound`` (J excluded).
+
+    A small relative margin makes an event located by root finding at exactly the bound count.
+    """
+    leaves = jax.tree_util.tree_leaves((y.x, y.z, y.ctrl))
+    b = bound * (1.0 - 1e-7)
+    return jnp.any(jnp.stack([jnp.any(~(jnp.abs(v) < b)) for v in leaves]))
+
+
+def _divergence_margin(y: LoopState, bound: float) -> Array:
+    """``bound - max |component|``: crosses zero when the state diverges (event function)."""
+    leaves = jax.tree_util.tree_leaves((y.x, y.z, y.ctrl))
+    return bound - jnp.max(jnp.stack([jnp.max(jnp.abs(v), initial=0.0) for v in leaves]))
+
+
+class RawSolution(NamedTuple):
+    """Arrays returned by the compiled solve (one trajectory)."""
+
+    ys: LoopState  # saved at ts (inf after a stop)
+    y_end: LoopState  # state at t_end
+    t_end: Array
+    t_gamma: Array  # time at which Γ froze (inf if it never did)
+    diverged: Array
+    result_ok: Array
+    num_steps: Array
+
+
+def solve(
+    loop: ClosedLoop,
+    y0: LoopState,
+    ts: Array,
+    t_final: Array,
+    opts: SolverOptions,
+    max_steps: int,
+) -> RawSolution:
+    """Solve the closed loop on ``[0, t_final]`` saving at ``ts`` (pure; jit and vmap it)."""
+    solver = SOLVERS[opts.solver]()
+    ctrl, dt0 = _step_control(opts)
+    bound = opts.divergence_bound
+    gb = loop.controller.learner.gains.gamma_bound
+
+    def rhs(active: Array | bool | None):
+        return dfx.ODETerm(lambda t, s, args: loop.derivative(t, s, active))
+
+    def diverge_cond(t, y, args, **kw):
+        return _divergence_margin(y, bound)
+
+    def saveat(times: Array) -> dfx.SaveAt:
+        return dfx.SaveAt(subs=[dfx.SubSaveAt(ts=times), dfx.SubSaveAt(t1=True)])
+
+    def last(sol: dfx.Solution) -> tuple[Array, LoopState]:
+        return sol.ts[1][-1], jax.tree_util.tree_map(lambda a: a[-1], sol.ys[1])
+
+    def finished(sol: dfx.Solution) -> Array:
+        return (sol.result == dfx.RESULTS.successful) | (sol.result == dfx.RESULTS.event_occurred)
+
+    root = optx.Bisection(rtol=1e-12, atol=1e-12)
+    if opts.gamma_switch == "indicator":
+        sol = dfx.diffeqsolve(
+            rhs(None),
+            solver,
+            0.0,
+            t_final,
+            dt0,
+            y0,
+            saveat=saveat(ts),
+            stepsize_controller=ctrl,
+            event=dfx.Event(diverge_cond, root_finder=root),
+            max_steps=max_steps,
+            throw=False,
+        )
+        t_end, y_end = last(sol)
+        return RawSolution(
+            sol.ys[0],
+            y_end,
+            t_end,
+            jnp.asarray(jnp.inf),
+            _too_large(y_end, bound),
+            finished(sol),
+            sol.stats["num_steps"],
+        )
+
+    def first_cond(t, y, args, **kw):
+        return jnp.minimum(gb - gamma_norm(y.ctrl.Gamma), _divergence_margin(y, bound))
+
+    sol1 = dfx.diffeqsolve(
+        rhs(True),
+        solver,
+        0.0,
+        t_final,
+        dt0,
+        y0,
+        saveat=saveat(ts),
+        stepsize_controller=ctrl,
+        event=dfx.Event(first_cond, root_finder=root),
+        max_steps=max_steps,
+        throw=False,
+    )
+    t1, y1 = last(sol1)
+    ok1 = finished(sol1)
+    froze = (t1 < t_final) & ~_too_large(y1, bound) & jnp.all(jnp.isfinite(y1.ctrl.Gamma))
+    t_stop2 = jnp.where(froze & ok1, t_final, t1)
+    ts2 = jnp.clip(ts, t1, t_stop2)
+    sol2 = dfx.diffeqsolve(
+        rhs(False),
+        solver,
+        t1,
+        t_stop2,
+        dt0,
+        y1,
+        saveat=saveat(ts2),
+        stepsize_controller=ctrl,
+        event=dfx.Event(diverge_cond, root_finder=root),
+        max_steps=max_steps,
+        throw=False,
+    )
+    t_end, y_end = last(sol2)
+    ys = jax.tree_util.tree_map(
+        lambda a, b: jnp.where((ts <= t1).reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+        sol1.ys[0],
+        sol2.ys[0],
+    )
+    return RawSolution(
+        ys,
+        y_end,
+        t_end,
+        jnp.where(froze, t1, jnp.inf),
+        _too_large(y_end, bound),
+        ok1 & finished(sol2),
+        sol1.stats["num_steps"] + sol2.stats["num_steps"],
+    )
+
+
+def save_times(t_final: float, save_dt: float) -> np.ndarray:
+    """Output grid ``0, save_dt, ..., t_final`` (the last point is exactly t_final)."""
+    k = max(1, int(round(t_final / save_dt)))
+    return np.linspace(0.0, t_final, k + 1)
+
+
+_solve_jit = eqx.filter_jit(solve)
+
+
+def initial_loop_state(
+    plant: Plant, controller: ControlLaw, x0: Any, z0: Any, cstate: ControllerState
+) -> LoopState:
+    """Validate and assemble the closed-loop initial state."""
+    x = V.vector("x0", x0, plant.n, what="x_1..x_n")
+    z = np.zeros(0) if plant.p == 0 and z0 is None else V.vector("z0", z0, plant.p)
+    if plant.n != controller.n:
+        raise V.fail("Plant.n", plant.n, f"the controller's n = {controller.n}")
+    return LoopState(jnp.asarray(x), jnp.asarray(z), cstate, jnp.zeros(()))
+
+
+def simulate(
+    plant: Plant,
+    controller: ControlLaw,
+    x0: Any,
+    z0: Any = None,
+    state0: ControllerState | None = None,
+    t_final: float = 20.0,
+    options: SolverOptions | None = None,
+    theta_ref: Any = None,
+    set_box: Any = None,
+    name: str = "run",
+):
+    """Simulate the closed loop and return a :class:`~esorl.SimulationResult`.
+
+    Parameters
+    ----------
+    plant : Plant
+        The true plant (eq. 1).
+    controller : ControlLaw
+        ESO + learning + control law.
+    x0, z0 : array_like
+        Initial plant state.
+    state0 : ControllerState, optional
+        Initial controller state (default ``controller.init_state()``).
+    t_final : float
+        Horizon (s).
+    options : SolverOptions, optional
+        Solver, tolerances, saving, divergence bound, Γ switch treatment.
+    theta_ref : array_like, optional
+        Ideal weights Θ*, for the error columns of the summary.
+    set_box : array_like, optional
+        The compact set X as (n, 2) bounds; the summary reports when x first left it.
+    """
+    from ._result import SimulationResult
+
+    opts = options or SolverOptions()
+    T = V.positive("t_final", t_final)
+    cstate = controller.init_state() if state0 is None else state0
+    y0 = initial_loop_state(plant, controller, x0, z0, cstate)
+    ts = save_times(T, opts.save_dt)
+    loop = ClosedLoop(plant, controller)
+    t0 = time.perf_counter()
+    raw = _solve_jit(loop, y0, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T))
+    jax.block_until_ready(raw)
+    wall = time.perf_counter() - t0
+    return SimulationResult.from_raw(
+        loop, ts, raw, T, wall, opts, theta_ref=theta_ref, set_box=set_box, name=name
+    )
