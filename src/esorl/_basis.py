@@ -38,7 +38,9 @@ class Basis(eqx.Module):
         try:
             shape = jax.eval_shape(phi, jnp.zeros(self.n)).shape
         except Exception as err:
-            raise V.fail("Basis.phi", phi, f"a JAX function of x (length {self.n}): {err}")
+            raise V.fail(
+                "Basis.phi", phi, f"a JAX function of x (length {self.n}): {err}"
+            ) from None
         if len(shape) != 1 or shape[0] < 1:
             raise V.fail("Basis.phi", f"output of shape {shape}", "a vector of l >= 1 functions")
         self.size = int(shape[0])

@@ -1,4 +1,4 @@
-"""Checks of an experiment before simulating: A3 (eq. 29), A4 (eq. 30), E Hurwitz, Remark 8 bounds."""
+"""Checks before simulating: A3 (eq. 29), A4 (eq. 30), E Hurwitz and the Remark 8 bounds."""
 
 from __future__ import annotations
 

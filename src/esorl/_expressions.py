@@ -74,7 +74,9 @@ def parse(text: str, symbols: Sequence[str], *, name: str) -> sp.Expr:
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as err:
-        raise ExpressionError(f"{name}: got {text!r}; expected a valid expression ({err.msg})")
+        raise ExpressionError(
+            f"{name}: got {text!r}; expected a valid expression ({err.msg})"
+        ) from None
 
     def bad(node: ast.AST, what: str) -> ExpressionError:
         seg = ast.get_source_segment(text.strip(), node) or type(node).__name__

@@ -1,4 +1,4 @@
-"""The extended state observer (ESO) of order n+1 (eq. ``eso``) and its output saturation (eq. 28)."""
+"""The extended state observer (ESO) of order n+1 (eq. ``eso``) and its output saturation (28)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The plant in normal form (eq. 1), its known nominal model (eq. 2, Remark 1) and the cost (eq. 24).
+"""The plant in normal form (eq. 1), its nominal model (eq. 2, Remark 1) and the cost (eq. 24).
 
 All functions are pure JAX functions of single (unbatched) vectors.
 """
@@ -51,7 +51,8 @@ def _zero_disturbance(t: Array) -> Array:
 class Plant(eqx.Module):
     """A SISO plant in the normal form of eq. (1).
 
-    ``ż = f_z(x, z, ω)``, ``ẋ_i = x_{i+1}`` (i < n), ``ẋ_n = f(x, z, ω) + g(x, z, ω) u``, ``y = x_1``.
+    ``ż = f_z(x, z, ω)``, ``ẋ_i = x_{i+1}`` (i < n), ``ẋ_n = f(x, z, ω) + g(x, z, ω) u``,
+    ``y = x_1``.
 
     Parameters
     ----------
@@ -115,7 +116,9 @@ def _shape(name: str, call: Callable[[], Any], expected: tuple[int, ...]) -> Non
     try:
         out = jax.eval_shape(call)
     except Exception as err:  # the user's function failed on zeros of the right shapes
-        raise V.fail(name, "a function", f"a JAX-traceable function ({type(err).__name__}: {err})")
+        raise V.fail(
+            name, "a function", f"a JAX-traceable function ({type(err).__name__}: {err})"
+        ) from None
     if tuple(out.shape) != expected:
         raise V.fail(name, f"output of shape {tuple(out.shape)}", f"output of shape {expected}")
 

@@ -94,7 +94,7 @@ def vector(
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise fail(name, value, f"a list of {length if length else ''} numbers".replace("  ", " "))
+        raise fail(name, value, f"a list of {length or ''} numbers".replace("  ", " ")) from None
     if arr.ndim != 1 or (length is not None and arr.shape[0] != length):
         exp = f"a vector of length {length}" if length is not None else "a 1-D vector"
         if what:
