@@ -123,6 +123,19 @@ def check(
     console.print(t)
 
 
+def _register_command_modules() -> None:
+    """Add the commands of the ``esorl._cli_*`` modules (each defines ``register(app)``)."""
+    import importlib
+    import importlib.util
+
+    for mod in ("_cli_reproduce", "_cli_sweep", "_cli_compare", "_cli_loop"):
+        if importlib.util.find_spec(f"esorl.{mod}") is not None:
+            importlib.import_module(f"esorl.{mod}").register(app)
+
+
+_register_command_modules()
+
+
 def main() -> None:
     app()
 

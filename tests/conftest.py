@@ -1,0 +1,25 @@
+"""Shared fixtures: Example 1 built once per session, so compiled functions are shared."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import esorl
+from esorl._experiment import Experiment, load_experiment
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+
+
+@pytest.fixture(scope="session")
+def example1() -> Experiment:
+    """Example 1 of the paper as shipped in examples/example1.toml."""
+    return load_experiment(EXAMPLES / "example1.toml")
+
+
+@pytest.fixture(scope="session")
+def example1_run(example1: Experiment) -> esorl.SimulationResult:
+    """The full 20 s closed-loop run of Example 1 with the paper's settings (one compile)."""
+    return example1.run()
