@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -28,7 +29,7 @@ def _load(path: Path):
     try:
         return load_experiment(path)
     except ConfigError as err:
-        console.print(f"[bold red]configuration error[/]: {err}")
+        console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
         raise typer.Exit(2) from None
 
 
@@ -59,7 +60,7 @@ def run(
         try:
             result = exp.run(**kwargs)
         except ConfigError as err:
-            console.print(f"[bold red]configuration error[/]: {err}")
+            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
             raise typer.Exit(2) from None
         prog.update(task, description="writing results")
         result.meta["wall_total_s"] = time.perf_counter() - t_start

@@ -19,7 +19,7 @@ from . import _validate as V
 from ._basis import Basis, check_points, grid
 from ._controller import ControlLaw, ControllerState
 from ._errors import ConfigError
-from ._expressions import parse, symbol_names, to_jax
+from ._expressions import PlantFn, StateFn, TimeFn, parse, symbol_names, to_jax
 from ._learning import LearningGains
 from ._observer import ESO, gains_from_poles
 from ._plant import Cost, NominalModel, Plant
@@ -59,6 +59,15 @@ TABLES: dict[str, tuple[str, ...]] = {
         "gamma_switch",
     ),
     "reference": ("theta", "care", "note"),
+    "loop": (  # sampled-data loop (esorl._mixed.LoopOptions validates the values)
+        "sample_time",
+        "substeps",
+        "noise_std",
+        "noise_seed",
+        "noise_bandwidth",
+        "u_max",
+        "du_max",
+    ),
 }
 TOP_KEYS = ("name", "description")
 REQUIRED = ("plant", "nominal", "cost", "observer", "learning", "initial")
@@ -152,6 +161,7 @@ def _build(cfg: dict[str, Any], path: Path | None) -> Experiment:
     I0 = _table(cfg, "initial")
     S = _table(cfg, "simulation")
     Rf = _table(cfg, "reference")
+    _table(cfg, "loop")
 
     with V.context("[plant]"):
         n = int(V.scalar("n", V.required("[plant]", P, "n"), low=1, low_open=False, integer=True))
@@ -172,11 +182,11 @@ def _build(cfg: dict[str, Any], path: Path | None) -> Experiment:
         wf = to_jax([w_e], ["t"])
         plant = Plant(
             n=n,
-            f=lambda x, z, w, t: fg(*x, *z, w, t)[0],
-            g=lambda x, z, w, t: fg(*x, *z, w, t)[1],
-            zero_dynamics=(lambda x, z, w, t: fz(*x, *z, w, t)) if fz is not None else None,
+            f=PlantFn(fg, 0),
+            g=PlantFn(fg, 1),
+            zero_dynamics=PlantFn(fz) if fz is not None else None,
             p=p,
-            disturbance=lambda t: wf(t)[0],
+            disturbance=TimeFn(wf),
         )
 
     with V.context("[observer]"):
@@ -197,8 +207,8 @@ def _build(cfg: dict[str, Any], path: Path | None) -> Experiment:
         nom_fn = to_jax([f0_e, g0_e], xs)
         nominal = NominalModel(
             n,
-            f0=lambda x: nom_fn(*x)[0],
-            g0=lambda x: nom_fn(*x)[1],
+            f0=StateFn(nom_fn, 0),
+            g0=StateFn(nom_fn, 1),
             Mf=Nm.get("Mf"),
             Mg=Nm.get("Mg"),
             sat_eps=Nm.get("sat_eps", float(eso.sat_eps)),
@@ -208,7 +218,7 @@ def _build(cfg: dict[str, Any], path: Path | None) -> Experiment:
         Qv = V.required("[cost]", C, "Q")
         if isinstance(Qv, str):
             q_fn = to_jax([parse(Qv, xs, name="Q")], xs)
-            cost = Cost(lambda x: q_fn(*x)[0], V.required("[cost]", C, "R"))
+            cost = Cost(StateFn(q_fn, 0), V.required("[cost]", C, "R"))
         else:
             cost = Cost(V.matrix("Q", Qv, (n, n)), V.required("[cost]", C, "R"), n=n)
 
@@ -219,7 +229,7 @@ def _build(cfg: dict[str, Any], path: Path | None) -> Experiment:
         b_e = [parse(e, xs, name=f"basis[{i}]") for i, e in enumerate(basis_src)]
         b_fn = to_jax(b_e, xs)
         names = Lr.get("basis_names", [str(e) for e in basis_src])
-        basis = Basis(lambda x: b_fn(*x), n, names)
+        basis = Basis(StateFn(b_fn), n, names)
         points, box = _grid(V.required("[learning]", Lr, "grid"), n)
         gains = LearningGains(
             **{

@@ -9,7 +9,9 @@ then turned into a JAX function with :func:`sympy.lambdify`.
 from __future__ import annotations
 
 import ast
+import functools
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import jax.numpy as jnp
 import sympy as sp
@@ -103,7 +105,9 @@ def parse(text: str, symbols: Sequence[str], *, name: str) -> sp.Expr:
             arg = build(node.operand)
             return -arg if isinstance(node.op, ast.USub) else arg
         if isinstance(node, ast.Call):
-            if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
+            if not isinstance(node.func, ast.Name):
+                raise bad(node.func, "the construct")
+            if node.func.id not in FUNCTIONS:
                 raise bad(node.func, "the function")
             if node.keywords:
                 raise bad(node, "the keyword argument in")
@@ -130,8 +134,14 @@ def to_jax(exprs: Sequence[sp.Expr], symbols: Sequence[str]) -> Callable[..., jn
     """Compile sympy expressions over ``symbols`` into one JAX function returning a vector.
 
     The returned function takes one scalar per symbol (in order) and returns an array of shape
-    ``(len(exprs),)`` in float64.
+    ``(len(exprs),)`` in float64. Identical expressions give the identical function object, so
+    JAX's compilation cache is shared between experiments that differ only in numbers.
     """
+    return _to_jax(tuple(exprs), tuple(symbols))
+
+
+@functools.lru_cache(maxsize=512)
+def _to_jax(exprs: tuple[sp.Expr, ...], symbols: tuple[str, ...]) -> Callable[..., jnp.ndarray]:
     syms = [sp.Symbol(s, real=True) for s in symbols]
     fns = [sp.lambdify(syms, e, modules="jax") for e in exprs]
 
@@ -146,3 +156,39 @@ def to_jax(exprs: Sequence[sp.Expr], symbols: Sequence[str]) -> Callable[..., jn
 def symbol_names(prefix: str, count: int) -> list[str]:
     """``["x1", "x2", ...]`` for ``prefix="x"``."""
     return [f"{prefix}{i + 1}" for i in range(count)]
+
+
+@dataclass(frozen=True)
+class StateFn:
+    """``x -> fn(*x)[index]`` (or the whole vector when ``index`` is None); compares by value."""
+
+    fn: Callable[..., jnp.ndarray]
+    index: int | None = None
+
+    def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
+        out = self.fn(*x)
+        return out if self.index is None else out[self.index]
+
+
+@dataclass(frozen=True)
+class PlantFn:
+    """``(x, z, w, t) -> fn(*x, *z, w, t)[index]`` (whole vector when ``index`` is None)."""
+
+    fn: Callable[..., jnp.ndarray]
+    index: int | None = None
+
+    def __call__(
+        self, x: jnp.ndarray, z: jnp.ndarray, w: jnp.ndarray, t: jnp.ndarray
+    ) -> jnp.ndarray:
+        out = self.fn(*x, *z, w, t)
+        return out if self.index is None else out[self.index]
+
+
+@dataclass(frozen=True)
+class TimeFn:
+    """``t -> fn(t)[0]``."""
+
+    fn: Callable[..., jnp.ndarray]
+
+    def __call__(self, t: jnp.ndarray) -> jnp.ndarray:
+        return self.fn(t)[0]

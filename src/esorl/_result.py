@@ -15,7 +15,7 @@ import numpy as np
 from jax import Array
 
 from ._learning import gamma_norm
-from ._simulate import ClosedLoop, LoopState, RawSolution, SolverOptions
+from ._simulate import ClosedLoop, LoopState, RawSolution, SolverOptions, _watched
 
 #: Time series stored in the NPZ file (name -> description).
 SERIES = {
@@ -69,18 +69,15 @@ def _monitors_batch(loop: ClosedLoop, ts: Array, ys: LoopState) -> dict[str, Arr
     return jax.vmap(_monitors, in_axes=(None, 0, 0))(loop, ts, ys)
 
 
-def _state_names(n: int, p: int, l: int) -> list[str]:
+def _watched_names(n: int, p: int, l: int) -> list[str]:
+    """Names of the components checked for divergence, in the order of ``_watched``."""
     names = [f"x{i + 1}" for i in range(n)] + [f"z{i + 1}" for i in range(p)]
-    names += [f"xhat{i + 1}" for i in range(n + 1)]
     names += [f"theta_v[{i}]" for i in range(l)] + [f"theta_c[{i}]" for i in range(l)]
-    names += [f"Gamma[{i},{j}]" for i in range(l) for j in range(l)] + ["J"]
     return names
 
 
 def _flat(y: LoopState) -> np.ndarray:
-    c = y.ctrl
-    parts = [y.x, y.z, c.xhat, c.theta_v, c.theta_c, c.Gamma.reshape(-1), y.J.reshape(1)]
-    return np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in parts])
+    return np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in _watched(y)])
 
 
 @dataclass
@@ -173,12 +170,9 @@ class SimulationResult:
         l = loop.controller.learner.size
         if bool(raw.diverged):
             flat = _flat(raw.y_end)
-            names = _state_names(plant.n, plant.p, l)
-            bad = [
-                i
-                for i, v in enumerate(flat[:-1])
-                if not abs(v) < opts.divergence_bound * (1 - 1e-7)
-            ]
+            names = _watched_names(plant.n, plant.p, l)
+            lim = opts.divergence_bound * (1 - 1e-7)
+            bad = [i for i, v in enumerate(flat) if not abs(v) < lim]
             shown = ", ".join(f"{names[i]} = {flat[i]:.3g}" for i in bad[:4])
             more = f" (+{len(bad) - 4} more)" if len(bad) > 4 else ""
             return (

@@ -82,7 +82,8 @@ class SolverOptions:
     save_dt : float
         Spacing of the saved time series.
     divergence_bound : float
-        The solve stops when any state component exceeds this magnitude (or is not finite).
+        The solve stops when a component of x, z, Θv or Θc exceeds this magnitude (or is not
+        finite).
     gamma_switch : str
         ``"event"``: the indicator of eq. (16) is located as an event (exact freeze at ς1);
         ``"indicator"``: evaluated literally in the right-hand side at every stage.
@@ -127,19 +128,28 @@ def step_budget(opts: SolverOptions, t_final: float) -> int:
     return int(opts.max_steps)
 
 
+def _watched(y: LoopState) -> tuple[Array, ...]:
+    """The components checked for divergence: x, z, Θv, Θc.
+
+    Γ is bounded by eq. (16) itself, x̂ peaks by design during the ESO transient (and enters the
+    loop only through the saturated x̄), and J is a running integral.
+    """
+    return (y.x, y.z, y.ctrl.theta_v, y.ctrl.theta_c)
+
+
 def _too_large(y: LoopState, bound: float) -> Array:
-    """True when a component of x, z or the controller state is not below ``bound`` (J excluded).
+    """True when a watched component is not below ``bound`` (or is not finite).
 
     A small relative margin makes an event located by root finding at exactly the bound count.
     """
-    leaves = jax.tree_util.tree_leaves((y.x, y.z, y.ctrl))
+    leaves = _watched(y)
     b = bound * (1.0 - 1e-7)
     return jnp.any(jnp.stack([jnp.any(~(jnp.abs(v) < b)) for v in leaves]))
 
 
 def _divergence_margin(y: LoopState, bound: float) -> Array:
     """``bound - max |component|``: crosses zero when the state diverges (event function)."""
-    leaves = jax.tree_util.tree_leaves((y.x, y.z, y.ctrl))
+    leaves = _watched(y)
     return bound - jnp.max(jnp.stack([jnp.max(jnp.abs(v), initial=0.0) for v in leaves]))
 
 

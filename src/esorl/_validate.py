@@ -17,7 +17,9 @@ from ._errors import ConfigError
 
 def _show(value: Any) -> str:
     if isinstance(value, np.ndarray):
-        return np.array2string(value, precision=6, threshold=20)
+        if value.size <= 50:
+            return repr(np.round(value, 6).tolist())
+        return np.array2string(value, precision=6, threshold=20).replace("\n", "")
     text = repr(value)
     return text if len(text) <= 200 else text[:197] + "..."
 

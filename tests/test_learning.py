@@ -1,0 +1,122 @@
+"""Simulation-of-experience learning (eq. 7, 15-17, 30, 49) against references outside the code."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from esorl import Basis, ConfigError, Cost, Learner, LearningGains, NominalModel, grid
+
+THETA_STAR = np.array([1.5, 2.0, 1.0])  # V* = 1.5 x1² + 2 x1 x2 + x2² (Section IV-A)
+
+
+def f0(x):
+    return -x[0] - 1.5 * x[1] + 0.5 * (x[0] + x[1]) * (jnp.cos(2 * x[0]) + 2) ** 2
+
+
+def g0(x):
+    return jnp.cos(2 * x[0]) + 2
+
+
+NOMINAL = NominalModel(2, f0, g0, Mf=6.5, Mg=3.0, sat_eps=0.02)
+COST = Cost([[2, 1], [1, 1]], 1.0)
+BASIS = Basis(lambda x: jnp.array([x[0] ** 2, x[0] * x[1], x[1] ** 2]), 2)
+
+
+def learner(points):
+    return Learner(NOMINAL, COST, BASIS, points, LearningGains())
+
+
+def test_the_bellman_error_of_the_analytic_V_star_is_zero_on_the_grid():
+    lr = learner(grid([[-2, 2], [-2, 2]], 5))
+    th = jnp.asarray(THETA_STAR)
+    terms = lr.grid_terms(th, th, 100 * jnp.eye(3))
+    assert np.abs(np.asarray(terms.delta)).max() < 1e-12
+    assert float(lr.grid_bellman_rms(th, th)) < 1e-12
+    rng = np.random.default_rng(1)
+    for x in rng.uniform(-2, 2, size=(50, 2)):
+        assert abs(float(lr.bellman_error(jnp.asarray(x), th, th))) < 1e-12
+
+
+def test_the_actor_at_the_ideal_weights_is_the_analytic_optimal_policy():
+    lr = learner(grid([[-2, 2], [-2, 2]], 3))
+    for x in np.random.default_rng(2).uniform(-2, 2, size=(20, 2)):
+        u_star = -(np.cos(2 * x[0]) + 2) * (x[0] + x[1])  # u0* of Section IV-A
+        assert np.isclose(float(lr.policy(jnp.asarray(x), jnp.asarray(THETA_STAR))), u_star)
+
+
+def numpy_laws(xbar, tv, tc, G, pts, k):
+    """Eq. (15)-(17) transcribed by hand from the paper for this Example-1 learner."""
+
+    def pieces(x):
+        x1, x2 = x
+        phix = np.array([[2 * x1, 0], [x2, x1], [0, 2 * x2]])
+        g = np.cos(2 * x1) + 2
+        fnom = -x1 - 1.5 * x2 + 0.5 * (x1 + x2) * g**2
+        u0 = -0.5 * g * phix[:, 1] @ tc
+        F = np.array([x2, fnom + g * u0])
+        mu = phix @ F
+        delta = tv @ mu + x @ np.array([[2, 1], [1, 1]]) @ x + u0**2
+        rho = 1 + k["gamma"] * mu @ G @ mu
+        Gm = g**2 * np.outer(phix[:, 1], phix[:, 1])
+        return mu, delta, rho, Gm
+
+    mu, d, rho, Gt = pieces(xbar)
+    N = len(pts)
+    grid_terms = [pieces(p) for p in pts]
+    dv = -k["lambda_v1"] * G @ mu / rho * d - k["lambda_v2"] / N * G @ sum(
+        m / r * di for m, di, r, _ in grid_terms
+    )
+    dG = k["beta"] * G - k["lambda_v1"] * G @ np.outer(mu, mu) @ G / rho**2
+    dc = (
+        -k["lambda_c1"] * (tc - tv)
+        - k["lambda_c2"] * tc
+        + k["lambda_v1"] * Gt.T @ tc * (mu @ tv) / (4 * rho)
+        + sum(k["lambda_v2"] * Gi.T @ tc * (m @ tv) / (4 * N * r) for m, _, r, Gi in grid_terms)
+    )
+    return dv, dG, dc
+
+
+def test_the_update_laws_match_a_hand_transcription_of_eq_15_to_17():
+    pts = grid([[-2, 2], [-2, 2]], 3)
+    lr = learner(pts)
+    k = {n: float(getattr(lr.gains, n)) for n in ("lambda_v1", "lambda_v2", "lambda_c1",
+                                                   "lambda_c2", "gamma", "beta")}
+    rng = np.random.default_rng(3)
+    xbar, tv, tc = rng.uniform(-1.5, 1.5, 2), rng.uniform(0, 2, 3), rng.uniform(0, 2, 3)
+    A = rng.normal(size=(3, 3))
+    G = 50 * np.eye(3) + A @ A.T
+    got = lr.derivative(jnp.asarray(xbar), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G), True)
+    want = numpy_laws(xbar, tv, tc, G, pts, k)
+    for a, b in zip(got, want, strict=True):
+        assert np.allclose(np.asarray(a), b, rtol=1e-12, atol=1e-10)
+
+
+def test_the_gain_law_switches_off_above_the_bound_eq_16():
+    lr = learner(grid([[-2, 2], [-2, 2]], 3))
+    th = jnp.full(3, 0.5)
+    _, dG, _ = lr.derivative(jnp.ones(2), th, th, 2500.0 * jnp.eye(3))  # ‖Γ‖ > ς1 = 2000
+    assert np.all(np.asarray(dG) == 0)
+    _, dG, _ = lr.derivative(jnp.ones(2), th, th, 100.0 * jnp.eye(3))
+    assert np.abs(np.asarray(dG)).max() > 0
+
+
+def test_the_2x2_grid_violates_A4_and_the_3x3_grid_satisfies_it():
+    """On the 2x2 corner grid μ(-x) = μ(x) (f0, u0 odd, g0 even, φ quadratic): 4 points give only
+    2 distinct μ_i, so Σ μ_i μ_iᵀ/ρ_i has rank 2 < l = 3 and λmin = 0 (Fig. 8, lower panel)."""
+    th = jnp.full(3, 0.5)
+    Gamma = 100 * jnp.eye(3)
+    a4_2 = float(learner(grid([[-2, 2], [-2, 2]], 2)).a4(th, Gamma))
+    a4_3 = float(learner(grid([[-2, 2], [-2, 2]], 3)).a4(th, Gamma))
+    assert abs(a4_2) < 1e-12
+    assert a4_3 > 1e-5
+
+
+def test_g0_that_vanishes_on_the_grid_is_rejected():
+    nominal = NominalModel(2, f0, lambda x: jnp.cos(x[0]), sat_eps=0.02)
+    with pytest.raises(ConfigError, match=r"nominal\.g0: got 'g0\(x\) = .* at the data point"):
+        Learner(nominal, COST, BASIS, grid([[-2, 2], [-2, 2]], 5), LearningGains())
+
+
+def test_negative_gains_are_rejected_by_name():
+    with pytest.raises(ConfigError, match=r"lambda_v2: got -1; expected a number > 0"):
+        LearningGains(lambda_v2=-1)
