@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from numpy.typing import ArrayLike
 
 from . import _validate as V
 
@@ -59,7 +60,7 @@ class Basis(eqx.Module):
         return jax.jacfwd(self.phi)(x)
 
 
-def grid(box: Sequence[Sequence[float]], points: int | Sequence[int]) -> np.ndarray:
+def grid(box: ArrayLike, points: int | ArrayLike) -> np.ndarray:
     """An a×…×a grid over a box (Remark 8), as an array of shape (N, n).
 
     Parameters

@@ -7,7 +7,7 @@ closed loop of :func:`esorl.simulate` and sampled loops.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -136,7 +136,7 @@ class ControlLaw(eqx.Module):
         return ControllerState(d_xhat, dv, dc, dG)
 
 
-def _weights(name: str, value: object, l: int) -> np.ndarray:
+def _weights(name: str, value: Any, l: int) -> np.ndarray:
     if np.ndim(value) == 0:
         return np.full(l, V.scalar(name, value))
     return V.vector(name, value, l, what="one weight per basis function")

@@ -2,27 +2,26 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from numpy.typing import ArrayLike
 
 from . import _validate as V
 from ._saturation import saturate
 
 
-def observer_matrix(L: Sequence[float]) -> np.ndarray:
+def observer_matrix(L: ArrayLike) -> np.ndarray:
     """The matrix E of Section III-A: first column ``-L``, ones on the superdiagonal."""
-    L = np.asarray(L, dtype=float)
-    m = L.shape[0]
+    gains = np.asarray(L, dtype=float)
+    m = gains.shape[0]
     E = np.diag(np.ones(m - 1), 1)
-    E[:, 0] = -L
+    E[:, 0] = -gains
     return E
 
 
-def gains_from_poles(poles: Sequence[complex]) -> np.ndarray:
+def gains_from_poles(poles: ArrayLike) -> np.ndarray:
     """Observer gains L placing the eigenvalues of E at ``poles`` (pole placement, Remark 8).
 
     The characteristic polynomial of E is ``s^{n+1} + l_1 s^n + ... + l_{n+1}``, so L holds the
@@ -31,11 +30,11 @@ def gains_from_poles(poles: Sequence[complex]) -> np.ndarray:
     """
     coeffs = np.poly(np.asarray(poles, dtype=complex))
     if np.abs(coeffs.imag).max() > 1e-9 * max(1.0, np.abs(coeffs).max()):
-        raise V.fail("poles", list(poles), "real poles or complex-conjugate pairs")
+        raise V.fail("poles", np.asarray(poles).tolist(), "real poles or complex pairs")
     return coeffs.real[1:]
 
 
-def is_hurwitz(L: Sequence[float]) -> bool:
+def is_hurwitz(L: ArrayLike) -> bool:
     """True when every eigenvalue of E (built from L) has a negative real part."""
     return bool(np.linalg.eigvals(observer_matrix(L)).real.max() < 0)
 
@@ -67,9 +66,9 @@ class ESO(eqx.Module):
 
     def __init__(
         self,
-        L: Sequence[float],
+        L: ArrayLike,
         eps: float,
-        M: Sequence[float] | None = None,
+        M: ArrayLike | None = None,
         sat_eps: float | None = None,
     ):
         Lv = V.vector("ESO.L", L)
@@ -99,9 +98,7 @@ class ESO(eqx.Module):
         )
 
     @classmethod
-    def from_poles(
-        cls, poles: Sequence[complex], eps: float, M: Sequence[float] | None = None
-    ) -> ESO:
+    def from_poles(cls, poles: ArrayLike, eps: float, M: ArrayLike | None = None) -> ESO:
         """An ESO whose E has eigenvalues ``poles`` (so the observer poles are ``poles/ε``)."""
         return cls(gains_from_poles(poles), eps, M)
 

@@ -210,6 +210,7 @@ class Cost(eqx.Module):
     def Q(self, x: Array) -> Array:
         """State cost Q(x)."""
         if self.Q_fn is None:
+            assert self.Q_matrix is not None
             return x @ self.Q_matrix @ x
         return jnp.asarray(self.Q_fn(x), dtype=jnp.float64).reshape(())
 

@@ -216,6 +216,9 @@ class SimulationResult:
         idx = np.nonzero(out.any(axis=1))[0]
         return float(self.series["t"][idx[0]]) if idx.size else None
 
+    def _ref_scale(self) -> float:
+        return float(np.abs(self.theta_ref).max()) if self.theta_ref is not None else 1.0
+
     def summary(self) -> dict[str, Any]:
         """The JSON summary (see the README for the meaning of each key)."""
         s = self.series
@@ -231,7 +234,7 @@ class SimulationResult:
             "theta_v": s["theta_v"][-1].tolist(),
             "theta_ref": None if self.theta_ref is None else self.theta_ref.tolist(),
             "theta_err_max": None if err is None else float(err[-1]),
-            "theta_err_rel": None if err is None else float(err[-1] / np.abs(self.theta_ref).max()),  # type: ignore[union-attr]
+            "theta_err_rel": None if err is None else float(err[-1] / self._ref_scale()),
             "t_converged_1pct": self.convergence_time(0.01),
             "basis": list(self.basis_names),
             "x_final": s["x"][-1].tolist(),
@@ -259,7 +262,7 @@ class SimulationResult:
         """Write ``series.npz`` and ``summary.json`` into ``directory`` (created if needed)."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(d / "series.npz", **self.series)
+        np.savez_compressed(d / "series.npz", **self.series)  # type: ignore[arg-type]
         tmp = d / "summary.json.tmp"
         tmp.write_text(json.dumps(self.summary(), indent=2, allow_nan=True))
         tmp.replace(d / "summary.json")

@@ -179,8 +179,11 @@ def solve(
     bound = opts.divergence_bound
     gb = loop.controller.learner.gains.gamma_bound
 
-    def rhs(active: Array | bool | None):
-        return dfx.ODETerm(lambda t, s, args: loop.derivative(t, s, active))
+    def rhs(active: Array | bool | None) -> dfx.ODETerm:
+        def f(t: Any, s: LoopState, args: Any) -> LoopState:
+            return loop.derivative(t, s, active)
+
+        return dfx.ODETerm(f)
 
     def diverge_cond(t, y, args, **kw):
         return _divergence_margin(y, bound)
@@ -189,12 +192,14 @@ def solve(
         return dfx.SaveAt(subs=[dfx.SubSaveAt(ts=times), dfx.SubSaveAt(t1=True)])
 
     def last(sol: dfx.Solution) -> tuple[Array, LoopState]:
+        assert sol.ts is not None and sol.ys is not None
         return sol.ts[1][-1], jax.tree_util.tree_map(lambda a: a[-1], sol.ys[1])
 
     def finished(sol: dfx.Solution) -> Array:
-        return (sol.result == dfx.RESULTS.successful) | (sol.result == dfx.RESULTS.event_occurred)
+        ok = (sol.result == dfx.RESULTS.successful) | (sol.result == dfx.RESULTS.event_occurred)
+        return jnp.asarray(ok)
 
-    root = optx.Bisection(rtol=1e-12, atol=1e-12)
+    root: optx.AbstractRootFinder = optx.Bisection(rtol=1e-12, atol=1e-12)  # type: ignore[call-arg]
     if opts.gamma_switch == "indicator":
         sol = dfx.diffeqsolve(
             rhs(None),
