@@ -17,6 +17,8 @@ from ._controller import ControllerState as ControllerState  # noqa: E402
 from ._errors import CheckpointError as CheckpointError  # noqa: E402
 from ._errors import ConfigError as ConfigError  # noqa: E402
 from ._errors import ExpressionError as ExpressionError  # noqa: E402
+from ._experiment import Experiment as Experiment  # noqa: E402
+from ._experiment import load_experiment as load_experiment  # noqa: E402
 from ._learning import Learner as Learner  # noqa: E402
 from ._learning import LearningGains as LearningGains  # noqa: E402
 from ._observer import ESO as ESO  # noqa: E402
@@ -44,6 +46,7 @@ __all__ = [
     "ControllerState",
     "Cost",
     "ESO",
+    "Experiment",
     "ExpressionError",
     "Learner",
     "LearningGains",
@@ -54,6 +57,7 @@ __all__ = [
     "gains_from_poles",
     "grid",
     "is_hurwitz",
+    "load_experiment",
     "observer_matrix",
     "s",
     "saturate",
