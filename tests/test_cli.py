@@ -29,9 +29,9 @@ def test_check_reports_A3_and_A4_without_simulating():
     res = runner.invoke(app, ["check", str(EX1), "--json"])
     assert res.exit_code == 0, res.output
     report = {c["name"]: c for c in json.loads(res.output)}
-    # k_g = max |sin(x1) ω| / min |g0| = 1 · 0.5 / 1 on X = [-2, 2]² (by hand): sampled estimate
+    # k_g = max |sin(x1) ω| / min |g0| = 1 · 0.5 / 1 on X = [-2, 2]² (by hand)
     kg = float(report["A3: k_g (eq. 29)"]["value"])
-    assert 0.49 < kg <= 0.5 + 1e-9 and report["A3: k_g (eq. 29)"]["ok"]
+    assert abs(kg - 0.5) < 1e-6 and report["A3: k_g (eq. 29)"]["ok"]
     assert report["A4 at Θc(0), Γ(0) (eq. 30)"]["ok"]
 
 

@@ -60,11 +60,19 @@ def disturbance_range(exp: Experiment, samples: int = 4001) -> tuple[float, floa
 
 
 def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
-    """k_g of eq. (29), max over Ξ = X × Z × W of |g - g0(x)| / min over X of |g0(x̄)|, sampled."""
+    """k_g of eq. (29): max over Ξ = X × Z × W of |g - g0(x)|, over min over X of |g0(x̄)|.
+
+    Both extrema are found by dense sampling followed by a bounded local optimisation
+    (SciPy L-BFGS-B) from the best samples; Z is the box of half-width ``z_bound`` intersected with
+    the ball (the optimiser works on the box, a slight over-estimate of the ball's maximum).
+    """
+    from scipy.optimize import minimize
+
     plant = exp.plant
     nom = exp.controller.nominal
+    n, p = plant.n, plant.p
     X = sample_box(exp.set_box, max_points=4000)
-    Z = _z_samples(plant.p, exp.z_bound)
+    Z = _z_samples(p, exp.z_bound)
     wlo, whi = disturbance_range(exp)
     W = np.linspace(wlo, whi, 11)
     xs, zs, ws = (np.array(v) for v in zip(*itertools.product(X, Z, W), strict=True))
@@ -73,11 +81,32 @@ def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
         return jnp.abs(plant.g(x, z, w, jnp.zeros(())) - nom.g0(x))
 
     num = np.asarray(jax.vmap(mismatch)(jnp.asarray(xs), jnp.asarray(zs), jnp.asarray(ws)))
-    g0 = np.abs(np.asarray(jax.vmap(nom.g0)(jnp.asarray(sample_box(exp.set_box)))))
-    kg = float(num.max() / g0.min())
+    Xg = sample_box(exp.set_box)
+    g0 = np.abs(np.asarray(jax.vmap(nom.g0)(jnp.asarray(Xg))))
+
+    def neg_mismatch(v):
+        return -float(mismatch(jnp.asarray(v[:n]), jnp.asarray(v[n : n + p]), jnp.asarray(v[-1])))
+
+    bounds_num = [tuple(b) for b in exp.set_box] + [(-exp.z_bound, exp.z_bound)] * p
+    bounds_num += [(wlo, whi)]
+    best_num = float(num.max())
+    for i in np.argsort(num)[-3:]:
+        v0 = np.concatenate([xs[i], zs[i], [ws[i]]])
+        res = minimize(neg_mismatch, v0, method="L-BFGS-B", bounds=bounds_num)
+        best_num = max(best_num, -float(res.fun))
+    best_g0 = float(g0.min())
+    for i in np.argsort(g0)[:3]:
+        res = minimize(
+            lambda v: float(jnp.abs(nom.g0(jnp.asarray(v)))),
+            Xg[i],
+            method="L-BFGS-B",
+            bounds=[tuple(b) for b in exp.set_box],
+        )
+        best_g0 = min(best_g0, float(res.fun))
+    kg = best_num / best_g0
     return kg, {
-        "max_mismatch": float(num.max()),
-        "min_abs_g0": float(g0.min()),
+        "max_mismatch": best_num,
+        "min_abs_g0": best_g0,
         "W": [wlo, whi],
         "z_bound": exp.z_bound,
         "samples": int(num.size),
