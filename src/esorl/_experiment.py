@@ -26,26 +26,13 @@ from ._plant import Cost, NominalModel, Plant
 from ._reference import care, weights_in_basis
 from ._simulate import SolverOptions, simulate
 
+GAIN_KEYS = ("lambda_v1", "lambda_v2", "lambda_c1", "lambda_c2", "gamma", "beta", "gamma_bound")
 TABLES: dict[str, tuple[str, ...]] = {
     "plant": ("n", "zero_dynamics", "f", "g", "disturbance", "z_bound"),
     "nominal": ("f0", "g0", "Mf", "Mg", "sat_eps"),
     "cost": ("Q", "R"),
     "observer": ("L", "poles", "eps", "M", "sat_eps"),
-    "learning": (
-        "basis",
-        "basis_names",
-        "grid",
-        "lambda_v1",
-        "lambda_v2",
-        "lambda_c1",
-        "lambda_c2",
-        "gamma",
-        "beta",
-        "gamma_bound",
-        "Gamma0",
-        "theta0",
-        "theta_c0",
-    ),
+    "learning": ("basis", "basis_names", "grid", *GAIN_KEYS, "Gamma0", "theta0", "theta_c0"),
     "initial": ("x", "z", "xhat"),
     "simulation": (
         "t_final",
@@ -90,6 +77,7 @@ class Experiment:
     z_bound: float
     config: dict[str, Any] = field(default_factory=dict)
     source: Path | None = None
+    remedy: dict[str, Any] | None = None  # what ``[learning] precondition`` did (esorl._remedy)
 
     def run(self, **overrides: Any):
         """Simulate the closed loop; ``overrides`` may set ``t_final`` or solver options."""
@@ -107,6 +95,10 @@ class Experiment:
             set_box=self.set_box,
             name=self.name,
         )
+        if self.remedy is not None:
+            from ._remedy import to_original
+
+            result = to_original(result, self.remedy["scale"])
         return result
 
     def check(self):
@@ -135,6 +127,18 @@ def load_experiment(source: str | Path | dict[str, Any]) -> Experiment:
             cfg = tomllib.loads(path.read_text())
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"experiment file '{path}': not valid TOML ({err})") from err
+    learning = cfg.get("learning")
+    if isinstance(learning, dict) and "precondition" in learning:
+        flag = learning.pop("precondition")
+        if not isinstance(flag, bool):
+            raise V.fail("[learning] precondition", flag, "true or false")
+        if flag:
+            from ._remedy import preconditioned_config
+
+            cfg, info = preconditioned_config(cfg, lambda c: _build(c, path))
+            exp = _build(cfg, path)
+            exp.remedy = info
+            return exp
     return _build(cfg, path)
 
 
@@ -231,21 +235,7 @@ def _build(cfg: dict[str, Any], path: Path | None) -> Experiment:
         names = Lr.get("basis_names", [str(e) for e in basis_src])
         basis = Basis(StateFn(b_fn), n, names)
         points, box = _grid(V.required("[learning]", Lr, "grid"), n)
-        gains = LearningGains(
-            **{
-                k: Lr[k]
-                for k in (
-                    "lambda_v1",
-                    "lambda_v2",
-                    "lambda_c1",
-                    "lambda_c2",
-                    "gamma",
-                    "beta",
-                    "gamma_bound",
-                )
-                if k in Lr
-            }
-        )
+        gains = LearningGains(**{k: Lr[k] for k in GAIN_KEYS if k in Lr})
 
     with V.context("[nominal]"):
         controller = ControlLaw(nominal, cost, eso, basis, points, gains)

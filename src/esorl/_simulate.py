@@ -200,20 +200,16 @@ def solve(
         return jnp.asarray(ok)
 
     root: optx.AbstractRootFinder = optx.Bisection(rtol=1e-12, atol=1e-12)  # type: ignore[call-arg]
+
+    def run(active: Array | bool | None, t0: Any, t1: Any, y: LoopState, times: Array, cond: Any):
+        return dfx.diffeqsolve(
+            rhs(active), solver, t0, t1, dt0, y, saveat=saveat(times),
+            stepsize_controller=ctrl, event=dfx.Event(cond, root_finder=root),
+            max_steps=max_steps, throw=False,
+        )  # fmt: skip
+
     if opts.gamma_switch == "indicator":
-        sol = dfx.diffeqsolve(
-            rhs(None),
-            solver,
-            0.0,
-            t_final,
-            dt0,
-            y0,
-            saveat=saveat(ts),
-            stepsize_controller=ctrl,
-            event=dfx.Event(diverge_cond, root_finder=root),
-            max_steps=max_steps,
-            throw=False,
-        )
+        sol = run(None, 0.0, t_final, y0, ts, diverge_cond)
         t_end, y_end = last(sol)
         return RawSolution(
             sol.ys[0],
@@ -228,37 +224,14 @@ def solve(
     def first_cond(t, y, args, **kw):
         return jnp.minimum(gb - gamma_norm(y.ctrl.Gamma), _divergence_margin(y, bound))
 
-    sol1 = dfx.diffeqsolve(
-        rhs(True),
-        solver,
-        0.0,
-        t_final,
-        dt0,
-        y0,
-        saveat=saveat(ts),
-        stepsize_controller=ctrl,
-        event=dfx.Event(first_cond, root_finder=root),
-        max_steps=max_steps,
-        throw=False,
-    )
+    # phase 1: the indicator of eq. (16) is 1 until ‖Γ‖ first reaches ς1 (located exactly)
+    sol1 = run(True, 0.0, t_final, y0, ts, first_cond)
     t1, y1 = last(sol1)
     ok1 = finished(sol1)
     froze = (t1 < t_final) & ~_too_large(y1, bound) & jnp.all(jnp.isfinite(y1.ctrl.Gamma))
     t_stop2 = jnp.where(froze & ok1, t_final, t1)
-    ts2 = jnp.clip(ts, t1, t_stop2)
-    sol2 = dfx.diffeqsolve(
-        rhs(False),
-        solver,
-        t1,
-        t_stop2,
-        dt0,
-        y1,
-        saveat=saveat(ts2),
-        stepsize_controller=ctrl,
-        event=dfx.Event(diverge_cond, root_finder=root),
-        max_steps=max_steps,
-        throw=False,
-    )
+    # phase 2: from then on ‖Γ‖ > ς1 would switch the law off, so Γ stays frozen at ς1
+    sol2 = run(False, t1, t_stop2, y1, jnp.clip(ts, t1, t_stop2), diverge_cond)
     t_end, y_end = last(sol2)
     ys = jax.tree_util.tree_map(
         lambda a, b: jnp.where((ts <= t1).reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
