@@ -1,0 +1,203 @@
+"""esorl against the oracle, classic ADRC, RL without the observer and LQR + ESO (issue 5).
+
+References come from outside the code: SciPy's CARE, the analytic V* of Example 1
+(V*(x) = 1.5 x1² + 2 x1 x2 + x2², so V*(1.5, 1.5) = 10.125 and Θ* = [1.5, 2, 1]) and the
+characteristic polynomial (s + ω)^k of the bandwidth parametrisation.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import scipy.linalg
+from typer.testing import CliRunner
+
+from esorl._baselines import BlendedPlant, bandwidth_gains, make_adrc
+from esorl._compare import compare
+from esorl._experiment import load_experiment
+
+V0_EXAMPLE1 = 1.5 * 1.5**2 + 2 * 1.5 * 1.5 + 1.5**2  # V*(x0) = 10.125, analytic
+
+DOUBLE_INTEGRATOR = {
+    "name": "double_integrator",
+    # an uncertain plant around the nominal double integrator x1'' = u
+    "plant": {
+        "n": 2,
+        "f": "-0.5*x2 + 0.3*sin(x1) + w",
+        "g": "1 + 0.2*cos(x1)",
+        "disturbance": "0.5*sin(t)",
+    },
+    "nominal": {"f0": "0", "g0": "1"},
+    "cost": {"Q": [[1, 0], [0, 1]], "R": 1.0},
+    "observer": {"L": [3, 3, 1], "eps": 0.05},
+    "learning": {
+        "basis": ["x1**2", "x1*x2", "x2**2"],
+        "grid": {"box": [[-2, 2], [-2, 2]], "points": 3},
+    },  # fmt: skip
+    "initial": {"x": [1.0, -0.5]},
+    "simulation": {"t_final": 30.0, "rtol": 1e-9, "atol": 1e-11},
+}
+
+
+@pytest.fixture(scope="module")
+def linear_oracle():
+    exp = load_experiment(DOUBLE_INTEGRATOR)
+    return exp, compare(exp, controllers=("oracle",), alphas=())
+
+
+@pytest.fixture(scope="module")
+def cmp1(example1):
+    """All five controllers on Example 1 (paper's settings), both variants, and the study rows."""
+    return compare(example1, alphas=(0.0,))
+
+
+def _by_label(cmp, label):
+    return next(r for r in cmp.study if r.label == label)
+
+
+# --- references ------------------------------------------------------------------------------
+
+
+def test_oracle_cost_on_linear_plant_without_uncertainty_is_care_value(linear_oracle):
+    """With Δf = Δg = 0 and ω = 0 the oracle is the LQR: J = x0ᵀ P x0 (SciPy's CARE); the
+    horizon (30 s, closed-loop decay rate 0.87/s) makes the tail x(T)ᵀ P x(T) ~ 1e-22."""
+    exp, cmp = linear_oracle
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [1.0]])
+    P = scipy.linalg.solve_continuous_are(A, B, np.eye(2), np.eye(1))
+    x0 = np.array([1.0, -0.5])
+    run = cmp.get("oracle", "nominal")
+    assert run.status == "ok"
+    assert run.metrics["J"] == pytest.approx(x0 @ P @ x0, rel=1e-6)
+    assert run.metrics["J_nom"] == pytest.approx(x0 @ P @ x0, rel=1e-6)
+    assert cmp.meta["oracle_source"].startswith("CARE (linear nominal model")
+
+
+def test_oracle_cancels_the_true_uncertainty_exactly(linear_oracle):
+    """On the uncertain plant the oracle's trajectory is the nominal optimal one, so the nominal
+    cost of its equivalent nominal control is again x0ᵀ P x0; the applied control costs more."""
+    exp, cmp = linear_oracle
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [1.0]])
+    P = scipy.linalg.solve_continuous_are(A, B, np.eye(2), np.eye(1))
+    x0 = np.array([1.0, -0.5])
+    dist, nom = cmp.get("oracle", "disturbed"), cmp.get("oracle", "nominal")
+    assert dist.metrics["J_nom"] == pytest.approx(x0 @ P @ x0, rel=1e-6)
+    np.testing.assert_allclose(dist.series["x"], nom.series["x"], atol=1e-6)
+    assert dist.metrics["J"] > dist.metrics["J_nom"]
+
+
+@pytest.mark.parametrize(("path", "omega_o"), [("example1.toml", 50.0), ("example2.toml", 100.0)])
+def test_adrc_observer_poles_are_at_minus_the_observer_bandwidth(path, omega_o):
+    """Binomial L (all eigenvalues of E at -1) with ε gives ω_o = 1/ε: the linear ESO matrix has
+    characteristic polynomial (s + ω_o)^{n+1} and all eigenvalues at -ω_o."""
+    from pathlib import Path
+
+    exp = load_experiment(Path(__file__).resolve().parents[1] / "examples" / path)
+    ctrl = exp.controller
+    adrc = make_adrc(BlendedPlant(exp.plant, ctrl.nominal, np.asarray(1.0)), ctrl)
+    Ao = adrc.observer_matrix()
+    m = ctrl.n + 1
+    np.testing.assert_allclose(np.poly(Ao), np.poly(np.full(m, -omega_o)), rtol=1e-9)
+    # a pole of multiplicity m is resolved only to ~ (machine eps)^(1/m)
+    np.testing.assert_allclose(np.linalg.eigvals(Ao), -omega_o, rtol=1e-3)
+    # the controller bandwidth: s^n + k_n s^{n-1} + ... + k_1 = (s + ω_c)^n
+    wc = float(adrc.omega_c)
+    chain = np.diag(np.ones(ctrl.n - 1), 1)
+    chain[-1, :] -= np.asarray(adrc.k)
+    np.testing.assert_allclose(np.poly(chain), np.poly(np.full(ctrl.n, -wc)), rtol=1e-9)
+    assert float(adrc.b0) == pytest.approx(float(ctrl.nominal.g0_raw(np.zeros(ctrl.n))))
+
+
+def test_bandwidth_gains_by_hand():
+    """(s + 2)² = s² + 4 s + 4 -> k = [4, 4]; (s + 1)³ -> k = [1, 3, 3]."""
+    np.testing.assert_allclose(bandwidth_gains(2.0, 2), [4.0, 4.0])
+    np.testing.assert_allclose(bandwidth_gains(1.0, 3), [1.0, 3.0, 3.0])
+
+
+# --- Example 1: the paper's claims -----------------------------------------------------------
+
+
+def test_example1_oracle_cost_is_the_analytic_value_and_the_lowest(cmp1):
+    """The oracle follows the nominal optimal trajectory: J_nom = V*(x0) = 10.125, and no
+    controller has a lower cost (J or J_nom), with or without the disturbance."""
+    for variant in ("disturbed", "nominal"):
+        o = cmp1.get("oracle", variant)
+        assert o.status == "ok"
+        assert o.metrics["J_nom"] == pytest.approx(V0_EXAMPLE1, rel=1e-4)
+        for r in cmp1.runs:
+            if r.variant == variant and r.controller != "oracle":
+                assert r.metrics["J"] > o.metrics["J"], r.controller
+                assert r.metrics["J_nom"] > o.metrics["J_nom"], r.controller
+
+
+def test_example1_esorl_cost_approaches_the_oracle_as_the_weights_converge(cmp1):
+    """With the paper's Θ(0) = 0.5 and x̂(0) = 0, esorl costs J = 15.4 against the oracle's 12.3.
+    The weights converge (Θc(20) within 0.005 of Θ*); starting them at Θ* removes only part of the
+    gap: the rest is the ESO's initial error (x̂(0) = 0 while x(0) = (1.5, 1.5)). With Θ(0) = Θ*
+    and x̂(0) exact, esorl's cost is the oracle's to within 1 %."""
+    es, o = cmp1.get("esorl", "disturbed"), cmp1.get("oracle", "disturbed")
+    assert es.status == "ok"
+    assert es.metrics["weight_err"] < 0.005
+    j_paper = es.metrics["J"]
+    j_theta = _by_label(cmp1, "0").metrics["J"]
+    j_both = _by_label(cmp1, "0, x̂(0) exact").metrics["J"]
+    assert j_paper > j_theta > j_both >= o.metrics["J"] * (1 - 1e-6)
+    assert j_both == pytest.approx(o.metrics["J"], rel=0.01)
+    assert _by_label(cmp1, "0, x̂(0) exact").metrics["J_nom"] == pytest.approx(V0_EXAMPLE1, rel=0.01)
+
+
+def test_example1_rl_without_observer_has_a_larger_ultimate_bound_under_the_disturbance(cmp1):
+    """Without compensation ω = 0.5 sin t (and Δf, Δg) stay in the loop: the ultimate bound is
+    more than 5x esorl's and never enters the 2 % band; without disturbance both go to 0."""
+    rl, es = cmp1.get("rl_no_eso", "disturbed"), cmp1.get("esorl", "disturbed")
+    assert rl.metrics["ultimate_bound"] > 5 * es.metrics["ultimate_bound"]
+    assert rl.metrics["t_settle"] == float("inf")
+    assert es.metrics["ultimate_bound"] < cmp1.meta["band"]
+    for c in ("rl_no_eso", "esorl"):
+        assert cmp1.get(c, "nominal").metrics["ultimate_bound"] < 1e-5
+
+
+def test_example1_rl_without_observer_is_cheaper_than_esorl_from_the_papers_observer_start(cmp1):
+    """Found, against the paper's claim that ESO + RL beats both halves alone: in cost J over
+    20 s, RL without the observer (13.7) beats esorl (15.4) when the ESO starts at x̂(0) = 0, as
+    in the paper: the observer's initial transient costs more than leaving the bounded
+    uncertainty in the loop. esorl wins on the ultimate bound (previous test), and in cost once
+    the observer starts at the true extended state (12.7)."""
+    rl, es = cmp1.get("rl_no_eso", "disturbed"), cmp1.get("esorl", "disturbed")
+    es_exact = next(r for r in cmp1.observer if r.controller == "esorl")
+    assert rl.metrics["J"] < es.metrics["J"]
+    assert es_exact.metrics["J"] < rl.metrics["J"]
+
+
+def test_example1_classic_adrc_regulates_but_costs_more(cmp1):
+    """Classic ADRC (f0 lumped into the total disturbance, b0 = g0(0) = 3, ω_c = 2.35 = the LQR's
+    geometric-mean pole, ω_o = 50) regulates into the band, but costs more than esorl: much more
+    from x̂(0) = 0 (linear-ESO peaking, no output saturation), still more from x̂(0) exact."""
+    ad, es = cmp1.get("adrc", "disturbed"), cmp1.get("esorl", "disturbed")
+    assert ad.status == "ok"
+    assert ad.metrics["ultimate_bound"] < cmp1.meta["band"]
+    assert ad.metrics["J"] > 10 * es.metrics["J"]
+    ad_exact = next(r for r in cmp1.observer if r.controller == "adrc")
+    es_exact = next(r for r in cmp1.observer if r.controller == "esorl")
+    assert ad_exact.metrics["J"] > 1.5 * es_exact.metrics["J"]
+
+
+def test_comparison_files(cmp1, tmp_path):
+    """The Markdown and CSV tables hold one row per controller and variant."""
+    cmp1.save(tmp_path, figures=False)
+    rows = list(csv.DictReader(open(tmp_path / "comparison.csv")))
+    assert len(rows) == 10
+    assert {r["variant"] for r in rows} == {"disturbed", "nominal"}
+    md = (tmp_path / "comparison.md").read_text()
+    assert "oracle" in md and "classic linear ADRC" in md and "x̂(0) exact" in md
+
+
+def test_cli_compare_reports_a_bad_file(tmp_path):
+    from esorl._cli import app
+
+    res = CliRunner().invoke(app, ["compare", str(tmp_path / "missing.toml"), "--out", "x"])
+    assert res.exit_code == 2
+    assert "configuration error" in res.output
