@@ -55,6 +55,8 @@ TABLES: dict[str, tuple[str, ...]] = {
         "u_max",
         "du_max",
     ),
+    # parameter sweeps (esorl._sweep.SweepSpec validates the values; ignored by a single run)
+    "sweep": ("vary", "samples", "seed", "t_final", "save_dt", "backend", "devices"),
 }
 TOP_KEYS = ("name", "description")
 REQUIRED = ("plant", "nominal", "cost", "observer", "learning", "initial")
@@ -166,6 +168,7 @@ def _build(cfg: dict[str, Any], path: Path | None) -> Experiment:
     S = _table(cfg, "simulation")
     Rf = _table(cfg, "reference")
     _table(cfg, "loop")
+    _table(cfg, "sweep")
 
     with V.context("[plant]"):
         n = int(V.scalar("n", V.required("[plant]", P, "n"), low=1, low_open=False, integer=True))
