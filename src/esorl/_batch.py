@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -164,6 +165,26 @@ def _batch_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev):
 
 
 _batch_jit = eqx.filter_jit(_batch_impl)
+
+
+@contextmanager
+def _runtime_errors_as_nan() -> Iterator[None]:
+    """Trace with equinox's runtime checks turning into NaN instead of raising.
+
+    Under ``vmap`` a member that has already stopped (divergence event) keeps running, masked,
+    through the other members' steps; optimistix's bisection then checks a meaningless bracket
+    for it and would raise for the whole batch. With ``"nan"`` only that (already finished,
+    masked) member sees NaN, so the others are unaffected. Equivalent to ``EQX_ON_ERROR=nan``
+    for this trace only.
+    """
+    import equinox._errors as eqx_errors
+
+    old = eqx_errors.EQX_ON_ERROR
+    eqx_errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        eqx_errors.EQX_ON_ERROR = old
 
 
 @dataclass
@@ -455,10 +476,11 @@ def simulate_batch(
         k: jnp.asarray(np.concatenate([v, np.repeat(v[-1:], pad, axis=0)])) for k, v in vals.items()
     }
     t0 = time.perf_counter()
-    raw, umax = _batch_jit(
-        loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev
-    )
-    jax.block_until_ready((raw, umax))
+    with _runtime_errors_as_nan():
+        raw, umax = _batch_jit(
+            loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev
+        )
+        jax.block_until_ready((raw, umax))
     wall = time.perf_counter() - t0
     raw = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], raw)
     return BatchResult(

@@ -1,0 +1,75 @@
+"""Batched closed loops (``esorl._batch``): one vmapped solve, one result per member.
+
+Reference: Example 1's ideal weights Θ* = [1.5, 2, 1] (V* = 1.5x1² + 2x1x2 + x2², Section IV-A);
+the learning law drives Θc to them from any x(0) in X = [-2, 2]², up to the small λc2 bias.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from esorl import ConfigError
+from esorl._batch import simulate_batch
+
+THETA_STAR = np.array([1.5, 2.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def x_batch(example1):
+    """Members: the TOML's settings, three corners of X with other gains and ESO ε, and one far
+    outside X that diverges (one compiled batch)."""
+    members = {
+        "initial.x": [[1.5, 1.5], [-2.0, 2.0], [2.0, -2.0], [-2.0, -2.0], [30.0, 30.0]],
+        "learning.lambda_v2": [5.0, 10.0, 5.0, 10.0, 5.0],
+        "observer.eps": [0.02, 0.01, 0.02, 0.02, 0.02],
+    }
+    opts = dataclasses.replace(example1.options, divergence_bound=50.0)
+    return simulate_batch(example1, members, options=opts, save_dt=0.05)
+
+
+def test_members_from_the_set_learn_the_ideal_weights(x_batch):
+    tab = x_batch.table()
+    ok = tab.iloc[:4]
+    assert list(ok["status"]) == ["ok"] * 4
+    rel = np.abs(x_batch.theta_c()[:4] - THETA_STAR) / THETA_STAR
+    assert rel.max() < 5e-3  # within 0.5 % of Θ*
+    assert (ok["x_end_norm"] < 0.01).all()
+
+
+def test_member_equals_the_single_run(x_batch, example1_run):
+    """Member 0 is the experiment itself: the batch gives the same Θc(20 s) and J (the other
+    members' gains and ε are array leaves of the same compiled loop)."""
+    assert np.allclose(x_batch.theta_c()[0], example1_run.series["theta_c"][-1], rtol=1e-8)
+    assert np.isclose(x_batch.table()["J"][0], example1_run.series["J"][-1], rtol=1e-7)
+    res = x_batch.result(0)
+    assert res.ok
+    assert np.allclose(res.series["theta_c"][-1], example1_run.series["theta_c"][-1], rtol=1e-8)
+
+
+def test_diverging_member_is_flagged_and_does_not_poison_the_others(x_batch):
+    tab = x_batch.table()
+    assert tab["status"][4] == "diverged"
+    assert tab["t_end"][4] < 20.0
+    others = tab.drop(index=4)
+    assert np.isfinite(others[["theta_c[0]", "theta_c[1]", "theta_c[2]", "J"]].to_numpy()).all()
+    assert "diverged" in x_batch.result(4).status
+
+
+@pytest.mark.parametrize(
+    "members",
+    [
+        {"initial.y": [[0.0, 0.0]]},
+        {"initial.x": [0.0, 0.0]},
+        {"initial.x": [[0.0, 0.0, 0.0]]},
+        {"learning.lambda_v2": [-1.0]},
+        {"observer.L": [[1.0, -3.0, 1.0]]},
+        {"initial.x": [[0.0, 0.0], [1.0, 1.0]], "learning.beta": [1.0]},
+        {},
+    ],
+)
+def test_bad_members_are_config_errors(example1, members):
+    with pytest.raises(ConfigError):
+        simulate_batch(example1, members)
