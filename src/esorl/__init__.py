@@ -28,6 +28,8 @@ from ._observer import observer_matrix as observer_matrix  # noqa: E402
 from ._plant import Cost as Cost  # noqa: E402
 from ._plant import NominalModel as NominalModel  # noqa: E402
 from ._plant import Plant as Plant  # noqa: E402
+from ._reference import care as care  # noqa: E402
+from ._reference import weights_in_basis as weights_in_basis  # noqa: E402
 from ._result import SimulationResult as SimulationResult  # noqa: E402
 from ._saturation import s as s  # noqa: E402
 from ._saturation import saturate as saturate  # noqa: E402
@@ -54,6 +56,7 @@ __all__ = [
     "Plant",
     "SimulationResult",
     "SolverOptions",
+    "care",
     "gains_from_poles",
     "grid",
     "is_hurwitz",
@@ -62,4 +65,5 @@ __all__ = [
     "s",
     "saturate",
     "simulate",
+    "weights_in_basis",
 ]
