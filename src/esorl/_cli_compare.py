@@ -21,7 +21,7 @@ def register(app: typer.Typer) -> None:
     def compare(
         file: Path = typer.Argument(..., help="Experiment TOML file."),
         out: Path = typer.Option(Path("compare"), "--out", "-o", help="Output directory."),
-        t_final: float | None = typer.Option(None, help="Override [simulation] t_final (s)."),
+        t_final: float | None = typer.Option(None, help="Override the experiment's t_final (s)."),
         omega_c: float | None = typer.Option(
             None, help="Classic ADRC controller bandwidth (default: |poles| of the LQR)."
         ),
@@ -56,13 +56,13 @@ def register(app: typer.Typer) -> None:
         if exp.source is not None:
             shutil.copyfile(exp.source, out / "experiment.toml")
         t = Table(title=f"{exp.name}: comparison (T = {cmp.meta['t_final']:g} s)")
-        cols = ("controller", "variant", "status", "J", "J_nom", "ISE", "t_settle", "peak_u",
-                "ultimate_bound", "weight_err")  # fmt: skip
-        for c in cols:
+        cols = ("J", "J_nom", "ISE", "t_settle", "peak_u", "ultimate_bound", "weight_err")
+        for c in ("controller", "variant", "status", *cols):
             t.add_column(c)
-        for row in cmp.table():
-            t.add_row(*(_cell(row[c]) for c in cols))
-        console.print(t)
+        for r in cmp.runs:
+            status = r.status if r.status == "ok" else "[red]" + r.status + "[/]"
+            t.add_row(r.controller, r.variant, status, *(_cell(r.metrics[c]) for c in cols))
+        Console(width=max(console.width, 150)).print(t)
         console.print(f"results written to [bold]{out}[/]")
         if any(r.status != "ok" for r in cmp.runs if r.controller == "esorl"):
             raise typer.Exit(1)

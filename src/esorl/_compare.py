@@ -185,6 +185,8 @@ class Comparison:
         arrays = {
             f"{r.controller}/{r.variant}/{k}": v for r in self.runs for k, v in r.series.items()
         }
+        for r in self.observer:
+            arrays.update({f"{r.controller}/xhat0_exact/{k}": v for k, v in r.series.items()})
         np.savez_compressed(d / "series.npz", **arrays)  # type: ignore[arg-type]
         if figures:
             comparison_figures(self, d)
