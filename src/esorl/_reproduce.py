@@ -121,7 +121,8 @@ def basis7_evidence(t_final: float = 30.0) -> dict[str, Any]:
         return np.asarray(jax.vmap(one)(pts))
 
     out: dict[str, Any] = {}
-    for label, th in (("initial (0.5)", np.asarray(exp.state0.theta_c)), ("ideal", exp.theta_ref)):
+    ideal = np.asarray(exp.theta_ref, dtype=float)
+    for label, th in (("initial (0.5)", np.asarray(exp.state0.theta_c)), ("ideal", ideal)):
         xf = final_states(th)
         escaped = int((np.abs(xf).max(axis=1) >= 49).sum())
         settled_nonzero = int(
@@ -398,7 +399,7 @@ def _weights(path: Path, runs: dict[str, SimulationResult], title: str) -> None:
     plt.close(fig)
 
 
-def _a4(path: Path, runs: dict[str, SimulationResult]) -> None:
+def _a4(path: Path, runs: dict[str, SimulationResult]) -> None:  # Fig. 8
     plt = _plt()
     fig, axs = plt.subplots(len(runs), 1, figsize=(6, 2.2 * len(runs)))
     for ax, (label, res) in zip(np.atleast_1d(axs), runs.items(), strict=True):
@@ -421,33 +422,39 @@ def write_figures(out: Path, results: dict[tuple[str, str], SimulationResult]) -
 
     fig1_block_diagram(name("fig01_block_diagram.png"))
     fig11_grid(name("fig11_grid.png"), results.get(("example1 5x5", "paper")))
-    g = results.get
-    if g(("example1 5x5", "paper")):
-        _states(name("fig03_states.png"), g(("example1 5x5", "paper")), "Fig. 3: x and x̄ (Ex. 1)")
-        _control(name("fig04_control.png"), g(("example1 5x5", "paper")), "Fig. 4: u (Ex. 1)")
-        _weights(
-            name("fig06_weights.png"),
-            {v: g(("example1 5x5", v)) for v in ("paper", "remedy") if g(("example1 5x5", v))},
-            "Fig. 6: Θc (Ex. 1, known basis)",
-        )
+
+    def pick(
+        case: str, variants: tuple[str, ...] = ("paper", "remedy")
+    ) -> dict[str, SimulationResult]:
+        return {v: results[(case, v)] for v in variants if (case, v) in results}
+
+    ex1 = pick("example1 5x5")
+    if "paper" in ex1:
+        _states(name("fig03_states.png"), ex1["paper"], "Fig. 3: x and x̄ (Ex. 1)")
+        _control(name("fig04_control.png"), ex1["paper"], "Fig. 4: u (Ex. 1)")
+    if ex1:
+        _weights(name("fig06_weights.png"), ex1, "Fig. 6: Θc (Ex. 1, known basis)")
     for v in ("paper", "remedy"):
-        grids = {k: g((f"example1 {k}", v)) for k in ("9x9", "5x5", "3x3", "2x2")}
-        grids = {k: r for k, r in grids.items() if r is not None}
+        grids = {
+            k: results[(f"example1 {k}", v)]
+            for k in ("9x9", "5x5", "3x3", "2x2")
+            if (f"example1 {k}", v) in results
+        }
         if grids:
             _weights(name(f"fig07_grids_{v}.png"), grids, f"Fig. 7: Θc per data grid ({v})")
-        a4 = {k: grids[k] for k in ("3x3", "2x2") if k in grids}
+        a4: dict[str, SimulationResult] = {k: grids[k] for k in ("3x3", "2x2") if k in grids}
         if a4:
             _a4(name(f"fig08_a4_{v}.png"), a4)
     for case, fig9, fig10 in (
         ("example1 basis7", "fig09_states_basis7", "fig10_weights_basis7"),
         ("example1 basis7, quadratic start", "fig09b_states_basis7_q", "fig10b_weights_basis7_q"),
     ):
-        runs = {v: g((case, v)) for v in ("paper", "remedy") if g((case, v))}
+        runs = pick(case)
+        for v, r in runs.items():
+            _states(name(f"{fig9}_{v}.png"), r, f"Fig. 9: x, 7-term basis ({case}, {v})")
         if runs:
-            for v, r in runs.items():
-                _states(name(f"{fig9}_{v}.png"), r, f"Fig. 9: x, 7-term basis ({case}, {v})")
             _weights(name(f"{fig10}.png"), runs, f"Fig. 10: Θc, 7-term basis ({case})")
-    runs = {v: g(("example2", v)) for v in ("paper", "remedy") if g(("example2", v))}
+    runs = pick("example2")
     for v, r in runs.items():
         _states(name(f"fig12_states_ex2_{v}.png"), r, f"Fig. 12: x and x̄ (Ex. 2, {v})")
         _control(name(f"fig13_control_ex2_{v}.png"), r, f"Fig. 13: u (Ex. 2, {v})")
