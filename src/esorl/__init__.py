@@ -12,6 +12,12 @@ jax.config.update("jax_enable_x64", True)
 
 from ._basis import Basis as Basis  # noqa: E402
 from ._basis import grid as grid  # noqa: E402
+from ._baselines import AdrcLoop as AdrcLoop  # noqa: E402
+from ._baselines import LqrEsoLoop as LqrEsoLoop  # noqa: E402
+from ._baselines import NoObserverLoop as NoObserverLoop  # noqa: E402
+from ._baselines import OracleLoop as OracleLoop  # noqa: E402
+from ._compare import Comparison as Comparison  # noqa: E402
+from ._compare import compare as compare  # noqa: E402
 from ._controller import ControlLaw as ControlLaw  # noqa: E402
 from ._controller import ControllerState as ControllerState  # noqa: E402
 from ._errors import CheckpointError as CheckpointError  # noqa: E402
@@ -40,6 +46,12 @@ from ._simulate import simulate as simulate  # noqa: E402
 __version__ = "0.1.0"
 
 __all__ = [
+    "AdrcLoop",
+    "Comparison",
+    "LqrEsoLoop",
+    "NoObserverLoop",
+    "OracleLoop",
+    "compare",
     "Basis",
     "CheckpointError",
     "ClosedLoop",

@@ -47,7 +47,9 @@ def _progress() -> Progress:
 def run(
     file: Path = typer.Argument(..., help="Experiment TOML file."),
     out: Path = typer.Option(Path("out"), "--out", "-o", help="Output directory."),
-    t_final: float | None = typer.Option(None, help="Override [simulation] t_final (s)."),
+    t_final: float | None = typer.Option(
+        None, help="Override t_final (s) of the simulation table."
+    ),
     no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
 ) -> None:
     """Simulate an experiment and write figures, series.npz and summary.json to OUT."""
