@@ -145,6 +145,7 @@ def stall_point(res: SimulationResult, exp: Experiment) -> dict[str, Any]:
     """Where the weights of a run end: Θ, the grid Bellman RMS, whether V̂ > 0 on the grid."""
     lr = exp.controller.learner
     th = np.asarray(res.series["theta_c"][-1])
+    scale = np.asarray(exp.remedy["scale"]) if exp.remedy is not None else np.ones(th.size)
     # weights of ``res`` are in the original basis; rebuild V̂ with the original basis
     base = load_experiment(EXAMPLES / "example1_basis7.toml").controller.learner
     Phi = np.asarray(jax.vmap(base.basis.phi)(base.points))
@@ -155,7 +156,8 @@ def stall_point(res: SimulationResult, exp: Experiment) -> dict[str, Any]:
         "grid_bellman_rms": float(base.grid_bellman_rms(jnp.asarray(th), jnp.asarray(th))),
         "V_min_on_grid": float(v[nz].min()),
         "V_positive_on_grid": bool((v[nz] > 0).all()),
-        "slowest_rate_there": rates(base, th).slowest,
+        # rate of the law that ran (normalised coordinates for the remedy), at its end point
+        "slowest_rate_there": rates(lr, th * scale).slowest,
         "learner_basis_size": lr.size,
     }
 
