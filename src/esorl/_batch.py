@@ -161,7 +161,7 @@ def _batch_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev):
 
     mesh = Mesh(np.asarray(jax.devices()[:n_dev]), ("members",))
     spec = PartitionSpec("members")
-    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,), out_specs=spec)(vals)
+    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,), out_specs=spec, check_vma=False)(vals)
 
 
 _batch_jit = eqx.filter_jit(_batch_impl)
