@@ -38,6 +38,12 @@ CASES: list[tuple[str, str, float, dict[str, Any]]] = [
         60.0,
         {"theta0": [0.5, 0.0, 0.5, 0.0, 0.5, 0.0, 0.0]},
     ),
+    (  # Θ* + U[-0.1, 0.1] (numpy default_rng(0)), rounded to 3 decimals
+        "example1 basis7, near ideal",
+        "example1_basis7.toml",
+        30.0,
+        {"theta0": [1.527, -0.046, 0.908, -0.097, 2.063, 0.083, 0.021]},
+    ),
     ("example2", "example2.toml", 60.0, {}),
 ]
 
