@@ -113,7 +113,7 @@ _MODULE_LEAF: dict[str, Callable[[ClosedLoop], Any]] = {
     "nominal.Mg": lambda lp: lp.controller.learner.nominal.Mg,
     "nominal.sat_eps": lambda lp: lp.controller.learner.nominal.sat_eps,
     "cost.R": lambda lp: lp.controller.learner.cost.R,
-    "plant.disturbance_scale": lambda lp: lp.plant.scale,
+    "plant.disturbance_scale": lambda lp: lp.plant.scale,  # type: ignore[attr-defined]
 }
 
 

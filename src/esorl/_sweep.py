@@ -182,13 +182,13 @@ def plan(base: Mapping[str, Any], spec: SweepSpec) -> list[Group]:
     dists = [k for k in member_keys if isinstance(spec.vary[k], Dist)]
     rng = np.random.default_rng(spec.seed)
     groups = []
-    for gvals in itertools.product(*[spec.vary[k] for k in group_keys]):  # type: ignore[misc]
+    for gvals in itertools.product(*[spec.vary[k] for k in group_keys]):  # type: ignore[arg-type]
         cfg = copy.deepcopy(cfg0)
         values = dict(zip(group_keys, gvals, strict=True))
         for k, v in values.items():
             _set(cfg, k, v)
         exp = load_experiment(cfg)
-        combos = list(itertools.product(*[spec.vary[k] for k in lists]))  # type: ignore[misc]
+        combos = list(itertools.product(*[spec.vary[k] for k in lists]))  # type: ignore[arg-type]
         rows: dict[str, list[Any]] = {k: [] for k in member_keys}
         for combo in combos:
             for _ in range(spec.samples):
