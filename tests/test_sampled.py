@@ -133,18 +133,21 @@ def test_bad_inputs_are_config_errors(ctrl, example1):
 
 
 def test_actuator_limits_and_the_eso_sees_the_saturated_u(example1):
-    """Rate limit then magnitude limit; the ESO is integrated with the applied (limited) u."""
+    """Rate limit then magnitude limit; the ESO is driven by the applied (limited) u: compared with
+    the unlimited step, x̂_n moves by g0(x̂)(u_lim - u_free) dt to first order (eq. eso)."""
     law = example1.controller
     s0 = initial_step_state(law.init_state([1.5, 1.5, -3.0], 0.5), 2000.0)
     u_free = float(law.control(s0.ctrl))
-    act = Actuator(u_max=0.5, du_max=100.0)
-    dt = jnp.asarray(1e-3)
-    s1, u, _ = step(law, s0, jnp.asarray(1.5), jnp.asarray(0.0), dt, act, 4)
-    assert abs(u_free) > 0.1 and float(u) == pytest.approx(np.sign(u_free) * 0.1, abs=1e-15)
-    s_ref, _, _ = step(
-        law, s0._replace(u=u), jnp.asarray(1.5), jnp.asarray(0.0), dt, Actuator(du_max=1e-300), 4
-    )  # du_max ~ 0 holds u at the previous (limited) value: same ESO input
-    assert np.array_equal(_flat(s1.ctrl), _flat(s_ref.ctrl))
+    dt = jnp.asarray(1e-4)
+    y, t0 = jnp.asarray(1.5), jnp.asarray(0.0)
+    s_lim, u, _ = step(law, s0, y, t0, dt, Actuator(u_max=0.5, du_max=1000.0), 4)
+    s_free, u2, _ = step(law, s0, y, t0, dt, Actuator(), 4)
+    assert float(u2) == u_free and abs(u_free) > 0.1
+    assert float(u) == pytest.approx(np.sign(u_free) * 0.1, abs=1e-15)  # |Δu| <= du_max dt
+    g0 = float(law.nominal.g0(s0.ctrl.xhat[:-1]))
+    dxn = float(s_lim.ctrl.xhat[1] - s_free.ctrl.xhat[1])
+    assert dxn == pytest.approx(g0 * (float(u) - u_free) * 1e-4, rel=2e-2)
+    assert float(s_lim.u) == float(u)  # remembered for the next rate limit
 
 
 def test_sampled_loop_converges_to_the_continuous_loop(sampled, continuous):

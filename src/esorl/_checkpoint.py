@@ -85,7 +85,7 @@ def write(path: str | Path, kind: str, arrays: dict[str, Any], meta: dict[str, A
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arr)
+            np.savez(fh, **arr)  # type: ignore[arg-type]
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -113,9 +113,15 @@ def read(path: str | Path, kind: str) -> tuple[dict[str, np.ndarray], dict[str, 
     if raw is None:
         raise CheckpointError(f"checkpoint '{path}': no esorl header; not an esorl checkpoint")
     try:
+        if not (isinstance(raw, np.ndarray) and raw.dtype == np.uint8):
+            raise ValueError("the header is not a byte array")
         header = json.loads(raw.tobytes().decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        if not isinstance(header, dict):
+            raise ValueError("the header is not a JSON object")
+    except (ValueError, UnicodeDecodeError) as err:
         raise CheckpointError(f"checkpoint '{path}': corrupted header ({err})") from None
+    if any(not isinstance(v, np.ndarray) for v in arrays.values()):
+        raise CheckpointError(f"checkpoint '{path}': holds entries that are not arrays")
     if header.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint '{path}': not an esorl checkpoint")
     if header.get("format_version") != FORMAT_VERSION:

@@ -441,10 +441,11 @@ def _load_loop(path, template: Carry, settings: dict):
     carry = jax.tree_util.tree_unflatten(tdef, new)
     done = int(ck.need(arrays, path, "done", ()))
     n_rec = len([k for k in arrays if k.startswith("rec.")])
+    z = jnp.zeros(())
     rec_tdef = jax.tree_util.tree_structure(
-        Record(0, 0, 0, 0, ControllerState(0, 0, 0, 0), 0, 0, 0)
+        Record(z, z, z, z, ControllerState(z, z, z, z), z, z, z)
     )
-    if n_rec != rec_tdef.num_leaves:
+    if n_rec != rec_tdef.num_leaves:  # type: ignore[attr-defined]
         raise CheckpointError(f"checkpoint '{path}': series records are incomplete")
     rec = jax.tree_util.tree_unflatten(rec_tdef, [arrays[f"rec.{i}"] for i in range(n_rec)])
     if np.shape(rec.t) != (done,):

@@ -69,7 +69,7 @@ class PlantEnv(gym.Env):
     u_max : float
         Action space [-u_max, u_max].
     bound : float
-        Termination when any |x_i| or |z_j| exceeds it.
+        Termination when any |x_i| or |z_j| exceeds it; also the observation-space bound.
     max_steps : int
         Truncation length of an episode.
     """
@@ -104,7 +104,8 @@ class PlantEnv(gym.Env):
         self.max_steps = int(V.scalar("max_steps", max_steps, low=1, low_open=False, integer=True))
         self.action_space = spaces.Box(-self.u_max, self.u_max, shape=(1,), dtype=np.float64)
         m = 1 if observe == "y" else n
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(m,), dtype=np.float64)
+        b = self.bound
+        self.observation_space = spaces.Box(-b, b, shape=(m,), dtype=np.float64)
         self._x = self.x0.copy()
         self._z = self.z0.copy()
         self.t = 0.0
@@ -129,7 +130,8 @@ class PlantEnv(gym.Env):
         return self._x.copy(), self._z.copy()
 
     def _obs(self) -> np.ndarray:
-        return (self._x[:1] if self.observe == "y" else self._x).astype(np.float64).copy()
+        x = self._x[:1] if self.observe == "y" else self._x
+        return np.clip(x, -self.bound, self.bound).astype(np.float64)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)

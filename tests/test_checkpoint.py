@@ -1,0 +1,139 @@
+"""Checkpoints: a resumed run continues bit-for-bit; a corrupted or mismatched file is an error."""
+
+from __future__ import annotations
+
+import copy
+import zipfile
+
+import numpy as np
+import pytest
+
+import esorl
+from esorl import _checkpoint as ck
+from esorl._mixed import simulate_sampled
+from esorl._sampled import Controller
+
+H = 1e-3
+
+
+@pytest.fixture(scope="module")
+def ctrl_toml(example1):
+    return Controller.from_toml(example1.source)
+
+
+def _drive(c: Controller, k0: int, k1: int) -> list[float]:
+    """Feed a fixed output signal y(t_k) = 1.5 cos(t_k) and collect u."""
+    return [c.step(1.5 * np.cos(k * H), H) for k in range(k0, k1)]
+
+
+def _same_state(a: Controller, b: Controller) -> bool:
+    sa, sb = a.state, b.state
+    return all(
+        np.array_equal(getattr(sa, k), getattr(sb, k))
+        for k in ("xhat", "theta_v", "theta_c", "Gamma")
+    ) and (sa.gamma_active, sa.u_prev, sa.t_gamma, a.t) == (
+        sb.gamma_active,
+        sb.u_prev,
+        sb.t_gamma,
+        b.t,
+    )
+
+
+def test_controller_resumes_bit_for_bit(ctrl_toml, tmp_path):
+    """Save at step 40 (after Γ froze at ~0.03 s), reload from the file alone, continue 40 steps."""
+    c = ctrl_toml
+    c.reset()
+    _drive(c, 0, 40)
+    path = c.save(tmp_path / "ctrl.npz")
+    u_ref = _drive(c, 40, 80)
+    d = Controller.load(path)  # the control law is rebuilt from the stored TOML
+    assert d.t == pytest.approx(40 * H) and not d.state.gamma_active
+    assert _drive(d, 40, 80) == u_ref
+    assert _same_state(c, d)
+    d.reset()  # the initial state travels with the checkpoint
+    c.reset()
+    assert _same_state(c, d)
+    assert [p.name for p in tmp_path.iterdir()] == ["ctrl.npz"]  # no temporary file left
+
+
+def test_checkpoint_stores_configuration_and_version(ctrl_toml, example1, tmp_path):
+    path = ctrl_toml.save(tmp_path / "c.npz")
+    arrays, meta = ck.read(path, "controller")
+    assert meta["config"] == example1.config
+    assert meta["esorl_version"] == esorl.__version__
+    assert {"xhat", "theta_v", "theta_c", "Gamma", "t"} <= set(arrays)
+
+
+def test_corrupted_checkpoints_raise(ctrl_toml, tmp_path):
+    path = ctrl_toml.save(tmp_path / "c.npz")
+    raw = path.read_bytes()
+    (tmp_path / "trunc.npz").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(esorl.CheckpointError, match="cannot be read"):
+        Controller.load(tmp_path / "trunc.npz")
+    # rewrite one array with a different value but keep the header: the digest catches it
+    with np.load(path) as data:
+        arrs = {k: data[k] for k in data.files}
+    arrs["theta_c"] = arrs["theta_c"] + 1e-12
+    np.savez(tmp_path / "edited.npz", **arrs)
+    with pytest.raises(esorl.CheckpointError, match="SHA-256"):
+        Controller.load(tmp_path / "edited.npz")
+    np.savez(tmp_path / "foreign.npz", a=np.zeros(3))
+    with pytest.raises(esorl.CheckpointError, match="not an esorl checkpoint"):
+        Controller.load(tmp_path / "foreign.npz")
+    with pytest.raises(esorl.CheckpointError, match="existing"):
+        Controller.load(tmp_path / "missing.npz")
+    with zipfile.ZipFile(tmp_path / "garbage.npz", "w") as z:
+        z.writestr("__meta__.npy", b"not an array")
+    with pytest.raises(esorl.CheckpointError):
+        Controller.load(tmp_path / "garbage.npz")
+
+
+def test_mismatched_checkpoints_raise(ctrl_toml, example1, tmp_path):
+    path = ctrl_toml.save(tmp_path / "c.npz")
+    cfg = copy.deepcopy(example1.config)
+    cfg["observer"]["eps"] = 0.01
+    other = Controller.from_toml(cfg)
+    with pytest.raises(esorl.CheckpointError, match="different control law"):
+        Controller.load(path, law=other.law)
+    bare = Controller(example1.controller, example1.state0)  # not from TOML: no configuration
+    p2 = bare.save(tmp_path / "bare.npz")
+    with pytest.raises(esorl.CheckpointError, match="pass law="):
+        Controller.load(p2)
+    assert _same_state(Controller.load(p2, law=example1.controller), bare)
+
+
+def test_failed_write_keeps_the_previous_checkpoint(ctrl_toml, tmp_path, monkeypatch):
+    path = ctrl_toml.save(tmp_path / "c.npz")
+    before = path.read_bytes()
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(ck.np, "savez", boom)
+    with pytest.raises(OSError, match="disk full"):
+        ctrl_toml.save(path)
+    monkeypatch.undo()
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["c.npz"]
+
+
+def test_sampled_loop_resumes_bit_for_bit(example1, tmp_path):
+    """A loop with band-limited noise, checkpointed every 1.28 s, stopped at 1.28 s and resumed to
+    2.56 s, equals the uninterrupted 2.56 s run exactly (every series, every bit)."""
+    from esorl._mixed import CHUNK, Noise
+
+    every = CHUNK * 0.01  # one compiled chunk per checkpoint interval (save_dt = 0.01)
+    kw = dict(state0=example1.state0, noise=Noise(0.01, 3, 20.0), config=example1.config)
+    args = (example1.plant, example1.controller, example1.x0, example1.z0, H)
+    full = simulate_sampled(*args, 2 * every, **kw)
+    ckp = tmp_path / "loop.npz"
+    part = simulate_sampled(*args, every, checkpoint_every=every, checkpoint_path=ckp, **kw)
+    assert part.ok and full.ok
+    rest = simulate_sampled(*args, 2 * every, resume=ckp, **kw)
+    assert set(rest.series) == set(full.series)
+    for key, val in full.series.items():
+        assert np.array_equal(val, rest.series[key]), key
+    with pytest.raises(esorl.CheckpointError, match="sample_time"):
+        simulate_sampled(*args[:4], 2 * H, 2 * every, resume=ckp, **kw)
+    with pytest.raises(esorl.CheckpointError, match="noise"):
+        simulate_sampled(*args, 2 * every, resume=ckp, **{**kw, "noise": Noise(0.01, 4, 20.0)})
