@@ -10,16 +10,19 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from ._basis import Basis as Basis  # noqa: E402
-from ._basis import grid as grid  # noqa: E402
 from ._baselines import AdrcLoop as AdrcLoop  # noqa: E402
 from ._baselines import LqrEsoLoop as LqrEsoLoop  # noqa: E402
 from ._baselines import NoObserverLoop as NoObserverLoop  # noqa: E402
 from ._baselines import OracleLoop as OracleLoop  # noqa: E402
+from ._basis import Basis as Basis  # noqa: E402
+from ._basis import grid as grid  # noqa: E402
 from ._compare import Comparison as Comparison  # noqa: E402
 from ._compare import compare as compare  # noqa: E402
 from ._controller import ControlLaw as ControlLaw  # noqa: E402
 from ._controller import ControllerState as ControllerState  # noqa: E402
+from ._diagnostics import Rates as Rates  # noqa: E402
+from ._diagnostics import diagnose as diagnose  # noqa: E402
+from ._diagnostics import rates as rates  # noqa: E402
 from ._errors import CheckpointError as CheckpointError  # noqa: E402
 from ._errors import ConfigError as ConfigError  # noqa: E402
 from ._errors import ExpressionError as ExpressionError  # noqa: E402
@@ -52,6 +55,9 @@ __all__ = [
     "NoObserverLoop",
     "OracleLoop",
     "compare",
+    "diagnose",
+    "rates",
+    "Rates",
     "Basis",
     "CheckpointError",
     "ClosedLoop",

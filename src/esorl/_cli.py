@@ -110,8 +110,10 @@ def check(
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
 ) -> None:
     """Validate an experiment and report A3 (eq. 29), A4 (eq. 30) and the ESO bounds."""
+    from ._diagnostics import rate_checks
+
     exp = _load(file)
-    report = exp.check()
+    report = exp.check() + rate_checks(exp)
     if as_json:
         console.print_json(json.dumps([c.as_dict() for c in report]))
         return

@@ -32,7 +32,16 @@ TABLES: dict[str, tuple[str, ...]] = {
     "nominal": ("f0", "g0", "Mf", "Mg", "sat_eps"),
     "cost": ("Q", "R"),
     "observer": ("L", "poles", "eps", "M", "sat_eps"),
-    "learning": ("basis", "basis_names", "grid", *GAIN_KEYS, "Gamma0", "theta0", "theta_c0"),
+    "learning": (
+        "basis",
+        "basis_names",
+        "grid",
+        *GAIN_KEYS,
+        "Gamma0",
+        "theta0",
+        "theta_c0",
+        "precondition",
+    ),  # fmt: skip
     "initial": ("x", "z", "xhat"),
     "simulation": (
         "t_final",
