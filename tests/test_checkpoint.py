@@ -137,3 +137,42 @@ def test_sampled_loop_resumes_bit_for_bit(example1, tmp_path):
         simulate_sampled(*args[:4], 2 * H, 2 * every, resume=ckp, **kw)
     with pytest.raises(esorl.CheckpointError, match="noise"):
         simulate_sampled(*args, 2 * every, resume=ckp, **{**kw, "noise": Noise(0.01, 4, 20.0)})
+
+
+def test_cli_loop_checkpoint_and_resume(example1, tmp_path):
+    """``esorl loop --checkpoint-every`` then ``--resume``; a mismatched resume exits with 2."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from esorl._cli import app
+    from esorl._mixed import CHUNK
+
+    every = CHUNK * 0.01
+    src = str(example1.source)
+    runner = CliRunner()
+    common = ["--sample-time", "0.001", "--no-figures"]
+    r1 = runner.invoke(
+        app,
+        ["loop", src, "--out", str(tmp_path / "a"), "--t-final", str(every)]
+        + ["--checkpoint-every", str(every)]
+        + common,
+    )
+    assert r1.exit_code == 0, r1.output
+    ckp = tmp_path / "a" / "checkpoint.npz"
+    assert ckp.is_file()
+    r2 = runner.invoke(
+        app,
+        ["loop", src, "--out", str(tmp_path / "b"), "--t-final", str(2 * every)]
+        + ["--resume", str(ckp)]
+        + common,
+    )
+    assert r2.exit_code == 0, r2.output
+    summ = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert summ["t_end"] == pytest.approx(2 * every) and summ["sample_time"] == 0.001
+    r3 = runner.invoke(
+        app,
+        ["loop", src, "--out", str(tmp_path / "c"), "--t-final", str(2 * every)]
+        + ["--resume", str(ckp), "--sample-time", "0.002", "--no-figures"],
+    )
+    assert r3.exit_code == 2 and "sample_time" in r3.output

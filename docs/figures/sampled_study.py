@@ -154,6 +154,9 @@ ax[0, 2].loglog(
     label="continuous",
 )
 ax[0, 2].set(xlabel="ε", ylabel="max |x| on [18, 20] s", title="ultimate bound vs ε (Remark 8)")
+ax[0, 2].set_xticks([0.0025, 0.005, 0.01, 0.02, 0.05])
+ax[0, 2].set_xticklabels(["0.0025", "0.005", "0.01", "0.02", "0.05"])
+ax[0, 2].minorticks_off()
 ax[0, 2].legend()
 ax[0, 2].grid(True, which="both", alpha=0.3)
 for name, r in noisy.items():
@@ -165,10 +168,20 @@ for name, r in lim.items():
     ax[1, 1].plot(r.series["t"], r.series["u"], lw=0.9, label=name)
 ax[1, 1].set(xlabel="t (s)", title="applied u with actuator limits", xlim=(0, 4))
 ax[1, 1].legend(fontsize=8)
-for name, r in {**noisy, **lim}.items():
+for name, r in {
+    "h = 10 ms": runs[1e-2],
+    "white_std=0.01": noisy["white_std=0.01"],
+    "bandlimited_std=0.01_bw=20": noisy["bandlimited_std=0.01_bw=20"],
+    "u_max=2,du_max=10": lim["u_max=2,du_max=10"],
+}.items():
     ax[1, 2].plot(r.series["t"], np.abs(r.series["theta_c"] - TH).max(axis=1), lw=0.9, label=name)
 ax[1, 2].plot(t, np.abs(ref.series["theta_c"] - TH).max(axis=1), "k--", lw=1, label="continuous")
-ax[1, 2].set(xlabel="t (s)", ylabel="max |Θc - Θ*|", yscale="log", title="weight error")
+ax[1, 2].set(
+    xlabel="t (s)",
+    ylabel="max |Θc - Θ*|",
+    yscale="log",
+    title="weight error (h = 1 ms unless labelled)",
+)
 ax[1, 2].legend(fontsize=7)
 fig.suptitle("Example 1 as a sampled-data loop: sampling, ε, noise and actuator limits")
 fig.tight_layout()
