@@ -230,8 +230,13 @@ def solve(
         t_start, t_stop, y, times = carry
 
         def cond(t, y, args, **kw):
-            g = jnp.where(active, gb - gamma_norm(y.ctrl.Gamma), jnp.inf)
-            return jnp.minimum(g, _divergence_margin(y, bound))
+            margin = _divergence_margin(y, bound)
+            g = jax.lax.cond(  # ‖Γ‖ (an eigvalsh) only in phase 1
+                active,
+                lambda: (gb - gamma_norm(y.ctrl.Gamma)).astype(margin.dtype),
+                lambda: jnp.asarray(jnp.inf, dtype=margin.dtype),
+            )
+            return jnp.minimum(g, margin)
 
         sol = run(active, t_start, t_stop, y, times, cond)
         t1, y1 = last(sol)
