@@ -41,3 +41,21 @@ def test_a_bad_file_exits_with_a_clear_message(tmp_path):
     res = runner.invoke(app, ["check", str(bad)])
     assert res.exit_code == 2
     assert "[observer] eps: got 1.5; expected a number in (0, 1)" in res.output
+
+
+def test_run_with_a_sample_time_runs_the_sampled_loop_and_checkpoints(tmp_path):
+    res = runner.invoke(
+        app,
+        ["run", str(EX1), "--out", str(tmp_path), "--t-final", "0.5", "--sample-time", "0.002",
+         "--checkpoint-every", "0.25", "--no-figures"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["t_end"] == 0.5
+    assert (tmp_path / "checkpoint.npz").exists()
+
+
+def test_checkpoints_without_a_sampled_loop_are_refused(tmp_path):
+    res = runner.invoke(app, ["run", str(EX1), "--out", str(tmp_path), "--checkpoint-every", "1"])
+    assert res.exit_code == 2
+    assert "checkpoints are for the sampled loop" in " ".join(res.output.split())

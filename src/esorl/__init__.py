@@ -30,6 +30,9 @@ from ._experiment import Experiment as Experiment  # noqa: E402
 from ._experiment import load_experiment as load_experiment  # noqa: E402
 from ._learning import Learner as Learner  # noqa: E402
 from ._learning import LearningGains as LearningGains  # noqa: E402
+from ._mixed import LoopOptions as LoopOptions  # noqa: E402
+from ._mixed import Noise as Noise  # noqa: E402
+from ._mixed import simulate_sampled as simulate_sampled  # noqa: E402
 from ._observer import ESO as ESO  # noqa: E402
 from ._observer import gains_from_poles as gains_from_poles  # noqa: E402
 from ._observer import is_hurwitz as is_hurwitz  # noqa: E402
@@ -40,6 +43,8 @@ from ._plant import Plant as Plant  # noqa: E402
 from ._reference import care as care  # noqa: E402
 from ._reference import weights_in_basis as weights_in_basis  # noqa: E402
 from ._result import SimulationResult as SimulationResult  # noqa: E402
+from ._sampled import Actuator as Actuator  # noqa: E402
+from ._sampled import Controller as Controller  # noqa: E402
 from ._saturation import s as s  # noqa: E402
 from ._saturation import saturate as saturate  # noqa: E402
 from ._simulate import ClosedLoop as ClosedLoop  # noqa: E402
@@ -49,6 +54,11 @@ from ._simulate import simulate as simulate  # noqa: E402
 __version__ = "0.1.0"
 
 __all__ = [
+    "Actuator",
+    "Controller",
+    "LoopOptions",
+    "Noise",
+    "simulate_sampled",
     "AdrcLoop",
     "Comparison",
     "LqrEsoLoop",

@@ -50,17 +50,47 @@ def run(
     t_final: float | None = typer.Option(
         None, help="Override t_final (s) of the simulation table."
     ),
+    sample_time: float | None = typer.Option(
+        None,
+        help="Run the controller sampled at this period (s); also the loop table's sample_time.",
+    ),
+    checkpoint_every: float | None = typer.Option(
+        None, help="Checkpoint the sampled loop every T seconds (to OUT/checkpoint.npz)."
+    ),
+    resume: Path | None = typer.Option(None, help="Continue a sampled loop from a checkpoint."),
     no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
 ) -> None:
-    """Simulate an experiment and write figures, series.npz and summary.json to OUT."""
+    """Simulate an experiment and write figures, series.npz and summary.json to OUT.
+
+    Continuous time by default; a sampled-data loop (plant solved between samples, controller
+    stepped every h) when a sample time is given here or in the loop table of the file.
+    """
+    from ._mixed import LoopOptions, run_experiment
+
     t_start = time.perf_counter()
     with _progress() as prog:
         task = prog.add_task(f"loading {file}", total=None)
         exp = _load(file)
         prog.update(task, description=f"compiling and simulating '{exp.name}'")
-        kwargs = {} if t_final is None else {"t_final": t_final}
         try:
-            result = exp.run(**kwargs)
+            h = (
+                sample_time
+                if sample_time is not None
+                else LoopOptions.from_config(exp.config).sample_time
+            )
+            if h is None and (checkpoint_every is not None or resume is not None):
+                raise ConfigError(
+                    "--checkpoint-every/--resume: checkpoints are for the sampled loop; expected "
+                    "--sample-time or [loop] sample_time"
+                )
+            if h is None:
+                result = exp.run(**({} if t_final is None else {"t_final": t_final}))
+            else:
+                result = run_experiment(
+                    exp, t_final=t_final, sample_time=h, checkpoint_every=checkpoint_every,
+                    checkpoint_path=out / "checkpoint.npz" if checkpoint_every else None,
+                    resume=resume,
+                )  # fmt: skip
         except ConfigError as err:
             console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
             raise typer.Exit(2) from None
