@@ -171,20 +171,30 @@ _batch_jit = eqx.filter_jit(_batch_impl)
 def _runtime_errors_as_nan() -> Iterator[None]:
     """Trace with equinox's runtime checks turning into NaN instead of raising.
 
-    Under ``vmap`` a member that has already stopped (divergence event) keeps running, masked,
-    through the other members' steps; optimistix's bisection then checks a meaningless bracket
-    for it and would raise for the whole batch. With ``"nan"`` only that (already finished,
-    masked) member sees NaN, so the others are unaffected. Equivalent to ``EQX_ON_ERROR=nan``
-    for this trace only.
+    Under ``vmap``, when some members have an event in a solve and others do not, diffrax's
+    final root find hands optimistix's bisection brackets that it rejects (the non-event
+    members' value is 0 at the upper end), and the ``error_if`` would raise for the whole batch.
+    With ``"nan"`` the root find of those members is marked failed instead, which diffrax
+    already tolerates (``throw=False``). This is ``EQX_ON_ERROR=nan`` for this trace only: the
+    mode is read when ``error_if`` is traced, and equinox caches those traces in one jitted
+    function, so a fresh copy of that function is used for the trace and the original (with the
+    traces of other callers, in the default mode) is put back afterwards.
     """
     import equinox._errors as eqx_errors
 
-    old = eqx_errors.EQX_ON_ERROR
+    old_mode, old_jit = eqx_errors.EQX_ON_ERROR, eqx_errors.branched_error_if_impl_jit
     eqx_errors.EQX_ON_ERROR = "nan"
+    impl = eqx_errors.branched_error_if_impl
+
+    def fresh(*args: Any, **kwargs: Any) -> Any:  # a new function: its own trace cache
+        return impl(*args, **kwargs)
+
+    eqx_errors.branched_error_if_impl_jit = eqx.filter_jit(fresh)
     try:
         yield
     finally:
-        eqx_errors.EQX_ON_ERROR = old
+        eqx_errors.EQX_ON_ERROR = old_mode
+        eqx_errors.branched_error_if_impl_jit = old_jit
 
 
 @dataclass
