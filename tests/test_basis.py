@@ -47,5 +47,7 @@ def test_bad_grid_and_basis_inputs_are_named():
         grid([[2, -2], [-2, 2]], 5)
     with pytest.raises(ConfigError, match=r"grid\.points: got 0; expected a number >= 1"):
         grid([[-2, 2], [-2, 2]], 0)
-    with pytest.raises(ConfigError, match=r"Basis\.phi: got 'output of shape \(\)'; expected a vector"):
+    with pytest.raises(
+        ConfigError, match=r"Basis\.phi: got 'output of shape \(\)'; expected a vector"
+    ):
         Basis(lambda x: x[0] ** 2, 2)

@@ -31,30 +31,45 @@ def test_the_shipped_example_is_valid(example1):
 
 
 def test_non_hurwitz_L_is_rejected():
-    with pytest.raises(ConfigError, match=r"\[observer\] ESO\.L: got \[3\.0, -3\.0, 1\.0\]; "
-                                          r"expected gains that make E Hurwitz"):
+    with pytest.raises(
+        ConfigError,
+        match=r"\[observer\] ESO\.L: got \[3\.0, -3\.0, 1\.0\]; "
+        r"expected gains that make E Hurwitz",
+    ):
         load(observer__L=[3, -3, 1])
 
 
 @pytest.mark.parametrize("eps", [0, 1, 1.5, -0.02])
 def test_eps_outside_the_unit_interval_is_rejected(eps):
-    with pytest.raises(ConfigError, match=rf"\[observer\] eps: got {eps}; expected a number in \(0, 1\)"):
+    with pytest.raises(
+        ConfigError, match=rf"\[observer\] eps: got {eps}; expected a number in \(0, 1\)"
+    ):
         load(observer__eps=eps)
 
 
 def test_wrong_length_vectors_are_rejected():
-    with pytest.raises(ConfigError, match=r"\[observer\] L: got \[3, 3\]; expected a vector of length 3"):
+    with pytest.raises(
+        ConfigError, match=r"\[observer\] L: got \[3, 3\]; expected a vector of length 3"
+    ):
         load(observer__L=[3, 3])
-    with pytest.raises(ConfigError, match=r"\[initial\] x: got \[1\.5\]; expected a vector of length 2"):
+    with pytest.raises(
+        ConfigError, match=r"\[initial\] x: got \[1\.5\]; expected a vector of length 2"
+    ):
         load(initial__x=[1.5])
-    with pytest.raises(ConfigError, match=r"\[learning\] theta0: got \[0\.5, 0\.5\]; expected a vector of length 3"):
+    with pytest.raises(
+        ConfigError, match=r"\[learning\] theta0: got \[0\.5, 0\.5\]; expected a vector of length 3"
+    ):
         load(learning__theta0=[0.5, 0.5])
-    with pytest.raises(ConfigError, match=r"\[initial\] xhat: got \[0, 0\]; expected a vector of length 3"):
+    with pytest.raises(
+        ConfigError, match=r"\[initial\] xhat: got \[0, 0\]; expected a vector of length 3"
+    ):
         load(initial__xhat=[0, 0])
 
 
 def test_unknown_keys_and_tables_are_rejected_with_a_suggestion():
-    with pytest.raises(ConfigError, match=r"\[learning\]: unknown key 'lambda_v3' \(did you mean 'lambda_v2'\?\)"):
+    with pytest.raises(
+        ConfigError, match=r"\[learning\]: unknown key 'lambda_v3' \(did you mean 'lambda_v2'\?\)"
+    ):
         load(learning__lambda_v3=1)
     cfg = copy.deepcopy(BASE)
     cfg["observr"] = {}
@@ -63,16 +78,23 @@ def test_unknown_keys_and_tables_are_rejected_with_a_suggestion():
 
 
 def test_expressions_with_unknown_symbols_or_python_are_rejected():
-    with pytest.raises(ExpressionError, match=r"\[plant\] f: got 'x1 \+ y'; the symbol 'y' is not allowed"):
+    with pytest.raises(
+        ExpressionError, match=r"\[plant\] f: got 'x1 \+ y'; the symbol 'y' is not allowed"
+    ):
         load(plant__f="x1 + y")
-    with pytest.raises(ExpressionError, match=r"\[nominal\] g0: got .*'__import__.* is not allowed"):
+    with pytest.raises(
+        ExpressionError, match=r"\[nominal\] g0: got .*'__import__.* is not allowed"
+    ):
         load(nominal__g0="__import__('os').getcwd()")
     with pytest.raises(ExpressionError, match=r"\[nominal\] f0: .*the symbol 'z1' is not allowed"):
         load(nominal__f0="x1 + z1")  # the nominal model knows x only
 
 
 def test_g0_that_vanishes_on_the_grid_is_rejected():
-    with pytest.raises(ConfigError, match=r"\[nominal\] nominal\.g0: got 'g0\(x\) = 0 at the data point x = \[0\.0, "):
+    with pytest.raises(
+        ConfigError,
+        match=r"\[nominal\] nominal\.g0: got 'g0\(x\) = 0 at the data point x = \[0\.0, ",
+    ):
         load(nominal__g0="x1")
 
 
@@ -86,12 +108,16 @@ def test_missing_required_keys_and_tables_are_named():
 
 
 def test_Q_must_be_positive_definite():
-    with pytest.raises(ConfigError, match=r"\[cost\] Cost\.Q: .*expected a positive-definite matrix"):
+    with pytest.raises(
+        ConfigError, match=r"\[cost\] Cost\.Q: .*expected a positive-definite matrix"
+    ):
         load(cost__Q=[[1, 2], [2, 1]])
 
 
 def test_a_missing_or_invalid_file_is_reported(tmp_path):
-    with pytest.raises(ConfigError, match=r"experiment file: got '.*nothere\.toml'; expected an existing"):
+    with pytest.raises(
+        ConfigError, match=r"experiment file: got '.*nothere\.toml'; expected an existing"
+    ):
         load_experiment(tmp_path / "nothere.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[plant\nn = 2")
@@ -100,7 +126,11 @@ def test_a_missing_or_invalid_file_is_reported(tmp_path):
 
 
 def test_solver_options_are_validated():
-    with pytest.raises(ConfigError, match=r"\[simulation\] solver: got 'rk45'; expected one of tsit5"):
+    with pytest.raises(
+        ConfigError, match=r"\[simulation\] solver: got 'rk45'; expected one of tsit5"
+    ):
         load(simulation__solver="rk45")
-    with pytest.raises(ConfigError, match=r"\[simulation\] .*unexpected keyword argument 'toll'|unknown key 'toll'"):
+    with pytest.raises(
+        ConfigError, match=r"\[simulation\] .*unexpected keyword argument 'toll'|unknown key 'toll'"
+    ):
         load(simulation__toll=1)

@@ -9,7 +9,9 @@ import numpy as np
 
 from esorl._experiment import load_experiment
 
-BASE = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "example1.toml").read_text())
+BASE = tomllib.loads(
+    (Path(__file__).resolve().parents[1] / "examples" / "example1.toml").read_text()
+)
 
 
 def test_a_plant_whose_control_sign_is_wrong_diverges_and_is_reported(tmp_path):

@@ -58,8 +58,17 @@ def test_the_same_inputs_give_the_same_numbers(example1, example1_run):
 
 def test_the_summary_has_the_documented_keys(example1_run):
     s = example1_run.summary()
-    for key in ("theta_c", "theta_v", "theta_ref", "theta_err_max", "x_final",
-                "x_absmax_last_10pct", "a4_min", "status", "wall_s"):
+    for key in (
+        "theta_c",
+        "theta_v",
+        "theta_ref",
+        "theta_err_max",
+        "x_final",
+        "x_absmax_last_10pct",
+        "a4_min",
+        "status",
+        "wall_s",
+    ):
         assert key in s
     assert s["theta_err_max"] == np.abs(np.array(s["theta_c"]) - THETA_STAR).max()
     assert s["a4_min"] > 0  # A4 holds along the run on the 5x5 grid

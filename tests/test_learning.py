@@ -79,8 +79,10 @@ def numpy_laws(xbar, tv, tc, G, pts, k):
 def test_the_update_laws_match_a_hand_transcription_of_eq_15_to_17():
     pts = grid([[-2, 2], [-2, 2]], 3)
     lr = learner(pts)
-    k = {n: float(getattr(lr.gains, n)) for n in ("lambda_v1", "lambda_v2", "lambda_c1",
-                                                   "lambda_c2", "gamma", "beta")}
+    k = {
+        n: float(getattr(lr.gains, n))
+        for n in ("lambda_v1", "lambda_v2", "lambda_c1", "lambda_c2", "gamma", "beta")
+    }
     rng = np.random.default_rng(3)
     xbar, tv, tc = rng.uniform(-1.5, 1.5, 2), rng.uniform(0, 2, 3), rng.uniform(0, 2, 3)
     A = rng.normal(size=(3, 3))

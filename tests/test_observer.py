@@ -37,7 +37,9 @@ def test_all_poles_at_minus_one_give_the_papers_binomial_gains():
 
 
 def test_non_hurwitz_gains_are_rejected_with_the_eigenvalues():
-    with pytest.raises(ConfigError, match=r"ESO\.L: got \[1\.0, -1\.0, 1\.0\]; expected gains that"):
+    with pytest.raises(
+        ConfigError, match=r"ESO\.L: got \[1\.0, -1\.0, 1\.0\]; expected gains that"
+    ):
         ESO([1, -1, 1], 0.02)
 
 
@@ -62,8 +64,14 @@ def test_the_eso_alone_tracks_a_known_signal_and_its_derivatives():
 
     ts = jnp.linspace(0.0, 5.0, 501)
     sol = dfx.diffeqsolve(
-        dfx.ODETerm(rhs), dfx.Tsit5(), 0.0, 5.0, None, jnp.zeros(3),
-        saveat=dfx.SaveAt(ts=ts), stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10),
+        dfx.ODETerm(rhs),
+        dfx.Tsit5(),
+        0.0,
+        5.0,
+        None,
+        jnp.zeros(3),
+        saveat=dfx.SaveAt(ts=ts),
+        stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10),
         max_steps=100000,
     )
     t = np.asarray(ts)

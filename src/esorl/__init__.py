@@ -16,6 +16,8 @@ from ._baselines import NoObserverLoop as NoObserverLoop  # noqa: E402
 from ._baselines import OracleLoop as OracleLoop  # noqa: E402
 from ._basis import Basis as Basis  # noqa: E402
 from ._basis import grid as grid  # noqa: E402
+from ._batch import BatchResult as BatchResult  # noqa: E402
+from ._batch import simulate_batch as simulate_batch  # noqa: E402
 from ._compare import Comparison as Comparison  # noqa: E402
 from ._compare import compare as compare  # noqa: E402
 from ._controller import ControlLaw as ControlLaw  # noqa: E402
@@ -50,10 +52,16 @@ from ._saturation import saturate as saturate  # noqa: E402
 from ._simulate import ClosedLoop as ClosedLoop  # noqa: E402
 from ._simulate import SolverOptions as SolverOptions  # noqa: E402
 from ._simulate import simulate as simulate  # noqa: E402
+from ._sweep import SweepSpec as SweepSpec  # noqa: E402
+from ._sweep import run_sweep as run_sweep  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "BatchResult",
+    "SweepSpec",
+    "run_sweep",
+    "simulate_batch",
     "Actuator",
     "Controller",
     "LoopOptions",
