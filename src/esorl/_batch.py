@@ -356,17 +356,9 @@ def _prepare(
     if not members:
         raise V.fail("members", dict(members), "at least one key of esorl._batch.KEYS")
     V.keys("members", dict(members), list(KEYS))
-    plant, ctrl = exp.plant, exp.controller
-    n, p, l = plant.n, plant.p, ctrl.learner.size
-    sizes = {
-        "initial.x": n,
-        "initial.z": p,
-        "initial.xhat": n + 1,
-        "learning.theta0": l,
-        "learning.theta_c0": l,
-        "observer.L": n + 1,
-        "observer.M": n + 1,
-    }
+    ctrl = exp.controller
+    l = ctrl.learner.size
+    sizes = member_sizes(exp)
     shown: dict[str, np.ndarray] = {}
     B: int | None = None
     for key, value in members.items():
@@ -431,6 +423,20 @@ def _devices(n_dev: int | None, B: int) -> int:
             "importing jax for 2 CPU devices)",
         )
     return max(1, min(n_dev, B))
+
+
+def member_sizes(exp: Any) -> dict[str, int]:
+    """Length of each vector-valued member key for this experiment (scalars are not listed)."""
+    n, p, l = exp.plant.n, exp.plant.p, exp.controller.learner.size
+    return {
+        "initial.x": n,
+        "initial.z": p,
+        "initial.xhat": n + 1,
+        "learning.theta0": l,
+        "learning.theta_c0": l,
+        "observer.L": n + 1,
+        "observer.M": n + 1,
+    }
 
 
 def simulate_batch(

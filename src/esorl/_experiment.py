@@ -26,6 +26,9 @@ from ._plant import Cost, NominalModel, Plant
 from ._reference import care, weights_in_basis
 from ._simulate import SolverOptions, simulate
 
+LOOP_KEYS = (
+    "sample_time", "substeps", "noise_std", "noise_seed", "noise_bandwidth", "u_max", "du_max",
+)  # fmt: skip
 GAIN_KEYS = ("lambda_v1", "lambda_v2", "lambda_c1", "lambda_c2", "gamma", "beta", "gamma_bound")
 TABLES: dict[str, tuple[str, ...]] = {
     "plant": ("n", "zero_dynamics", "f", "g", "disturbance", "z_bound"),
@@ -55,15 +58,7 @@ TABLES: dict[str, tuple[str, ...]] = {
         "gamma_switch",
     ),
     "reference": ("theta", "care", "note"),
-    "loop": (  # sampled-data loop (esorl._mixed.LoopOptions validates the values)
-        "sample_time",
-        "substeps",
-        "noise_std",
-        "noise_seed",
-        "noise_bandwidth",
-        "u_max",
-        "du_max",
-    ),
+    "loop": LOOP_KEYS,  # sampled-data loop (esorl._mixed.LoopOptions validates the values)
     # parameter sweeps (esorl._sweep.SweepSpec validates the values; ignored by a single run)
     "sweep": ("vary", "samples", "seed", "t_final", "save_dt", "backend", "devices"),
 }

@@ -29,21 +29,12 @@ from . import _checkpoint as ck
 from . import _validate as V
 from ._controller import ControlLaw, ControllerState
 from ._errors import CheckpointError, ConfigError
+from ._experiment import LOOP_KEYS
 from ._plant import Plant
 from ._sampled import Actuator, Controller, StepState, apply_actuator, initial_step_state, step
 
 #: Save intervals per compiled call when no checkpoints are written.
 CHUNK = 128
-
-LOOP_KEYS = (
-    "sample_time",
-    "substeps",
-    "noise_std",
-    "noise_seed",
-    "noise_bandwidth",
-    "u_max",
-    "du_max",
-)
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ import numpy as np
 
 from . import _validate as V
 from ._batch import KEYS as BATCH_KEYS
-from ._batch import simulate_batch
+from ._batch import member_sizes, simulate_batch
 from ._errors import ConfigError
 
 SPEC_KEYS = ("vary", "samples", "seed", "t_final", "save_dt", "backend", "devices")
@@ -155,16 +155,7 @@ def _set(cfg: dict[str, Any], key: str, value: Any) -> None:
 
 
 def _size(exp: Any, key: str) -> int | None:
-    n, p, l = exp.plant.n, exp.plant.p, exp.controller.learner.size
-    return {
-        "initial.x": n,
-        "initial.z": p,
-        "initial.xhat": n + 1,
-        "learning.theta0": l,
-        "learning.theta_c0": l,
-        "observer.L": n + 1,
-        "observer.M": n + 1,
-    }.get(key)
+    return member_sizes(exp).get(key)
 
 
 def plan(base: Mapping[str, Any], spec: SweepSpec) -> list[Group]:
