@@ -201,3 +201,22 @@ def test_cli_compare_reports_a_bad_file(tmp_path):
     res = CliRunner().invoke(app, ["compare", str(tmp_path / "missing.toml"), "--out", "x"])
     assert res.exit_code == 2
     assert "configuration error" in res.output
+
+
+def test_the_remedy_rows_learn_example2_where_the_papers_law_does_not():
+    """Θ* from SciPy's CARE; with [learning] precondition = true esorl's weights get within 1 % of
+    max|Θ*| in 15 s on Example 2, while the paper's law is still far off (issue 3's finding)."""
+    import copy
+    from pathlib import Path
+
+    from esorl._compare import compare
+    from esorl._experiment import load_experiment
+
+    exp = load_experiment(Path(__file__).resolve().parents[1] / "examples" / "example2.toml")
+    cfg = copy.deepcopy(exp.config)
+    cfg["learning"]["precondition"] = True
+    cmp = compare(exp, t_final=15.0, controllers=("esorl",), alphas=(), remedy=load_experiment(cfg))
+    scale = float(np.abs(exp.theta_ref).max())
+    paper = cmp.get("esorl", "disturbed").metrics["weight_err"]
+    fixed = cmp.get("esorl_remedy", "disturbed").metrics["weight_err"]
+    assert fixed < 0.01 * scale < 0.5 * scale < paper

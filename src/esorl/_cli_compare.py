@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import shutil
 from pathlib import Path
 
@@ -31,6 +32,9 @@ def register(app: typer.Typer) -> None:
         no_study: bool = typer.Option(
             False, "--no-study", help="Skip esorl's initial-weight study (Θ(0) towards Θ*)."
         ),
+        no_remedy: bool = typer.Option(
+            False, "--no-remedy", help="Skip the esorl + remedy rows (precondition = true)."
+        ),
         no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
     ) -> None:
         """Run esorl, the oracle, classic ADRC, RL without the observer and LQR + ESO on the
@@ -41,6 +45,11 @@ def register(app: typer.Typer) -> None:
 
         try:
             exp = load_experiment(file)
+            remedy = None
+            if not no_remedy and exp.remedy is None:
+                cfg = copy.deepcopy(exp.config)
+                cfg.setdefault("learning", {})["precondition"] = True
+                remedy = load_experiment(cfg)
             with console.status(f"compiling and simulating 5 controllers on '{exp.name}'"):
                 cmp = run_compare(
                     exp,
@@ -48,6 +57,7 @@ def register(app: typer.Typer) -> None:
                     omega_c=omega_c,
                     band=band,
                     alphas=() if no_study else (0.5, 0.2, 0.1, 0.0),
+                    remedy=remedy,
                 )
         except ConfigError as err:
             console.print(f"[bold red]configuration error[/]: {err}")

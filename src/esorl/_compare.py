@@ -51,6 +51,7 @@ LABELS = {
     "rl_no_eso": "RL without observer",
 }
 OBSERVERS = ("esorl", "lqr_eso", "adrc")
+REMEDY_LABEL = "esorl + remedy (precondition = true)"
 COLUMNS = (
     "controller",
     "variant",
@@ -318,6 +319,7 @@ def compare(
     alphas: tuple[float, ...] = (0.5, 0.2, 0.1, 0.0),
     u0_star: Any = None,
     controllers: tuple[str, ...] = tuple(LABELS),
+    remedy: Experiment | None = None,
     **solver_overrides: Any,
 ) -> Comparison:
     """Run every controller on the experiment's plant and on its disturbance-free variant.
@@ -339,6 +341,9 @@ def compare(
         The oracle's u0*(x) (default: CARE for a linear nominal model, else eq. 26 with Θ*).
     controllers : tuple of str
         Subset of ``oracle, esorl, lqr_eso, adrc, rl_no_eso``.
+    remedy : Experiment, optional
+        The same experiment built with ``[learning] precondition = true`` (esorl._remedy); adds
+        the rows ``esorl + remedy`` (weights mapped back to the original basis).
     """
     T = float(exp.t_final if t_final is None else V.positive("t_final", t_final))
     for c in controllers:
@@ -390,11 +395,33 @@ def compare(
                 observer.append(Run(c, "disturbed, x̂(0) exact", status, series, m, LABELS[c]))
             else:
                 study.append(Run(c, "disturbed", status, series, m, label))
+    if remedy is not None:
+        runs.extend(_remedy_runs(remedy, x0, ts, T, opts, b, theta_ref))
     if study:
         first = next(r for r in runs if r.controller == "esorl" and r.variant == "disturbed")
         study.insert(0, Run("esorl", "disturbed", first.status, {}, dict(first.metrics), "1"))
     meta = _meta(exp, T, b, oracle, oracle_src, adrc, lqr, omega_c, theta_ref)
     return Comparison(exp.name, runs, study, observer, meta)
+
+
+def _remedy_runs(
+    remedy: Experiment, x0: np.ndarray, ts: np.ndarray, T: float, opts: SolverOptions,
+    band: float, theta_ref: np.ndarray | None,
+) -> list[Run]:  # fmt: skip
+    """esorl with the remedy on both variants, its weights mapped back (Θ_j = Θ̃_j / s_j)."""
+    rc = remedy.controller
+    loop = esorl_loop(BlendedPlant(remedy.plant, rc.nominal, jnp.asarray(1.0)), rc)
+    y0 = LoopState(jnp.asarray(x0), jnp.asarray(remedy.z0, dtype=float), remedy.state0,
+                   jnp.zeros(3))  # fmt: skip
+    scale = np.asarray(remedy.remedy["scale"]) if remedy.remedy else np.ones(rc.learner.size)
+    kappas = np.array(list(VARIANTS.values()), dtype=float)
+    results = _run_batch(loop, kappas, [y0] * len(kappas), ts, T, opts)
+    runs = []
+    for variant, (status, series) in zip(VARIANTS, results, strict=True):
+        series["theta_c"] = series["theta_c"] / scale
+        m = metrics(series, band, theta_ref, True)
+        runs.append(Run("esorl_remedy", variant, status, series, m, REMEDY_LABEL))
+    return runs
 
 
 def _shift_weights(y0: LoopState, theta_ref: np.ndarray, alpha: float) -> LoopState:
