@@ -180,11 +180,15 @@ def _runtime_errors_as_nan() -> Iterator[None]:
     function, so a fresh copy of that function is used for the trace and the original (with the
     traces of other callers, in the default mode) is put back afterwards.
     """
-    import equinox._errors as eqx_errors
+    try:
+        import equinox._errors as eqx_errors
 
-    old_mode, old_jit = eqx_errors.EQX_ON_ERROR, eqx_errors.branched_error_if_impl_jit
+        old_mode, old_jit = eqx_errors.EQX_ON_ERROR, eqx_errors.branched_error_if_impl_jit
+        impl = eqx_errors.branched_error_if_impl
+    except (ImportError, AttributeError):  # another equinox layout: trace in the default mode
+        yield
+        return
     eqx_errors.EQX_ON_ERROR = "nan"
-    impl = eqx_errors.branched_error_if_impl
 
     def fresh(*args: Any, **kwargs: Any) -> Any:  # a new function: its own trace cache
         return impl(*args, **kwargs)
