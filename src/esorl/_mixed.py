@@ -114,6 +114,30 @@ class Record(NamedTuple):
     y: Array
 
 
+def hold_plant(
+    plant: Plant, cost: Any, x: Array, z: Array, J: Array, u: Array, u_cost: Array, t: Array,
+    h: Array, rtol: float, atol: float, max_steps: int = 256,
+) -> tuple[Array, Array, Array, Array]:  # fmt: skip
+    """Integrate the plant (eq. 1) over [t, t + h] with u held (zero-order hold), pure.
+
+    ``J`` accumulates ∫ r(x, u_cost) dt (eq. 24). Returns ``(x, z, J, solved)``; diffrax Tsit5 with
+    an adaptive step inside the sample.
+    """
+
+    def rhs(tt, s, args):
+        dx, dz = plant.derivative(tt, s[0], s[1], u)
+        return dx, dz, cost.r(s[0], u_cost)
+
+    sol = dfx.diffeqsolve(
+        dfx.ODETerm(rhs), dfx.Tsit5(), t, t + h, h, (x, z, J), saveat=dfx.SaveAt(t1=True),
+        stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol), max_steps=max_steps,
+        throw=False,
+    )  # fmt: skip
+    assert sol.ys is not None
+    x1, z1, J1 = (a_[-1] for a_ in sol.ys)
+    return x1, z1, J1, sol.result == dfx.RESULTS.successful
+
+
 class SampledLoop(eqx.Module):
     plant: Plant
     law: ControlLaw
@@ -137,29 +161,13 @@ class SampledLoop(eqx.Module):
         y = self.plant.output(c.x) + nz
         u0 = self.law.policy(c.cs.ctrl)
         cs, u, u_cmd = step(self.law, c.cs, y, t, h, self.actuator, self.substeps)
-        cost = self.law.learner.cost
-        plant = self.plant
-
-        def rhs(tt, s, args):
-            dx, dz = plant.derivative(tt, s[0], s[1], u)
-            return dx, dz, cost.r(s[0], u0)
-
-        sol = dfx.diffeqsolve(
-            dfx.ODETerm(rhs),
-            dfx.Tsit5(),
-            t,
-            t + h,
-            h,
-            (c.x, c.z, c.J),
-            saveat=dfx.SaveAt(t1=True),
-            stepsize_controller=dfx.PIDController(rtol=self.rtol, atol=self.atol),
+        x1, z1, J1, solved = hold_plant(
+            self.plant, self.law.learner.cost, c.x, c.z, c.J, u, u0, t, h, self.rtol, self.atol,
             max_steps=256,
-            throw=False,
-        )
-        x1, z1, J1 = (a_[-1] for a_ in sol.ys)
+        )  # fmt: skip
         leaves = jax.tree_util.tree_leaves((x1, z1, cs.ctrl))
         big = jnp.any(jnp.stack([jnp.any(~(jnp.abs(v) < self.bound)) for v in leaves]))
-        ok = c.alive & (sol.result == dfx.RESULTS.successful) & ~big
+        ok = c.alive & solved & ~big
         new = Carry(x1, z1, J1, cs, nz, ok, t + h)
         out = jax.tree_util.tree_map(lambda n_, o_: jnp.where(ok, n_, o_), new, c)
         return out._replace(alive=ok), (u, u_cmd, y)

@@ -14,7 +14,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import diffrax as dfx
 import equinox as eqx
 import gymnasium as gym
 import jax.numpy as jnp
@@ -22,29 +21,14 @@ import numpy as np
 from gymnasium import spaces
 
 from . import _validate as V
+from ._mixed import hold_plant
 from ._plant import Cost, Plant
 
 
 @eqx.filter_jit
 def _advance(plant: Plant, cost: Cost, x, z, u, t, dt):
-    def rhs(tt, s, args):
-        dx, dz = plant.derivative(tt, s[0], s[1], u)
-        return dx, dz, cost.r(s[0], u)
-
-    sol = dfx.diffeqsolve(
-        dfx.ODETerm(rhs),
-        dfx.Tsit5(),
-        t,
-        t + dt,
-        dt,
-        (x, z, jnp.zeros(())),
-        saveat=dfx.SaveAt(t1=True),
-        stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10),
-        max_steps=4096,
-        throw=False,
-    )
-    ok = sol.result == dfx.RESULTS.successful
-    return sol.ys[0][-1], sol.ys[1][-1], sol.ys[2][-1], ok
+    """One step of the environment: the plant over [t, t + dt] with u held, and ∫ r(x, u) dt."""
+    return hold_plant(plant, cost, x, z, jnp.zeros(()), u, u, t, dt, 1e-8, 1e-10, max_steps=4096)
 
 
 class PlantEnv(gym.Env):
