@@ -523,9 +523,7 @@ def comparison_figures(cmp: Comparison, out: str | Path | None = None) -> dict[s
     panel("compare_norm", 1, norm_draw, lambda i: r"$\max_i |x_i|$ (band dotted)", height=2.8)
     panel("compare_cost", 1, j_draw, lambda i: r"$\int_0^t Q(x) + R u^2$", height=2.8)
     if out is not None:
-        d = Path(out)
-        d.mkdir(parents=True, exist_ok=True)
-        for key, fig in figs.items():
-            fig.savefig(d / f"{key}.png", dpi=120)
-            plt.close(fig)
+        from ._plots import save_figures
+
+        save_figures(figs, out)
     return figs

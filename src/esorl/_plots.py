@@ -132,9 +132,14 @@ def run_figures(r: SimulationResult, directory: str | Path | None = None) -> dic
     """All figures of a run; with ``directory``, each is saved as ``<name>.png`` and closed."""
     figs = {name: make(r) for name, make in FIGURES.items()}
     if directory is not None:
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
-        for name, fig in figs.items():
-            fig.savefig(d / f"{name}.png", dpi=120)
-            plt.close(fig)
+        save_figures(figs, directory)
     return figs
+
+
+def save_figures(figs: dict[str, Any], directory: str | Path) -> None:
+    """Save each figure as ``<directory>/<name>.png`` (directory created) and close it."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    for name, fig in figs.items():
+        fig.savefig(d / f"{name}.png", dpi=120)
+        plt.close(fig)
