@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+# The CLI's persistent compile cache stays out of the tests (tests/test_runtime.py checks it in a
+# temporary directory); every test compiles what it runs.
+os.environ["ESORL_CACHE_DIR"] = "off"
 
 import esorl
 from esorl._experiment import Experiment, load_experiment

@@ -76,9 +76,13 @@ def numpy_laws(xbar, tv, tc, G, pts, k):
     return dv, dG, dc
 
 
-def test_the_update_laws_match_a_hand_transcription_of_eq_15_to_17():
+@pytest.mark.parametrize("grid_cache", [False, True], ids=["grid-computed", "grid-cached"])
+def test_the_update_laws_match_a_hand_transcription_of_eq_15_to_17(grid_cache):
     pts = grid([[-2, 2], [-2, 2]], 3)
     lr = learner(pts)
+    if grid_cache:  # what a solve uses: the data points' φ_x, f0, g0, Q computed once
+        lr = lr.with_grid_cache()
+        assert lr.grid_cache is not None and lr.grid_cache.a.shape == (9, 3)
     k = {
         n: float(getattr(lr.gains, n))
         for n in ("lambda_v1", "lambda_v2", "lambda_c1", "lambda_c2", "gamma", "beta")

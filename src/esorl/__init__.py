@@ -6,7 +6,11 @@ control cancels the estimated uncertainty, and an actor-critic learns the optima
 nominal system online by simulation of experience on a fixed grid of points.
 """
 
-import jax
+from ._runtime import tune_xla
+
+tune_xla()  # before JAX's backend starts; see esorl._runtime (ESORL_XLA_TUNING=0 to skip)
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -45,6 +49,7 @@ from ._plant import Plant as Plant  # noqa: E402
 from ._reference import care as care  # noqa: E402
 from ._reference import weights_in_basis as weights_in_basis  # noqa: E402
 from ._result import SimulationResult as SimulationResult  # noqa: E402
+from ._runtime import enable_compile_cache as enable_compile_cache  # noqa: E402
 from ._sampled import Actuator as Actuator  # noqa: E402
 from ._sampled import Controller as Controller  # noqa: E402
 from ._saturation import s as s  # noqa: E402
@@ -74,6 +79,7 @@ __all__ = [
     "OracleLoop",
     "compare",
     "diagnose",
+    "enable_compile_cache",
     "rates",
     "Rates",
     "Basis",

@@ -15,8 +15,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -30,6 +29,7 @@ from . import _validate as V
 from ._errors import ConfigError
 from ._observer import is_hurwitz
 from ._plant import Plant
+from ._runtime import runtime_errors_as_nan
 from ._simulate import (
     ClosedLoop,
     LoopState,
@@ -165,40 +165,6 @@ def _batch_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev):
 
 
 _batch_jit = eqx.filter_jit(_batch_impl)
-
-
-@contextmanager
-def _runtime_errors_as_nan() -> Iterator[None]:
-    """Trace with equinox's runtime checks turning into NaN instead of raising.
-
-    Under ``vmap``, when some members have an event in a solve and others do not, diffrax's
-    final root find hands optimistix's bisection brackets that it rejects (the non-event
-    members' value is 0 at the upper end), and the ``error_if`` would raise for the whole batch.
-    With ``"nan"`` the root find of those members is marked failed instead, which diffrax
-    already tolerates (``throw=False``). This is ``EQX_ON_ERROR=nan`` for this trace only: the
-    mode is read when ``error_if`` is traced, and equinox caches those traces in one jitted
-    function, so a fresh copy of that function is used for the trace and the original (with the
-    traces of other callers, in the default mode) is put back afterwards.
-    """
-    try:
-        import equinox._errors as eqx_errors
-
-        old_mode, old_jit = eqx_errors.EQX_ON_ERROR, eqx_errors.branched_error_if_impl_jit
-        impl = eqx_errors.branched_error_if_impl
-    except (ImportError, AttributeError):  # another equinox layout: trace in the default mode
-        yield
-        return
-    eqx_errors.EQX_ON_ERROR = "nan"
-
-    def fresh(*args: Any, **kwargs: Any) -> Any:  # a new function: its own trace cache
-        return impl(*args, **kwargs)
-
-    eqx_errors.branched_error_if_impl_jit = eqx.filter_jit(fresh)
-    try:
-        yield
-    finally:
-        eqx_errors.EQX_ON_ERROR = old_mode
-        eqx_errors.branched_error_if_impl_jit = old_jit
 
 
 @dataclass
@@ -496,7 +462,7 @@ def simulate_batch(
         k: jnp.asarray(np.concatenate([v, np.repeat(v[-1:], pad, axis=0)])) for k, v in vals.items()
     }
     t0 = time.perf_counter()
-    with _runtime_errors_as_nan():
+    with runtime_errors_as_nan():
         raw, umax = _batch_jit(
             loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev
         )

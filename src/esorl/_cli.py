@@ -23,6 +23,25 @@ app = typer.Typer(
 console = Console()
 
 
+@app.callback()
+def _options(
+    cache_dir: Path | None = typer.Option(
+        None,
+        "--cache-dir",
+        help="Persistent compile cache (default $ESORL_CACHE_DIR or ~/.cache/esorl/jax).",
+    ),
+    no_cache: bool = typer.Option(
+        False, "--no-cache", help="Compile afresh: no persistent compile cache."
+    ),
+) -> None:
+    """Options of every command: the persistent compile cache (a later run loads the compiled
+    solve from disk instead of compiling it)."""
+    from ._runtime import enable_compile_cache
+
+    if not no_cache:
+        enable_compile_cache(cache_dir)
+
+
 def _load(path: Path):
     from ._experiment import load_experiment
 

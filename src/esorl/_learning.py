@@ -73,6 +73,25 @@ class PointTerms(NamedTuple):
     u0: Array  # û0(x, Θ_c) (eq. 26)
 
 
+class PointData(NamedTuple):
+    """The parts of eq. (7) and (15)-(17) that depend on the point x only (not on Θ, Γ).
+
+    μ is affine in û0: μ = φ_x (A x + B f0) + φ_x B g0 û0 = ``a + b g0 û0``. On the fixed data grid
+    these are constants, computed once per solve (:meth:`Learner.with_grid_cache`).
+    """
+
+    a: Array  # φ_x(x) [A x + B f0(x)]
+    b: Array  # φ_x(x) B (last column of φ_x)
+    g0: Array  # g0(x)
+    q: Array  # Q(x)
+
+
+@eqx.filter_jit
+def _g0_on_points(nominal: NominalModel, pts: Array) -> Array:
+    """g0 at every point, compiled as one program (eagerly it is tens of small compiles)."""
+    return jax.vmap(nominal.g0)(pts)
+
+
 def gamma_norm(Gamma: Array) -> Array:
     """‖Γ‖, the spectral norm (largest eigenvalue of the symmetric gain Γ)."""
     return jnp.linalg.eigvalsh(0.5 * (Gamma + Gamma.T))[-1]
@@ -100,6 +119,7 @@ class Learner(eqx.Module):
     basis: Basis
     points: Array
     gains: LearningGains
+    grid_cache: PointData | None
 
     def __init__(
         self,
@@ -114,7 +134,7 @@ class Learner(eqx.Module):
         pts = np.asarray(points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != nominal.n or pts.shape[0] < 1:
             raise V.fail("points", pts.shape, f"an (N, {nominal.n}) array of data points")
-        g0 = np.asarray(jax.vmap(nominal.g0)(jnp.asarray(pts)))
+        g0 = np.asarray(_g0_on_points(nominal, jnp.asarray(pts)))
         scale = max(float(np.abs(g0).max()), 1e-300)
         small = np.abs(g0) <= 1e-9 * scale
         if small.any() or (g0.min() < 0 < g0.max()):
@@ -129,6 +149,7 @@ class Learner(eqx.Module):
         self.basis = basis
         self.points = jnp.asarray(pts)
         self.gains = gains
+        self.grid_cache = None
 
     @property
     def size(self) -> int:
@@ -141,17 +162,45 @@ class Learner(eqx.Module):
         b = self.basis.jacobian(x)[:, -1]
         return -0.5 / self.cost.R * self.nominal.g0(x) * (b @ theta_c)
 
+    def point_data(self, x: Array) -> PointData:
+        """φ_x(x) [A x + B f0(x)], φ_x(x) B, g0(x) and Q(x) at one point."""
+        phix = self.basis.jacobian(x)
+        return PointData(
+            phix @ self.nominal.drift(x, jnp.zeros(())),
+            phix[:, -1],
+            self.nominal.g0(x),
+            self.cost.Q(x),
+        )
+
+    def terms_at(self, d: PointData, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
+        """μ, δ, ρ, Gᵀ Θ_c and û0 from a point's :class:`PointData` (eq. 7, 15-17, 26)."""
+        s = d.b @ theta_c
+        u0 = -0.5 / self.cost.R * d.g0 * s
+        mu = d.a + (d.g0 * u0) * d.b
+        delta = theta_v @ mu + d.q + self.cost.R * u0 * u0
+        rho = 1.0 + self.gains.gamma * (mu @ Gamma @ mu)
+        g_theta = (d.g0 * d.g0 / self.cost.R) * s * d.b
+        return PointTerms(mu, delta, rho, g_theta, u0)
+
     def terms(self, x: Array, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
         """μ, δ, ρ, Gᵀ Θ_c and û0 at one point (eq. 7, 15-17)."""
-        phix = self.basis.jacobian(x)
-        b = phix[:, -1]
-        g0 = self.nominal.g0(x)
-        u0 = -0.5 / self.cost.R * g0 * (b @ theta_c)
-        mu = phix @ self.nominal.drift(x, u0)
-        delta = theta_v @ mu + self.cost.r(x, u0)
-        rho = 1.0 + self.gains.gamma * (mu @ Gamma @ mu)
-        g_theta = (g0 * g0 / self.cost.R) * (b @ theta_c) * b
-        return PointTerms(mu, delta, rho, g_theta, u0)
+        return self.terms_at(self.point_data(x), theta_v, theta_c, Gamma)
+
+    def grid_data(self) -> PointData:
+        """:class:`PointData` at every data point x^i (the cache if set, else computed)."""
+        if self.grid_cache is not None:
+            return self.grid_cache
+        return jax.vmap(self.point_data)(self.points)
+
+    def with_grid_cache(self) -> Learner:
+        """This learner with the grid's :class:`PointData` computed once and stored.
+
+        The data points do not move, so inside a solve the grid terms of eq. (15)-(17) reduce to a
+        few products with these constants instead of a Jacobian of φ per point and evaluation.
+        """
+        return eqx.tree_at(
+            lambda m: m.grid_cache, self, self.grid_data(), is_leaf=lambda v: v is None
+        )
 
     def bellman_error(self, x: Array, theta_v: Array, theta_c: Array) -> Array:
         """δ(x, Θ_v, Θ_c) of eq. (7)."""
@@ -159,8 +208,8 @@ class Learner(eqx.Module):
 
     def grid_terms(self, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
         """:meth:`terms` at every data point x^i (batched with ``jax.vmap``)."""
-        return jax.vmap(self.terms, in_axes=(0, None, None, None))(
-            self.points, theta_v, theta_c, Gamma
+        return jax.vmap(self.terms_at, in_axes=(0, None, None, None))(
+            self.grid_data(), theta_v, theta_c, Gamma
         )
 
     # --- update laws ---------------------------------------------------------------------------

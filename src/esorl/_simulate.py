@@ -19,11 +19,13 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 from jax import Array
+from jax.flatten_util import ravel_pytree
 
 from . import _validate as V
 from ._controller import ControlLaw, ControllerState
 from ._learning import gamma_norm
 from ._plant import Plant
+from ._runtime import runtime_errors_as_nan
 
 SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
     "tsit5": dfx.Tsit5,
@@ -51,6 +53,11 @@ class ClosedLoop(eqx.Module):
 
     plant: Plant
     controller: ControlLaw
+
+    def with_grid_cache(self) -> ClosedLoop:
+        """The same loop with the learner's data-grid constants precomputed (used in a solve)."""
+        lr = self.controller.learner
+        return eqx.tree_at(lambda m: m.controller.learner, self, lr.with_grid_cache())
 
     def derivative(self, t: Array, s: LoopState, gamma_active: Array | bool | None) -> LoopState:
         """Right-hand side of the whole closed loop.
@@ -153,6 +160,18 @@ def _divergence_margin(y: LoopState, bound: float) -> Array:
     return bound - jnp.max(jnp.stack([jnp.max(jnp.abs(v), initial=0.0) for v in leaves]))
 
 
+@eqx.filter_jit
+def _flat_derivative(
+    loop: ClosedLoop, t: Any, s: Array, active: Array | bool | None, unravel: Any
+) -> Array:
+    """:meth:`ClosedLoop.derivative` on the flat state vector of the solver.
+
+    Jitted so that the solver's several calls of the vector field (first stage, Runge-Kutta stages,
+    dense output, event) inside one trace reuse one trace of it (XLA inlines it again).
+    """
+    return ravel_pytree(loop.derivative(t, unravel(s), active))[0]
+
+
 class RawSolution(NamedTuple):
     """Arrays returned by the compiled solve (one trajectory)."""
 
@@ -178,22 +197,28 @@ def solve(
     ctrl, dt0 = _step_control(opts)
     bound = opts.divergence_bound
     gb = loop.controller.learner.gains.gamma_bound
+    # The solver works on one flat vector: its per-step arithmetic (stages, error norm, step
+    # update) is then a few fused operations instead of one per leaf of LoopState (a third less
+    # wall time on Example 1). The norm is the same RMS over all components either way.
+    flat0, unravel = ravel_pytree(y0)
+    if isinstance(loop, ClosedLoop):  # (the comparison's baseline loops have no data grid)
+        loop = loop.with_grid_cache()
 
     def rhs(active: Array | bool | None) -> dfx.ODETerm:
-        def f(t: Any, s: LoopState, args: Any) -> LoopState:
-            return loop.derivative(t, s, active)
+        def f(t: Any, s: Array, args: Any) -> Array:
+            return _flat_derivative(loop, t, s, active, unravel)
 
         return dfx.ODETerm(f)
 
     def diverge_cond(t, y, args, **kw):
-        return _divergence_margin(y, bound)
+        return _divergence_margin(unravel(y), bound)
 
     def saveat(times: Array) -> dfx.SaveAt:
         return dfx.SaveAt(subs=[dfx.SubSaveAt(ts=times), dfx.SubSaveAt(t1=True)])
 
-    def last(sol: dfx.Solution) -> tuple[Array, LoopState]:
+    def last(sol: dfx.Solution) -> tuple[Array, Array]:
         assert sol.ts is not None and sol.ys is not None
-        return sol.ts[1][-1], jax.tree_util.tree_map(lambda a: a[-1], sol.ys[1])
+        return sol.ts[1][-1], sol.ys[1][-1]
 
     def finished(sol: dfx.Solution) -> Array:
         ok = (sol.result == dfx.RESULTS.successful) | (sol.result == dfx.RESULTS.event_occurred)
@@ -201,7 +226,7 @@ def solve(
 
     root: optx.AbstractRootFinder = optx.Bisection(rtol=1e-12, atol=1e-12)  # type: ignore[call-arg]
 
-    def run(active: Array | bool | None, t0: Any, t1: Any, y: LoopState, times: Array, cond: Any):
+    def run(active: Array | bool | None, t0: Any, t1: Any, y: Array, times: Array, cond: Any):
         return dfx.diffeqsolve(
             rhs(active), solver, t0, t1, dt0, y, saveat=saveat(times),
             stepsize_controller=ctrl, event=dfx.Event(cond, root_finder=root),
@@ -209,14 +234,15 @@ def solve(
         )  # fmt: skip
 
     if opts.gamma_switch == "indicator":
-        sol = run(None, 0.0, t_final, y0, ts, diverge_cond)
+        sol = run(None, 0.0, t_final, flat0, ts, diverge_cond)
         t_end, y_end = last(sol)
+        y_end_s = unravel(y_end)
         return RawSolution(
-            sol.ys[0],
-            y_end,
+            jax.vmap(unravel)(sol.ys[0]),
+            y_end_s,
             t_end,
             jnp.asarray(jnp.inf),
-            _too_large(y_end, bound),
+            _too_large(y_end_s, bound),
             finished(sol),
             sol.stats["num_steps"],
         )
@@ -230,33 +256,33 @@ def solve(
         t_start, t_stop, y, times = carry
 
         def cond(t, y, args, **kw):
-            margin = _divergence_margin(y, bound)
+            s = unravel(y)
+            margin = _divergence_margin(s, bound)
             g = jax.lax.cond(  # ‖Γ‖ (an eigvalsh) only in phase 1
                 active,
-                lambda: (gb - gamma_norm(y.ctrl.Gamma)).astype(margin.dtype),
+                lambda: (gb - gamma_norm(s.ctrl.Gamma)).astype(margin.dtype),
                 lambda: jnp.asarray(jnp.inf, dtype=margin.dtype),
             )
             return jnp.minimum(g, margin)
 
         sol = run(active, t_start, t_stop, y, times, cond)
         t1, y1 = last(sol)
+        s1 = unravel(y1)
         ok = finished(sol)
-        froze = (t1 < t_final) & ~_too_large(y1, bound) & jnp.all(jnp.isfinite(y1.ctrl.Gamma))
+        froze = (t1 < t_final) & ~_too_large(s1, bound) & jnp.all(jnp.isfinite(s1.ctrl.Gamma))
         t_stop2 = jnp.where(froze & ok, t_final, t1)
         nxt = (t1, t_stop2, y1, jnp.clip(ts, t1, t_stop2))
         return nxt, (sol.ys[0], t1, y1, ok, froze, sol.stats["num_steps"])
 
-    init = (jnp.asarray(0.0), jnp.asarray(t_final, dtype=float), y0, ts)
+    init = (jnp.asarray(0.0), jnp.asarray(t_final, dtype=float), flat0, ts)
     _, (ys2, t_ends, y_ends, oks, froze, steps) = jax.lax.scan(
         phase, init, jnp.array([True, False])
     )
     t1 = t_ends[0]
-    ys = jax.tree_util.tree_map(
-        lambda a: jnp.where((ts <= t1).reshape((-1,) + (1,) * (a.ndim - 2)), a[0], a[1]), ys2
-    )
-    y_end = jax.tree_util.tree_map(lambda a: a[1], y_ends)
+    ys = jnp.where((ts <= t1)[:, None], ys2[0], ys2[1])
+    y_end = unravel(y_ends[1])
     return RawSolution(
-        ys,
+        jax.vmap(unravel)(ys),
         y_end,
         t_ends[1],
         jnp.where(froze[0], t1, jnp.inf),
@@ -328,8 +354,9 @@ def simulate(
     ts = save_times(T, opts.save_dt)
     loop = ClosedLoop(plant, controller)
     t0 = time.perf_counter()
-    raw = _solve_jit(loop, y0, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T))
-    jax.block_until_ready(raw)
+    with runtime_errors_as_nan():  # no host callbacks: the executable can be cached on disk
+        raw = _solve_jit(loop, y0, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T))
+        jax.block_until_ready(raw)
     wall = time.perf_counter() - t0
     return SimulationResult.from_raw(
         loop, ts, raw, T, wall, opts, theta_ref=theta_ref, set_box=set_box, name=name

@@ -1,0 +1,146 @@
+"""How esorl runs JAX: float64, XLA's CPU settings, the persistent compile cache, runtime checks.
+
+Everything process-wide that esorl does to JAX is in this module, and each part can be turned off:
+
+* float64 (``jax_enable_x64``) is switched on at import: the method's gains (ε = 0.01, ς1 = 2000)
+  need it.
+* :func:`tune_xla` adds two XLA CPU flags to ``XLA_FLAGS`` at import, when JAX's backend has not
+  started yet and the user has not set them: the concurrency-optimised scheduler off (its
+  per-operation scheduling costs more than it gains on the small sequential loops of one
+  closed-loop solve: 25 → 20.5 ms on Example 1) and the fusion emitters off (about 1 s less
+  compile: 3.6 → 2.6 s). ``ESORL_XLA_TUNING=0`` leaves ``XLA_FLAGS`` alone.
+* :func:`enable_compile_cache` turns on JAX's persistent compilation cache (the CLI does it by
+  default), so a second ``esorl run`` in a fresh process loads the compiled solve from disk.
+* :func:`runtime_errors_as_nan` traces the compiled solves with equinox's runtime checks as NaN
+  instead of host callbacks: the solves report failures through their status anyway
+  (``throw=False``), and an executable with host callbacks cannot go into the persistent cache.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+#: The XLA CPU flags of :func:`tune_xla` (both exist in jaxlib 0.7 to 0.10, checked in the binary).
+XLA_CPU_FLAGS = {
+    "xla_cpu_enable_concurrency_optimized_scheduler": "false",
+    "xla_cpu_use_fusion_emitters": "false",
+}
+#: jaxlib versions in which the flags were checked; outside them XLA_FLAGS is left alone, since an
+#: unknown flag makes XLA abort the process.
+_TUNED_JAXLIB = ((0, 7), (0, 11))
+
+
+def _jaxlib_version() -> tuple[int, ...] | None:
+    try:
+        from importlib.metadata import version
+
+        parts = version("jaxlib").split(".")[:2]
+        return tuple(int("".join(ch for ch in p if ch.isdigit()) or 0) for p in parts)
+    except Exception:  # no metadata: do not guess
+        return None
+
+
+def _backend_started() -> bool:
+    try:
+        from jax._src import xla_bridge
+
+        return bool(getattr(xla_bridge, "_backends", {}))
+    except Exception:
+        return False
+
+
+def tune_xla(environ: Any = None) -> list[str]:
+    """Add :data:`XLA_CPU_FLAGS` to ``XLA_FLAGS`` (flags the user set win). Returns those added.
+
+    Nothing is added when ``ESORL_XLA_TUNING=0``, when JAX's backend has already started (the
+    flags would have no effect), or when the installed jaxlib is outside the checked versions.
+    """
+    env = os.environ if environ is None else environ
+    if env.get("ESORL_XLA_TUNING", "1") == "0" or _backend_started():
+        return []
+    ver = _jaxlib_version()
+    if ver is None or not (_TUNED_JAXLIB[0] <= ver < _TUNED_JAXLIB[1]):
+        return []
+    current = env.get("XLA_FLAGS", "")
+    added = [f"--{k}={v}" for k, v in XLA_CPU_FLAGS.items() if f"--{k}" not in current]
+    if added:
+        env["XLA_FLAGS"] = " ".join([current, *added]).strip()
+    return added
+
+
+def default_cache_dir() -> Path | None:
+    """``$ESORL_CACHE_DIR``, else ``$XDG_CACHE_HOME/esorl/jax`` or ``~/.cache/esorl/jax``.
+
+    ``ESORL_CACHE_DIR=off`` (or empty) means no persistent cache.
+    """
+    env = os.environ.get("ESORL_CACHE_DIR")
+    if env is not None:
+        return None if env.strip().lower() in ("", "off", "0", "none") else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "esorl" / "jax"
+
+
+def enable_compile_cache(path: str | Path | None = None) -> Path | None:
+    """Turn on JAX's persistent compilation cache in ``path`` (default :func:`default_cache_dir`).
+
+    Executables that took at least 0.1 s to compile are stored; later processes load them instead
+    of compiling (Example 1: ``esorl run`` 7 → 4 s). Returns the directory (``None``: disabled).
+    """
+    import jax
+
+    d = default_cache_dir() if path is None else Path(path)
+    if d is None:
+        return None
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError:  # read-only home: run without the cache rather than fail
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(d))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return d
+
+
+@contextmanager
+def runtime_errors_as_nan() -> Iterator[None]:
+    """Trace with equinox's runtime checks turning into NaN instead of raising.
+
+    This is ``EQX_ON_ERROR=nan`` for the traces made inside the block. The solves need it for two
+    reasons: an executable with host callbacks (how equinox raises) cannot be stored in the
+    persistent compile cache; and under ``vmap``, when some members have an event in a solve and
+    others do not, diffrax's final root find hands optimistix's bisection brackets that it rejects
+    (the non-event members' value is 0 at the upper end), and the ``error_if`` would raise for the
+    whole batch, whereas with NaN only those members' root find is marked failed, which diffrax
+    tolerates (``throw=False``). The mode is read when ``error_if`` is traced, and equinox caches
+    those traces in one jitted function, so a fresh copy of that function is used inside the
+    block and the original (with the traces of other callers, in the default mode) is put back
+    afterwards. This uses equinox's private ``_errors`` module; with another layout the block
+    traces in the default mode.
+    """
+    try:
+        import equinox as eqx
+        import equinox._errors as eqx_errors
+
+        old_mode, old_jit = eqx_errors.EQX_ON_ERROR, eqx_errors.branched_error_if_impl_jit
+        impl = eqx_errors.branched_error_if_impl
+    except (ImportError, AttributeError):
+        yield
+        return
+    if old_mode == "nan":
+        yield
+        return
+    eqx_errors.EQX_ON_ERROR = "nan"
+
+    def fresh(*args: Any, **kwargs: Any) -> Any:  # a new function: its own trace cache
+        return impl(*args, **kwargs)
+
+    eqx_errors.branched_error_if_impl_jit = eqx.filter_jit(fresh)
+    try:
+        yield
+    finally:
+        eqx_errors.EQX_ON_ERROR = old_mode
+        eqx_errors.branched_error_if_impl_jit = old_jit
