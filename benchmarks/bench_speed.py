@@ -52,7 +52,7 @@ def rhs_flops(exp) -> float:
 
     from esorl._simulate import ClosedLoop, initial_loop_state
 
-    loop = ClosedLoop(exp.plant, exp.controller)
+    loop = ClosedLoop(exp.plant, exp.controller).with_grid_cache()  # as inside the solve
     y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
     comp = jax.jit(lambda y: loop.derivative(0.1, y, True)).lower(y0).compile()
     ca = comp.cost_analysis()
@@ -78,19 +78,24 @@ def compare(res, base) -> tuple[float, float]:
     return dx, dtc
 
 
-def cold_start() -> tuple[float, float]:
+def cold_start() -> tuple[float, float, float]:
+    """``import esorl``, then ``esorl run`` twice with one new persistent compile cache: the first
+    run compiles (and writes the cache), the second loads the compiled solve (see bench_cold.py
+    for the stages)."""
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import esorl"], check=True)
     t_import = time.perf_counter() - t0
-    with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
-        subprocess.run(
-            [sys.executable, "-m", "esorl._cli", "run", str(ROOT / "examples/example1.toml"),
-             "--out", d, "--no-figures"],
-            check=True, capture_output=True,
-        )  # fmt: skip
-        t_run = time.perf_counter() - t0
-    return t_import, t_run
+    runs = []
+    with tempfile.TemporaryDirectory() as d, tempfile.TemporaryDirectory() as cache:
+        for _ in range(2):
+            t0 = time.perf_counter()
+            subprocess.run(
+                [sys.executable, "-m", "esorl._cli", "--cache-dir", cache, "run",
+                 str(ROOT / "examples/example1.toml"), "--out", d, "--no-figures"],
+                check=True, capture_output=True,
+            )  # fmt: skip
+            runs.append(time.perf_counter() - t0)
+    return t_import, runs[0], runs[1]
 
 
 def main() -> None:
@@ -106,7 +111,9 @@ def main() -> None:
         "jit-compiled, "
         "Γ switch as an event; NumPy = fixed-step RK4 dt = 1e-3 (switch located in the step); "
         "python-control = nlsys + input_output_response (RK45, rtol 1e-6, atol 1e-8; literal "
-        "indicator). Steady = median of 5 runs after the compile.",
+        "indicator). esorl steady = median (best) of 5 runs after the compile; NumPy: one run; "
+        "python-control: best of 3 runs (its time varied by up to 1.5x between runs). Ratios: "
+        "baseline's best / esorl's best, all in this process.",
         "",
         "| case | esorl compile+run [s] | esorl steady [s] | steps | NumPy RK4 [s] | "
         "python-control [s] (RHS calls) | NumPy/esorl | python-control/esorl | "
@@ -122,16 +129,19 @@ def main() -> None:
               f"{res.n_steps} steps, status {res.status}", flush=True)  # fmt: skip
         rk = simulate_numpy_rk4(pb)
         print(f"numpy RK4: {rk['wall_s']:.2f} s", flush=True)
-        pc = simulate_python_control(pb)
-        print(f"python-control: {pc['wall_s']:.2f} s, {pc['n_rhs']} RHS calls", flush=True)
+        pcs = [simulate_python_control(pb) for _ in range(3)]
+        pc = min(pcs, key=lambda r: r["wall_s"])
+        pc_walls = ", ".join(f"{r['wall_s']:.2f}" for r in pcs)
+        print(f"python-control: {pc_walls} s, {pc['n_rhs']} RHS calls", flush=True)
         d_rk, d_pc = compare(res, rk), compare(res, pc)
         g_rk = rk["sys"].gamma_norm(rk["y"][-1])
         g_pc = pc["sys"].gamma_norm(pc["y"][-1])
         g_es = float(res.series["gamma_norm"][-1])
         lines.append(
-            f"| {name} | {first:.2f} | {steady:.4f} | {res.n_steps} | {rk['wall_s']:.2f} | "
-            f"{pc['wall_s']:.2f} ({pc['n_rhs']}) | {rk['wall_s'] / steady:.0f}x | "
-            f"{pc['wall_s'] / steady:.0f}x | {d_rk[0]:.1e}, {d_rk[1]:.1e} | "
+            f"| {name} | {first:.2f} | {steady:.4f} ({best:.4f}) | {res.n_steps} | "
+            f"{rk['wall_s']:.2f} | {pc['wall_s']:.2f} ({pc['n_rhs']}) | "
+            f"{rk['wall_s'] / best:.0f}x | {pc['wall_s'] / best:.0f}x | "
+            f"{d_rk[0]:.1e}, {d_rk[1]:.1e} | "
             f"{d_pc[0]:.1e}, {d_pc[1]:.1e} | {g_es:.6f}, {g_rk:.6f}, {g_pc:.3f} |"
         )
         fl = rhs_flops(exp)
@@ -152,12 +162,13 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
         *flops_lines,
     ]
-    t_imp, t_run = cold_start()
+    t_imp, t_first, t_warm = cold_start()
     lines += [
         "",
         f"Cold start (fresh process): `python -c 'import esorl'` {t_imp:.2f} s; "
-        f"`esorl run examples/example1.toml --no-figures` (import + load + compile + run + write) "
-        f"{t_run:.2f} s.",
+        f"`esorl run examples/example1.toml --no-figures` (import + load + trace + compile + run "
+        f"+ write) {t_first:.2f} s with an empty compile cache, {t_warm:.2f} s once the cache "
+        "holds the compiled solve.",
     ]
     text = "\n".join(lines)
     print(text)
