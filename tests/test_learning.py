@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from esorl import Basis, ConfigError, Cost, Learner, LearningGains, NominalModel, grid
+from esorl._products import as_dots
 
 THETA_STAR = np.array([1.5, 2.0, 1.0])  # V* = 1.5 x1² + 2 x1 x2 + x2² (Section IV-A)
 
@@ -76,8 +77,9 @@ def numpy_laws(xbar, tv, tc, G, pts, k):
     return dv, dG, dc
 
 
+@pytest.mark.parametrize("dots", [False, True], ids=["multiply-sum", "dots"])
 @pytest.mark.parametrize("grid_cache", [False, True], ids=["grid-computed", "grid-cached"])
-def test_the_update_laws_match_a_hand_transcription_of_eq_15_to_17(grid_cache):
+def test_the_update_laws_match_a_hand_transcription_of_eq_15_to_17(grid_cache, dots):
     pts = grid([[-2, 2], [-2, 2]], 3)
     lr = learner(pts)
     if grid_cache:  # what a solve uses: the data points' φ_x, f0, g0, Q computed once
@@ -91,7 +93,10 @@ def test_the_update_laws_match_a_hand_transcription_of_eq_15_to_17(grid_cache):
     xbar, tv, tc = rng.uniform(-1.5, 1.5, 2), rng.uniform(0, 2, 3), rng.uniform(0, 2, 3)
     A = rng.normal(size=(3, 3))
     G = 50 * np.eye(3) + A @ A.T
-    got = lr.derivative(jnp.asarray(xbar), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G), True)
+    with as_dots(dots):  # the two forms of the small products (one trajectory / batches)
+        got = lr.derivative(
+            jnp.asarray(xbar), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G), True
+        )
     want = numpy_laws(xbar, tv, tc, G, pts, k)
     for a, b in zip(got, want, strict=True):
         assert np.allclose(np.asarray(a), b, rtol=1e-12, atol=1e-10)

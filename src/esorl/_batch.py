@@ -143,7 +143,7 @@ def _member(
 
 def _one(loop, y0, vals, ts, t_final, opts, max_steps):
     lp, y = _member(loop, y0, vals)
-    raw = solve(lp, y, ts, t_final, opts, max_steps)
+    raw = solve(lp, y, ts, t_final, opts, max_steps, batched=True)
     valid = ts <= raw.t_end + 1e-12
     ctrl = jax.tree_util.tree_map(
         lambda a: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0), raw.ys.ctrl

@@ -17,6 +17,7 @@ from jax import Array
 from . import _validate as V
 from ._basis import Basis
 from ._plant import Cost, NominalModel
+from ._products import dot, matvec, quad
 
 
 class LearningGains(eqx.Module):
@@ -160,13 +161,13 @@ class Learner(eqx.Module):
     def policy(self, x: Array, theta_c: Array) -> Array:
         """Actor û0(x, Θ_c) = -½ R⁻¹ g0(x) Bᵀ φ_xᵀ(x) Θ_c (eq. 26)."""
         b = self.basis.jacobian(x)[:, -1]
-        return -0.5 / self.cost.R * self.nominal.g0(x) * (b @ theta_c)
+        return -0.5 / self.cost.R * self.nominal.g0(x) * dot(b, theta_c)
 
     def point_data(self, x: Array) -> PointData:
         """φ_x(x) [A x + B f0(x)], φ_x(x) B, g0(x) and Q(x) at one point."""
         phix = self.basis.jacobian(x)
         return PointData(
-            phix @ self.nominal.drift(x, jnp.zeros(())),
+            matvec(phix, self.nominal.drift(x, jnp.zeros(()))),
             phix[:, -1],
             self.nominal.g0(x),
             self.cost.Q(x),
@@ -174,11 +175,11 @@ class Learner(eqx.Module):
 
     def terms_at(self, d: PointData, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
         """μ, δ, ρ, Gᵀ Θ_c and û0 from a point's :class:`PointData` (eq. 7, 15-17, 26)."""
-        s = d.b @ theta_c
+        s = dot(d.b, theta_c)
         u0 = -0.5 / self.cost.R * d.g0 * s
         mu = d.a + (d.g0 * u0) * d.b
-        delta = theta_v @ mu + d.q + self.cost.R * u0 * u0
-        rho = 1.0 + self.gains.gamma * (mu @ Gamma @ mu)
+        delta = dot(theta_v, mu) + d.q + self.cost.R * u0 * u0
+        rho = 1.0 + self.gains.gamma * quad(mu, Gamma)
         g_theta = (d.g0 * d.g0 / self.cost.R) * s * d.b
         return PointTerms(mu, delta, rho, g_theta, u0)
 
@@ -234,19 +235,19 @@ class Learner(eqx.Module):
         t = self.terms(xbar, theta_v, theta_c, Gamma)
         gi = self.grid_terms(theta_v, theta_c, Gamma)
         grid_sum = jnp.sum(gi.mu * (gi.delta / gi.rho)[:, None], axis=0)
-        d_theta_v = (
-            -k.lambda_v1 * Gamma @ (t.mu * (t.delta / t.rho)) - (k.lambda_v2 / N) * Gamma @ grid_sum
+        d_theta_v = matvec(
+            Gamma, -k.lambda_v1 * t.mu * (t.delta / t.rho) - (k.lambda_v2 / N) * grid_sum
         )
-        Gm = Gamma @ t.mu
+        Gm = matvec(Gamma, t.mu)
         d_gamma = k.beta * Gamma - k.lambda_v1 * jnp.outer(Gm, Gm) / t.rho**2
         if gamma_active is None:
             gamma_active = gamma_norm(Gamma) <= k.gamma_bound
         d_gamma = jnp.where(gamma_active, d_gamma, 0.0)
-        actor_grid = jnp.sum(gi.g_theta * ((gi.mu @ theta_v) / gi.rho)[:, None], axis=0)
+        actor_grid = jnp.sum(gi.g_theta * (dot(gi.mu, theta_v) / gi.rho)[:, None], axis=0)
         d_theta_c = (
             -k.lambda_c1 * (theta_c - theta_v)
             - k.lambda_c2 * theta_c
-            + k.lambda_v1 / (4.0 * t.rho) * t.g_theta * (t.mu @ theta_v)
+            + k.lambda_v1 / (4.0 * t.rho) * t.g_theta * dot(t.mu, theta_v)
             + k.lambda_v2 / (4.0 * N) * actor_grid
         )
         return d_theta_v, d_gamma, d_theta_c

@@ -16,6 +16,7 @@ import numpy as np
 from jax import Array
 
 from . import _validate as V
+from ._products import quad
 from ._saturation import saturate
 
 PlantFn = Callable[[Array, Array, Array, Array], Array]
@@ -211,7 +212,7 @@ class Cost(eqx.Module):
         """State cost Q(x)."""
         if self.Q_fn is None:
             assert self.Q_matrix is not None
-            return x @ self.Q_matrix @ x
+            return quad(x, self.Q_matrix)
         return jnp.asarray(self.Q_fn(x), dtype=jnp.float64).reshape(())
 
     def r(self, x: Array, u0: Array) -> Array:

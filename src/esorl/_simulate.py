@@ -25,6 +25,7 @@ from . import _validate as V
 from ._controller import ControlLaw, ControllerState
 from ._learning import gamma_norm
 from ._plant import Plant
+from ._products import as_dots
 from ._runtime import runtime_errors_as_nan
 
 SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
@@ -162,14 +163,17 @@ def _divergence_margin(y: LoopState, bound: float) -> Array:
 
 @eqx.filter_jit
 def _flat_derivative(
-    loop: ClosedLoop, t: Any, s: Array, active: Array | bool | None, unravel: Any
+    loop: ClosedLoop, t: Any, s: Array, active: Array | bool | None, unravel: Any, dots: bool
 ) -> Array:
     """:meth:`ClosedLoop.derivative` on the flat state vector of the solver.
 
     Jitted so that the solver's several calls of the vector field (first stage, Runge-Kutta stages,
-    dense output, event) inside one trace reuse one trace of it (XLA inlines it again).
+    dense output, event) inside one trace reuse one trace of it (XLA inlines it again). ``dots``
+    (static): the small products as XLA dots (batches) or multiply-and-sum (one trajectory), see
+    :mod:`esorl._products`.
     """
-    return ravel_pytree(loop.derivative(t, unravel(s), active))[0]
+    with as_dots(dots):
+        return ravel_pytree(loop.derivative(t, unravel(s), active))[0]
 
 
 class RawSolution(NamedTuple):
@@ -191,8 +195,13 @@ def solve(
     t_final: Array,
     opts: SolverOptions,
     max_steps: int,
+    batched: bool = False,
 ) -> RawSolution:
-    """Solve the closed loop on ``[0, t_final]`` saving at ``ts`` (pure; jit and vmap it)."""
+    """Solve the closed loop on ``[0, t_final]`` saving at ``ts`` (pure; jit and vmap it).
+
+    ``batched``: the solve is traced under ``vmap`` over members, so the small products of the
+    vector field are traced as XLA dots (faster there; see :mod:`esorl._products`).
+    """
     solver = SOLVERS[opts.solver]()
     ctrl, dt0 = _step_control(opts)
     bound = opts.divergence_bound
@@ -206,7 +215,7 @@ def solve(
 
     def rhs(active: Array | bool | None) -> dfx.ODETerm:
         def f(t: Any, s: Array, args: Any) -> Array:
-            return _flat_derivative(loop, t, s, active, unravel)
+            return _flat_derivative(loop, t, s, active, unravel, batched)
 
         return dfx.ODETerm(f)
 
