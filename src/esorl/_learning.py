@@ -17,7 +17,7 @@ from jax import Array
 from . import _validate as V
 from ._basis import Basis
 from ._plant import Cost, NominalModel
-from ._products import dot, matvec, quad
+from ._products import as_dots, dot, dots_now, matvec, quad
 
 
 class LearningGains(eqx.Module):
@@ -85,6 +85,13 @@ class PointData(NamedTuple):
     b: Array  # φ_x(x) B (last column of φ_x)
     g0: Array  # g0(x)
     q: Array  # Q(x)
+
+
+#: From this basis size l on, the grid's products are traced as XLA dots even for one trajectory
+#: (see esorl._products). Measured best of 15, one trajectory: Example 2 (l = 6, N = 125) 126 ms
+#: with multiply-and-sum, 45 ms with dots; Example 1 (l = 3) 5x5 17-20 / 20-21 ms, 9x9 28 / 25 ms,
+#: 15x15 25 / 33 ms.
+GRID_DOTS_FROM_L = 5
 
 
 @eqx.filter_jit
@@ -209,9 +216,10 @@ class Learner(eqx.Module):
 
     def grid_terms(self, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
         """:meth:`terms` at every data point x^i (batched with ``jax.vmap``)."""
-        return jax.vmap(self.terms_at, in_axes=(0, None, None, None))(
-            self.grid_data(), theta_v, theta_c, Gamma
-        )
+        with as_dots(dots_now() or self.size >= GRID_DOTS_FROM_L):
+            return jax.vmap(self.terms_at, in_axes=(0, None, None, None))(
+                self.grid_data(), theta_v, theta_c, Gamma
+            )
 
     # --- update laws ---------------------------------------------------------------------------
     def derivative(

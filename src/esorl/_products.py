@@ -7,8 +7,9 @@ multiply-and-sum is faster (Example 1: one right-hand side 3.2 → 2.3 µs, a 20
 17.5-19.8 ms). In a batch (``vmap`` over members) the products become matrix products, and there
 the dot is faster (1000 members of Example 1 on 2 devices: 4.4 s with dots, 7.7 s with
 multiply-and-sum). The form is chosen when the function is traced: multiply-and-sum by default,
-dots inside :func:`as_dots` (what :func:`esorl.simulate_batch` traces its vector field with).
-Same arithmetic either way, equal up to rounding.
+dots inside :func:`as_dots`, which :func:`esorl.simulate_batch` traces its vector field with, and
+which the data-grid terms use from a basis of 5 functions on (``_learning.GRID_DOTS_FROM_L``:
+Example 2, l = 6, 126 → 45 ms per run). Same arithmetic either way, equal up to rounding.
 """
 
 from __future__ import annotations
@@ -30,6 +31,11 @@ def as_dots(on: bool = True) -> Iterator[None]:
         yield
     finally:
         _DOTS.pop()
+
+
+def dots_now() -> bool:
+    """Whether the products are being traced as dots."""
+    return _DOTS[-1]
 
 
 def dot(a: Array, b: Array) -> Array:

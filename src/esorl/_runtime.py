@@ -87,8 +87,9 @@ def default_cache_dir() -> Path | None:
 def enable_compile_cache(path: str | Path | None = None) -> Path | None:
     """Turn on JAX's persistent compilation cache in ``path`` (default :func:`default_cache_dir`).
 
-    Executables that took at least 0.1 s to compile are stored; later processes load them instead
-    of compiling (Example 1: ``esorl run`` 7 → 4 s). Returns the directory (``None``: disabled).
+    Executables that took at least 0.1 s to compile are stored (at most 512 MiB, least recently
+    used entries go first); later processes load them instead of compiling. Returns the directory
+    (``None``: disabled).
     """
     import jax
 
@@ -102,6 +103,8 @@ def enable_compile_cache(path: str | Path | None = None) -> Path | None:
     jax.config.update("jax_compilation_cache_dir", str(d))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    # least recently used entries go beyond 512 MiB (one Example-1 solve is about 0.2 MB)
+    jax.config.update("jax_compilation_cache_max_size", 512 * 2**20)
     return d
 
 
