@@ -50,9 +50,9 @@ def esorl_case(toml: Path, points: int, repeats: int = 5):
 def rhs_flops(exp) -> float:
     import jax
 
-    from esorl._simulate import ClosedLoop, initial_loop_state
+    from esorl._simulate import ClosedLoop, initial_loop_state, with_grid_cache
 
-    loop = ClosedLoop(exp.plant, exp.controller).with_grid_cache()  # as inside the solve
+    loop = with_grid_cache(ClosedLoop(exp.plant, exp.controller))  # as inside the solve
     y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
     comp = jax.jit(lambda y: loop.derivative(0.1, y, True)).lower(y0).compile()
     ca = comp.cost_analysis()

@@ -55,11 +55,6 @@ class ClosedLoop(eqx.Module):
     plant: Plant
     controller: ControlLaw
 
-    def with_grid_cache(self) -> ClosedLoop:
-        """The same loop with the learner's data-grid constants precomputed (used in a solve)."""
-        lr = self.controller.learner
-        return eqx.tree_at(lambda m: m.controller.learner, self, lr.with_grid_cache())
-
     def derivative(self, t: Array, s: LoopState, gamma_active: Array | bool | None) -> LoopState:
         """Right-hand side of the whole closed loop.
 
@@ -161,6 +156,16 @@ def _divergence_margin(y: LoopState, bound: float) -> Array:
     return bound - jnp.max(jnp.stack([jnp.max(jnp.abs(v), initial=0.0) for v in leaves]))
 
 
+def with_grid_cache(loop: Any) -> Any:
+    """The loop with its learner's data-grid constants precomputed (what a solve integrates).
+
+    Any loop ``solve`` takes (``ClosedLoop`` or a comparison baseline) holds its learner at
+    ``loop.controller.learner``.
+    """
+    lr = loop.controller.learner
+    return eqx.tree_at(lambda m: m.controller.learner, loop, lr.with_grid_cache())
+
+
 @eqx.filter_jit
 def _flat_derivative(
     loop: ClosedLoop, t: Any, s: Array, active: Array | bool | None, unravel: Any, dots: bool
@@ -210,8 +215,7 @@ def solve(
     # update) is then a few fused operations instead of one per leaf of LoopState (a third less
     # wall time on Example 1). The norm is the same RMS over all components either way.
     flat0, unravel = ravel_pytree(y0)
-    if isinstance(loop, ClosedLoop):  # (the comparison's baseline loops have no data grid)
-        loop = loop.with_grid_cache()
+    loop = with_grid_cache(loop)
 
     def rhs(active: Array | bool | None) -> dfx.ODETerm:
         def f(t: Any, s: Array, args: Any) -> Array:
