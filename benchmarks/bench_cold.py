@@ -3,13 +3,15 @@
 Each row is a fresh Python process (``python benchmarks/bench_cold.py``, about 2 minutes):
 
 * stages: import esorl, load the TOML (sympy + building the modules), trace (JAX tracing and
-  lowering of the solve), compile (XLA, or loading it from the persistent cache), the first
-  monitors call of :class:`esorl.SimulationResult` (trace + compile), the steady solve, writing
-  the results;
+  lowering of the solve), compile (XLA, or loading it from the persistent cache) together with the
+  monitors of :class:`esorl.SimulationResult` (trace + compile), either one after the other or, as
+  :func:`esorl.simulate` does, the monitors on this thread while XLA compiles the solve on another
+  (:func:`esorl._runtime.compile_while`), the steady solve, writing the results;
 * settings: XLA's defaults (``ESORL_XLA_TUNING=0``) against esorl's XLA CPU flags
   (:mod:`esorl._runtime`), each without a persistent compile cache, then with a warm cache;
 * ``esorl run examples/example1.toml --no-figures`` end to end (wall clock of the command): no
-  cache, an empty cache (first run ever: compiles and writes it), a warm cache.
+  cache, an empty cache (first run ever: compiles and writes it), a warm cache; and no cache with
+  the interpreter's usual teardown (``ESORL_FAST_EXIT=0``) instead of ``os._exit``.
 
 Ratios are against the XLA-defaults row / the no-cache command, run in the same script.
 """
@@ -29,7 +31,7 @@ ROOT = HERE.parent
 TOML = ROOT / "examples/example1.toml"
 
 
-def child(cache: str) -> None:
+def child(cache: str, overlap: bool) -> None:
     t_start = time.perf_counter()
     import esorl
 
@@ -42,25 +44,31 @@ def child(cache: str) -> None:
 
     from esorl import _simulate as S
     from esorl._experiment import load_experiment
-    from esorl._result import _monitors_batch
-    from esorl._runtime import runtime_errors_as_nan
+    from esorl._result import _monitors_batch, compile_monitors
+    from esorl._runtime import compile_while, runtime_errors_as_nan
 
     exp = load_experiment(TOML)
     t_load = time.perf_counter()
     opts, T = exp.options, exp.t_final
     loop = S.ClosedLoop(exp.plant, exp.controller)
     y0 = S.initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
-    ts = jnp.asarray(S.save_times(T, opts.save_dt))
+    ts_np = S.save_times(T, opts.save_dt)
+    ts = jnp.asarray(ts_np)
     args = (loop, y0, ts, jnp.asarray(T), opts, S.step_budget(opts, T))
     with runtime_errors_as_nan():
         lowered = S._solve_jit.lower(*args)
-        t_trace = time.perf_counter()
+    t_trace = time.perf_counter()
+    if overlap:  # what esorl.simulate does
+        compiled = compile_while(lowered, lambda: compile_monitors(loop, ts_np, y0))
+        t_comp = t_mon = time.perf_counter()
+    else:
         compiled = lowered.compile()
-    t_comp = time.perf_counter()
+        t_comp = time.perf_counter()
+        compile_monitors(loop, ts_np, y0)
+        t_mon = time.perf_counter()
     raw = jax.block_until_ready(compiled(*args))
-    t_run1 = time.perf_counter()
     jax.block_until_ready(_monitors_batch(loop, ts, raw.ys))
-    t_mon = time.perf_counter()
+    t_run1 = time.perf_counter()
     walls = []
     for _ in range(9):
         t0 = time.perf_counter()
@@ -73,21 +81,22 @@ def child(cache: str) -> None:
     t_write = time.perf_counter() - t0
     print(json.dumps(dict(
         xla_flags=os.environ.get("XLA_FLAGS", ""), imp=t_imp - t_start, load=t_load - t_imp,
-        trace=t_trace - t_load, compile=t_comp - t_trace, run1=t_run1 - t_comp,
-        monitors=t_mon - t_run1, steady=float(np.median(walls)), write=t_write,
-        steps=int(raw.num_steps),
+        trace=t_trace - t_load, compile=t_comp - t_trace, monitors=t_mon - t_comp,
+        compile_and_monitors=t_mon - t_trace, run1=t_run1 - t_mon,
+        steady=float(np.median(walls)), write=t_write, steps=int(raw.num_steps),
     )))  # fmt: skip
 
 
-def run_child(cache: str, tuning: bool) -> dict:
+def run_child(cache: str, tuning: bool, overlap: bool = True) -> dict:
     env = {**os.environ, "ESORL_XLA_TUNING": "1" if tuning else "0"}
-    out = subprocess.run([sys.executable, __file__, cache], capture_output=True, text=True,
-                         check=True, env=env)  # fmt: skip
+    out = subprocess.run([sys.executable, __file__, cache, "overlap" if overlap else "seq"],
+                         capture_output=True, text=True, check=True, env=env)  # fmt: skip
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def command(cache: str | None) -> float:
-    env = {**os.environ, "ESORL_CACHE_DIR": cache or "off"}
+def command(cache: str | None, fast_exit: bool = True) -> float:
+    env = {**os.environ, "ESORL_CACHE_DIR": cache or "off",
+           "ESORL_FAST_EXIT": "1" if fast_exit else "0"}  # fmt: skip
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "esorl._cli", "run", str(TOML), "--out", d,
@@ -100,66 +109,83 @@ def main() -> None:
     from _report import machine, write_section
 
     rows, stages = [], {}
+    default = ("XLA defaults, no cache", "off", False, True)
+    tuned_seq = ("esorl XLA flags, no cache, monitors after the compile", "off", True, False)
+    tuned = ("esorl XLA flags, no cache, monitors during the compile", "off", True, True)
     with tempfile.TemporaryDirectory() as cache:
-        default, tuned = ("XLA defaults, no cache", "off", False), ("esorl XLA flags, no cache",
-                                                                      "off", True)  # fmt: skip
-        plan = [default, tuned, default, tuned, ("esorl XLA flags, cache written", cache, True),
-                ("esorl XLA flags, warm cache", cache, True),
-                ("esorl XLA flags, warm cache", cache, True)]  # fmt: skip
-        for name, c, tuning in plan:
-            r = run_child(c, tuning)
-            total = sum(r[k] for k in ("imp", "load", "trace", "compile", "run1", "monitors",
+        plan = [default, tuned_seq, tuned, default, tuned_seq, tuned,
+                ("esorl XLA flags, cache written", cache, True, True),
+                ("esorl XLA flags, warm cache", cache, True, True),
+                ("esorl XLA flags, warm cache", cache, True, True)]  # fmt: skip
+        for name, c, tuning, overlap in plan:
+            r = run_child(c, tuning, overlap)
+            total = sum(r[k] for k in ("imp", "load", "trace", "compile_and_monitors", "run1",
                                        "write"))  # fmt: skip
             stages.setdefault(name, []).append((total, r))
             print(name, {k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()},
                   flush=True)  # fmt: skip
+            split = (f"{r['compile']:.2f} + {r['monitors']:.2f}" if not overlap
+                     else f"{r['compile_and_monitors']:.2f}")  # fmt: skip
             rows.append(
-                f"| {name} | {r['imp']:.2f} | {r['load']:.2f} | {r['trace']:.2f} | "
-                f"{r['compile']:.2f} | {r['monitors']:.2f} | {r['write']:.2f} | {total:.2f} | "
-                f"{r['steady'] * 1e3:.1f} | {r['steps']} |"
+                f"| {name} | {r['imp']:.2f} | {r['load']:.2f} | {r['trace']:.2f} | {split} | "
+                f"{r['write']:.2f} | {total:.2f} | {r['steady'] * 1e3:.1f} | {r['steps']} |"
             )
-    base_total = min(t for t, _ in stages["XLA defaults, no cache"])
-    base_steady = min(r["steady"] for _, r in stages["XLA defaults, no cache"])
-    tuned_total = min(t for t, _ in stages["esorl XLA flags, no cache"])
-    tuned_steady = min(r["steady"] for _, r in stages["esorl XLA flags, no cache"])
-    warm_total = min(t for t, _ in stages["esorl XLA flags, warm cache"])
 
-    cmd = {}
+    def best(name: str, key: str | None = None) -> float:
+        return min(t if key is None else r[key] for t, r in stages[name])
+
+    base_total, tuned_total = best(default[0]), best(tuned[0])
+    seq_total, warm_total = best(tuned_seq[0]), best("esorl XLA flags, warm cache")
+    base_steady, tuned_steady = best(default[0], "steady"), best(tuned[0], "steady")
+    seq_cm, par_cm = (
+        best(tuned_seq[0], "compile_and_monitors"),
+        best(tuned[0], "compile_and_monitors"),
+    )
+
+    cmd: dict[str, list[float]] = {}
+    no_cache, slow_exit = "no cache (`--no-cache`)", "no cache, usual interpreter teardown"
     with tempfile.TemporaryDirectory() as cache:
-        cmd["no cache (`--no-cache`)"] = [command(None), command(None)]
+        for _ in range(3):  # interleaved: the VM's speed drifts
+            cmd.setdefault(no_cache, []).append(command(None))
+            cmd.setdefault(slow_exit, []).append(command(None, fast_exit=False))
         cmd["empty cache (first run ever)"] = [command(cache)]
         cmd["warm cache"] = [command(cache), command(cache), command(cache)]
-    cmd_rows = [f"| {k} | {', '.join(f'{v:.2f}' for v in vs)} | {min(vs):.2f} |"
-                for k, vs in cmd.items()]  # fmt: skip
-    no_cache = min(cmd["no cache (`--no-cache`)"])
-    warm = min(cmd["warm cache"])
+    cmd_rows = [f"| {k} | {', '.join(f'{v:.2f}' for v in vs)} | {min(vs):.2f} | "
+                f"{sorted(vs)[len(vs) // 2]:.2f} |" for k, vs in cmd.items()]  # fmt: skip
+    nc, warm, slow = min(cmd[no_cache]), min(cmd["warm cache"]), min(cmd[slow_exit])
     text = "\n".join([
         f"Machine: {machine()}",
         "",
         "Example 1 (5x5 grid, 20 s), one fresh process per row. import = `import esorl`; load = "
-        "TOML + sympy + modules; trace = JAX tracing + lowering of the solve; compile = XLA (or "
-        "loading from the persistent cache); monitors = first call of the jitted monitors; "
-        "write = NPZ + JSON; total = their sum; steady = median of 9 solves after the compile.",
+        "TOML + sympy + modules; trace = JAX tracing + lowering of the solve; compile + monitors "
+        "= XLA's compile of the solve (or loading it from the persistent cache) and the trace + "
+        "compile of the result's monitors, one after the other (a + b) or the monitors on this "
+        "thread while XLA compiles the solve on another (what `esorl.simulate` does); write = "
+        "NPZ + JSON; total = their sum with the first solve; steady = median of 9 solves after "
+        "the compile.",
         "",
-        "| settings | import [s] | load [s] | trace [s] | compile [s] | monitors [s] | "
-        "write [s] | total [s] | steady [ms] | steps |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| settings | import [s] | load [s] | trace [s] | compile + monitors [s] | write [s] | "
+        "total [s] | steady [ms] | steps |",
+        "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         f"esorl's XLA flags against XLA's defaults (best of 2 each): total {base_total:.2f} → "
         f"{tuned_total:.2f} s ({base_total / tuned_total:.2f}x), steady {base_steady * 1e3:.1f} → "
-        f"{tuned_steady * 1e3:.1f} ms ({base_steady / tuned_steady:.2f}x); warm cache total "
-        f"{warm_total:.2f} s ({base_total / warm_total:.2f}x).",
+        f"{tuned_steady * 1e3:.1f} ms ({base_steady / tuned_steady:.2f}x). Monitors during the "
+        f"compile instead of after it: compile + monitors {seq_cm:.2f} → {par_cm:.2f} s, total "
+        f"{seq_total:.2f} → {tuned_total:.2f} s. Warm cache total {warm_total:.2f} s "
+        f"({base_total / warm_total:.2f}x against XLA's defaults without a cache).",
         "",
         "`esorl run examples/example1.toml --no-figures`, wall clock of the command (Python "
-        "start-up, CLI, summary table included):",
+        "start-up, CLI, summary table and the process's exit included):",
         "",
-        "| persistent compile cache | runs [s] | best [s] |",
-        "|---|---|---|",
+        "| persistent compile cache | runs [s] | best [s] | median [s] |",
+        "|---|---|---|---|",
         *cmd_rows,
         "",
-        f"Warm cache against no cache: {no_cache:.2f} → {warm:.2f} s ({no_cache / warm:.2f}x). "
-        "Target (issue 4): under 5 s.",
+        f"Ending with `os._exit` after the command instead of the interpreter's teardown of JAX "
+        f"and XLA: {slow:.2f} → {nc:.2f} s (best of 3). Warm cache against no cache: {nc:.2f} → "
+        f"{warm:.2f} s ({nc / warm:.2f}x). Target (issue 4): under 5 s.",
     ])  # fmt: skip
     print(text)
     write_section("bench_cold", "## Cold start of `esorl run`\n\n" + text)
@@ -167,6 +193,6 @@ def main() -> None:
 
 if __name__ == "__main__":
     if len(sys.argv) > 1:
-        child(sys.argv[1])
+        child(sys.argv[1], overlap=sys.argv[2] == "overlap")
     else:
         main()

@@ -1,4 +1,4 @@
-"""Batched closed loops (``esorl._batch``): one vmapped solve, one result per member.
+"""Batched closed loops (``esorl._batch``): one compiled solve, one result per member.
 
 Reference: Example 1's ideal weights Θ* = [1.5, 2, 1] (V* = 1.5x1² + 2x1x2 + x2², Section IV-A);
 the learning law drives Θc to them from any x(0) in X = [-2, 2]², up to the small λc2 bias.
@@ -17,17 +17,19 @@ from esorl._batch import simulate_batch
 THETA_STAR = np.array([1.5, 2.0, 1.0])
 
 
+X_MEMBERS = {
+    "initial.x": [[1.5, 1.5], [-2.0, 2.0], [2.0, -2.0], [-2.0, -2.0], [30.0, 30.0]],
+    "learning.lambda_v2": [5.0, 10.0, 5.0, 10.0, 5.0],
+    "observer.eps": [0.02, 0.01, 0.02, 0.02, 0.02],
+}
+
+
 @pytest.fixture(scope="module")
 def x_batch(example1):
     """Members: the TOML's settings, three corners of X with other gains and ESO ε, and one far
-    outside X that diverges (one compiled batch)."""
-    members = {
-        "initial.x": [[1.5, 1.5], [-2.0, 2.0], [2.0, -2.0], [-2.0, -2.0], [30.0, 30.0]],
-        "learning.lambda_v2": [5.0, 10.0, 5.0, 10.0, 5.0],
-        "observer.eps": [0.02, 0.01, 0.02, 0.02, 0.02],
-    }
+    outside X that diverges (one compiled batch, the members one after another)."""
     opts = dataclasses.replace(example1.options, divergence_bound=50.0)
-    return simulate_batch(example1, members, options=opts, save_dt=0.05)
+    return simulate_batch(example1, X_MEMBERS, options=opts, save_dt=0.05)
 
 
 def test_members_from_the_set_learn_the_ideal_weights(x_batch):
@@ -56,6 +58,24 @@ def test_diverging_member_is_flagged_and_does_not_poison_the_others(x_batch):
     others = tab.drop(index=4)
     assert np.isfinite(others[["theta_c[0]", "theta_c[1]", "theta_c[2]", "J"]].to_numpy()).all()
     assert "diverged" in x_batch.result(4).status
+
+
+@pytest.mark.parametrize("chunk", [2, 5])
+def test_vmapped_chunks_give_the_members_one_by_one_results(x_batch, example1, chunk):
+    """chunk 2: lax.map over vmapped pairs (and a last single member); chunk 5: one vmap of all."""
+    opts = dataclasses.replace(example1.options, divergence_bound=50.0)
+    b = simulate_batch(example1, X_MEMBERS, options=opts, save_dt=0.05, chunk=chunk)
+    assert b.status == x_batch.status
+    assert np.allclose(b.theta_c()[:4], x_batch.theta_c()[:4], rtol=1e-8)
+    # J integrates u0² through the ESO's peaking (ε = 0.01 for member 1): vmapped, the products
+    # are dots, rounded differently, so the adaptive steps differ and J agrees to about 1e-4
+    assert np.allclose(b.table()["J"][:4], x_batch.table()["J"][:4], rtol=1e-3)
+
+
+@pytest.mark.parametrize("chunk", [0, 1.5, True])
+def test_a_bad_chunk_is_a_config_error(example1, chunk):
+    with pytest.raises(ConfigError, match=f"chunk: got {chunk!r}; expected an integer >= 1"):
+        simulate_batch(example1, {"initial.x": [[0.0, 0.0]]}, chunk=chunk)
 
 
 @pytest.mark.parametrize(

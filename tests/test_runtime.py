@@ -17,11 +17,14 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_xla_tuning_adds_the_flags_and_keeps_the_users_own(monkeypatch):
     monkeypatch.setattr(_runtime, "_backend_started", lambda: False)
     monkeypatch.setattr(_runtime, "_jaxlib_version", lambda: (0, 10))
-    user = "--xla_cpu_use_fusion_emitters=true --xla_force_host_platform_device_count=2"
+    user = (
+        "--xla_cpu_use_fusion_emitters=true --xla_force_host_platform_device_count=2 "
+        "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1024"
+    )
     env = {"XLA_FLAGS": user}
     added = _runtime.tune_xla(env)
     assert added == ["--xla_cpu_enable_concurrency_optimized_scheduler=false"]
-    assert env["XLA_FLAGS"] == user + " " + added[0]  # the user's fusion-emitter value stays
+    assert env["XLA_FLAGS"] == user + " " + added[0]  # the user's values stay
     monkeypatch.setattr(_runtime, "_backend_started", lambda: True)  # too late to take effect
     assert _runtime.tune_xla({}) == []
 
@@ -38,8 +41,11 @@ def test_the_xla_tuning_leaves_unchecked_jaxlib_versions_alone(monkeypatch):
     env: dict[str, str] = {}
     assert _runtime.tune_xla(env) == [] and env == {}
     monkeypatch.setattr(_runtime, "_jaxlib_version", lambda: (0, 10))
-    assert len(_runtime.tune_xla(env)) == 2
+    assert len(_runtime.tune_xla(env)) == 3
     assert env["XLA_FLAGS"].count("--xla_cpu") == 2
+    assert (
+        "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=" in env["XLA_FLAGS"]
+    )
 
 
 def test_the_cache_directory_follows_the_environment(monkeypatch, tmp_path):
@@ -72,6 +78,37 @@ def test_a_second_esorl_run_loads_the_compiled_solve_from_the_cache(tmp_path):
     assert sorted(p.name for p in cache.iterdir()) == stored  # nothing recompiled
 
 
+def test_the_command_skips_the_teardown_but_keeps_its_exit_code_output_and_exit_handlers(
+    tmp_path,
+):
+    """``esorl`` ends with os._exit after the command: the exit code, everything printed (into a
+    pipe, so buffered) and the exit handlers (Ray's shutdown, temporary files) must survive."""
+    flag = tmp_path / "handler-ran"
+    bad = tmp_path / "bad.toml"
+    bad.write_text((ROOT / "examples/example1.toml").read_text().replace("eps = 0.02", "eps = -1"))
+    script = (
+        "import atexit, pathlib, sys\n"
+        "import esorl._cli as cli\n"
+        f"atexit.register(lambda: pathlib.Path({str(flag)!r}).write_text('ran'))\n"
+        "sys.argv = ['esorl', *sys.argv[1:]]\n"
+        "sys.stdout.write('written-before ')\n"  # buffered: a pipe is not a terminal
+        "cli.main()\n"
+        "raise AssertionError('main() returned')\n"
+    )
+    env = {**os.environ, "ESORL_CACHE_DIR": "off"}
+    done = subprocess.run([sys.executable, "-c", script, "check", str(bad)], capture_output=True,
+                          text=True, env=env)  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert (
+        done.stdout.startswith("written-before ") and "eps" in done.stdout and "-1" in done.stdout
+    )
+    assert flag.read_text() == "ran"
+    flag.unlink()
+    done = subprocess.run([sys.executable, "-c", script, "--help"], capture_output=True, text=True,
+                          env=env)  # fmt: skip
+    assert done.returncode == 0 and "Usage" in done.stdout and flag.read_text() == "ran"
+
+
 def test_checks_traced_as_nan_do_not_leave_the_block():
     import equinox as eqx
     import equinox._errors as eqx_errors
@@ -82,3 +119,64 @@ def test_checks_traced_as_nan_do_not_leave_the_block():
         out = eqx.filter_jit(lambda x: eqx.error_if(x, x > 0, "positive"))(jnp.ones(()))
         assert np.isnan(float(out))
     assert eqx_errors.EQX_ON_ERROR == before
+
+
+def test_the_compile_runs_on_another_thread_while_the_work_runs_here():
+    import threading
+
+    import jax
+    import pytest
+
+    threads = {}
+
+    class Lowered:  # a stand-in with jax's Lowered.compile, recording its thread
+        def compile(self):
+            threads["compile"] = threading.current_thread()
+            return jax.jit(lambda x: 2.0 * x)
+
+    def work():
+        threads["work"] = threading.current_thread()
+
+    f = _runtime.compile_while(Lowered(), work)
+    assert float(f(jnp.asarray(1.5))) == 3.0
+    assert threads["work"] is threading.current_thread() is not threads["compile"]
+
+    def broken():
+        raise RuntimeError("monitors failed")
+
+    with pytest.raises(RuntimeError, match="monitors failed"):
+        _runtime.compile_while(Lowered(), broken)
+
+
+def test_the_result_runs_the_monitors_compiled_ahead_without_compiling_again(example1, monkeypatch):
+    """simulate compiles the monitors while XLA compiles the solve; from_raw must find them."""
+    import dataclasses
+
+    from jax._src import monitoring
+    from jax._src.dispatch import BACKEND_COMPILE_EVENT
+
+    from esorl import _result
+
+    inside = {"from_raw": False, "compiles": 0, "compiles_in_from_raw": 0}
+    original = _result.SimulationResult.from_raw.__func__
+
+    def from_raw(cls, *args, **kwargs):
+        inside["from_raw"] = True
+        try:
+            return original(cls, *args, **kwargs)
+        finally:
+            inside["from_raw"] = False
+
+    def listener(event, duration, **kwargs):
+        if event == BACKEND_COMPILE_EVENT:
+            inside["compiles"] += 1
+            inside["compiles_in_from_raw"] += inside["from_raw"]
+
+    monkeypatch.setattr(_result.SimulationResult, "from_raw", classmethod(from_raw))
+    monitoring.register_event_duration_secs_listener(listener)
+    try:  # a horizon no other test uses: new shapes, so both the solve and the monitors compile
+        res = dataclasses.replace(example1, t_final=0.37).run()
+    finally:
+        monitoring.unregister_event_duration_listener(listener)
+    assert res.ok and res.t[-1] == 0.37
+    assert inside["compiles"] >= 2 and inside["compiles_in_from_raw"] == 0

@@ -1,10 +1,12 @@
-"""Batched closed-loop simulation: one compiled solve, ``jax.vmap`` over the members of a batch.
+"""Batched closed-loop simulation: one compiled solve over all the members of a batch.
 
 Every member is the closed loop of an experiment (plant eq. 1, ESO, learning laws eq. 15-17,
 control eq. 27) with some array-valued settings changed: the initial state, the disturbance
 amplitude, the learning gains, the ESO parameters, the initial weights (or their random seed).
-:func:`esorl._simulate.solve` is pure, so ``jax.vmap`` adds the batch axis; each member keeps its
-own adaptive step size, Γ-freeze event (eq. 16) and divergence event, so a member that diverges
+:func:`esorl._simulate.solve` is pure, so the batch axis is added in one place
+(:func:`_batch_impl`): ``jax.lax.map`` over the members (by default one at a time, each with its
+own solver loop; or vmapped chunks) inside ``shard_map`` over the host devices. Each member keeps
+its own adaptive step size, Γ-freeze event (eq. 16) and divergence event, so a member that diverges
 stops alone and is flagged in the ``status`` column without touching the others.
 
 Settings that change array shapes (grid size, basis) cannot share a batch: :mod:`esorl._sweep`
@@ -141,9 +143,9 @@ def _member(
     return loop, y
 
 
-def _one(loop, y0, vals, ts, t_final, opts, max_steps):
+def _one(loop, y0, vals, ts, t_final, opts, max_steps, vectorised):
     lp, y = _member(loop, y0, vals)
-    raw = solve(lp, y, ts, t_final, opts, max_steps, batched=True)
+    raw = solve(lp, y, ts, t_final, opts, max_steps, batched=vectorised)
     valid = ts <= raw.t_end + 1e-12
     ctrl = jax.tree_util.tree_map(
         lambda a: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0), raw.ys.ctrl
@@ -153,8 +155,19 @@ def _one(loop, y0, vals, ts, t_final, opts, max_steps):
     return raw, u_absmax
 
 
-def _batch_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev):
-    fn = jax.vmap(lambda v: _one(loop, y0, v, ts, t_final, opts, max_steps))
+def _batch_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk):
+    """All members: ``chunk`` of them at a time vectorised by vmap, the chunks one after another
+    (``jax.lax.map``; ``chunk = 1``: every member alone, with its own solver loop)."""
+
+    def member(v):
+        return _one(loop, y0, v, ts, t_final, opts, max_steps, chunk > 1)
+
+    def fn(vs):
+        per_device = next(iter(vs.values())).shape[0]
+        if chunk >= per_device:
+            return jax.vmap(member)(vs)
+        return jax.lax.map(member, vs, batch_size=None if chunk == 1 else chunk)
+
     if n_dev <= 1:
         return fn(vals)
     from jax.sharding import Mesh, PartitionSpec
@@ -417,8 +430,9 @@ def simulate_batch(
     options: SolverOptions | None = None,
     save_dt: float | None = None,
     devices: int | None = None,
+    chunk: int = 1,
 ) -> BatchResult:
-    """Simulate many members of one experiment in a single compiled, vmapped solve.
+    """Simulate many members of one experiment in a single compiled solve.
 
     Parameters
     ----------
@@ -437,6 +451,13 @@ def simulate_batch(
     devices : int, optional
         Split the batch over this many JAX devices with ``shard_map`` (default: all devices;
         on a CPU that is 1 unless ``XLA_FLAGS=--xla_force_host_platform_device_count=K``).
+    chunk : int
+        Members solved together by one ``jax.vmap``-ed solve on a device. 1 (default): each
+        device runs its members one after another (``jax.lax.map``), each with its own solver
+        loop, which XLA compiles into single kernels: the fastest on a CPU (Example 1, 256
+        members on 2 devices: 0.53 s, against 1.12 s vmapped; Example 2, 64 members: 1.67 s
+        against 2.36 s). Larger: ``jax.lax.map`` over vmapped chunks of that size; at least the
+        members per device: one vmap of them all (members advance in lockstep; for accelerators).
 
     Returns
     -------
@@ -457,6 +478,8 @@ def simulate_batch(
     y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
     ts = save_times(T, opts.save_dt)
     n_dev = _devices(devices, B)
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise V.fail("chunk", chunk, "an integer >= 1 (members per vmapped solve)")
     pad = (-B) % n_dev
     feed = {
         k: jnp.asarray(np.concatenate([v, np.repeat(v[-1:], pad, axis=0)])) for k, v in vals.items()
@@ -464,8 +487,9 @@ def simulate_batch(
     t0 = time.perf_counter()
     with runtime_errors_as_nan():
         raw, umax = _batch_jit(
-            loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev
-        )
+            loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev,
+            int(chunk),
+        )  # fmt: skip
         jax.block_until_ready((raw, umax))
     wall = time.perf_counter() - t0
     raw = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], raw)

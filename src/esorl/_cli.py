@@ -1,9 +1,13 @@
-"""Command-line interface: ``esorl run``, ``esorl check``."""
+"""Command-line interface: esorl run, check, reproduce, compare, sweep, loop."""
 
 from __future__ import annotations
 
+import atexit
 import json
+import logging
+import os
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -191,7 +195,33 @@ _register_command_modules()
 
 
 def main() -> None:
-    app()
+    """The ``esorl`` command. Ends without the interpreter's teardown (see :func:`_exit_now`)."""
+    try:
+        app()
+    except SystemExit as stop:
+        fast = os.environ.get("ESORL_FAST_EXIT", "1") != "0"
+        if fast and (stop.code is None or isinstance(stop.code, int)):
+            _exit_now(stop.code or 0)
+        raise
+
+
+def _exit_now(code: int) -> None:
+    """Exit with ``code`` once the command is done, skipping the interpreter's teardown.
+
+    Tearing down JAX and XLA (the compiled executables, the compiler, their thread pools) takes
+    0.5-0.8 s after a run, 10-15 % of a cold ``esorl run``; the command's output is complete by
+    then. The exit handlers still run (Ray's shutdown, temporary directories, JAX's own), the
+    standard streams and logging are flushed, then the process ends with ``os._exit``.
+    ``ESORL_FAST_EXIT=0`` exits the usual way.
+    """
+    atexit._run_exitfuncs()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed or broken pipe: nothing left to write
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":

@@ -69,6 +69,24 @@ def _monitors_batch(loop: ClosedLoop, ts: Array, ys: LoopState) -> dict[str, Arr
     return jax.vmap(_monitors, in_axes=(None, 0, 0))(loop, ts, ys)
 
 
+def _zero_after_stop(ys: LoopState, valid: np.ndarray) -> LoopState:
+    """The saved states as NumPy arrays, zero at the save times after a stop (they are inf)."""
+    return jax.tree_util.tree_map(
+        lambda a: np.where(valid.reshape((-1,) + (1,) * (np.ndim(a) - 1)), np.asarray(a), 0.0), ys
+    )
+
+
+def compile_monitors(loop: ClosedLoop, ts: np.ndarray, y0: LoopState) -> None:
+    """Compile the monitors for a solve of ``loop`` from ``y0`` saved at ``ts``, ahead of it.
+
+    The compiled function lands in JAX's cache, so :meth:`SimulationResult.from_raw` then only
+    runs it. :func:`esorl.simulate` calls this while XLA compiles the solve on another thread.
+    """
+    like = jax.tree_util.tree_map(lambda a: np.zeros((len(ts),) + np.shape(a), a.dtype), y0)
+    ys = _zero_after_stop(like, np.ones(len(ts), dtype=bool))
+    _monitors_batch.lower(loop, jnp.asarray(ts), ys).compile()  # type: ignore[attr-defined]
+
+
 def _watched_names(n: int, p: int, l: int) -> list[str]:
     """Names of the components checked for divergence, in the order of ``_watched``."""
     names = [f"x{i + 1}" for i in range(n)] + [f"z{i + 1}" for i in range(p)]
@@ -128,10 +146,7 @@ class SimulationResult:
     ) -> SimulationResult:
         t_end = float(raw.t_end)
         valid = ts <= t_end + 1e-12
-        ys = jax.tree_util.tree_map(
-            lambda a: np.where(valid.reshape((-1,) + (1,) * (np.ndim(a) - 1)), np.asarray(a), 0.0),
-            raw.ys,
-        )
+        ys = _zero_after_stop(raw.ys, valid)
         mon = {k: np.asarray(v) for k, v in _monitors_batch(loop, jnp.asarray(ts), ys).items()}
         k = int(valid.sum())
         series = {

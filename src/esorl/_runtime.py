@@ -4,30 +4,42 @@ Everything process-wide that esorl does to JAX is in this module, and each part 
 
 * float64 (``jax_enable_x64``) is switched on at import: the method's gains (ε = 0.01, ς1 = 2000)
   need it.
-* :func:`tune_xla` adds two XLA CPU flags to ``XLA_FLAGS`` at import, when JAX's backend has not
-  started yet and the user has not set them: the concurrency-optimised scheduler off (its
+* :func:`tune_xla` adds three XLA CPU settings to ``XLA_FLAGS`` at import, when JAX's backend has
+  not started yet and the user has not set them: the concurrency-optimised scheduler off (its
   per-operation scheduling costs more than it gains on the small sequential loops of one
-  closed-loop solve: 25 → 20.5 ms on Example 1) and the fusion emitters off (about 1 s less
-  compile: 3.6 → 2.6 s). ``ESORL_XLA_TUNING=0`` leaves ``XLA_FLAGS`` alone.
+  closed-loop solve: 25 → 20.5 ms on Example 1), the fusion emitters off (about 1 s less
+  compile: 3.6 → 2.6 s) and the byte limit of XLA's small-while-loop pass raised from 1 kB to
+  1 GB (``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=...``): the
+  Runge-Kutta stage loop, with the right-hand side, then runs as one compiled kernel instead of
+  one kernel call per operation (Example 1 17.5 → 4.7 ms). ``ESORL_XLA_TUNING=0`` leaves
+  ``XLA_FLAGS`` alone.
 * :func:`enable_compile_cache` turns on JAX's persistent compilation cache (the CLI does it by
   default), so a second ``esorl run`` in a fresh process loads the compiled solve from disk.
 * :func:`runtime_errors_as_nan` traces the compiled solves with equinox's runtime checks as NaN
   instead of host callbacks: the solves report failures through their status anyway
   (``throw=False``), and an executable with host callbacks cannot go into the persistent cache.
+* :func:`compile_while` runs XLA's compile of a lowered function on a second thread while Python
+  work (tracing the next function) goes on: XLA does not hold the GIL while it compiles.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-#: The XLA CPU flags of :func:`tune_xla` (both exist in jaxlib 0.7 to 0.10, checked in the binary).
+#: The XLA CPU flags of :func:`tune_xla` (the flags and the extra option's key are in the binaries
+#: of jaxlib 0.7.0, 0.7.2, 0.8.0, 0.9.0 and 0.10.2; an unknown one aborts the process).
 XLA_CPU_FLAGS = {
     "xla_cpu_enable_concurrency_optimized_scheduler": "false",
     "xla_cpu_use_fusion_emitters": "false",
+    # XLA CPU runs each operation of a loop body as its own kernel call unless the loop is "small";
+    # raising that limit from 1 kB lets it compile the Runge-Kutta stage loop (with the whole
+    # right-hand side) as one kernel: Example 1 17.5 -> 4.7 ms, 9x9 grid 31 -> 5.9 ms.
+    "xla_backend_extra_options": "xla_cpu_small_while_loop_byte_threshold=1000000000",
 }
 #: jaxlib versions in which the flags were checked; outside them XLA_FLAGS is left alone, since an
 #: unknown flag makes XLA abort the process.
@@ -147,3 +159,17 @@ def runtime_errors_as_nan() -> Iterator[None]:
     finally:
         eqx_errors.EQX_ON_ERROR = old_mode
         eqx_errors.branched_error_if_impl_jit = old_jit
+
+
+def compile_while(lowered: Any, work: Callable[[], object]) -> Any:
+    """``lowered.compile()`` on a second thread while ``work()`` runs on this one.
+
+    The XLA compile of a solve (1.5-2 s for Example 1) does not hold Python's GIL, so tracing and
+    compiling something else meanwhile (the monitors, 0.5-1 s) costs no extra wall time on a
+    machine with two cores. Returns the compiled function. If ``work`` raises, the compile is
+    waited for (its result stays in JAX's caches) and the exception propagates.
+    """
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="esorl-compile") as pool:
+        compiling = pool.submit(lowered.compile)
+        work()
+        return compiling.result()

@@ -26,7 +26,7 @@ from ._controller import ControlLaw, ControllerState
 from ._learning import gamma_norm
 from ._plant import Plant
 from ._products import as_dots
-from ._runtime import runtime_errors_as_nan
+from ._runtime import compile_while, runtime_errors_as_nan
 
 SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
     "tsit5": dfx.Tsit5,
@@ -358,7 +358,7 @@ def simulate(
     set_box : array_like, optional
         The compact set X as (n, 2) bounds; the summary reports when x first left it.
     """
-    from ._result import SimulationResult
+    from ._result import SimulationResult, compile_monitors
 
     opts = options or SolverOptions()
     T = V.positive("t_final", t_final)
@@ -367,9 +367,11 @@ def simulate(
     ts = save_times(T, opts.save_dt)
     loop = ClosedLoop(plant, controller)
     t0 = time.perf_counter()
+    args = (loop, y0, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T))
     with runtime_errors_as_nan():  # no host callbacks: the executable can be cached on disk
-        raw = _solve_jit(loop, y0, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T))
-        jax.block_until_ready(raw)
+        lowered = _solve_jit.lower(*args)  # type: ignore[attr-defined]  # equinox types it as solve
+    solve_now = compile_while(lowered, lambda: compile_monitors(loop, ts, y0))
+    raw = jax.block_until_ready(solve_now(*args))
     wall = time.perf_counter() - t0
     return SimulationResult.from_raw(
         loop, ts, raw, T, wall, opts, theta_ref=theta_ref, set_box=set_box, name=name
