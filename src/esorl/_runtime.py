@@ -115,8 +115,12 @@ def enable_compile_cache(path: str | Path | None = None) -> Path | None:
     jax.config.update("jax_compilation_cache_dir", str(d))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    # least recently used entries go beyond 512 MiB (one Example-1 solve is about 0.2 MB)
-    jax.config.update("jax_compilation_cache_max_size", 512 * 2**20)
+    # least recently used entries go beyond 512 MiB (one Example-1 solve is about 0.2 MB); JAX
+    # needs filelock for that (a dependency of esorl), and without it fails every cache read
+    import importlib.util
+
+    if importlib.util.find_spec("filelock") is not None:
+        jax.config.update("jax_compilation_cache_max_size", 512 * 2**20)
     return d
 
 
