@@ -23,10 +23,35 @@ def test_the_xla_tuning_adds_the_flags_and_keeps_the_users_own(monkeypatch):
     )
     env = {"XLA_FLAGS": user}
     added = _runtime.tune_xla(env)
-    assert added == ["--xla_cpu_enable_concurrency_optimized_scheduler=false"]
-    assert env["XLA_FLAGS"] == user + " " + added[0]  # the user's values stay
+    assert added == [
+        "--xla_cpu_enable_concurrency_optimized_scheduler=false",
+        "--xla_cpu_experimental_ynn_fusion_type=",
+    ]
+    assert env["XLA_FLAGS"] == " ".join([user, *added])  # the user's values stay
     monkeypatch.setattr(_runtime, "_backend_started", lambda: True)  # too late to take effect
     assert _runtime.tune_xla({}) == []
+
+
+def test_the_ynn_flag_is_only_added_where_jaxlib_has_it(monkeypatch):
+    monkeypatch.setattr(_runtime, "_backend_started", lambda: False)
+    monkeypatch.setattr(_runtime, "_jaxlib_version", lambda: (0, 8))  # no such flag: XLA aborts
+    env: dict[str, str] = {}
+    assert not any("ynn" in f for f in _runtime.tune_xla(env))
+    monkeypatch.setattr(_runtime, "_jaxlib_version", lambda: (0, 10))
+    env = {}
+    assert "--xla_cpu_experimental_ynn_fusion_type=" in _runtime.tune_xla(env)
+
+
+def test_the_grid_products_follow_whether_loops_are_compiled_whole(monkeypatch):
+    monkeypatch.setattr(_runtime, "_jaxlib_version", lambda: (0, 10))
+    limit = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold="
+    no_ynn = " --xla_cpu_experimental_ynn_fusion_type="
+    assert _runtime.loops_compiled_whole({"XLA_FLAGS": limit + "1000000000" + no_ynn})
+    assert not _runtime.loops_compiled_whole({"XLA_FLAGS": limit + "1024" + no_ynn})  # XLA's 1 kB
+    assert not _runtime.loops_compiled_whole({"XLA_FLAGS": limit + "1000000000"})  # YNN fusions
+    assert not _runtime.loops_compiled_whole({})
+    monkeypatch.setattr(_runtime, "_jaxlib_version", lambda: (0, 8))  # before YNNPACK fusions
+    assert _runtime.loops_compiled_whole({"XLA_FLAGS": limit + "1000000000"})
 
 
 def test_the_xla_tuning_can_be_turned_off():
@@ -41,8 +66,8 @@ def test_the_xla_tuning_leaves_unchecked_jaxlib_versions_alone(monkeypatch):
     env: dict[str, str] = {}
     assert _runtime.tune_xla(env) == [] and env == {}
     monkeypatch.setattr(_runtime, "_jaxlib_version", lambda: (0, 10))
-    assert len(_runtime.tune_xla(env)) == 3
-    assert env["XLA_FLAGS"].count("--xla_cpu") == 2
+    assert len(_runtime.tune_xla(env)) == 4
+    assert env["XLA_FLAGS"].count("--xla_cpu") == 3
     assert (
         "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=" in env["XLA_FLAGS"]
     )

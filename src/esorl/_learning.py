@@ -18,6 +18,7 @@ from . import _validate as V
 from ._basis import Basis
 from ._plant import Cost, NominalModel
 from ._products import as_dots, dot, dots_now, matvec, quad
+from ._runtime import loops_compiled_whole
 
 
 class LearningGains(eqx.Module):
@@ -88,9 +89,11 @@ class PointData(NamedTuple):
 
 
 #: From this basis size l on, the grid's products are traced as XLA dots even for one trajectory
-#: (see esorl._products). Measured best of 15, one trajectory: Example 2 (l = 6, N = 125) 126 ms
-#: with multiply-and-sum, 45 ms with dots; Example 1 (l = 3) 5x5 17-20 / 20-21 ms, 9x9 28 / 25 ms,
-#: 15x15 25 / 33 ms.
+#: (see esorl._products), unless XLA compiles the solver's loops whole
+#: (:func:`esorl._runtime.loops_compiled_whole`, esorl's default), where multiply-and-sum wins.
+#: Without it, best of 15, one trajectory: Example 2 (l = 6, N = 125) 126 ms with
+#: multiply-and-sum, 45 ms with dots; Example 1 (l = 3) 5x5 17-20 / 20-21 ms, 9x9 28 / 25 ms.
+#: With it: Example 2 23 / 26-32 ms, Example 1 with 7 basis functions 8.6 / 26 µs per step.
 GRID_DOTS_FROM_L = 5
 
 
@@ -216,7 +219,8 @@ class Learner(eqx.Module):
 
     def grid_terms(self, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
         """:meth:`terms` at every data point x^i (batched with ``jax.vmap``)."""
-        with as_dots(dots_now() or self.size >= GRID_DOTS_FROM_L):
+        grid_dots = self.size >= GRID_DOTS_FROM_L and not loops_compiled_whole()
+        with as_dots(dots_now() or grid_dots):
             return jax.vmap(self.terms_at, in_axes=(0, None, None, None))(
                 self.grid_data(), theta_v, theta_c, Gamma
             )

@@ -4,15 +4,16 @@ Everything process-wide that esorl does to JAX is in this module, and each part 
 
 * float64 (``jax_enable_x64``) is switched on at import: the method's gains (ε = 0.01, ς1 = 2000)
   need it.
-* :func:`tune_xla` adds three XLA CPU settings to ``XLA_FLAGS`` at import, when JAX's backend has
+* :func:`tune_xla` adds four XLA CPU settings to ``XLA_FLAGS`` at import, when JAX's backend has
   not started yet and the user has not set them: the concurrency-optimised scheduler off (its
   per-operation scheduling costs more than it gains on the small sequential loops of one
   closed-loop solve: 25 → 20.5 ms on Example 1), the fusion emitters off (about 1 s less
   compile: 3.6 → 2.6 s) and the byte limit of XLA's small-while-loop pass raised from 1 kB to
   1 GB (``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=...``): the
   Runge-Kutta stage loop, with the right-hand side, then runs as one compiled kernel instead of
-  one kernel call per operation (Example 1 17.5 → 4.7 ms). ``ESORL_XLA_TUNING=0`` leaves
-  ``XLA_FLAGS`` alone.
+  one kernel call per operation (Example 1 17.5 → 4.7 ms); from jaxlib 0.9 also YNNPACK's library
+  fusions off (they keep a loop from being compiled whole: Example 2 47 → 26-32 ms).
+  ``ESORL_XLA_TUNING=0`` leaves ``XLA_FLAGS`` alone.
 * :func:`enable_compile_cache` turns on JAX's persistent compilation cache (the CLI does it by
   default), so a second ``esorl run`` in a fresh process loads the compiled solve from disk.
 * :func:`runtime_errors_as_nan` traces the compiled solves with equinox's runtime checks as NaN
@@ -25,6 +26,7 @@ Everything process-wide that esorl does to JAX is in this module, and each part 
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -40,7 +42,13 @@ XLA_CPU_FLAGS = {
     # raising that limit from 1 kB lets it compile the Runge-Kutta stage loop (with the whole
     # right-hand side) as one kernel: Example 1 17.5 -> 4.7 ms, 9x9 grid 31 -> 5.9 ms.
     "xla_backend_extra_options": "xla_cpu_small_while_loop_byte_threshold=1000000000",
+    # no YNNPACK library fusions: XLA made some of Example 2's grid reductions one, and a library
+    # fusion keeps a loop from being compiled whole (Example 2 47 -> 26-32 ms; vmapped batch of
+    # 256: 1.18 -> 0.66 s). The flag exists from jaxlib 0.9 (see _FLAG_SINCE).
+    "xla_cpu_experimental_ynn_fusion_type": "",
 }
+#: Flags of XLA_CPU_FLAGS that older jaxlib versions do not have: the first version that has it.
+_FLAG_SINCE = {"xla_cpu_experimental_ynn_fusion_type": (0, 9)}
 #: jaxlib versions in which the flags were checked; outside them XLA_FLAGS is left alone, since an
 #: unknown flag makes XLA abort the process.
 _TUNED_JAXLIB = ((0, 7), (0, 11))
@@ -78,10 +86,33 @@ def tune_xla(environ: Any = None) -> list[str]:
     if ver is None or not (_TUNED_JAXLIB[0] <= ver < _TUNED_JAXLIB[1]):
         return []
     current = env.get("XLA_FLAGS", "")
-    added = [f"--{k}={v}" for k, v in XLA_CPU_FLAGS.items() if f"--{k}" not in current]
+    added = [
+        f"--{k}={v}"
+        for k, v in XLA_CPU_FLAGS.items()
+        if f"--{k}" not in current and ver >= _FLAG_SINCE.get(k, (0,))
+    ]
     if added:
         env["XLA_FLAGS"] = " ".join([current, *added]).strip()
     return added
+
+
+def loops_compiled_whole(environ: Any = None) -> bool:
+    """Whether XLA compiles small loops into one kernel in this process (from ``XLA_FLAGS``).
+
+    True when the small-while-loop limit is at least 1 MB (esorl's setting or the user's) and no
+    YNNPACK library fusion can break the loop up (jaxlib < 0.9, or their types set to none). Then
+    the data grid's products are fastest as multiply-and-sum for every basis size (Example 1 with
+    7 functions: 3x faster than dots; Example 2: 23 against 26-32 ms); otherwise dots win from 5
+    functions (``esorl._learning.GRID_DOTS_FROM_L``).
+    """
+    flags = (os.environ if environ is None else environ).get("XLA_FLAGS", "")
+    limit = re.search(r"xla_cpu_small_while_loop_byte_threshold=(\d+)", flags)
+    if limit is None or int(limit.group(1)) < 10**6:
+        return False
+    ver = _jaxlib_version()
+    return (ver is not None and ver < (0, 9)) or bool(
+        re.search(r"--xla_cpu_experimental_ynn_fusion_type=(\s|$)", flags)
+    )
 
 
 def default_cache_dir() -> Path | None:
