@@ -80,22 +80,15 @@ def compare(res, base) -> tuple[float, float]:
 
 def cold_start() -> tuple[float, float, float]:
     """``import esorl``, then ``esorl run`` twice with one new persistent compile cache: the first
-    run compiles (and writes the cache), the second loads the compiled solve (see bench_cold.py
-    for the stages)."""
+    run compiles (and writes the cache), the second loads the compiled solve (bench_cold.py has
+    the stages and more runs)."""
+    from bench_cold import command
+
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import esorl"], check=True)
     t_import = time.perf_counter() - t0
-    runs = []
-    with tempfile.TemporaryDirectory() as d, tempfile.TemporaryDirectory() as cache:
-        for _ in range(2):
-            t0 = time.perf_counter()
-            subprocess.run(
-                [sys.executable, "-m", "esorl._cli", "--cache-dir", cache, "run",
-                 str(ROOT / "examples/example1.toml"), "--out", d, "--no-figures"],
-                check=True, capture_output=True,
-            )  # fmt: skip
-            runs.append(time.perf_counter() - t0)
-    return t_import, runs[0], runs[1]
+    with tempfile.TemporaryDirectory() as cache:
+        return t_import, command(cache), command(cache)
 
 
 def main() -> None:
