@@ -21,8 +21,8 @@ CHILD = r"""
 import json, resource, sys, time
 import numpy as np
 import esorl, jax
-from esorl._experiment import load_experiment
-from esorl._batch import simulate_batch, memory_estimate
+from esorl._experiments.experiment import load_experiment
+from esorl._studies.batch import simulate_batch, memory_estimate
 B, devices, save_dt = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
 exp, chunk = load_experiment(sys.argv[4]), int(sys.argv[5])
 x0 = np.random.default_rng(0).uniform(-2.0, 2.0, size=(B, 2))

@@ -6,9 +6,9 @@ Each row is a fresh Python process (``python benchmarks/bench_cold.py``, about 2
   lowering of the solve), compile (XLA, or loading it from the persistent cache) together with the
   monitors of :class:`esorl.SimulationResult` (trace + compile), either one after the other or, as
   :func:`esorl.simulate` does, the monitors on this thread while XLA compiles the solve on another
-  (:func:`esorl._runtime.compile_while`), the steady solve, writing the results;
+  (:func:`esorl._base.runtime.compile_while`), the steady solve, writing the results;
 * settings: XLA's defaults (``ESORL_XLA_TUNING=0``) against esorl's XLA CPU flags
-  (:mod:`esorl._runtime`), each without a persistent compile cache, then with a warm cache;
+  (:mod:`esorl._base.runtime`), each without a persistent compile cache, then with a warm cache;
 * ``esorl run examples/example1.toml --no-figures`` end to end (wall clock of the command): no
   cache, an empty cache (first run ever: compiles and writes it), a warm cache; and no cache with
   the interpreter's usual teardown (``ESORL_FAST_EXIT=0``) instead of ``os._exit``.
@@ -43,9 +43,9 @@ def child(cache: str, overlap: bool) -> None:
     import numpy as np
 
     from esorl import _simulate as S
-    from esorl._experiment import load_experiment
-    from esorl._result import _monitors_batch, compile_monitors
-    from esorl._runtime import compile_while, runtime_errors_as_nan
+    from esorl._base.runtime import compile_while, runtime_errors_as_nan
+    from esorl._experiments.experiment import load_experiment
+    from esorl._loops.result import _monitors_batch, compile_monitors
 
     exp = load_experiment(TOML)
     t_load = time.perf_counter()
@@ -99,7 +99,7 @@ def command(cache: str | None, fast_exit: bool = True) -> float:
            "ESORL_FAST_EXIT": "1" if fast_exit else "0"}  # fmt: skip
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "esorl._cli", "run", str(TOML), "--out", d,
+        subprocess.run([sys.executable, "-m", "esorl._cli.app", "run", str(TOML), "--out", d,
                         "--no-figures"], check=True, capture_output=True, env=env)  # fmt: skip
         return time.perf_counter() - t0
 

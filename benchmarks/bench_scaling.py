@@ -1,7 +1,8 @@
 """Wall time of one Example 1 run against the number of grid points N and the basis size l.
 
 Run ``python benchmarks/bench_scaling.py`` (several minutes: one compile per configuration).
-Times the compiled solve alone (``esorl._simulate.solve``: both phases, events) with the compile
+Times the compiled solve alone (``esorl._loops.simulate.solve``: both phases, events) with the
+compile
 split into trace/lower and XLA compile, and reports time per step, since the step count changes
 with the configuration. Writes its tables to ``benchmarks/results.md``.
 """
@@ -19,7 +20,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
 import esorl  # noqa: E402, F401
-from esorl._experiment import load_experiment  # noqa: E402
+from esorl._experiments.experiment import load_experiment  # noqa: E402
 
 # bases for the l-scaling: Θ(0) = the ideal weights of V* padded with 0 (so every run learns)
 BASES = {
@@ -34,7 +35,7 @@ def timed(exp, repeats: int = 3) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from esorl._simulate import (
+    from esorl._loops.simulate import (
         ClosedLoop,
         _solve_jit,
         initial_loop_state,

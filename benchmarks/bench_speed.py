@@ -30,7 +30,7 @@ from baselines import (  # noqa: E402
 )
 
 import esorl  # noqa: E402, F401
-from esorl._experiment import load_experiment  # noqa: E402
+from esorl._experiments.experiment import load_experiment  # noqa: E402
 
 FLOP_RATE = 1e9  # assumed scalar rate of one core (1 double-precision flop per ns) for the floor
 
@@ -50,7 +50,7 @@ def esorl_case(toml: Path, points: int, repeats: int = 5):
 def rhs_flops(exp) -> float:
     import jax
 
-    from esorl._simulate import ClosedLoop, initial_loop_state, with_grid_cache
+    from esorl._loops.simulate import ClosedLoop, initial_loop_state, with_grid_cache
 
     loop = with_grid_cache(ClosedLoop(exp.plant, exp.controller))  # as inside the solve
     y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from esorl._sampled import Controller
+from esorl._loops.sampled import Controller
 from esorl.gym import PlantEnv
 
 HERE = Path(__file__).resolve().parent

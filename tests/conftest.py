@@ -12,7 +12,7 @@ import pytest
 os.environ["ESORL_CACHE_DIR"] = "off"
 
 import esorl
-from esorl._experiment import Experiment, load_experiment
+from esorl._experiments.experiment import Experiment, load_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

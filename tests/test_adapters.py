@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import esorl
-from esorl._mixed import simulate_sampled
-from esorl._sampled import Controller
+from esorl._loops.mixed import simulate_sampled
+from esorl._loops.sampled import Controller
 from esorl.gym import PlantEnv
 
 H = 1e-3

@@ -1,4 +1,4 @@
-"""Batched closed loops (``esorl._batch``): one compiled solve, one result per member.
+"""Batched closed loops (``esorl._studies.batch``): one compiled solve, one result per member.
 
 Reference: Example 1's ideal weights Θ* = [1.5, 2, 1] (V* = 1.5x1² + 2x1x2 + x2², Section IV-A);
 the learning law drives Θc to them from any x(0) in X = [-2, 2]², up to the small λc2 bias.
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from esorl import ConfigError
-from esorl._batch import simulate_batch
+from esorl._studies.batch import simulate_batch
 
 THETA_STAR = np.array([1.5, 2.0, 1.0])
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import esorl
-from esorl import _checkpoint as ck
-from esorl._mixed import simulate_sampled
-from esorl._sampled import Controller
+from esorl._base import checkpoint as ck
+from esorl._loops.mixed import simulate_sampled
+from esorl._loops.sampled import Controller
 
 H = 1e-3
 
@@ -120,7 +120,7 @@ def test_failed_write_keeps_the_previous_checkpoint(ctrl_toml, tmp_path, monkeyp
 def test_sampled_loop_resumes_bit_for_bit(example1, tmp_path):
     """A loop with band-limited noise, checkpointed every 1.28 s, stopped at 1.28 s and resumed to
     2.56 s, equals the uninterrupted 2.56 s run exactly (every series, every bit)."""
-    from esorl._mixed import CHUNK, Noise
+    from esorl._loops.mixed import CHUNK, Noise
 
     every = CHUNK * 0.01  # one compiled chunk per checkpoint interval (save_dt = 0.01)
     kw = dict(state0=example1.state0, noise=Noise(0.01, 3, 20.0), config=example1.config)
@@ -145,8 +145,8 @@ def test_cli_loop_checkpoint_and_resume(example1, tmp_path):
 
     from typer.testing import CliRunner
 
-    from esorl._cli import app
-    from esorl._mixed import CHUNK
+    from esorl._cli.app import app
+    from esorl._loops.mixed import CHUNK
 
     every = CHUNK * 0.01
     src = str(example1.source)

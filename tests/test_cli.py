@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 from typer.testing import CliRunner
 
-from esorl._cli import app
+from esorl._cli.app import app
 
 EX1 = Path(__file__).resolve().parents[1] / "examples" / "example1.toml"
 runner = CliRunner()

@@ -14,9 +14,9 @@ import pytest
 import scipy.linalg
 from typer.testing import CliRunner
 
-from esorl._baselines import BlendedPlant, bandwidth_gains, make_adrc
-from esorl._compare import compare
-from esorl._experiment import load_experiment
+from esorl._experiments.experiment import load_experiment
+from esorl._loops.baselines import BlendedPlant, bandwidth_gains, make_adrc
+from esorl._studies.compare import compare
 
 V0_EXAMPLE1 = 1.5 * 1.5**2 + 2 * 1.5 * 1.5 + 1.5**2  # V*(x0) = 10.125, analytic
 
@@ -196,7 +196,7 @@ def test_comparison_files(cmp1, tmp_path):
 
 
 def test_cli_compare_reports_a_bad_file(tmp_path):
-    from esorl._cli import app
+    from esorl._cli.app import app
 
     res = CliRunner().invoke(app, ["compare", str(tmp_path / "missing.toml"), "--out", "x"])
     assert res.exit_code == 2
@@ -209,8 +209,8 @@ def test_the_remedy_rows_learn_example2_where_the_papers_law_does_not():
     import copy
     from pathlib import Path
 
-    from esorl._compare import compare
-    from esorl._experiment import load_experiment
+    from esorl._experiments.experiment import load_experiment
+    from esorl._studies.compare import compare
 
     exp = load_experiment(Path(__file__).resolve().parents[1] / "examples" / "example2.toml")
     cfg = copy.deepcopy(exp.config)

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from esorl import ConfigError, ExpressionError
-from esorl._experiment import load_experiment
+from esorl._experiments.experiment import load_experiment
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

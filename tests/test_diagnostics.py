@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from esorl._diagnostics import jacobian, rate_checks, rates
-from esorl._experiment import load_experiment
+from esorl._experiments.diagnostics import jacobian, rate_checks, rates
+from esorl._experiments.experiment import load_experiment
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

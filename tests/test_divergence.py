@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from esorl._experiment import load_experiment
+from esorl._experiments.experiment import load_experiment
 
 BASE = tomllib.loads(
     (Path(__file__).resolve().parents[1] / "examples" / "example1.toml").read_text()

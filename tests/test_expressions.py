@@ -6,7 +6,7 @@ import pytest
 import sympy as sp
 
 from esorl import ExpressionError
-from esorl._expressions import parse, to_jax
+from esorl._base.expressions import parse, to_jax
 
 SYMS = ["x1", "x2", "z1", "w", "t"]
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from esorl import Basis, ConfigError, Cost, Learner, LearningGains, NominalModel, grid
-from esorl._products import as_dots
+from esorl._base.products import as_dots
 
 THETA_STAR = np.array([1.5, 2.0, 1.0])  # V* = 1.5 x1² + 2 x1 x2 + x2² (Section IV-A)
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from esorl._experiment import load_experiment
-from esorl._reproduce import basis7_evidence, reproduce
+from esorl._experiments.experiment import load_experiment
+from esorl._studies.reproduce import basis7_evidence, reproduce
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

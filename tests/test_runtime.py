@@ -9,7 +9,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from esorl import _runtime
+from esorl._base import runtime as _runtime
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,7 +89,7 @@ def test_a_second_esorl_run_loads_the_compiled_solve_from_the_cache(tmp_path):
     gives the same numbers (a short horizon keeps this test quick)."""
     cache = tmp_path / "cache"
     env = {**os.environ, "ESORL_CACHE_DIR": str(cache)}
-    cmd = [sys.executable, "-m", "esorl._cli", "run", str(ROOT / "examples/example1.toml"),
+    cmd = [sys.executable, "-m", "esorl._cli.app", "run", str(ROOT / "examples/example1.toml"),
            "--t-final", "2", "--no-figures"]  # fmt: skip
     for k in (1, 2):
         out = tmp_path / f"out{k}"
@@ -113,7 +113,7 @@ def test_the_command_skips_the_teardown_but_keeps_its_exit_code_output_and_exit_
     bad.write_text((ROOT / "examples/example1.toml").read_text().replace("eps = 0.02", "eps = -1"))
     script = (
         "import atexit, pathlib, sys\n"
-        "import esorl._cli as cli\n"
+        "import esorl._cli.app as cli\n"
         f"atexit.register(lambda: pathlib.Path({str(flag)!r}).write_text('ran'))\n"
         "sys.argv = ['esorl', *sys.argv[1:]]\n"
         "sys.stdout.write('written-before ')\n"  # buffered: a pipe is not a terminal
@@ -180,7 +180,7 @@ def test_the_result_runs_the_monitors_compiled_ahead_without_compiling_again(exa
     from jax._src import monitoring
     from jax._src.dispatch import BACKEND_COMPILE_EVENT
 
-    from esorl import _result
+    from esorl._loops import result as _result
 
     inside = {"from_raw": False, "compiles": 0, "compiles_in_from_raw": 0}
     original = _result.SimulationResult.from_raw.__func__

@@ -16,9 +16,9 @@ import pytest
 from typer.testing import CliRunner
 
 from esorl import ConfigError
-from esorl._cli import app
-from esorl._experiment import load_experiment
-from esorl._sweep import Dist, SweepSpec, parse_values, plan, run_sweep
+from esorl._cli.app import app
+from esorl._experiments.experiment import load_experiment
+from esorl._studies.sweep import Dist, SweepSpec, parse_values, plan, run_sweep
 
 THETA_STAR = np.array([1.5, 2.0, 1.0])
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -17,9 +17,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import esorl  # noqa: E402
-from esorl._experiment import load_experiment  # noqa: E402
-from esorl._mixed import Noise, simulate_sampled  # noqa: E402
-from esorl._sampled import Actuator  # noqa: E402
+from esorl._experiments.experiment import load_experiment  # noqa: E402
+from esorl._loops.mixed import Noise, simulate_sampled  # noqa: E402
+from esorl._loops.sampled import Actuator  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = Path(__file__).resolve().parent

@@ -1,0 +1,156 @@
+"""The one validator: every check of user input goes through these functions.
+
+Each raises :class:`~esorl.ConfigError` with a message of the form
+``"<parameter>: got <value>; expected <what>"`` so that the user can find the offending entry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+
+from esorl._base.errors import ConfigError
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        if value.size <= 50:
+            return repr(np.round(value, 6).tolist())
+        return np.array2string(value, precision=6, threshold=20).replace("\n", "")
+    text = repr(value)
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def fail(name: str, value: Any, expected: str) -> ConfigError:
+    """Build the standard error for parameter ``name`` (raise the returned object)."""
+    return ConfigError(f"{name}: got {_show(value)}; expected {expected}")
+
+
+@contextmanager
+def context(prefix: str) -> Iterator[None]:
+    """Prefix the parameter names of errors raised inside the block (``[observer] L: ...``)."""
+    try:
+        yield
+    except ConfigError as err:
+        raise type(err)(f"{prefix} {err}") from err
+
+
+def scalar(
+    name: str,
+    value: Any,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = True,
+    high_open: bool = True,
+    integer: bool = False,
+) -> float:
+    """A finite real number, optionally inside an interval (open ends by default)."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise fail(name, value, "a real number") from None
+        if arr.shape != ():
+            raise fail(name, value, "a single real number")
+        value = float(arr)
+    v = float(value)
+    if not np.isfinite(v):
+        raise fail(name, value, "a finite real number")
+    if integer and v != int(v):
+        raise fail(name, value, "a whole number")
+    if low is not None and (v < low or (low_open and v == low)):
+        raise fail(name, value, _interval(low, high, low_open, high_open))
+    if high is not None and (v > high or (high_open and v == high)):
+        raise fail(name, value, _interval(low, high, low_open, high_open))
+    return v
+
+
+def _interval(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
+    if high is None:
+        return f"a number {'>' if low_open else '>='} {low:g}"
+    if low is None:
+        return f"a number {'<' if high_open else '<='} {high:g}"
+    lb = "(" if low_open else "["
+    hb = ")" if high_open else "]"
+    return f"a number in {lb}{low:g}, {high:g}{hb}"
+
+
+def positive(name: str, value: Any) -> float:
+    """A finite number > 0."""
+    return scalar(name, value, low=0.0)
+
+
+def vector(
+    name: str,
+    value: Any,
+    length: int | None = None,
+    *,
+    what: str = "",
+    allow_inf: bool = False,
+) -> np.ndarray:
+    """A 1-D float vector of the given length (a scalar is not accepted)."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise fail(name, value, f"a list of {length or ''} numbers".replace("  ", " ")) from None
+    if arr.ndim != 1 or (length is not None and arr.shape[0] != length):
+        exp = f"a vector of length {length}" if length is not None else "a 1-D vector"
+        if what:
+            exp += f" ({what})"
+        raise fail(name, value, exp)
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if bad.any():
+        raise fail(name, value, "finite numbers")
+    return arr
+
+
+def matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
+    """A float matrix of the given shape."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise fail(name, value, f"a {shape[0]}x{shape[1]} matrix of numbers") from None
+    if arr.shape != shape:
+        raise fail(name, value, f"a {shape[0]}x{shape[1]} matrix (got shape {arr.shape})")
+    if not np.isfinite(arr).all():
+        raise fail(name, value, "finite numbers")
+    return arr
+
+
+def positive_definite(name: str, value: np.ndarray) -> np.ndarray:
+    """A symmetric positive-definite matrix."""
+    if not np.allclose(value, value.T, rtol=1e-10, atol=1e-12):
+        raise fail(name, value, "a symmetric matrix")
+    eig = np.linalg.eigvalsh(value)
+    if eig.min() <= 0:
+        raise fail(name, value, f"a positive-definite matrix (smallest eigenvalue {eig.min():.3g})")
+    return value
+
+
+def callable_(name: str, value: Any) -> Callable[..., Any]:
+    if not callable(value):
+        raise fail(name, value, "a callable")
+    return value
+
+
+def keys(table: str, given: dict[str, Any], allowed: Sequence[str]) -> None:
+    """Reject unknown keys of a TOML table, naming the closest known key."""
+    import difflib
+
+    for key in given:
+        if key not in allowed:
+            close = difflib.get_close_matches(key, allowed, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ConfigError(
+                f"{table}: unknown key '{key}'{hint}; expected one of: {', '.join(allowed)}"
+            )
+
+
+def required(table: str, given: dict[str, Any], key: str) -> Any:
+    if key not in given:
+        raise ConfigError(f"{table}: missing required key '{key}'")
+    return given[key]

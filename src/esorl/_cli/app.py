@@ -1,0 +1,223 @@
+"""Command-line interface: esorl run, check, reproduce, compare, sweep, loop."""
+
+from __future__ import annotations
+
+import atexit
+import json
+import logging
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from esorl._base.errors import ConfigError
+from esorl._cli import compare as cli_compare
+from esorl._cli import loop as cli_loop
+from esorl._cli import reproduce as cli_reproduce
+from esorl._cli import sweep as cli_sweep
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="ESO-based reinforcement-learning disturbance-rejection control (esorl).",
+)
+console = Console()
+
+
+@app.callback()
+def _options(
+    cache_dir: Path | None = typer.Option(
+        None,
+        "--cache-dir",
+        help="Persistent compile cache (default $ESORL_CACHE_DIR or ~/.cache/esorl/jax).",
+    ),
+    no_cache: bool = typer.Option(
+        False, "--no-cache", help="Compile afresh: no persistent compile cache."
+    ),
+) -> None:
+    """Options of every command: the persistent compile cache (a later run loads the compiled
+    solve from disk instead of compiling it)."""
+    from esorl._base.runtime import enable_compile_cache
+
+    if not no_cache:
+        enable_compile_cache(cache_dir)
+
+
+def _load(path: Path):
+    from esorl._experiments.experiment import load_experiment
+
+    try:
+        return load_experiment(path)
+    except ConfigError as err:
+        console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
+        raise typer.Exit(2) from None
+
+
+def _progress() -> Progress:
+    return Progress(
+        SpinnerColumn(),
+        TextColumn("{task.description}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    )
+
+
+@app.command()
+def run(
+    file: Path = typer.Argument(..., help="Experiment TOML file."),
+    out: Path = typer.Option(Path("out"), "--out", "-o", help="Output directory."),
+    t_final: float | None = typer.Option(
+        None, help="Override t_final (s) of the simulation table."
+    ),
+    sample_time: float | None = typer.Option(
+        None,
+        help="Run the controller sampled at this period (s); also the loop table's sample_time.",
+    ),
+    checkpoint_every: float | None = typer.Option(
+        None, help="Checkpoint the sampled loop every T seconds (to OUT/checkpoint.npz)."
+    ),
+    resume: Path | None = typer.Option(None, help="Continue a sampled loop from a checkpoint."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
+) -> None:
+    """Simulate an experiment and write figures, series.npz and summary.json to OUT.
+
+    Continuous time by default; a sampled-data loop (plant solved between samples, controller
+    stepped every h) when a sample time is given here or in the loop table of the file.
+    """
+    from esorl._loops.mixed import LoopOptions, run_experiment
+
+    t_start = time.perf_counter()
+    with _progress() as prog:
+        task = prog.add_task(f"loading {file}", total=None)
+        exp = _load(file)
+        prog.update(task, description=f"compiling and simulating '{exp.name}'")
+        try:
+            h = (
+                sample_time
+                if sample_time is not None
+                else LoopOptions.from_config(exp.config).sample_time
+            )
+            if h is None and (checkpoint_every is not None or resume is not None):
+                raise ConfigError(
+                    "--checkpoint-every/--resume: checkpoints are for the sampled loop; expected "
+                    "--sample-time or [loop] sample_time"
+                )
+            if h is None:
+                result = exp.run(**({} if t_final is None else {"t_final": t_final}))
+            else:
+                result = run_experiment(
+                    exp, t_final=t_final, sample_time=h, checkpoint_every=checkpoint_every,
+                    checkpoint_path=out / "checkpoint.npz" if checkpoint_every else None,
+                    resume=resume,
+                )  # fmt: skip
+        except ConfigError as err:
+            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
+            raise typer.Exit(2) from None
+        prog.update(task, description="writing results")
+        result.meta["wall_total_s"] = time.perf_counter() - t_start
+        result.save(out)
+        if exp.source is not None:
+            shutil.copyfile(exp.source, out / "experiment.toml")
+        if not no_figures:
+            prog.update(task, description="drawing figures")
+            result.plot(out)
+        prog.update(task, description="done")
+    _print_summary(result.summary(), out)
+    if not result.ok:
+        raise typer.Exit(1)
+
+
+def _print_summary(s: dict, out: Path) -> None:
+    t = Table(title=f"{s['name']}: {s['status']}", show_header=False)
+    for key in (
+        "theta_c",
+        "theta_ref",
+        "theta_err_max",
+        "t_converged_1pct",
+        "x_final",
+        "x_absmax_last_10pct",
+        "a4_min",
+        "bellman_rms_final",
+        "gamma_freeze_t",
+        "J",
+        "n_steps",
+        "wall_s",
+    ):
+        v = s.get(key)
+        if isinstance(v, list):
+            v = "[" + ", ".join(f"{a:.6g}" for a in v) + "]"
+        elif isinstance(v, float):
+            v = f"{v:.6g}"
+        t.add_row(key, str(v))
+    console.print(t)
+    console.print(f"results written to [bold]{out}[/]")
+
+
+@app.command()
+def check(
+    file: Path = typer.Argument(..., help="Experiment TOML file."),
+    as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
+) -> None:
+    """Validate an experiment and report A3 (eq. 29), A4 (eq. 30) and the ESO bounds."""
+    from esorl._experiments.diagnostics import rate_checks
+
+    exp = _load(file)
+    report = exp.check() + rate_checks(exp)
+    if as_json:
+        console.print_json(json.dumps([c.as_dict() for c in report]))
+        return
+    t = Table(title=f"{exp.name}: checks (no simulation)")
+    for col in ("check", "value", "requirement", "result", "note"):
+        t.add_column(col)
+    for c in report:
+        t.add_row(
+            c.name, c.value, c.requirement, "[green]pass[/]" if c.ok else "[red]FAIL[/]", c.note
+        )
+    console.print(f"[green]{file} is valid[/]")
+    console.print(t)
+
+
+for _commands in (cli_reproduce, cli_sweep, cli_compare, cli_loop):
+    _commands.register(app)  # each module of esorl._cli defines register(app)
+
+
+def main() -> None:
+    """The ``esorl`` command. Ends without the interpreter's teardown (see :func:`_exit_now`)."""
+    try:
+        app()
+    except SystemExit as stop:
+        fast = os.environ.get("ESORL_FAST_EXIT", "1") != "0"
+        if fast and (stop.code is None or isinstance(stop.code, int)):
+            _exit_now(stop.code or 0)
+        raise
+
+
+def _exit_now(code: int) -> None:
+    """Exit with ``code`` once the command is done, skipping the interpreter's teardown.
+
+    Tearing down JAX and XLA (the compiled executables, the compiler, their thread pools) takes
+    0.5-0.8 s after a run, 10-15 % of a cold ``esorl run``; the command's output is complete by
+    then. The exit handlers still run (Ray's shutdown, temporary directories, JAX's own), the
+    standard streams and logging are flushed, then the process ends with ``os._exit``.
+    ``ESORL_FAST_EXIT=0`` exits the usual way.
+    """
+    atexit._run_exitfuncs()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed or broken pipe: nothing left to write
+            pass
+    os._exit(code)
+
+
+if __name__ == "__main__":
+    main()

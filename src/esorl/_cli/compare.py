@@ -1,0 +1,86 @@
+"""``esorl compare FILE.toml --out DIR``: esorl vs the oracle, ADRC, RL w/o observer, LQR + ESO."""
+
+from __future__ import annotations
+
+import copy
+import shutil
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from esorl._base.errors import ConfigError
+
+console = Console()
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``compare`` command to the esorl CLI."""
+
+    @app.command()
+    def compare(
+        file: Path = typer.Argument(..., help="Experiment TOML file."),
+        out: Path = typer.Option(Path("compare"), "--out", "-o", help="Output directory."),
+        t_final: float | None = typer.Option(None, help="Override the experiment's t_final (s)."),
+        omega_c: float | None = typer.Option(
+            None, help="Classic ADRC controller bandwidth (default: |poles| of the LQR)."
+        ),
+        band: float | None = typer.Option(
+            None, help="Settling band on max_i |x_i| (default 2 % of max_i |x_i(0)|)."
+        ),
+        no_study: bool = typer.Option(
+            False, "--no-study", help="Skip esorl's initial-weight study (Θ(0) towards Θ*)."
+        ),
+        no_remedy: bool = typer.Option(
+            False, "--no-remedy", help="Skip the esorl + remedy rows (precondition = true)."
+        ),
+        no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
+    ) -> None:
+        """Run esorl, the oracle, classic ADRC, RL without the observer and LQR + ESO on the
+        same plant (and on the disturbance-free nominal plant); write comparison.md/.csv/.json,
+        series.npz and overlaid plots of x, u and the cumulative cost to OUT."""
+        from esorl._experiments.experiment import load_experiment
+        from esorl._studies.compare import compare as run_compare
+
+        try:
+            exp = load_experiment(file)
+            remedy = None
+            if not no_remedy and exp.remedy is None:
+                cfg = copy.deepcopy(exp.config)
+                cfg.setdefault("learning", {})["precondition"] = True
+                remedy = load_experiment(cfg)
+            with console.status(f"compiling and simulating 5 controllers on '{exp.name}'"):
+                cmp = run_compare(
+                    exp,
+                    t_final=t_final,
+                    omega_c=omega_c,
+                    band=band,
+                    alphas=() if no_study else (0.5, 0.2, 0.1, 0.0),
+                    remedy=remedy,
+                )
+        except ConfigError as err:
+            console.print(f"[bold red]configuration error[/]: {err}")
+            raise typer.Exit(2) from None
+        cmp.save(out, figures=not no_figures)
+        if exp.source is not None:
+            shutil.copyfile(exp.source, out / "experiment.toml")
+        t = Table(title=f"{exp.name}: comparison (T = {cmp.meta['t_final']:g} s)")
+        cols = ("J", "J_nom", "ISE", "t_settle", "peak_u", "ultimate_bound", "weight_err")
+        for c in ("controller", "variant", "status", *cols):
+            t.add_column(c)
+        for r in cmp.runs:
+            status = r.status if r.status == "ok" else "[red]" + r.status + "[/]"
+            t.add_row(r.controller, r.variant, status, *(_cell(r.metrics[c]) for c in cols))
+        Console(width=max(console.width, 150)).print(t)
+        console.print(f"results written to [bold]{out}[/]")
+        if any(r.status != "ok" for r in cmp.runs if r.controller == "esorl"):
+            raise typer.Exit(1)
+
+
+def _cell(v: object) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return "never" if v == float("inf") else f"{v:.4g}"
+    return str(v)

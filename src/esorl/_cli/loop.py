@@ -1,0 +1,97 @@
+"""``esorl loop``: run an experiment as a sampled-data loop, with checkpoints and resume."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+from esorl._base.errors import ConfigError
+
+console = Console()
+
+
+def run_loop(
+    file: Path,
+    out: Path,
+    *,
+    sample_time: float | None = None,
+    t_final: float | None = None,
+    checkpoint_every: float | None = None,
+    checkpoint: Path | None = None,
+    resume: Path | None = None,
+    figures: bool = True,
+):
+    """Load ``file``, run :func:`esorl._loops.mixed.run_experiment`, write the result to ``out``.
+
+    With ``checkpoint_every`` the loop state is checkpointed to ``checkpoint`` (default
+    ``out/checkpoint.npz``); ``resume`` continues from such a file bit-for-bit.
+    """
+    from esorl._experiments.experiment import load_experiment
+    from esorl._loops.mixed import run_experiment
+
+    t_start = time.perf_counter()
+    exp = load_experiment(file)
+    ck_path = checkpoint or (out / "checkpoint.npz" if checkpoint_every is not None else None)
+    result = run_experiment(
+        exp,
+        t_final=t_final,
+        sample_time=sample_time,
+        checkpoint_every=checkpoint_every,
+        checkpoint_path=ck_path,
+        resume=resume,
+    )
+    result.meta["wall_total_s"] = time.perf_counter() - t_start
+    result.save(out)
+    if exp.source is not None:
+        shutil.copyfile(exp.source, out / "experiment.toml")
+    if figures:
+        result.plot(out)
+    return result
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def loop(
+        file: Path = typer.Argument(..., help="Experiment TOML file."),
+        out: Path = typer.Option(Path("out"), "--out", "-o", help="Output directory."),
+        sample_time: float | None = typer.Option(
+            None, "--sample-time", help="Sample time h (s); overrides [loop] sample_time."
+        ),
+        t_final: float | None = typer.Option(None, help="Override [simulation] t_final (s)."),
+        checkpoint_every: float | None = typer.Option(
+            None, "--checkpoint-every", help="Write a checkpoint every T seconds of loop time."
+        ),
+        checkpoint: Path | None = typer.Option(
+            None, "--checkpoint", help="Checkpoint file (default OUT/checkpoint.npz)."
+        ),
+        resume: Path | None = typer.Option(None, "--resume", help="Continue from a checkpoint."),
+        no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
+    ) -> None:
+        """Run FILE as a sampled-data loop (controller at h, plant continuous) and write OUT."""
+        try:
+            result = run_loop(
+                file,
+                out,
+                sample_time=sample_time,
+                t_final=t_final,
+                checkpoint_every=checkpoint_every,
+                checkpoint=checkpoint,
+                resume=resume,
+                figures=not no_figures,
+            )
+        except ConfigError as err:  # includes CheckpointError
+            console.print(f"[bold red]configuration error[/]: {err}")
+            raise typer.Exit(2) from None
+        s = result.summary()
+        console.print(
+            f"{s['name']}: {s['status']}; h = {s.get('sample_time')} s; "
+            f"Θc = {[round(v, 6) for v in s['theta_c']]}; "
+            f"max|x| last 10% = {[round(v, 6) for v in s['x_absmax_last_10pct']]}"
+        )
+        console.print(f"results written to [bold]{out}[/]")
+        if not result.ok:
+            raise typer.Exit(1)

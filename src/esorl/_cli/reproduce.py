@@ -1,0 +1,25 @@
+"""``esorl reproduce --out DIR``: every experiment of Section IV, paper settings and remedy."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``reproduce`` command to the esorl CLI."""
+
+    @app.command()
+    def reproduce(
+        out: Path = typer.Option(Path("reproduction"), "--out", help="output directory"),
+    ) -> None:
+        """Run all experiments of the paper (paper settings and the remedy, side by side), write
+        Figs 1, 3, 4, 6-14, report.md and report.json into OUT."""
+        from esorl._studies.reproduce import reproduce as run_all
+
+        res = run_all(out)
+        typer.echo(
+            f"wrote {out}/report.md, report.json and {len(res['figures'])} figures "
+            f"in {res['runtime_s']:.0f} s"
+        )

@@ -1,0 +1,83 @@
+"""``esorl sweep``: parameter sweeps and Monte Carlo studies (see :mod:`esorl._studies.sweep`)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from esorl._base.errors import ConfigError
+
+console = Console()
+
+
+def sweep(
+    file: Path = typer.Argument(..., help="Experiment TOML file (may hold a [sweep] table)."),
+    vary: list[str] = typer.Option(
+        [],
+        "--vary",
+        help="KEY=VALUES, e.g. learning.lambda_v2=1,5,10 or initial.x=uniform(-2,2) or "
+        "learning.grid.points=3,5,7 (repeatable; overrides the [sweep] table's key).",
+    ),
+    samples: int | None = typer.Option(None, "--samples", "-k", help="Draws per combination."),
+    seed: int | None = typer.Option(None, help="Seed of the random draws."),
+    out: Path = typer.Option(Path("sweep_out"), "--out", "-o", help="Output directory."),
+    backend: str | None = typer.Option(None, help="'local' (default) or 'ray'."),
+    t_final: float | None = typer.Option(None, help="Horizon of every member (s)."),
+    save_dt: float | None = typer.Option(None, help="Saved-series spacing (s), default 0.05."),
+    no_plots: bool = typer.Option(False, "--no-plots", help="Skip the summary plots."),
+) -> None:
+    """Run many closed loops (vmapped batches) and write sweep.csv/.parquet and plots to OUT."""
+    from esorl._experiments.experiment import load_experiment
+    from esorl._studies.sweep import SweepSpec, parse_values, run_sweep, summary
+
+    try:
+        exp = load_experiment(file)
+        table = dict(exp.config.get("sweep", {}))
+        spec = SweepSpec.from_table(table) if table.get("vary") or not vary else None
+        base_vary = dict(spec.vary) if spec is not None else {}
+        for item in vary:
+            if "=" not in item:
+                raise ConfigError(f"--vary: got '{item}'; expected KEY=VALUES")
+            key, values = item.split("=", 1)
+            base_vary[key.strip()] = parse_values(key.strip(), values)
+        kw = {k: v for k, v in table.items() if k != "vary"}
+        for k, v in (("samples", samples), ("seed", seed), ("backend", backend),
+                     ("t_final", t_final), ("save_dt", save_dt)):  # fmt: skip
+            if v is not None:
+                kw[k] = v
+        spec = SweepSpec(vary=base_vary, **kw).checked()
+    except ConfigError as err:
+        console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
+        raise typer.Exit(2) from None
+
+    cols = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*cols, console=console) as prog:
+        task = prog.add_task(f"sweep '{exp.name}' ({spec.backend})", total=None)
+
+        def progress(groups: int, done: int, total: int) -> None:
+            prog.update(task, completed=done, total=total, description=f"{groups} group(s) done")
+
+        try:
+            result = run_sweep(exp.config, spec, out, progress=progress, plots=not no_plots)
+        except ConfigError as err:
+            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
+            raise typer.Exit(2) from None
+    s = summary(result)
+    (out / "summary.json").write_text(json.dumps(s, indent=2))
+    console.print_json(json.dumps(s))
+    console.print(f"{len(result)} members written to [bold]{out}/sweep.csv[/]")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``sweep`` to the esorl CLI."""
+    app.command("sweep")(sweep)

@@ -1,0 +1,142 @@
+"""The ESO-based RL control law: ESO (eq. eso, 28) + learning (eq. 15-17) + control law (eq. 27).
+
+The controller is one component with its own state, :class:`ControllerState`. Its pure functional
+core (:meth:`ControlLaw.control` and :meth:`ControlLaw.derivative`) serves both the continuous-time
+closed loop of :func:`esorl.simulate` and sampled loops.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from esorl._base import validate as V
+from esorl._core.basis import Basis
+from esorl._core.learning import Learner, LearningGains
+from esorl._core.observer import ESO
+from esorl._core.plant import Cost, NominalModel
+
+
+class ControllerState(NamedTuple):
+    """State of the controller: ESO estimate x̂ (n+1), critic Θ_v, actor Θ_c and gain Γ."""
+
+    xhat: Array
+    theta_v: Array
+    theta_c: Array
+    Gamma: Array
+
+
+class ControlLaw(eqx.Module):
+    """ESO + simulation-of-experience actor-critic + compensating control law (Fig. 1).
+
+    Parameters
+    ----------
+    nominal : NominalModel
+        Known f0, g0 (with optional smooth saturation M_f, M_g).
+    cost : Cost
+        Q(x), R of eq. (24).
+    eso : ESO
+        Observer gains L, ε and output bounds M_i.
+    basis : Basis
+        φ(x).
+    points : array, shape (N, n)
+        Data points x^i (for example :func:`esorl.grid`).
+    gains : LearningGains
+        Adaptation gains.
+    """
+
+    eso: ESO
+    learner: Learner
+
+    def __init__(
+        self,
+        nominal: NominalModel,
+        cost: Cost,
+        eso: ESO,
+        basis: Basis,
+        points: Array | np.ndarray,
+        gains: LearningGains | None = None,
+    ):
+        if eso.order != nominal.n + 1:
+            raise V.fail("ESO.L", np.asarray(eso.L).tolist(), f"n+1 = {nominal.n + 1} gains")
+        self.eso = eso
+        self.learner = Learner(nominal, cost, basis, points, gains or LearningGains())
+
+    @property
+    def n(self) -> int:
+        """Relative degree n."""
+        return self.learner.nominal.n
+
+    @property
+    def nominal(self) -> NominalModel:
+        return self.learner.nominal
+
+    def init_state(
+        self,
+        xhat: Array | np.ndarray | list[float] | None = None,
+        theta_v: Array | np.ndarray | list[float] | float = 0.0,
+        theta_c: Array | np.ndarray | list[float] | float | None = None,
+        Gamma: Array | np.ndarray | float = 100.0,
+    ) -> ControllerState:
+        """Initial state. Scalars broadcast (``Gamma=100`` means Γ(0) = 100 I).
+
+        ``theta_c`` defaults to ``theta_v`` (Θ_c(0) = Θ_v(0), as in the paper).
+        """
+        l = self.learner.size
+        m = self.n + 1
+        xh = np.zeros(m) if xhat is None else V.vector("xhat", xhat, m, what="x̂_1..x̂_{n+1}")
+        tv = _weights("theta_v", theta_v, l)
+        tc = tv if theta_c is None else _weights("theta_c", theta_c, l)
+        if np.ndim(Gamma) == 0:
+            G = V.positive("Gamma0", Gamma) * np.eye(l)
+        else:
+            G = V.positive_definite("Gamma0", V.matrix("Gamma0", Gamma, (l, l)))
+        if np.linalg.eigvalsh(G)[-1] > float(self.learner.gains.gamma_bound):
+            raise V.fail("Gamma0", G, f"‖Γ(0)‖ <= ς1 = {float(self.learner.gains.gamma_bound)}")
+        return ControllerState(jnp.asarray(xh), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G))
+
+    def xbar(self, state: ControllerState) -> Array:
+        """Saturated ESO output x̄ (eq. 28), n+1 components."""
+        return self.eso.output(state.xhat)
+
+    def policy(self, state: ControllerState) -> Array:
+        """Nominal optimal-control estimate û0(x̄, Θ_c) (eq. 26)."""
+        return self.learner.policy(self.xbar(state)[:-1], state.theta_c)
+
+    def control(self, state: ControllerState) -> Array:
+        """Control u = û0(x̄, Θ_c) - x̄_{n+1}/g0(x̄) (eq. 27)."""
+        xb = self.xbar(state)
+        x = xb[:-1]
+        return self.learner.policy(x, state.theta_c) - xb[-1] / self.nominal.g0(x)
+
+    def derivative(
+        self,
+        state: ControllerState,
+        y: Array,
+        u: Array,
+        gamma_active: Array | bool | None = None,
+    ) -> ControllerState:
+        """Time derivative of the controller state given the output y and the applied u.
+
+        The ESO (eq. ``eso``) is driven by y and u; the learning laws (15)-(17) by x̄.
+        ``gamma_active`` is the indicator of eq. (16) (``None``: evaluated from Γ).
+        """
+        nom = self.nominal
+        d_xhat = self.eso.derivative(
+            state.xhat, y, nom.f0(state.xhat[:-1]), nom.g0(state.xhat[:-1]), u
+        )
+        xb = self.xbar(state)[:-1]
+        dv, dG, dc = self.learner.derivative(
+            xb, state.theta_v, state.theta_c, state.Gamma, gamma_active
+        )
+        return ControllerState(d_xhat, dv, dc, dG)
+
+
+def _weights(name: str, value: Any, l: int) -> np.ndarray:
+    if np.ndim(value) == 0:
+        return np.full(l, V.scalar(name, value))
+    return V.vector(name, value, l, what="one weight per basis function")

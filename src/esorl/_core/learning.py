@@ -1,0 +1,279 @@
+"""Simulation-of-experience actor-critic learning (Section III-A).
+
+Bellman errors δ_t (eq. 7) and δ_i (eq. 49), the least-squares critic law with gain Γ (eq. 15-16),
+the actor law (eq. 17) and the A4 monitor (eq. 30).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from esorl._base import validate as V
+from esorl._base.products import as_dots, dot, dots_now, matvec, quad
+from esorl._base.runtime import loops_compiled_whole
+from esorl._core.basis import Basis
+from esorl._core.plant import Cost, NominalModel
+
+
+class LearningGains(eqx.Module):
+    """Adaptation gains of eq. (15)-(17).
+
+    Parameters
+    ----------
+    lambda_v1, lambda_v2 : float
+        Critic gains λ_v1 (trajectory term) and λ_v2 (data-grid term), > 0.
+    lambda_c1, lambda_c2 : float
+        Actor gains λ_c1 (pull towards Θ_v) and λ_c2 (leakage), > 0.
+    gamma : float
+        Normalisation gain γ of ρ = 1 + γ μᵀΓμ, > 0.
+    beta : float
+        Forgetting factor β of eq. (16), > 0.
+    gamma_bound : float
+        ς1, the bound on ‖Γ‖ in the indicator of eq. (16), > 0.
+    """
+
+    lambda_v1: Array
+    lambda_v2: Array
+    lambda_c1: Array
+    lambda_c2: Array
+    gamma: Array
+    beta: Array
+    gamma_bound: Array
+
+    def __init__(
+        self,
+        lambda_v1: float = 1.0,
+        lambda_v2: float = 5.0,
+        lambda_c1: float = 100.0,
+        lambda_c2: float = 0.1,
+        gamma: float = 0.5,
+        beta: float = 100.0,
+        gamma_bound: float = 2000.0,
+    ):
+        self.lambda_v1 = jnp.asarray(V.positive("lambda_v1", lambda_v1))
+        self.lambda_v2 = jnp.asarray(V.positive("lambda_v2", lambda_v2))
+        self.lambda_c1 = jnp.asarray(V.positive("lambda_c1", lambda_c1))
+        self.lambda_c2 = jnp.asarray(V.scalar("lambda_c2", lambda_c2, low=0.0, low_open=False))
+        self.gamma = jnp.asarray(V.positive("gamma", gamma))
+        self.beta = jnp.asarray(V.scalar("beta", beta, low=0.0, low_open=False))
+        self.gamma_bound = jnp.asarray(V.positive("gamma_bound", gamma_bound))
+
+
+class PointTerms(NamedTuple):
+    """Quantities of the learning laws at one point x (trajectory point x̄ or grid point x^i)."""
+
+    mu: Array  # μ = φ_x(x) [A x + B (f0 + g0 û0)]
+    delta: Array  # Bellman error δ (eq. 7)
+    rho: Array  # ρ = 1 + γ μᵀ Γ μ
+    g_theta: Array  # Gᵀ Θ_c with G = φ_x B g0 R⁻¹ g0 Bᵀ φ_xᵀ
+    u0: Array  # û0(x, Θ_c) (eq. 26)
+
+
+class PointData(NamedTuple):
+    """The parts of eq. (7) and (15)-(17) that depend on the point x only (not on Θ, Γ).
+
+    μ is affine in û0: μ = φ_x (A x + B f0) + φ_x B g0 û0 = ``a + b g0 û0``. On the fixed data grid
+    these are constants, computed once per solve (:meth:`Learner.with_grid_cache`).
+    """
+
+    a: Array  # φ_x(x) [A x + B f0(x)]
+    b: Array  # φ_x(x) B (last column of φ_x)
+    g0: Array  # g0(x)
+    q: Array  # Q(x)
+
+
+#: From this basis size l on, the grid's products are traced as XLA dots even for one trajectory
+#: (see esorl._base.products), unless XLA compiles the solver's loops whole
+#: (:func:`esorl._base.runtime.loops_compiled_whole`, esorl's default), where multiply-and-sum wins.
+#: Without it, best of 15, one trajectory: Example 2 (l = 6, N = 125) 126 ms with
+#: multiply-and-sum, 45 ms with dots; Example 1 (l = 3) 5x5 17-20 / 20-21 ms, 9x9 28 / 25 ms.
+#: With it: Example 2 23 / 26-32 ms, Example 1 with 7 basis functions 8.6 / 26 µs per step.
+GRID_DOTS_FROM_L = 5
+
+
+@eqx.filter_jit
+def _g0_on_points(nominal: NominalModel, pts: Array) -> Array:
+    """g0 at every point, compiled as one program (eagerly it is tens of small compiles)."""
+    return jax.vmap(nominal.g0)(pts)
+
+
+def gamma_norm(Gamma: Array) -> Array:
+    """‖Γ‖, the spectral norm (largest eigenvalue of the symmetric gain Γ)."""
+    return jnp.linalg.eigvalsh(0.5 * (Gamma + Gamma.T))[-1]
+
+
+class Learner(eqx.Module):
+    """The actor-critic of eq. (25)-(26) with the update laws (15)-(17) on a data grid.
+
+    Parameters
+    ----------
+    nominal : NominalModel
+        Known f0, g0 used to extrapolate the Bellman error (simulation of experience).
+    cost : Cost
+        Q(x) and R.
+    basis : Basis
+        φ(x), l functions.
+    points : array, shape (N, n)
+        The data points x^i of eq. (49).
+    gains : LearningGains
+        λ_v1, λ_v2, λ_c1, λ_c2, γ, β, ς1.
+    """
+
+    nominal: NominalModel
+    cost: Cost
+    basis: Basis
+    points: Array
+    gains: LearningGains
+    grid_cache: PointData | None
+
+    def __init__(
+        self,
+        nominal: NominalModel,
+        cost: Cost,
+        basis: Basis,
+        points: Array | np.ndarray,
+        gains: LearningGains,
+    ):
+        if basis.n != nominal.n:
+            raise V.fail("Basis.n", basis.n, f"the nominal model's n = {nominal.n}")
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != nominal.n or pts.shape[0] < 1:
+            raise V.fail("points", pts.shape, f"an (N, {nominal.n}) array of data points")
+        g0 = np.asarray(_g0_on_points(nominal, jnp.asarray(pts)))
+        scale = max(float(np.abs(g0).max()), 1e-300)
+        small = np.abs(g0) <= 1e-9 * scale
+        if small.any() or (g0.min() < 0 < g0.max()):
+            i = int(np.argmin(np.abs(g0)))
+            raise V.fail(
+                "nominal.g0",
+                f"g0(x) = {g0[i]:.3g} at the data point x = {pts[i].tolist()}",
+                "g0(x) != 0 with one sign over the data grid (Section II: g0 != 0)",
+            )
+        self.nominal = nominal
+        self.cost = cost
+        self.basis = basis
+        self.points = jnp.asarray(pts)
+        self.gains = gains
+        self.grid_cache = None
+
+    @property
+    def size(self) -> int:
+        """Number of basis functions l."""
+        return self.basis.size
+
+    # --- eq. (26) and the pieces of eq. (7) --------------------------------------------------
+    def policy(self, x: Array, theta_c: Array) -> Array:
+        """Actor û0(x, Θ_c) = -½ R⁻¹ g0(x) Bᵀ φ_xᵀ(x) Θ_c (eq. 26)."""
+        b = self.basis.jacobian(x)[:, -1]
+        return -0.5 / self.cost.R * self.nominal.g0(x) * dot(b, theta_c)
+
+    def point_data(self, x: Array) -> PointData:
+        """φ_x(x) [A x + B f0(x)], φ_x(x) B, g0(x) and Q(x) at one point."""
+        phix = self.basis.jacobian(x)
+        return PointData(
+            matvec(phix, self.nominal.drift(x, jnp.zeros(()))),
+            phix[:, -1],
+            self.nominal.g0(x),
+            self.cost.Q(x),
+        )
+
+    def terms_at(self, d: PointData, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
+        """μ, δ, ρ, Gᵀ Θ_c and û0 from a point's :class:`PointData` (eq. 7, 15-17, 26)."""
+        s = dot(d.b, theta_c)
+        u0 = -0.5 / self.cost.R * d.g0 * s
+        mu = d.a + (d.g0 * u0) * d.b
+        delta = dot(theta_v, mu) + d.q + self.cost.R * u0 * u0
+        rho = 1.0 + self.gains.gamma * quad(mu, Gamma)
+        g_theta = (d.g0 * d.g0 / self.cost.R) * s * d.b
+        return PointTerms(mu, delta, rho, g_theta, u0)
+
+    def terms(self, x: Array, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
+        """μ, δ, ρ, Gᵀ Θ_c and û0 at one point (eq. 7, 15-17)."""
+        return self.terms_at(self.point_data(x), theta_v, theta_c, Gamma)
+
+    def grid_data(self) -> PointData:
+        """:class:`PointData` at every data point x^i (the cache if set, else computed)."""
+        if self.grid_cache is not None:
+            return self.grid_cache
+        return jax.vmap(self.point_data)(self.points)
+
+    def with_grid_cache(self) -> Learner:
+        """This learner with the grid's :class:`PointData` computed once and stored.
+
+        The data points do not move, so inside a solve the grid terms of eq. (15)-(17) reduce to a
+        few products with these constants instead of a Jacobian of φ per point and evaluation.
+        """
+        return eqx.tree_at(
+            lambda m: m.grid_cache, self, self.grid_data(), is_leaf=lambda v: v is None
+        )
+
+    def bellman_error(self, x: Array, theta_v: Array, theta_c: Array) -> Array:
+        """δ(x, Θ_v, Θ_c) of eq. (7)."""
+        return self.terms(x, theta_v, theta_c, jnp.zeros((self.size, self.size))).delta
+
+    def grid_terms(self, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
+        """:meth:`terms` at every data point x^i (batched with ``jax.vmap``)."""
+        grid_dots = self.size >= GRID_DOTS_FROM_L and not loops_compiled_whole()
+        with as_dots(dots_now() or grid_dots):
+            return jax.vmap(self.terms_at, in_axes=(0, None, None, None))(
+                self.grid_data(), theta_v, theta_c, Gamma
+            )
+
+    # --- update laws ---------------------------------------------------------------------------
+    def derivative(
+        self,
+        xbar: Array,
+        theta_v: Array,
+        theta_c: Array,
+        Gamma: Array,
+        gamma_active: Array | bool | None = None,
+    ) -> tuple[Array, Array, Array]:
+        """``(dΘ_v/dt, dΓ/dt, dΘ_c/dt)`` of eq. (15), (16) and (17) at the ESO output x̄.
+
+        Parameters
+        ----------
+        gamma_active : bool or array, optional
+            The indicator 1{‖Γ‖ <= ς1} of eq. (16). ``None`` evaluates it from Γ literally; the
+            closed-loop simulation passes it explicitly to treat the switch as an event.
+        """
+        k = self.gains
+        N = self.points.shape[0]
+        t = self.terms(xbar, theta_v, theta_c, Gamma)
+        gi = self.grid_terms(theta_v, theta_c, Gamma)
+        grid_sum = jnp.sum(gi.mu * (gi.delta / gi.rho)[:, None], axis=0)
+        d_theta_v = matvec(
+            Gamma, -k.lambda_v1 * t.mu * (t.delta / t.rho) - (k.lambda_v2 / N) * grid_sum
+        )
+        Gm = matvec(Gamma, t.mu)
+        d_gamma = k.beta * Gamma - k.lambda_v1 * jnp.outer(Gm, Gm) / t.rho**2
+        if gamma_active is None:
+            gamma_active = gamma_norm(Gamma) <= k.gamma_bound
+        d_gamma = jnp.where(gamma_active, d_gamma, 0.0)
+        actor_grid = jnp.sum(gi.g_theta * (dot(gi.mu, theta_v) / gi.rho)[:, None], axis=0)
+        d_theta_c = (
+            -k.lambda_c1 * (theta_c - theta_v)
+            - k.lambda_c2 * theta_c
+            + k.lambda_v1 / (4.0 * t.rho) * t.g_theta * dot(t.mu, theta_v)
+            + k.lambda_v2 / (4.0 * N) * actor_grid
+        )
+        return d_theta_v, d_gamma, d_theta_c
+
+    # --- monitors ------------------------------------------------------------------------------
+    def a4(self, theta_c: Array, Gamma: Array) -> Array:
+        """The A4 quantity (1/N) λmin(Σ μ_i μ_iᵀ / ρ_i) of eq. (30) at the current Θ_c, Γ."""
+        l = self.size
+        gi = self.grid_terms(jnp.zeros(l), theta_c, Gamma)
+        S = jnp.einsum("ni,nj->ij", gi.mu / gi.rho[:, None], gi.mu)
+        return jnp.linalg.eigvalsh(0.5 * (S + S.T))[0] / self.points.shape[0]
+
+    def grid_bellman_rms(self, theta_v: Array, theta_c: Array) -> Array:
+        """RMS of δ_i over the data grid: the learning's loss curve."""
+        l = self.size
+        gi = self.grid_terms(theta_v, theta_c, jnp.zeros((l, l)))
+        return jnp.sqrt(jnp.mean(gi.delta**2))

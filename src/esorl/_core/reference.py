@@ -1,0 +1,79 @@
+"""Independent reference values: the LQR/CARE value function of a linear nominal model, in a basis.
+
+Used for the ideal weights Θ* of experiments whose nominal model is linear (Example 2) and by
+oracle baselines. Nothing here depends on the learning laws.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from esorl._base import validate as V
+from esorl._core.basis import Basis
+from esorl._core.plant import Cost, NominalModel
+
+
+def linearize(nominal: NominalModel) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of ``ẋ = Ax + B(f0(x) + g0(x)u)`` linearised at the origin (uses the raw f0, g0)."""
+    n = nominal.n
+    x0 = jnp.zeros(n)
+    A = np.diag(np.ones(n - 1), 1)
+    A[-1, :] = np.asarray(jax.jacfwd(nominal.f0_raw)(x0))
+    B = np.zeros((n, 1))
+    B[-1, 0] = float(nominal.g0_raw(x0))
+    return A, B
+
+
+def state_cost_matrix(cost: Cost, n: int) -> np.ndarray:
+    """Q̄ with Q(x) ≈ xᵀQ̄x near 0 (the matrix itself, or half the Hessian of Q at 0)."""
+    if cost.Q_matrix is not None:
+        return np.asarray(cost.Q_matrix)
+    return 0.5 * np.asarray(jax.hessian(cost.Q)(jnp.zeros(n)))
+
+
+def care(nominal: NominalModel, cost: Cost) -> tuple[np.ndarray, np.ndarray]:
+    """Solve the CARE of the linearised nominal problem with SciPy.
+
+    Returns
+    -------
+    P : (n, n) array
+        V*(x) = xᵀPx.
+    K : (1, n) array
+        Optimal gain, u0* = -K x = -R⁻¹BᵀP x.
+    """
+    A, B = linearize(nominal)
+    Q = state_cost_matrix(cost, nominal.n)
+    R = np.array([[float(cost.R)]])
+    import scipy.linalg  # imported here: `import esorl` stays 0.2 s shorter
+
+    P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    K = np.linalg.solve(R, B.T @ P)
+    return P, K
+
+
+def weights_in_basis(
+    value: np.ndarray, basis: Basis, points: np.ndarray, *, rtol: float = 1e-8
+) -> np.ndarray:
+    """Weights Θ with Θᵀφ(x) = xᵀPx at ``points`` (least squares); error if φ cannot represent it.
+
+    Parameters
+    ----------
+    value : (n, n) array
+        P of the quadratic value function.
+    basis : Basis
+        φ.
+    points : (N, n) array
+        Points where the two are matched (N >= l, spread over the set).
+    """
+    X = jnp.asarray(points)
+    Phi = np.asarray(jax.vmap(basis.phi)(X))
+    target = np.einsum("ni,ij,nj->n", points, value, points)
+    theta, *_ = np.linalg.lstsq(Phi, target, rcond=None)
+    resid = np.abs(Phi @ theta - target).max()
+    if resid > rtol * max(1.0, np.abs(target).max()):
+        raise V.fail(
+            "reference", f"residual {resid:.3g}", "a basis that contains the quadratic V* = xᵀPx"
+        )
+    return theta

@@ -1,0 +1,3 @@
+"""Experiments: the TOML record, assumption checks, learning-rate diagnostics, the preconditioning
+remedy.
+"""

@@ -1,0 +1,119 @@
+"""The remedy for slow learning: a grid-normalised basis and a critic gain from the rate diagnostic.
+
+``[learning] precondition = true`` (default off: the paper's laws, bit-identical).
+
+Why. With the state held (simulation of experience) the critic law (15) is linear in Θ_v with rate
+matrix (λ_v2/N) Γ Σ μ_i μ_iᵀ/ρ_i (:mod:`esorl._experiments.diagnostics`). With the paper's β the
+gain Γ reaches
+ς1 I within a fraction of a second, and ρ_i = 1 + γ μ_iᵀΓμ_i >> 1 then normalises each regressor,
+so the rates no longer depend on ς1: their sum is at most λ_v2/γ and only their spread matters.
+When the basis functions have very different sizes over the data grid (Example 2: x3 ∈ [-5, 5]
+beside x1, x2 ∈ [-1, 1], so x3² is 25 times x1²), λmin of Σ μ_i μ_iᵀ/ρ_i is tiny and the slowest
+critic mode needs thousands of seconds.
+
+What. Two steps, both computed from the basis, the grid and the gains, nothing per example:
+
+1. Normalise the basis over the data grid, φ̃_j = φ_j / s_j with s_j = rms over the grid of φ_j
+   (so Γ = ς1 I weighs every function alike). The same V and policy: Θ̃_j = s_j Θ_j, applied to
+   Θ(0) and Θ*; results are mapped back, Θ_j = Θ̃_j / s_j, so reports are in the original basis.
+2. Scale λ_v2 so that the fastest critic rate of the linearised grid law at Θ(0), Γ = ς1 I, is
+   λ_c1/4: the critic is then as fast as the actor's tracking (rate λ_c1) allows while staying
+   four times slower than it (time-scale separation of eq. 17). λ_v2 is never lowered.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import jax
+import numpy as np
+
+from esorl._loops.result import SimulationResult
+
+#: The fastest critic rate of the remedy, as a fraction of λ_c1 (see the module docstring).
+ACTOR_SEPARATION = 0.25
+
+
+def basis_scale(learner: Any) -> np.ndarray:
+    """s_j = sqrt(mean over the data points of φ_j(x^i)²) (1 for a function that is 0 there)."""
+    Phi = np.asarray(jax.vmap(learner.basis.phi)(learner.points))
+    s = np.sqrt(np.mean(Phi**2, axis=0))
+    return np.where(s > 0, s, 1.0)
+
+
+def preconditioned_config(cfg: dict[str, Any], build: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The experiment dict with the remedy applied, and what it did.
+
+    Parameters
+    ----------
+    cfg : dict
+        A parsed experiment (``[learning] precondition`` already removed).
+    build : callable
+        ``dict -> Experiment`` (the loader's builder), used on intermediate configurations.
+
+    Returns
+    -------
+    (dict, dict)
+        The new configuration (explicit basis, Θ(0), Θ*, λ_v2) and ``{"scale": s, "lambda_v2":
+        (old, new), "fastest_critic_rate": (old, new)}``.
+    """
+    from esorl._experiments.diagnostics import rates
+
+    exp = build(copy.deepcopy(cfg))
+    lr = exp.controller.learner
+    s = basis_scale(lr)
+    out = copy.deepcopy(cfg)
+    L = out["learning"]
+    L["basis"] = [f"({b})/{float(sj)!r}" for b, sj in zip(cfg["learning"]["basis"], s, strict=True)]
+    L.setdefault("basis_names", list(lr.basis.names))
+    L["theta0"] = (np.asarray(exp.state0.theta_v) * s).tolist()
+    L["theta_c0"] = (np.asarray(exp.state0.theta_c) * s).tolist()
+    if exp.theta_ref is not None:
+        ref = dict(out.get("reference", {}))
+        ref.pop("care", None)
+        ref["theta"] = (np.asarray(exp.theta_ref) * s).tolist()
+        out["reference"] = ref
+    mid = build(copy.deepcopy(out))
+    lr2 = mid.controller.learner
+    r = rates(lr2, mid.state0.theta_v, mid.state0.theta_c)
+    lv2 = float(lr2.gains.lambda_v2)
+    target = ACTOR_SEPARATION * float(lr2.gains.lambda_c1)
+    new = lv2 * max(1.0, target / r.critic_fastest) if r.critic_fastest > 0 else lv2
+    L["lambda_v2"] = new
+    info = {
+        "scale": s.tolist(),
+        "lambda_v2": [lv2, new],
+        "fastest_critic_rate": [r.critic_fastest, r.critic_fastest * new / lv2],
+    }
+    return out, info
+
+
+def to_original(result: SimulationResult, scale: np.ndarray | list[float]) -> SimulationResult:
+    """Map a run of the normalised basis back to the original weights, Θ_j = Θ̃_j / s_j.
+
+    The Bellman errors, the state and the control are the same in both; the A4 column stays the
+    value in the normalised basis (the one the learning law sees).
+    """
+    s = np.asarray(scale, dtype=float)
+    series = dict(result.series)
+    for key in ("theta_v", "theta_c"):
+        series[key] = series[key] / s
+    ref = None if result.theta_ref is None else result.theta_ref / s
+    meta = dict(result.meta)
+    meta["precondition_scale"] = s.tolist()
+    return SimulationResult(
+        series=series,
+        status=result.status,
+        t_end=result.t_end,
+        t_final=result.t_final,
+        wall_s=result.wall_s,
+        n_steps=result.n_steps,
+        gamma_freeze_t=result.gamma_freeze_t,
+        gamma_bound=result.gamma_bound,
+        basis_names=result.basis_names,
+        theta_ref=ref,
+        set_box=result.set_box,
+        name=result.name,
+        meta=meta,
+    )

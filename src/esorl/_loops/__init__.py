@@ -1,0 +1,3 @@
+"""Closed loops and what they produce: loop types, continuous and sampled loops, baselines,
+results, figures.
+"""

@@ -1,0 +1,372 @@
+"""Alternative controllers on the same plant, as pure JAX closed loops (for ``esorl compare``).
+
+Every loop has the state :class:`~esorl._loops.simulate.LoopState` of the esorl closed loop (so the
+diffrax solve of :func:`esorl._loops.simulate.solve`, with its Γ-freeze event, is reused unchanged)
+and
+integrates three costs in ``J``: ``[∫ Q(x) + R u² dt, ∫ Q(x) + R u0_eq² dt, ∫ |x|² dt]`` where u is
+the applied control and ``u0_eq = (f + g u - f0)/g0`` the *equivalent nominal control*: the control
+that would make the nominal system (eq. 2) follow the same trajectory. For every controller
+``∫_0^T r(x, u0_eq) dt >= V*(x(0)) - V*(x(T))`` (V* of the nominal problem, eq. 5), with equality
+for the oracle, so the second integral has a provable floor.
+
+Controllers (each reuses the core's blocks; none re-implements a learning law):
+
+* :class:`EsorlLoop` - the paper's method (ESO + actor-critic + eq. 27), :class:`~esorl.ControlLaw`.
+* :class:`OracleLoop` - the exact optimal policy u0*(x) of the nominal system with the true state
+  and the true total uncertainty x_{n+1} = Δf + Δg u cancelled exactly:
+  ``u = (f0 + g0 u0* - f)/g`` (the solution of u = u0* - x_{n+1}/g0 for u).
+* :class:`NoObserverLoop` - the learning laws (15)-(17) and the actor (26) fed with the true
+  state x, without compensation: ``u = û0(x, Θc)``.
+* :class:`LqrEsoLoop` - the ESO and compensation of eq. 27 with ``u0 = -K x̄`` (K: CARE of the
+  nominal model linearised at 0).
+* :class:`AdrcLoop` - classic linear ADRC (Gao 2003): linear ESO on a chain of integrators with
+  b0 = g0(0), ``u = (-k x̂_{1..n} - x̂_{n+1})/b0``, k placing all poles at -ω_c.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from esorl._base import validate as V
+from esorl._core.controller import ControlLaw, ControllerState
+from esorl._core.plant import NominalModel, Plant
+from esorl._core.reference import care, linearize
+from esorl._loops.simulate import LoopState
+
+
+class BlendedPlant(eqx.Module):
+    """The true plant (κ = 1) or the plant replaced by its nominal model (κ = 0).
+
+    ``f = f0 + κ (f_true - f0)``, ``g = g0 + κ (g_true - g0)`` and ``ω = κ ω_true`` (unsaturated
+    f0, g0). With κ = 0: Δf = Δg = 0 and ω = 0; z still evolves by ``f_z(x, z, 0)`` but no longer
+    enters x. κ is an array leaf, so both variants share one compiled solve (``jax.vmap``).
+    """
+
+    plant: Plant
+    nominal: NominalModel
+    kappa: Array
+
+    @property
+    def n(self) -> int:
+        return self.plant.n
+
+    @property
+    def p(self) -> int:
+        return self.plant.p
+
+    def disturbance(self, t: Array) -> Array:
+        return self.kappa * self.plant.disturbance(t)
+
+    def f(self, x: Array, z: Array, w: Array, t: Array) -> Array:
+        f0 = self.nominal.f0_raw(x)
+        return f0 + self.kappa * (self.plant.f(x, z, w, t) - f0)
+
+    def g(self, x: Array, z: Array, w: Array, t: Array) -> Array:
+        g0 = self.nominal.g0_raw(x)
+        return g0 + self.kappa * (self.plant.g(x, z, w, t) - g0)
+
+    def derivative(self, t: Array, x: Array, z: Array, u: Array) -> tuple[Array, Array]:
+        """eq. (1) with the blended f, g, ω: ``(ẋ, ż)``."""
+        w = self.disturbance(t)
+        xn_dot = self.f(x, z, w, t) + self.g(x, z, w, t) * u
+        return jnp.concatenate([x[1:], jnp.reshape(xn_dot, (1,))]), self.plant.fz(x, z, w, t)
+
+    def output(self, x: Array) -> Array:
+        return x[0]
+
+    def total_uncertainty(self, t: Array, x: Array, z: Array, u: Array) -> Array:
+        """x_{n+1} = Δf + Δg u (eq. 8) with respect to the unsaturated nominal model."""
+        w = self.disturbance(t)
+        nom = self.nominal
+        return self.f(x, z, w, t) - nom.f0_raw(x) + (self.g(x, z, w, t) - nom.g0_raw(x)) * u
+
+
+def _zeros(tree: Any) -> Any:
+    return jax.tree_util.tree_map(jnp.zeros_like, tree)
+
+
+class BaselineLoop(eqx.Module):
+    """Plant + one controller; ``derivative(t, s, active)`` has the signature ``solve`` expects.
+
+    ``controller`` is the experiment's :class:`~esorl.ControlLaw`: it supplies the nominal model,
+    the cost, the ESO, the learner and ς1 (used by the Γ-freeze event of ``solve``).
+    """
+
+    plant: BlendedPlant
+    controller: ControlLaw
+
+    name: str = eqx.field(static=True, default="baseline", kw_only=True)
+
+    @abc.abstractmethod
+    def control(self, t: Array, s: LoopState) -> Array:
+        """Applied control u."""
+
+    def controller_derivative(
+        self, t: Array, s: LoopState, u: Array, active: Array | bool | None
+    ) -> ControllerState:
+        """Derivative of the controller state (default: constant)."""
+        return _zeros(s.ctrl)
+
+    def monitor(self, t: Array, s: LoopState) -> dict[str, Array]:
+        """u, the equivalent nominal control u0_eq, x_{n+1} and the running costs at (t, s)."""
+        u = self.control(t, s)
+        x_ext = self.plant.total_uncertainty(t, s.x, s.z, u)
+        u0 = u + x_ext / self.controller.nominal.g0_raw(s.x)
+        cost = self.controller.learner.cost
+        return {
+            "u": u,
+            "u0_eq": u0,
+            "x_ext": x_ext,
+            "cost_rate": cost.Q(s.x) + cost.R * u * u,
+            "cost_rate_nominal": cost.Q(s.x) + cost.R * u0 * u0,
+        }
+
+    learns: bool = eqx.field(static=True, default=False, kw_only=True)
+
+    def observed_total(self, t: Array, s: LoopState, u: Array) -> Array:
+        """What x̂_{n+1} estimates: ``f + g u - f0(x) - g0(x) u`` (eq. 8, saturated f0, g0)."""
+        p, nom = self.plant, self.controller.nominal
+        w = p.disturbance(t)
+        return p.f(s.x, s.z, w, t) + p.g(s.x, s.z, w, t) * u - nom.f0(s.x) - nom.g0(s.x) * u
+
+    def exact_observer_init(self, s: LoopState) -> LoopState:
+        """``s`` with x̂(0) = (x(0), x_{n+1}(0)): no initial observer error.
+
+        x_{n+1}(0) depends on u(0), which depends on x̂_{n+1}(0); the fixed point is solved as an
+        affine equation in x̂_{n+1} (exact while the output saturation (28) is inactive).
+        """
+        t = jnp.zeros(())
+
+        def h(d: Array) -> Array:
+            s1 = s._replace(ctrl=s.ctrl._replace(xhat=jnp.concatenate([s.x, d[None]])))
+            return self.observed_total(t, s1, self.control(t, s1))
+
+        h0 = h(jnp.zeros(()))
+        d = h0 / (1.0 - (h(jnp.ones(())) - h0))
+        return s._replace(ctrl=s.ctrl._replace(xhat=jnp.concatenate([s.x, d[None]])))
+
+    def derivative(self, t: Array, s: LoopState, gamma_active: Array | bool | None) -> LoopState:
+        m = self.monitor(t, s)
+        u = m["u"]
+        dx, dz = self.plant.derivative(t, s.x, s.z, u)
+        dc = self.controller_derivative(t, s, u, gamma_active)
+        dJ = jnp.stack([m["cost_rate"], m["cost_rate_nominal"], s.x @ s.x])
+        return LoopState(dx, dz, dc, dJ)
+
+
+class EsorlLoop(BaselineLoop):
+    """The paper's controller: ESO (eq. eso, 28), learning (15)-(17), control (27)."""
+
+    def control(self, t: Array, s: LoopState) -> Array:
+        return self.controller.control(s.ctrl)
+
+    def controller_derivative(self, t, s, u, active):
+        return self.controller.derivative(s.ctrl, self.plant.output(s.x), u, active)
+
+
+def esorl_loop(plant: BlendedPlant, controller: ControlLaw) -> EsorlLoop:
+    """The paper's closed loop in the comparison's form."""
+    return EsorlLoop(plant, controller, name="esorl", learns=True)
+
+
+def no_observer_loop(plant: BlendedPlant, controller: ControlLaw) -> NoObserverLoop:
+    """RL without the observer."""
+    return NoObserverLoop(plant, controller, name="rl_no_eso", learns=True)
+
+
+class NoObserverLoop(BaselineLoop):
+    """RL without the observer: ``u = û0(x, Θc)`` (eq. 26) and laws (15)-(17) at the true x."""
+
+    def control(self, t: Array, s: LoopState) -> Array:
+        return self.controller.learner.policy(s.x, s.ctrl.theta_c)
+
+    def controller_derivative(self, t, s, u, active):
+        c = s.ctrl
+        dv, dG, dc = self.controller.learner.derivative(s.x, c.theta_v, c.theta_c, c.Gamma, active)
+        return ControllerState(jnp.zeros_like(c.xhat), dv, dc, dG)
+
+
+class LqrEsoLoop(BaselineLoop):
+    """LQR + ESO: ``u = -K x̄_{1..n} - x̄_{n+1}/g0(x̄)`` with the paper's nonlinear ESO (eq. 28)."""
+
+    K: Array
+
+    def control(self, t: Array, s: LoopState) -> Array:
+        c = self.controller
+        xb = c.xbar(s.ctrl)
+        return -self.K @ xb[:-1] - xb[-1] / c.nominal.g0(xb[:-1])
+
+    def controller_derivative(self, t, s, u, active):
+        c = self.controller
+        xh = s.ctrl.xhat
+        nom = c.nominal
+        d = c.eso.derivative(xh, self.plant.output(s.x), nom.f0(xh[:-1]), nom.g0(xh[:-1]), u)
+        return ControllerState(d, *_zeros(tuple(s.ctrl)[1:]))
+
+
+class OracleLoop(BaselineLoop):
+    """Oracle: u0*(x) of the nominal problem, true state, exact cancellation of x_{n+1}.
+
+    ``mode`` is ``"linear"`` (``u0* = -K x``, CARE), ``"theta"`` (eq. 26 with Θ* and the
+    unsaturated g0) or ``"callable"`` (``fn(x)``).
+    """
+
+    mode: str = eqx.field(static=True, kw_only=True)
+    K: Array | None = eqx.field(default=None, kw_only=True)
+    theta: Array | None = eqx.field(default=None, kw_only=True)
+    fn: Callable[[Array], Array] | None = eqx.field(static=True, default=None, kw_only=True)
+
+    def u0_star(self, x: Array) -> Array:
+        """The nominal optimal policy u0*(x) (eq. 6)."""
+        if self.mode == "linear":
+            assert self.K is not None
+            return -self.K @ x
+        if self.mode == "theta":
+            assert self.theta is not None
+            lr = self.controller.learner
+            b = lr.basis.jacobian(x)[:, -1]
+            return -0.5 / lr.cost.R * lr.nominal.g0_raw(x) * (b @ self.theta)
+        assert self.fn is not None
+        return jnp.asarray(self.fn(x), dtype=jnp.float64).reshape(())
+
+    def control(self, t: Array, s: LoopState) -> Array:
+        p, nom = self.plant, self.controller.nominal
+        w = p.disturbance(t)
+        target = nom.f0_raw(s.x) + nom.g0_raw(s.x) * self.u0_star(s.x)
+        return (target - p.f(s.x, s.z, w, t)) / p.g(s.x, s.z, w, t)
+
+
+class AdrcLoop(BaselineLoop):
+    """Classic linear ADRC (Gao 2003) with the same L and ε as the paper's ESO.
+
+    ``dx̂_i = x̂_{i+1} + (l_i/ε^i)(y - x̂_1)``, ``dx̂_n`` adds ``b0 u``; no f0 in the observer, no
+    output saturation. ``u = (-k·x̂_{1..n} - x̂_{n+1})/b0`` with ``s^n + k_n s^{n-1} + ... + k_1 =
+    (s + ω_c)^n``. With binomial L (all eigenvalues of E at -1, as in both examples of the paper)
+    the observer bandwidth is ω_o = 1/ε.
+    """
+
+    b0: Array
+    k: Array
+    omega_c: Array
+
+    def gains(self) -> Array:
+        """Observer gains l_i/ε^i."""
+        eso = self.controller.eso
+        return eso.L / eso.eps ** jnp.arange(1, eso.order + 1)
+
+    def observer_matrix(self) -> np.ndarray:
+        """The linear ESO matrix A - L_ε C (n+1 x n+1); its eigenvalues are eig(E)/ε."""
+        Le = np.asarray(self.gains())
+        m = Le.shape[0]
+        A = np.diag(np.ones(m - 1), 1)
+        A[:, 0] -= Le
+        return A
+
+    def control(self, t: Array, s: LoopState) -> Array:
+        xh = s.ctrl.xhat
+        return (-self.k @ xh[:-1] - xh[-1]) / self.b0
+
+    def observed_total(self, t: Array, s: LoopState, u: Array) -> Array:
+        """The ADRC total disturbance ``f + (g - b0) u`` (f0 included: no model in the ESO)."""
+        p = self.plant
+        w = p.disturbance(t)
+        return p.f(s.x, s.z, w, t) + (p.g(s.x, s.z, w, t) - self.b0) * u
+
+    def controller_derivative(self, t, s, u, active):
+        xh = s.ctrl.xhat
+        m = xh.shape[0]
+        e = self.plant.output(s.x) - xh[0]
+        d = jnp.concatenate([xh[1:], jnp.zeros(1)]) + self.gains() * e
+        d = d.at[m - 2].add(self.b0 * u)
+        return ControllerState(d, *_zeros(tuple(s.ctrl)[1:]))
+
+
+# --- construction ------------------------------------------------------------------------------
+
+
+def bandwidth_gains(omega_c: float, n: int) -> np.ndarray:
+    """k with ``s^n + k_n s^{n-1} + ... + k_1 = (s + ω_c)^n`` (all closed-loop poles at -ω_c)."""
+    w = V.positive("omega_c", omega_c)
+    return np.poly(np.full(n, -w))[1:][::-1].copy()
+
+
+def lqr_bandwidth(controller: ControlLaw) -> float:
+    """(∏|λ_i(A - BK)|)^{1/n}: the geometric-mean pole magnitude of the LQR of the linearised
+    nominal model (the default ω_c of :class:`AdrcLoop`: as fast as the optimal design)."""
+    A, B = linearize(controller.nominal)
+    _, K = care(controller.nominal, controller.learner.cost)
+    lam = np.linalg.eigvals(A - B @ K)
+    return float(np.exp(np.mean(np.log(np.abs(lam)))))
+
+
+def is_linear_nominal(nominal: NominalModel, box: np.ndarray, samples: int = 64) -> bool:
+    """True when f0 is linear and g0 constant on random points of the box (raw, unsaturated)."""
+    A, B = linearize(nominal)
+    rng = np.random.default_rng(0)
+    X = rng.uniform(box[:, 0], box[:, 1], size=(samples, nominal.n))
+    f0 = np.asarray(jax.vmap(nominal.f0_raw)(jnp.asarray(X)))
+    g0 = np.asarray(jax.vmap(nominal.g0_raw)(jnp.asarray(X)))
+    scale = 1.0 + np.abs(f0).max()
+    return bool(
+        np.abs(f0 - X @ A[-1]).max() <= 1e-10 * scale
+        and np.abs(g0 - B[-1, 0]).max() <= 1e-12 * (1 + abs(B[-1, 0]))
+    )
+
+
+def make_oracle(
+    plant: BlendedPlant,
+    controller: ControlLaw,
+    *,
+    theta_ref: Any = None,
+    box: np.ndarray | None = None,
+    u0_star: Callable[[Array], Array] | None = None,
+) -> tuple[OracleLoop, str]:
+    """The oracle and a note saying where u0* comes from.
+
+    Order: a given ``u0_star(x)``; CARE when the nominal model is linear (exact); eq. 26 with the
+    reference weights Θ* (the experiment's V*); else CARE of the linearisation (approximate).
+    """
+    nom, cost = controller.nominal, controller.learner.cost
+    if u0_star is not None:
+        V.callable_("u0_star", u0_star)
+        return OracleLoop(plant, controller, mode="callable", fn=u0_star, name="oracle"), "given"
+    P, K = care(nom, cost)
+    linear = box is not None and is_linear_nominal(nom, np.asarray(box))
+    if linear:
+        loop = OracleLoop(plant, controller, mode="linear", K=jnp.asarray(K[0]), name="oracle")
+        return loop, "CARE (linear nominal model: exact)"
+    if theta_ref is not None:
+        th = V.vector("theta_ref", theta_ref, controller.learner.size)
+        loop = OracleLoop(plant, controller, mode="theta", theta=jnp.asarray(th), name="oracle")
+        return loop, "eq. 26 with the reference weights Θ* ([reference] theta)"
+    loop = OracleLoop(plant, controller, mode="linear", K=jnp.asarray(K[0]), name="oracle")
+    return loop, "CARE of the linearised nominal model (APPROXIMATE: nonlinear f0/g0, no Θ*)"
+
+
+def make_adrc(
+    plant: BlendedPlant, controller: ControlLaw, omega_c: float | None = None
+) -> AdrcLoop:
+    """Classic ADRC with b0 = g0(0) and ω_c (default :func:`lqr_bandwidth`)."""
+    n = controller.n
+    b0 = float(controller.nominal.g0_raw(jnp.zeros(n)))
+    if b0 == 0.0:
+        raise V.fail("nominal.g0", "g0(0) = 0", "g0(0) != 0 (ADRC uses b0 = g0(0))")
+    wc = lqr_bandwidth(controller) if omega_c is None else V.positive("omega_c", omega_c)
+    k = bandwidth_gains(wc, n)
+    return AdrcLoop(
+        plant, controller, jnp.asarray(b0), jnp.asarray(k), jnp.asarray(wc), name="adrc"
+    )
+
+
+def make_lqr_eso(plant: BlendedPlant, controller: ControlLaw) -> LqrEsoLoop:
+    """LQR + ESO with K from the CARE of the nominal model linearised at 0."""
+    _, K = care(controller.nominal, controller.learner.cost)
+    return LqrEsoLoop(plant, controller, jnp.asarray(K[0]), name="lqr_eso")

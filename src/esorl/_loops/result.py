@@ -1,0 +1,344 @@
+"""Result of a closed-loop run: time series, monitors, summary, ``.plot()`` and ``.save()``."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from esorl._core.learning import gamma_norm
+from esorl._loops.simulate import ClosedLoop, LoopState, RawSolution, SolverOptions, _watched
+
+#: Time series stored in the NPZ file (name -> description).
+SERIES = {
+    "t": "time (s)",
+    "x": "plant state x (T, n)",
+    "z": "zero-dynamics state z (T, p)",
+    "xhat": "ESO state x̂ (T, n+1)",
+    "xbar": "saturated ESO output x̄ (T, n+1), eq. 28",
+    "x_ext": "true total uncertainty x_{n+1} = Δf + Δg u (T,), eq. 8",
+    "u": "control u (T,), eq. 27",
+    "u0": "learned nominal control û0(x̄, Θc) (T,), eq. 26",
+    "theta_v": "critic weights Θv (T, l)",
+    "theta_c": "actor weights Θc (T, l)",
+    "gamma_norm": "‖Γ‖ (T,)",
+    "a4": "A4 quantity (1/N) λmin Σ μ_i μ_iᵀ/ρ_i (T,), eq. 30",
+    "bellman_rms": "RMS of the grid Bellman errors δ_i (T,), eq. 49",
+    "delta_t": "instantaneous Bellman error δ_t (T,), eq. 7",
+    "eso_error": "x_i - x̂_i, i = 1..n+1 (T, n+1)",
+    "cost_rate": "running cost r(x, û0) = Q(x) + R û0² (T,)",
+    "J": "accumulated cost ∫ r dt (T,)",
+}
+
+
+def _monitors(loop: ClosedLoop, t: Array, s: LoopState) -> dict[str, Array]:
+    c = loop.controller
+    lr = c.learner
+    nom = c.nominal
+    plant = loop.plant
+    cs = s.ctrl
+    xb = c.xbar(cs)
+    u = c.control(cs)
+    u0 = c.policy(cs)
+    w = plant.disturbance(t)
+    x_ext = plant.f(s.x, s.z, w, t) + plant.g(s.x, s.z, w, t) * u - nom.f0(s.x) - nom.g0(s.x) * u
+    return {
+        "xbar": xb,
+        "x_ext": x_ext,
+        "u": u,
+        "u0": u0,
+        "gamma_norm": gamma_norm(cs.Gamma),
+        "a4": lr.a4(cs.theta_c, cs.Gamma),
+        "bellman_rms": lr.grid_bellman_rms(cs.theta_v, cs.theta_c),
+        "delta_t": lr.bellman_error(xb[:-1], cs.theta_v, cs.theta_c),
+        "eso_error": jnp.concatenate([s.x, x_ext[None]]) - cs.xhat,
+        "cost_rate": lr.cost.r(s.x, u0),
+    }
+
+
+@eqx.filter_jit
+def _monitors_batch(loop: ClosedLoop, ts: Array, ys: LoopState) -> dict[str, Array]:
+    return jax.vmap(_monitors, in_axes=(None, 0, 0))(loop, ts, ys)
+
+
+def _zero_after_stop(ys: LoopState, valid: np.ndarray) -> LoopState:
+    """The saved states as NumPy arrays, zero at the save times after a stop (they are inf)."""
+    return jax.tree_util.tree_map(
+        lambda a: np.where(valid.reshape((-1,) + (1,) * (np.ndim(a) - 1)), np.asarray(a), 0.0), ys
+    )
+
+
+def compile_monitors(loop: ClosedLoop, ts: np.ndarray, y0: LoopState) -> None:
+    """Compile the monitors for a solve of ``loop`` from ``y0`` saved at ``ts``, ahead of it.
+
+    The compiled function lands in JAX's cache, so :meth:`SimulationResult.from_raw` then only
+    runs it. :func:`esorl.simulate` calls this while XLA compiles the solve on another thread.
+    """
+    like = jax.tree_util.tree_map(lambda a: np.zeros((len(ts),) + np.shape(a), a.dtype), y0)
+    ys = _zero_after_stop(like, np.ones(len(ts), dtype=bool))
+    _monitors_batch.lower(loop, jnp.asarray(ts), ys).compile()  # type: ignore[attr-defined]
+
+
+def _watched_names(n: int, p: int, l: int) -> list[str]:
+    """Names of the components checked for divergence, in the order of ``_watched``."""
+    names = [f"x{i + 1}" for i in range(n)] + [f"z{i + 1}" for i in range(p)]
+    names += [f"theta_v[{i}]" for i in range(l)] + [f"theta_c[{i}]" for i in range(l)]
+    return names
+
+
+def _flat(y: LoopState) -> np.ndarray:
+    return np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in _watched(y)])
+
+
+@dataclass
+class SimulationResult:
+    """Everything a closed-loop run produced.
+
+    Attributes hold the time series listed in :data:`SERIES` (truncated at the stop time if the run
+    stopped early), the final ``status`` (``"ok"`` or what went wrong) and run metadata.
+    """
+
+    series: dict[str, np.ndarray]
+    status: str
+    t_end: float
+    t_final: float
+    wall_s: float
+    n_steps: int
+    gamma_freeze_t: float | None
+    gamma_bound: float
+    basis_names: tuple[str, ...]
+    theta_ref: np.ndarray | None = None
+    set_box: np.ndarray | None = None
+    name: str = "run"
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __getattr__(self, key: str) -> np.ndarray:
+        series = self.__dict__.get("series", {})
+        if key in series:
+            return series[key]
+        raise AttributeError(key)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @classmethod
+    def from_raw(
+        cls,
+        loop: ClosedLoop,
+        ts: np.ndarray,
+        raw: RawSolution,
+        t_final: float,
+        wall_s: float,
+        opts: SolverOptions,
+        *,
+        theta_ref: Any = None,
+        set_box: Any = None,
+        name: str = "run",
+    ) -> SimulationResult:
+        t_end = float(raw.t_end)
+        valid = ts <= t_end + 1e-12
+        ys = _zero_after_stop(raw.ys, valid)
+        mon = {k: np.asarray(v) for k, v in _monitors_batch(loop, jnp.asarray(ts), ys).items()}
+        k = int(valid.sum())
+        series = {
+            "t": ts[:k],
+            "x": np.asarray(ys.x)[:k],
+            "z": np.asarray(ys.z)[:k],
+            "xhat": np.asarray(ys.ctrl.xhat)[:k],
+            "theta_v": np.asarray(ys.ctrl.theta_v)[:k],
+            "theta_c": np.asarray(ys.ctrl.theta_c)[:k],
+            "J": np.asarray(ys.J)[:k],
+        }
+        series.update({key: v[:k] for key, v in mon.items()})
+        lr = loop.controller.learner
+        status = cls._status(loop, raw, t_end, t_final, opts)
+        tg = float(raw.t_gamma)
+        return cls(
+            series=series,
+            status=status,
+            t_end=t_end,
+            t_final=float(t_final),
+            wall_s=wall_s,
+            n_steps=int(raw.num_steps),
+            gamma_freeze_t=tg if math.isfinite(tg) else None,
+            gamma_bound=float(lr.gains.gamma_bound),
+            basis_names=lr.basis.names,
+            theta_ref=None if theta_ref is None else np.asarray(theta_ref, dtype=float),
+            set_box=None if set_box is None else np.asarray(set_box, dtype=float),
+            name=name,
+        )
+
+    @staticmethod
+    def _status(
+        loop: ClosedLoop, raw: RawSolution, t_end: float, t_final: float, opts: SolverOptions
+    ) -> str:
+        plant = loop.plant
+        l = loop.controller.learner.size
+        if bool(raw.diverged):
+            flat = _flat(raw.y_end)
+            names = _watched_names(plant.n, plant.p, l)
+            lim = opts.divergence_bound * (1 - 1e-7)
+            bad = [i for i, v in enumerate(flat) if not abs(v) < lim]
+            shown = ", ".join(f"{names[i]} = {flat[i]:.3g}" for i in bad[:4])
+            more = f" (+{len(bad) - 4} more)" if len(bad) > 4 else ""
+            return (
+                f"diverged at t = {t_end:.4g} s: {shown}{more} "
+                f"(|value| > divergence_bound = {opts.divergence_bound:g} or not finite)"
+            )
+        if not bool(raw.result_ok):
+            return (
+                f"solver stopped at t = {t_end:.4g} s before t_final = {t_final:g} s "
+                f"(step budget max_steps = {opts.max_steps} used up or step size collapsed)"
+            )
+        return "ok"
+
+    # --- summary -----------------------------------------------------------------------------
+    def theta_error(self) -> np.ndarray | None:
+        """max_j |Θc_j(t) - Θ*_j| over time, or None without a reference."""
+        if self.theta_ref is None:
+            return None
+        return np.abs(self.series["theta_c"] - self.theta_ref).max(axis=1)
+
+    def convergence_time(self, rel_tol: float = 0.01) -> float | None:
+        """Time after which max|Θc - Θ*| stays <= rel_tol · max|Θ*| (None if never)."""
+        err = self.theta_error()
+        if err is None or self.theta_ref is None:
+            return None
+        tol = rel_tol * float(np.abs(self.theta_ref).max())
+        above = np.nonzero(err > tol)[0]
+        t = self.series["t"]
+        if above.size == 0:
+            return float(t[0])
+        if above[-1] == t.size - 1:
+            return None
+        return float(t[above[-1] + 1])
+
+    def left_set_at(self) -> float | None:
+        """First time the state x left the compact set X (``set_box``), or None."""
+        if self.set_box is None:
+            return None
+        x = self.series["x"]
+        out = (x < self.set_box[:, 0]) | (x > self.set_box[:, 1])
+        idx = np.nonzero(out.any(axis=1))[0]
+        return float(self.series["t"][idx[0]]) if idx.size else None
+
+    def _ref_scale(self) -> float:
+        return float(np.abs(self.theta_ref).max()) if self.theta_ref is not None else 1.0
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON summary (see the README for the meaning of each key)."""
+        s = self.series
+        t = s["t"]
+        last = t >= t[0] + 0.9 * (t[-1] - t[0])
+        err = self.theta_error()
+        out: dict[str, Any] = {
+            "name": self.name,
+            "status": self.status,
+            "t_final": self.t_final,
+            "t_end": self.t_end,
+            "theta_c": s["theta_c"][-1].tolist(),
+            "theta_v": s["theta_v"][-1].tolist(),
+            "theta_ref": None if self.theta_ref is None else self.theta_ref.tolist(),
+            "theta_err_max": None if err is None else float(err[-1]),
+            "theta_err_rel": None if err is None else float(err[-1] / self._ref_scale()),
+            "t_converged_1pct": self.convergence_time(0.01),
+            "basis": list(self.basis_names),
+            "x_final": s["x"][-1].tolist(),
+            "x_absmax_last_10pct": np.abs(s["x"][last]).max(axis=0).tolist(),
+            "x_left_set_at": self.left_set_at(),
+            "u_absmax": float(np.abs(s["u"]).max()),
+            "a4_min": float(s["a4"].min()),
+            "a4_final": float(s["a4"][-1]),
+            "bellman_rms_final": float(s["bellman_rms"][-1]),
+            "gamma_norm_final": float(s["gamma_norm"][-1]),
+            "gamma_bound": self.gamma_bound,
+            "gamma_freeze_t": self.gamma_freeze_t,
+            "eso_error_absmax_after_1s": np.abs(s["eso_error"][t >= 1.0]).max(axis=0).tolist()
+            if (t >= 1.0).any()
+            else None,
+            "J": float(s["J"][-1]),
+            "n_steps": self.n_steps,
+            "wall_s": self.wall_s,
+        }
+        out.update(self.meta)
+        return out
+
+    # --- persistence -------------------------------------------------------------------------
+    def save(self, directory: str | Path) -> Path:
+        """Write ``series.npz`` and ``summary.json`` into ``directory`` (created if needed)."""
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(d / "series.npz", **self.series)  # type: ignore[arg-type]
+        tmp = d / "summary.json.tmp"
+        tmp.write_text(json.dumps(self.summary(), indent=2, allow_nan=True))
+        tmp.replace(d / "summary.json")
+        return d
+
+    @classmethod
+    def load(cls, directory: str | Path) -> SimulationResult:
+        """Read a result written by :meth:`save`."""
+        d = Path(directory)
+        summ = json.loads((d / "summary.json").read_text())
+        with np.load(d / "series.npz") as data:
+            series = {k: data[k] for k in data.files}
+        known = {
+            "name",
+            "status",
+            "t_final",
+            "t_end",
+            "wall_s",
+            "n_steps",
+            "gamma_freeze_t",
+            "gamma_bound",
+            "basis",
+            "theta_ref",
+        }
+        return cls(
+            series=series,
+            status=summ["status"],
+            t_end=summ["t_end"],
+            t_final=summ["t_final"],
+            wall_s=summ["wall_s"],
+            n_steps=summ["n_steps"],
+            gamma_freeze_t=summ["gamma_freeze_t"],
+            gamma_bound=summ["gamma_bound"],
+            basis_names=tuple(summ["basis"]),
+            theta_ref=None if summ["theta_ref"] is None else np.asarray(summ["theta_ref"]),
+            name=summ["name"],
+            meta={k: v for k, v in summ.items() if k not in known and k not in cls._computed()},
+        )
+
+    @staticmethod
+    def _computed() -> set[str]:
+        return {
+            "theta_c",
+            "theta_v",
+            "theta_err_max",
+            "theta_err_rel",
+            "t_converged_1pct",
+            "x_final",
+            "x_absmax_last_10pct",
+            "x_left_set_at",
+            "u_absmax",
+            "a4_min",
+            "a4_final",
+            "bellman_rms_final",
+            "gamma_norm_final",
+            "eso_error_absmax_after_1s",
+            "J",
+        }
+
+    def plot(self, directory: str | Path | None = None) -> dict[str, Any]:
+        """Draw the run's figures (see :func:`esorl.plots.run_figures`); save PNGs if asked."""
+        from esorl._loops.plots import run_figures
+
+        return run_figures(self, directory)

@@ -1,0 +1,1 @@
+"""Studies built from experiments: batches, sweeps, comparisons, the paper's reproduction."""

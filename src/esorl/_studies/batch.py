@@ -1,0 +1,547 @@
+"""Batched closed-loop simulation: one compiled solve over all the members of a batch.
+
+Every member is the closed loop of an experiment (plant eq. 1, ESO, learning laws eq. 15-17,
+control eq. 27) with some array-valued settings changed: the initial state, the disturbance
+amplitude, the learning gains, the ESO parameters, the initial weights (or their random seed).
+:func:`esorl._loops.simulate.solve` is pure, so the batch axis is added in one place
+(:func:`_batch_impl`): ``jax.lax.map`` over the members (by default one at a time, each with its
+own solver loop; or vmapped chunks) inside ``shard_map`` over the host devices. Each member keeps
+its own adaptive step size, Γ-freeze event (eq. 16) and divergence event, so a member that diverges
+stops alone and is flagged in the ``status`` column without touching the others.
+
+Settings that change array shapes (grid size, basis) cannot share a batch:
+:mod:`esorl._studies.sweep`
+groups members by shape and runs one batch per group.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from esorl._base import validate as V
+from esorl._base.errors import ConfigError
+from esorl._base.runtime import runtime_errors_as_nan
+from esorl._core.observer import is_hurwitz
+from esorl._core.plant import Plant
+from esorl._loops.simulate import (
+    ClosedLoop,
+    LoopState,
+    RawSolution,
+    SolverOptions,
+    initial_loop_state,
+    save_times,
+    solve,
+    step_budget,
+)
+
+GAINS = ("lambda_v1", "lambda_v2", "lambda_c1", "lambda_c2", "gamma", "beta", "gamma_bound")
+
+#: Member keys that can vary inside one batch (TOML-style names) -> short description.
+KEYS: dict[str, str] = {
+    "initial.x": "x(0), n values",
+    "initial.z": "z(0), p values",
+    "initial.xhat": "x̂(0), n+1 values",
+    "learning.theta0": "Θv(0) (and Θc(0) unless learning.theta_c0 is given), l values",
+    "learning.theta_c0": "Θc(0), l values",
+    "learning.Gamma0": "Γ(0) = value·I",
+    "learning.seed": "seed of Θv(0) = Θc(0) ~ U(lo, hi)^l (lo, hi from learning.theta0.uniform)",
+    **{f"learning.{k}": "learning gain (eq. 15-17)" for k in GAINS},
+    "observer.eps": "ESO ε (also the saturation widths that default to it)",
+    "observer.L": "ESO gains L, n+1 values",
+    "observer.M": "ESO output bounds M_i (eq. 28), n+1 values",
+    "nominal.Mf": "saturation bound of f0 (Remark 1)",
+    "nominal.Mg": "saturation bound of g0 (Remark 1)",
+    "cost.R": "control weight R (eq. 24)",
+    "plant.disturbance_scale": "factor on the disturbance ω(t) (1 = as in the experiment)",
+}
+
+
+class ScaledDisturbancePlant(eqx.Module):
+    """A :class:`~esorl.Plant` whose disturbance is multiplied by ``scale`` (an array leaf)."""
+
+    base: Plant
+    scale: Array
+
+    @property
+    def n(self) -> int:
+        return self.base.n
+
+    @property
+    def p(self) -> int:
+        return self.base.p
+
+    def disturbance(self, t: Array) -> Array:
+        return self.scale * self.base.disturbance(t)
+
+    def f(self, x: Array, z: Array, w: Array, t: Array) -> Array:
+        return self.base.f(x, z, w, t)
+
+    def g(self, x: Array, z: Array, w: Array, t: Array) -> Array:
+        return self.base.g(x, z, w, t)
+
+    def fz(self, x: Array, z: Array, w: Array, t: Array) -> Array:
+        return self.base.fz(x, z, w, t)
+
+    def derivative(self, t: Array, x: Array, z: Array, u: Array) -> tuple[Array, Array]:
+        """eq. (1) with ω scaled."""
+        w = self.disturbance(t)
+        xn_dot = self.base.f(x, z, w, t) + self.base.g(x, z, w, t) * u
+        return jnp.concatenate([x[1:], jnp.reshape(xn_dot, (1,))]), self.base.fz(x, z, w, t)
+
+    def output(self, x: Array) -> Array:
+        return self.base.output(x)
+
+
+def _gain_leaf(name: str) -> Callable[[ClosedLoop], Any]:
+    return lambda lp: getattr(lp.controller.learner.gains, name)
+
+
+_MODULE_LEAF: dict[str, Callable[[ClosedLoop], Any]] = {
+    **{f"learning.{k}": _gain_leaf(k) for k in GAINS},
+    "observer.eps": lambda lp: lp.controller.eso.eps,
+    "observer.L": lambda lp: lp.controller.eso.L,
+    "observer.M": lambda lp: lp.controller.eso.M,
+    "observer.sat_eps": lambda lp: lp.controller.eso.sat_eps,
+    "nominal.Mf": lambda lp: lp.controller.learner.nominal.Mf,
+    "nominal.Mg": lambda lp: lp.controller.learner.nominal.Mg,
+    "nominal.sat_eps": lambda lp: lp.controller.learner.nominal.sat_eps,
+    "cost.R": lambda lp: lp.controller.learner.cost.R,
+    "plant.disturbance_scale": lambda lp: lp.plant.scale,  # type: ignore[attr-defined]
+}
+
+
+def _member(
+    loop: ClosedLoop, y0: LoopState, vals: Mapping[str, Array]
+) -> tuple[ClosedLoop, LoopState]:
+    """The loop and initial state of one member (unbatched values)."""
+    for key, v in vals.items():
+        if key in _MODULE_LEAF:
+            loop = eqx.tree_at(_MODULE_LEAF[key], loop, v)
+    c = y0.ctrl
+    if "learning.theta0" in vals:
+        c = c._replace(theta_v=vals["learning.theta0"], theta_c=vals["learning.theta0"])
+    if "learning.theta_c0" in vals:
+        c = c._replace(theta_c=vals["learning.theta_c0"])
+    if "learning.Gamma0" in vals:
+        c = c._replace(Gamma=vals["learning.Gamma0"] * jnp.eye(c.Gamma.shape[0]))
+    if "initial.xhat" in vals:
+        c = c._replace(xhat=vals["initial.xhat"])
+    y = y0._replace(ctrl=c)
+    if "initial.x" in vals:
+        y = y._replace(x=vals["initial.x"])
+    if "initial.z" in vals:
+        y = y._replace(z=vals["initial.z"])
+    return loop, y
+
+
+def _one(loop, y0, vals, ts, t_final, opts, max_steps, vectorised):
+    lp, y = _member(loop, y0, vals)
+    raw = solve(lp, y, ts, t_final, opts, max_steps, batched=vectorised)
+    valid = ts <= raw.t_end + 1e-12
+    ctrl = jax.tree_util.tree_map(
+        lambda a: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0), raw.ys.ctrl
+    )
+    u = jax.vmap(lp.controller.control)(ctrl)
+    u_absmax = jnp.max(jnp.where(valid, jnp.abs(u), 0.0))
+    return raw, u_absmax
+
+
+def _batch_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk):
+    """All members: ``chunk`` of them at a time vectorised by vmap, the chunks one after another
+    (``jax.lax.map``; ``chunk = 1``: every member alone, with its own solver loop)."""
+
+    def member(v):
+        return _one(loop, y0, v, ts, t_final, opts, max_steps, chunk > 1)
+
+    def fn(vs):
+        per_device = next(iter(vs.values())).shape[0]
+        if chunk >= per_device:
+            return jax.vmap(member)(vs)
+        return jax.lax.map(member, vs, batch_size=None if chunk == 1 else chunk)
+
+    if n_dev <= 1:
+        return fn(vals)
+    from jax.sharding import Mesh, PartitionSpec
+
+    mesh = Mesh(np.asarray(jax.devices()[:n_dev]), ("members",))
+    spec = PartitionSpec("members")
+    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,), out_specs=spec, check_vma=False)(vals)
+
+
+_batch_jit = eqx.filter_jit(_batch_impl)
+
+
+@dataclass
+class BatchResult:
+    """Outcome of :func:`simulate_batch`: the stacked raw solutions and a per-member summary.
+
+    Attributes
+    ----------
+    members : dict
+        The varied values, one row per member.
+    ts : ndarray
+        Save times.
+    raw : RawSolution
+        Batched arrays (leading axis = member); saved states after a member's stop are masked.
+    u_absmax : ndarray
+        max |u| over the saved points of each member.
+    wall_s : float
+        Wall time of the batched solve (excluding the compile when ``compile_s`` is separate).
+    """
+
+    members: dict[str, np.ndarray]
+    ts: np.ndarray
+    raw: RawSolution
+    u_absmax: np.ndarray
+    t_final: float
+    options: SolverOptions
+    theta_ref: np.ndarray | None
+    wall_s: float
+    loop: ClosedLoop
+    y0: LoopState
+    n_devices: int = 1
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def size(self) -> int:
+        return int(np.asarray(self.raw.t_end).shape[0])
+
+    @property
+    def status(self) -> list[str]:
+        """``"ok"``, ``"diverged"`` or ``"stopped"`` (step budget / step collapse) per member."""
+        div = np.asarray(self.raw.diverged)
+        ok = np.asarray(self.raw.result_ok)
+        return [
+            "diverged" if d else ("ok" if o else "stopped") for d, o in zip(div, ok, strict=True)
+        ]
+
+    def theta_c(self) -> np.ndarray:
+        """Final actor weights Θc(t_end), shape (B, l)."""
+        return np.asarray(self.raw.y_end.ctrl.theta_c)
+
+    def theta_error_rel(self) -> np.ndarray | None:
+        """Final max_j |Θc_j - Θ*_j| / max|Θ*| per member."""
+        if self.theta_ref is None:
+            return None
+        ref = self.theta_ref
+        return np.abs(self.theta_c() - ref).max(axis=1) / np.abs(ref).max()
+
+    def convergence_time(self, rel_tol: float = 0.01) -> np.ndarray | None:
+        """Time after which max|Θc - Θ*| stays <= rel_tol·max|Θ*| (NaN if never), per member.
+
+        Same definition as :meth:`esorl.SimulationResult.convergence_time`.
+        """
+        if self.theta_ref is None:
+            return None
+        tc = np.asarray(self.raw.ys.ctrl.theta_c)
+        err = np.abs(tc - self.theta_ref).max(axis=2)
+        t_end = np.asarray(self.raw.t_end)
+        valid = self.ts[None, :] <= t_end[:, None] + 1e-12
+        bad = ~(err <= rel_tol * np.abs(self.theta_ref).max()) | ~valid
+        out = np.full(bad.shape[0], np.nan)
+        for i, row in enumerate(bad):
+            above = np.nonzero(row)[0]
+            if above.size == 0:
+                out[i] = self.ts[0]
+            elif above[-1] < row.size - 1:
+                out[i] = self.ts[above[-1] + 1]
+        return out
+
+    def table(self):
+        """One row per member: varied values, status, errors, convergence time, J, max|u|.
+
+        Returns a pandas DataFrame if pandas is installed, else a dict of columns.
+        """
+        cols: dict[str, Any] = {}
+        for key, v in self.members.items():
+            v = np.asarray(v)
+            if v.ndim == 1:
+                cols[key] = v
+            else:
+                for j in range(v.shape[1]):
+                    cols[f"{key}[{j}]"] = v[:, j]
+        cols["status"] = self.status
+        cols["t_end"] = np.asarray(self.raw.t_end)
+        tc = self.theta_c()
+        for j in range(tc.shape[1]):
+            cols[f"theta_c[{j}]"] = tc[:, j]
+        err = self.theta_error_rel()
+        if err is not None:
+            cols["theta_err_rel"] = err
+            cols["t_converged_1pct"] = self.convergence_time(0.01)
+        cols["J"] = np.asarray(self.raw.y_end.J)
+        cols["u_absmax"] = self.u_absmax
+        x_end = np.asarray(self.raw.y_end.x)
+        cols["x_end_norm"] = np.linalg.norm(x_end, axis=1)
+        tg = np.asarray(self.raw.t_gamma)
+        cols["gamma_freeze_t"] = np.where(np.isfinite(tg), tg, np.nan)
+        cols["n_steps"] = np.asarray(self.raw.num_steps)
+        try:
+            import pandas as pd
+        except ImportError:  # pragma: no cover - pandas is a dependency in practice
+            return cols
+        return pd.DataFrame(cols)
+
+    def result(self, i: int, name: str | None = None):
+        """Member ``i`` as a full :class:`~esorl.SimulationResult` (series, monitors, summary)."""
+        from esorl._loops.result import SimulationResult
+
+        vals = {k: jnp.asarray(np.asarray(v)[i]) for k, v in self._vals.items()}
+        loop, _ = _member(self.loop, self.y0, vals)
+        raw = jax.tree_util.tree_map(lambda a: a[i], self.raw)
+        res = SimulationResult.from_raw(
+            loop,
+            self.ts,
+            raw,
+            self.t_final,
+            self.wall_s / max(1, len(self.status)),
+            self.options,
+            theta_ref=self.theta_ref,
+            name=name or f"member{i}",
+        )
+        res.meta["member"] = i
+        res.meta.update({k: np.asarray(v)[i].tolist() for k, v in self.members.items()})
+        return res
+
+    _vals: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _as_rows(key: str, value: Any, size: int | None, B: int | None) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    want = "a value per member" if size is None else f"an array of shape (members, {size})"
+    if size is None:
+        if arr.ndim != 1:
+            raise V.fail(key, arr.shape, want)
+    elif arr.ndim != 2 or arr.shape[1] != size:
+        if arr.ndim == 1 and arr.shape[0] == size and B is None:
+            raise V.fail(key, arr.shape, want)
+        raise V.fail(key, arr.shape, want)
+    if B is not None and arr.shape[0] != B:
+        raise V.fail(key, f"{arr.shape[0]} members", f"{B} members like the other keys")
+    if not np.isfinite(arr).all() and key not in ("observer.M", "nominal.Mf", "nominal.Mg"):
+        raise V.fail(key, "non-finite values", "finite numbers")
+    return arr
+
+
+def _prepare(
+    exp, members: Mapping[str, Any]
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Validate the member values; return (shown values, values fed to the solve)."""
+    if not members:
+        raise V.fail("members", dict(members), "at least one key of esorl._studies.batch.KEYS")
+    V.keys("members", dict(members), list(KEYS))
+    ctrl = exp.controller
+    l = ctrl.learner.size
+    sizes = member_sizes(exp)
+    shown: dict[str, np.ndarray] = {}
+    B: int | None = None
+    for key, value in members.items():
+        arr = _as_rows(key, value, sizes.get(key), B)
+        B = arr.shape[0]
+        shown[key] = arr
+    assert B is not None
+    if B < 1:
+        raise V.fail("members", 0, "at least one member")
+    vals = dict(shown)
+    for key in [f"learning.{k}" for k in GAINS] + ["observer.eps", "cost.R"]:
+        if key in vals:
+            low = 0.0
+            bad = (
+                vals[key] < low
+                if key in ("learning.lambda_c2", "learning.beta")
+                else vals[key] <= low
+            )
+            if bad.any():
+                raise V.fail(key, vals[key][bad][0], "> 0" if "c2" not in key else ">= 0")
+    if "observer.eps" in vals and (vals["observer.eps"] > 1).any():
+        raise V.fail("observer.eps", vals["observer.eps"].max(), "a value in (0, 1]")
+    for key in ("observer.M", "nominal.Mf", "nominal.Mg"):
+        if key in vals and (vals[key] <= 0).any():
+            raise V.fail(key, vals[key].min(), "positive bounds")
+    if "observer.L" in vals:
+        for row in np.unique(vals["observer.L"], axis=0):
+            if not is_hurwitz(row):
+                raise V.fail("observer.L", row.tolist(), "gains that make E Hurwitz")
+    if "learning.Gamma0" in vals:
+        gb = vals.get("learning.gamma_bound", np.full(B, float(ctrl.learner.gains.gamma_bound)))
+        g0 = vals["learning.Gamma0"]
+        if (g0 <= 0).any() or (g0 > gb).any():
+            raise V.fail("learning.Gamma0", g0.max(), "0 < Γ0 <= ς1 (gamma_bound)")
+    if "learning.seed" in vals:
+        seeds = vals.pop("learning.seed")
+        if not np.all(seeds == np.round(seeds)):
+            raise V.fail("learning.seed", seeds, "integers")
+        spec = exp.config.get("learning", {}).get("theta0")
+        lo, hi = spec["uniform"] if isinstance(spec, dict) else (0.0, 2.0)
+        th = np.stack([np.random.default_rng(int(s)).uniform(lo, hi, size=l) for s in seeds])
+        vals.setdefault("learning.theta0", th)
+    if "observer.eps" in vals:
+        cfg = exp.config
+        if "sat_eps" not in cfg.get("observer", {}):
+            vals["observer.sat_eps"] = vals["observer.eps"]
+            if "sat_eps" not in cfg.get("nominal", {}):
+                vals["nominal.sat_eps"] = vals["observer.eps"]
+    return shown, vals
+
+
+def _devices(n_dev: int | None, B: int) -> int:
+    avail = len(jax.devices())
+    if n_dev is None:
+        n_dev = avail
+    n_dev = int(V.scalar("devices", n_dev, low=1, low_open=False, integer=True))
+    if n_dev > avail:
+        raise V.fail(
+            "devices",
+            n_dev,
+            f"at most {avail} (set XLA_FLAGS=--xla_force_host_platform_device_count=2 before "
+            "importing jax for 2 CPU devices)",
+        )
+    return max(1, min(n_dev, B))
+
+
+def member_sizes(exp: Any) -> dict[str, int]:
+    """Length of each vector-valued member key for this experiment (scalars are not listed)."""
+    n, p, l = exp.plant.n, exp.plant.p, exp.controller.learner.size
+    return {
+        "initial.x": n,
+        "initial.z": p,
+        "initial.xhat": n + 1,
+        "learning.theta0": l,
+        "learning.theta_c0": l,
+        "observer.L": n + 1,
+        "observer.M": n + 1,
+    }
+
+
+def simulate_batch(
+    source: Any,
+    members: Mapping[str, Any],
+    *,
+    t_final: float | None = None,
+    options: SolverOptions | None = None,
+    save_dt: float | None = None,
+    devices: int | None = None,
+    chunk: int = 1,
+) -> BatchResult:
+    """Simulate many members of one experiment in a single compiled solve.
+
+    Parameters
+    ----------
+    source : Experiment or (Plant, ControlLaw) or (Plant, ControlLaw, x0, z0, state0)
+        The base closed loop; with a tuple, members must include ``initial.x`` unless x0 is given.
+    members : mapping
+        Keys of :data:`KEYS` (TOML names: ``"initial.x"``, ``"learning.lambda_v2"``, ...) to arrays
+        whose first axis is the member (shape (B,) for scalars, (B, k) for vectors).
+    t_final : float, optional
+        Horizon (default the experiment's).
+    options : SolverOptions, optional
+        Solver options (default the experiment's).
+    save_dt : float, optional
+        Spacing of the saved series (overrides ``options.save_dt``); memory grows as
+        members × (t_final/save_dt) × (size of the loop state).
+    devices : int, optional
+        Split the batch over this many JAX devices with ``shard_map`` (default: all devices;
+        on a CPU that is 1 unless ``XLA_FLAGS=--xla_force_host_platform_device_count=K``).
+    chunk : int
+        Members solved together by one ``jax.vmap``-ed solve on a device. 1 (default): each
+        device runs its members one after another (``jax.lax.map``), each with its own solver
+        loop, which XLA compiles into single kernels: the fastest on a CPU (Example 1, 256
+        members on 2 devices: 0.53 s, against 1.12 s vmapped; Example 2, 64 members: 1.67 s
+        against 2.36 s). Larger: ``jax.lax.map`` over vmapped chunks of that size; at least the
+        members per device: one vmap of them all (members advance in lockstep; for accelerators).
+
+    Returns
+    -------
+    BatchResult
+        ``.table()`` (one row per member, ``status`` column), ``.result(i)``.
+    """
+    exp = _as_experiment(source)
+    shown, vals = _prepare(exp, members)
+    B = next(iter(shown.values())).shape[0]
+    opts = options or exp.options
+    if save_dt is not None:
+        opts = replace(opts, save_dt=V.positive("save_dt", save_dt))
+    T = V.positive("t_final", exp.t_final if t_final is None else t_final)
+    plant = exp.plant
+    if "plant.disturbance_scale" in vals:
+        plant = ScaledDisturbancePlant(plant, jnp.asarray(1.0))
+    loop = ClosedLoop(plant, exp.controller)
+    y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
+    ts = save_times(T, opts.save_dt)
+    n_dev = _devices(devices, B)
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise V.fail("chunk", chunk, "an integer >= 1 (members per vmapped solve)")
+    pad = (-B) % n_dev
+    feed = {
+        k: jnp.asarray(np.concatenate([v, np.repeat(v[-1:], pad, axis=0)])) for k, v in vals.items()
+    }
+    t0 = time.perf_counter()
+    with runtime_errors_as_nan():
+        raw, umax = _batch_jit(
+            loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev,
+            int(chunk),
+        )  # fmt: skip
+        jax.block_until_ready((raw, umax))
+    wall = time.perf_counter() - t0
+    raw = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], raw)
+    return BatchResult(
+        members=shown,
+        ts=ts,
+        raw=raw,
+        u_absmax=np.asarray(umax)[:B],
+        t_final=T,
+        options=opts,
+        theta_ref=exp.theta_ref,
+        wall_s=wall,
+        loop=loop,
+        y0=y0,
+        n_devices=n_dev,
+        _vals=vals,
+    )
+
+
+@dataclass
+class _Bare:
+    plant: Plant
+    controller: Any
+    x0: np.ndarray
+    z0: Any
+    state0: Any
+    t_final: float = 20.0
+    options: SolverOptions = field(default_factory=SolverOptions)
+    theta_ref: np.ndarray | None = None
+    config: dict[str, Any] = field(default_factory=dict)
+
+
+def _as_experiment(source: Any):
+    if hasattr(source, "plant") and hasattr(source, "controller") and hasattr(source, "config"):
+        return source
+    if isinstance(source, tuple) and len(source) in (2, 5):
+        plant, ctrl = source[0], source[1]
+        x0 = source[2] if len(source) == 5 else np.zeros(plant.n)
+        z0 = source[3] if len(source) == 5 else (None if plant.p == 0 else np.zeros(plant.p))
+        s0 = source[4] if len(source) == 5 else ctrl.init_state()
+        return _Bare(plant, ctrl, np.asarray(x0, dtype=float), z0, s0)
+    raise ConfigError(
+        f"source: got {type(source).__name__}; expected an Experiment, (plant, controller) or "
+        "(plant, controller, x0, z0, state0)"
+    )
+
+
+def memory_estimate(exp, members: int, save_dt: float, t_final: float | None = None) -> int:
+    """Rough bytes of the saved series of a batch (3 buffers: two phases and their merge)."""
+    T = exp.t_final if t_final is None else t_final
+    l = exp.controller.learner.size
+    n, p = exp.plant.n, exp.plant.p
+    state = n + p + (n + 1) + 2 * l + l * l + 1
+    return int(3 * members * (math.floor(T / save_dt) + 1) * state * 8)
