@@ -21,7 +21,7 @@ CHILD = r"""
 import json, resource, sys, time
 import numpy as np
 import esorl, jax
-from esorl._experiments.experiment import load_experiment
+from esorl import load_experiment
 from esorl._studies.batch import simulate_batch, memory_estimate
 B, devices, save_dt = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
 exp, chunk = load_experiment(sys.argv[4]), int(sys.argv[5])

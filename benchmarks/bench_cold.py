@@ -42,10 +42,10 @@ def child(cache: str, overlap: bool) -> None:
     import jax.numpy as jnp
     import numpy as np
 
-    from esorl import _simulate as S
-    from esorl._base.runtime import compile_while, runtime_errors_as_nan
-    from esorl._experiments.experiment import load_experiment
-    from esorl._loops.result import _monitors_batch, compile_monitors
+    from esorl import load_experiment
+    from esorl._base.runtime import compile_while
+    from esorl._loops import simulate as S
+    from esorl._loops.result import compile_monitors, monitor_series
 
     exp = load_experiment(TOML)
     t_load = time.perf_counter()
@@ -55,8 +55,7 @@ def child(cache: str, overlap: bool) -> None:
     ts_np = S.save_times(T, opts.save_dt)
     ts = jnp.asarray(ts_np)
     args = (loop, y0, ts, jnp.asarray(T), opts, S.step_budget(opts, T))
-    with runtime_errors_as_nan():
-        lowered = S._solve_jit.lower(*args)
+    lowered = S._solve_jit.lower(*args)
     t_trace = time.perf_counter()
     if overlap:  # what esorl.simulate does
         compiled = compile_while(lowered, lambda: compile_monitors(loop, ts_np, y0))
@@ -67,14 +66,14 @@ def child(cache: str, overlap: bool) -> None:
         compile_monitors(loop, ts_np, y0)
         t_mon = time.perf_counter()
     raw = jax.block_until_ready(compiled(*args))
-    jax.block_until_ready(_monitors_batch(loop, ts, raw.ys))
+    jax.block_until_ready(monitor_series(loop, ts, raw.ys))
     t_run1 = time.perf_counter()
     walls = []
     for _ in range(9):
         t0 = time.perf_counter()
         jax.block_until_ready(compiled(*args))
         walls.append(time.perf_counter() - t0)
-    res = exp.run()
+    res = esorl.run(exp)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
         res.save(d)
@@ -99,7 +98,7 @@ def command(cache: str | None, fast_exit: bool = True) -> float:
            "ESORL_FAST_EXIT": "1" if fast_exit else "0"}  # fmt: skip
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "esorl._cli.app", "run", str(TOML), "--out", d,
+        subprocess.run([sys.executable, "-m", "esorl_cli", "run", str(TOML), "--out", d,
                         "--no-figures"], check=True, capture_output=True, env=env)  # fmt: skip
         return time.perf_counter() - t0
 

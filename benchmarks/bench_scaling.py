@@ -20,7 +20,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
 import esorl  # noqa: E402, F401
-from esorl._experiments.experiment import load_experiment  # noqa: E402
+from esorl import load_experiment  # noqa: E402
 
 # bases for the l-scaling: Θ(0) = the ideal weights of V* padded with 0 (so every run learns)
 BASES = {

@@ -30,7 +30,7 @@ from baselines import (  # noqa: E402
 )
 
 import esorl  # noqa: E402, F401
-from esorl._experiments.experiment import load_experiment  # noqa: E402
+from esorl import load_experiment  # noqa: E402
 
 FLOP_RATE = 1e9  # assumed scalar rate of one core (1 double-precision flop per ns) for the floor
 
@@ -41,18 +41,18 @@ def esorl_case(toml: Path, points: int, repeats: int = 5):
     cfg["learning"]["grid"]["points"] = points
     exp = load_experiment(cfg)
     t0 = time.perf_counter()
-    res = exp.run()
+    res = esorl.run(exp)
     first = time.perf_counter() - t0
-    walls = [exp.run().wall_s for _ in range(repeats)]
+    walls = [esorl.run(exp).wall_s for _ in range(repeats)]
     return exp, res, first, float(np.median(walls)), min(walls)
 
 
 def rhs_flops(exp) -> float:
     import jax
 
-    from esorl._loops.simulate import ClosedLoop, initial_loop_state, with_grid_cache
+    from esorl._loops.simulate import ClosedLoop, initial_loop_state
 
-    loop = with_grid_cache(ClosedLoop(exp.plant, exp.controller))  # as inside the solve
+    loop = ClosedLoop(exp.plant, exp.controller).with_grid_cache()  # as inside the solve
     y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
     comp = jax.jit(lambda y: loop.derivative(0.1, y, True)).lower(y0).compile()
     ca = comp.cost_analysis()

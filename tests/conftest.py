@@ -12,7 +12,7 @@ import pytest
 os.environ["ESORL_CACHE_DIR"] = "off"
 
 import esorl
-from esorl._experiments.experiment import Experiment, load_experiment
+from esorl import Experiment, load_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
@@ -27,4 +27,4 @@ def example1() -> Experiment:
 @pytest.fixture(scope="session")
 def example1_run(example1: Experiment) -> esorl.SimulationResult:
     """The full 20 s closed-loop run of Example 1 with the paper's settings (one compile)."""
-    return example1.run()
+    return esorl.run(example1)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import esorl
-from esorl._loops.mixed import simulate_sampled
 from esorl._loops.sampled import Controller
+from esorl._loops.sampled_loop import simulate_sampled
 from esorl.gym import PlantEnv
 
 H = 1e-3
@@ -100,8 +100,28 @@ def test_python_control_interconnection_agrees_with_esorl(example1):
         solve_ivp_method="RK45",
         solve_ivp_kwargs={"rtol": 1e-9, "atol": 1e-11},
     )
-    ref = example1.run(t_final=0.5, gamma_switch="indicator", rtol=1e-10, atol=1e-12)
+    ref = esorl.run(example1, t_final=0.5, gamma_switch="indicator", rtol=1e-10, atol=1e-12)
     assert np.allclose(ref.series["t"], T)
     assert np.allclose(resp.states[:2].T, ref.series["x"], atol=1e-5)
     assert np.allclose(resp.outputs[1], ref.series["u"], atol=1e-4)
     assert np.allclose(resp.states[9:12, -1], ref.series["theta_c"][-1], atol=1e-5)
+
+
+def test_the_python_control_example_of_the_docstring_runs(example1):
+    """The usage shown in esorl.control_adapter's docstring, line by line (a short horizon)."""
+    from esorl._adapters import control as adapter
+
+    lines = [ln[4:] for ln in (adapter.__doc__ or "").splitlines() if ln.startswith(">>> ")]
+    assert any("initial_state(exp.x0, exp.z0, exp.state0)" in ln for ln in lines)
+    scope = {"exp": example1, "T": np.linspace(0.0, 0.01, 3)}
+    exec("\n".join(lines), scope)
+    assert scope["X0"].shape == (scope["loop"].nstates,)
+    assert scope["resp"].states.shape == (scope["loop"].nstates, 3)
+
+
+def test_controller_system_takes_no_unused_state(example1):
+    from esorl.control_adapter import controller_system
+
+    with pytest.raises(TypeError):
+        controller_system(example1.controller, example1.state0)  # type: ignore[misc]
+    assert controller_system(example1.controller, name="C").name == "C"

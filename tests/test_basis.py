@@ -45,7 +45,7 @@ def test_grid_is_an_a_by_a_grid_over_the_box():
 def test_bad_grid_and_basis_inputs_are_named():
     with pytest.raises(ConfigError, match=r"grid\.box: got .*expected finite intervals"):
         grid([[2, -2], [-2, 2]], 5)
-    with pytest.raises(ConfigError, match=r"grid\.points: got 0; expected a number >= 1"):
+    with pytest.raises(ConfigError, match=r"grid\.points: got 0; expected a whole number >= 1"):
         grid([[-2, 2], [-2, 2]], 0)
     with pytest.raises(
         ConfigError, match=r"Basis\.phi: got 'output of shape \(\)'; expected a vector"

@@ -10,8 +10,9 @@ import pytest
 
 import esorl
 from esorl._base import checkpoint as ck
-from esorl._loops.mixed import simulate_sampled
 from esorl._loops.sampled import Controller
+from esorl._loops.sampled_checkpoint import Checkpointing
+from esorl._loops.sampled_loop import simulate_sampled
 
 H = 1e-3
 
@@ -120,23 +121,27 @@ def test_failed_write_keeps_the_previous_checkpoint(ctrl_toml, tmp_path, monkeyp
 def test_sampled_loop_resumes_bit_for_bit(example1, tmp_path):
     """A loop with band-limited noise, checkpointed every 1.28 s, stopped at 1.28 s and resumed to
     2.56 s, equals the uninterrupted 2.56 s run exactly (every series, every bit)."""
-    from esorl._loops.mixed import CHUNK, Noise
+    from esorl._loops.sampled_loop import CHUNK
 
     every = CHUNK * 0.01  # one compiled chunk per checkpoint interval (save_dt = 0.01)
-    kw = dict(state0=example1.state0, noise=Noise(0.01, 3, 20.0), config=example1.config)
+    kw = dict(state0=example1.state0, loop=esorl.LoopOptions(noise=esorl.Noise(0.01, 3, 20.0)))
     args = (example1.plant, example1.controller, example1.x0, example1.z0, H)
     full = simulate_sampled(*args, 2 * every, **kw)
     ckp = tmp_path / "loop.npz"
-    part = simulate_sampled(*args, every, checkpoint_every=every, checkpoint_path=ckp, **kw)
+    write = Checkpointing(ckp, every, config=example1.config)
+    part = simulate_sampled(*args, every, checkpoint=write, **kw)
     assert part.ok and full.ok
-    rest = simulate_sampled(*args, 2 * every, resume=ckp, **kw)
+    rest = simulate_sampled(*args, 2 * every, checkpoint=Checkpointing(resume=ckp), **kw)
     assert set(rest.series) == set(full.series)
     for key, val in full.series.items():
         assert np.array_equal(val, rest.series[key]), key
     with pytest.raises(esorl.CheckpointError, match="sample_time"):
-        simulate_sampled(*args[:4], 2 * H, 2 * every, resume=ckp, **kw)
+        simulate_sampled(*args[:4], 2 * H, 2 * every, checkpoint=Checkpointing(resume=ckp), **kw)
+    other = esorl.LoopOptions(noise=esorl.Noise(0.01, 4, 20.0))
     with pytest.raises(esorl.CheckpointError, match="noise"):
-        simulate_sampled(*args, 2 * every, resume=ckp, **{**kw, "noise": Noise(0.01, 4, 20.0)})
+        simulate_sampled(
+            *args, 2 * every, checkpoint=Checkpointing(resume=ckp), **{**kw, "loop": other}
+        )
 
 
 def test_cli_loop_checkpoint_and_resume(example1, tmp_path):
@@ -146,7 +151,7 @@ def test_cli_loop_checkpoint_and_resume(example1, tmp_path):
     from typer.testing import CliRunner
 
     from esorl._cli.app import app
-    from esorl._loops.mixed import CHUNK
+    from esorl._loops.sampled_loop import CHUNK
 
     every = CHUNK * 0.01
     src = str(example1.source)

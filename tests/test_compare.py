@@ -14,8 +14,9 @@ import pytest
 import scipy.linalg
 from typer.testing import CliRunner
 
-from esorl._experiments.experiment import load_experiment
-from esorl._loops.baselines import BlendedPlant, bandwidth_gains, make_adrc
+from esorl import load_experiment
+from esorl._loops.baselines import bandwidth_gains, make_adrc
+from esorl._loops.plants import PlantVariant
 from esorl._studies.compare import compare
 
 V0_EXAMPLE1 = 1.5 * 1.5**2 + 2 * 1.5 * 1.5 + 1.5**2  # V*(x0) = 10.125, analytic
@@ -97,7 +98,7 @@ def test_adrc_observer_poles_are_at_minus_the_observer_bandwidth(path, omega_o):
 
     exp = load_experiment(Path(__file__).resolve().parents[1] / "examples" / path)
     ctrl = exp.controller
-    adrc = make_adrc(BlendedPlant(exp.plant, ctrl.nominal, np.asarray(1.0)), ctrl)
+    adrc = make_adrc(PlantVariant.blended(exp.plant, ctrl.nominal, 1.0), ctrl)
     Ao = adrc.observer_matrix()
     m = ctrl.n + 1
     np.testing.assert_allclose(np.poly(Ao), np.poly(np.full(m, -omega_o)), rtol=1e-9)
@@ -209,7 +210,7 @@ def test_the_remedy_rows_learn_example2_where_the_papers_law_does_not():
     import copy
     from pathlib import Path
 
-    from esorl._experiments.experiment import load_experiment
+    from esorl import load_experiment
     from esorl._studies.compare import compare
 
     exp = load_experiment(Path(__file__).resolve().parents[1] / "examples" / "example2.toml")
@@ -220,3 +221,24 @@ def test_the_remedy_rows_learn_example2_where_the_papers_law_does_not():
     paper = cmp.get("esorl", "disturbed").metrics["weight_err"]
     fixed = cmp.get("esorl_remedy", "disturbed").metrics["weight_err"]
     assert fixed < 0.01 * scale < 0.5 * scale < paper
+
+
+def test_the_remedy_rows_report_every_weight_series_in_the_original_basis(example1):
+    """The remedy learns in the normalised basis φ̃_j = φ_j / s_j (s_j ≠ 1 on Example 1's grid);
+    both weight series of its rows are mapped back, Θ_j = Θ̃_j / s_j: they start at the TOML's
+    Θ(0) = 0.5 (not s_j Θ_j(0)) and end near the analytic Θ* = [1.5, 2, 1] of V*."""
+    import copy
+
+    cfg = copy.deepcopy(example1.config)
+    cfg["learning"]["precondition"] = True
+    remedy = load_experiment(cfg)
+    scale = np.asarray(remedy.remedy["scale"])
+    assert np.abs(scale - 1.0).min() > 0.1  # the basis is really rescaled
+    cmp = compare(example1, controllers=("esorl",), alphas=(), remedy=remedy)
+    theta_star = np.array([1.5, 2.0, 1.0])
+    for variant in ("disturbed", "nominal"):
+        run = cmp.get("esorl_remedy", variant)
+        assert run.status == "ok"
+        for key in ("theta_v", "theta_c"):
+            np.testing.assert_allclose(run.series[key][0], [0.5, 0.5, 0.5], rtol=1e-12)
+            np.testing.assert_allclose(run.series[key][-1], theta_star, atol=0.02)

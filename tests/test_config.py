@@ -6,8 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from esorl import ConfigError, ExpressionError
-from esorl._experiments.experiment import load_experiment
+from esorl import ConfigError, ExpressionError, load_experiment
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -93,13 +92,13 @@ def test_expressions_with_unknown_symbols_or_python_are_rejected():
 def test_g0_that_vanishes_on_the_grid_is_rejected():
     with pytest.raises(
         ConfigError,
-        match=r"\[nominal\] nominal\.g0: got 'g0\(x\) = 0 at the data point x = \[0\.0, ",
+        match=r"^\[nominal\] g0: got 'g0\(x\) = 0 at the data point x = \[0\.0, ",
     ):
         load(nominal__g0="x1")
 
 
 def test_missing_required_keys_and_tables_are_named():
-    with pytest.raises(ConfigError, match=r"\[plant\] \[plant\]: missing required key 'f'"):
+    with pytest.raises(ConfigError, match=r"^\[plant\]: missing required key 'f'$"):
         load(plant__f=None)
     cfg = copy.deepcopy(BASE)
     del cfg["observer"]
@@ -134,3 +133,30 @@ def test_solver_options_are_validated():
         ConfigError, match=r"\[simulation\] .*unexpected keyword argument 'toll'|unknown key 'toll'"
     ):
         load(simulation__toll=1)
+
+
+def test_a_nested_table_names_the_key_once():
+    """The innermost table labels the key (x̂(0) is checked inside [learning], but it is a key of
+    [initial]); neither a table nor a name already holding it is repeated."""
+    with pytest.raises(
+        ConfigError, match=r"^\[initial\] xhat: got \[1, 2\]; expected a vector of length 3 "
+    ):
+        load(initial__xhat=[1, 2])
+    with pytest.raises(ConfigError, match=r"^\[nominal\]: missing required key 'f0'$"):
+        load(nominal__f0=None)
+    with pytest.raises(ConfigError, match=r"^\[learning\]: missing required key 'grid'$"):
+        load(learning__grid=None)
+
+
+def test_context_labels():
+    from esorl._base import validate as V
+
+    with pytest.raises(ConfigError, match=r"^\[initial\] xhat: bad$"):
+        with V.context("[learning]"), V.context("[initial]"):
+            raise ConfigError("xhat: bad")
+    with pytest.raises(ConfigError, match=r"^\[nominal\] g0: bad$"):
+        with V.context("[nominal]"):
+            raise ConfigError("nominal.g0: bad")
+    with pytest.raises(ConfigError, match=r"^\[nominal\] nominals\.g0: bad$"):
+        with V.context("[nominal]"):  # only the table's own name followed by a dot
+            raise ConfigError("nominals.g0: bad")

@@ -8,8 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from esorl._experiments.diagnostics import jacobian, rate_checks, rates
-from esorl._experiments.experiment import load_experiment
+from esorl import load_experiment, rates
+from esorl._core.rates import jacobian
+from esorl._experiments.diagnostics import rate_checks
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

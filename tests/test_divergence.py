@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from esorl._experiments.experiment import load_experiment
+import esorl
+from esorl import load_experiment
 
 BASE = tomllib.loads(
     (Path(__file__).resolve().parents[1] / "examples" / "example1.toml").read_text()
@@ -21,9 +22,9 @@ def test_a_plant_whose_control_sign_is_wrong_diverges_and_is_reported(tmp_path):
     cfg["plant"]["g"] = "-(cos(2*x1) + 2)"
     cfg["simulation"].update(t_final=10.0, divergence_bound=100.0)
     exp = load_experiment(cfg)
-    checks = {c.name: c for c in exp.check()}
+    checks = {c.name: c for c in esorl.check_experiment(exp)}
     assert not checks["A3: k_g (eq. 29)"].ok
-    r = exp.run()
+    r = esorl.run(exp)
     assert r.status.startswith("diverged at t = ")
     assert "x1" in r.status or "x2" in r.status or "xhat" in r.status
     assert 0 < r.t_end < 10.0

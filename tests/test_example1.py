@@ -6,6 +6,8 @@ and from the total uncertainty written by hand, eq. (56).
 
 import numpy as np
 
+import esorl
+
 THETA_STAR = np.array([1.5, 2.0, 1.0])
 
 
@@ -51,7 +53,7 @@ def test_the_grid_bellman_error_decreases_to_near_zero(example1_run):
 
 
 def test_the_same_inputs_give_the_same_numbers(example1, example1_run):
-    again = example1.run()
+    again = esorl.run(example1)
     for key in ("x", "theta_c", "theta_v", "xhat"):
         assert np.array_equal(again.series[key], example1_run.series[key])
 

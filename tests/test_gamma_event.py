@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+import esorl
 from esorl import SolverOptions
 
 SIGMA1 = 2000.0  # ς1 of the paper
@@ -26,13 +27,13 @@ def _frozen_norm(res) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def fixed_event(example1):
-    return example1.run(t_final=0.1, **vars(FIXED))
+    return esorl.run(example1, t_final=0.1, **vars(FIXED))
 
 
 @pytest.fixture(scope="module")
 def fixed_indicator(example1):
     opts = dict(vars(FIXED), gamma_switch="indicator")
-    return example1.run(t_final=0.1, **opts)
+    return esorl.run(example1, t_final=0.1, **opts)
 
 
 def test_adaptive_solve_freezes_gamma_at_sigma1(example1_run):

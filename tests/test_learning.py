@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 
 from esorl import Basis, ConfigError, Cost, Learner, LearningGains, NominalModel, grid
-from esorl._base.products import as_dots
 
 THETA_STAR = np.array([1.5, 2.0, 1.0])  # V* = 1.5 x1² + 2 x1 x2 + x2² (Section IV-A)
 
@@ -93,10 +92,9 @@ def test_the_update_laws_match_a_hand_transcription_of_eq_15_to_17(grid_cache, d
     xbar, tv, tc = rng.uniform(-1.5, 1.5, 2), rng.uniform(0, 2, 3), rng.uniform(0, 2, 3)
     A = rng.normal(size=(3, 3))
     G = 50 * np.eye(3) + A @ A.T
-    with as_dots(dots):  # the two forms of the small products (one trajectory / batches)
-        got = lr.derivative(
-            jnp.asarray(xbar), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G), True
-        )
+    lr = lr.with_dots(dots)  # the two forms of the small products (one trajectory / batches)
+    assert lr.products.dots is dots and lr.cost.products.dots is dots
+    got = lr.derivative(jnp.asarray(xbar), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G), True)
     want = numpy_laws(xbar, tv, tc, G, pts, k)
     for a, b in zip(got, want, strict=True):
         assert np.allclose(np.asarray(a), b, rtol=1e-12, atol=1e-10)
@@ -131,3 +129,32 @@ def test_g0_that_vanishes_on_the_grid_is_rejected():
 def test_negative_gains_are_rejected_by_name():
     with pytest.raises(ConfigError, match=r"lambda_v2: got -1; expected a number > 0"):
         LearningGains(lambda_v2=-1)
+
+
+def test_the_product_form_is_a_field_of_the_traced_modules(example1):
+    """No global switch: the batched solve traces its loop with the learner's and the cost's
+    products as XLA dots, the single solve with multiply-and-sum (a static choice: plain jax.jit
+    takes the loop as an argument)."""
+    import jax
+
+    from esorl._loops import simulate as S
+
+    lr = example1.controller.learner
+    assert lr.products.dots is False and lr.cost.products.dots is False
+    on = lr.with_dots()
+    assert on.products.dots and on.cost.products.dots and not lr.products.dots
+    assert on.with_dots(True) is on and not on.with_dots(False).cost.products.dots
+    loop = S.ClosedLoop(example1.plant, example1.controller)
+    y0 = S.initial_loop_state(
+        example1.plant, example1.controller, example1.x0, example1.z0, example1.state0
+    )
+    ts = jnp.linspace(0.0, 0.1, 3)
+    opts = example1.options
+
+    def dots_in_trace(batched: bool) -> int:
+        lowered = jax.jit(S.solve, static_argnums=(4, 5, 6)).lower(
+            loop, y0, ts, jnp.asarray(0.1), opts, 100, batched
+        )
+        return lowered.as_text().count("dot_general")
+
+    assert dots_in_trace(True) > dots_in_trace(False) + 10

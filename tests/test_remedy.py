@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from esorl._experiments.diagnostics import rates
-from esorl._experiments.experiment import load_experiment
+import esorl
+from esorl import load_experiment, rates
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -65,7 +65,7 @@ def test_remedy_raises_the_slowest_rate_of_example2(example2_remedy):
 def test_with_the_remedy_example2_converges_within_60s(example2_remedy):
     """Closed loop from the paper's initial state and seeded weights: max|Θc-Θ*| <= 1 % of
     max|Θ*| (CARE) well within 60 s (checked on a 12 s run), the state inside X throughout."""
-    res = example2_remedy.run(t_final=12.0)
+    res = esorl.run(example2_remedy, t_final=12.0)
     assert res.ok
     np.testing.assert_allclose(res.theta_ref, THETA2, atol=1e-5)
     t1 = res.convergence_time(0.01)
@@ -75,7 +75,7 @@ def test_with_the_remedy_example2_converges_within_60s(example2_remedy):
 
 def test_remedy_does_not_make_example1_worse(example1_run):
     """Known basis: the remedy also reaches [1.5, 2, 1] within 1 %, no later than the paper."""
-    res = load_experiment(_cfg("example1.toml", True)).run()
+    res = esorl.run(load_experiment(_cfg("example1.toml", True)))
     ref = np.array([1.5, 2.0, 1.0])
     assert np.abs(res.series["theta_c"][-1] - ref).max() <= 0.01 * 2
     assert res.convergence_time(0.01) <= example1_run.convergence_time(0.01)

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from esorl._experiments.experiment import load_experiment
+import esorl
+from esorl import load_experiment
 from esorl._studies.reproduce import basis7_evidence, reproduce
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -42,7 +43,7 @@ def test_three_by_three_grid_satisfies_a4():
 
 def test_two_by_two_grid_weights_do_not_converge():
     """Fig. 7: with the 2x2 grid Θc does not reach Θ* (checked over 10 s), A4 stays ≈ 0."""
-    res = load_experiment(EXAMPLES / "example1_grid2.toml").run(t_final=10.0)
+    res = esorl.run(load_experiment(EXAMPLES / "example1_grid2.toml"), t_final=10.0)
     assert np.abs(res.series["theta_c"][-1] - THETA1).max() > 0.05
     assert np.abs(res.series["a4"]).max() < 1e-12
 

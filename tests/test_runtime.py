@@ -7,15 +7,14 @@ import sys
 from pathlib import Path
 
 import jax.numpy as jnp
-import numpy as np
 
+import esorl
 from esorl._base import runtime as _runtime
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_xla_tuning_adds_the_flags_and_keeps_the_users_own(monkeypatch):
-    monkeypatch.setattr(_runtime, "_backend_started", lambda: False)
     monkeypatch.setattr(_runtime, "_jaxlib_version", lambda: (0, 10))
     user = (
         "--xla_cpu_use_fusion_emitters=true --xla_force_host_platform_device_count=2 "
@@ -28,12 +27,10 @@ def test_the_xla_tuning_adds_the_flags_and_keeps_the_users_own(monkeypatch):
         "--xla_cpu_experimental_ynn_fusion_type=",
     ]
     assert env["XLA_FLAGS"] == " ".join([user, *added])  # the user's values stay
-    monkeypatch.setattr(_runtime, "_backend_started", lambda: True)  # too late to take effect
-    assert _runtime.tune_xla({}) == []
+    assert _runtime.tune_xla(env) == []  # nothing twice
 
 
 def test_the_ynn_flag_is_only_added_where_jaxlib_has_it(monkeypatch):
-    monkeypatch.setattr(_runtime, "_backend_started", lambda: False)
     monkeypatch.setattr(_runtime, "_jaxlib_version", lambda: (0, 8))  # no such flag: XLA aborts
     env: dict[str, str] = {}
     assert not any("ynn" in f for f in _runtime.tune_xla(env))
@@ -61,7 +58,6 @@ def test_the_xla_tuning_can_be_turned_off():
 
 
 def test_the_xla_tuning_leaves_unchecked_jaxlib_versions_alone(monkeypatch):
-    monkeypatch.setattr(_runtime, "_backend_started", lambda: False)
     monkeypatch.setattr(_runtime, "_jaxlib_version", lambda: (99, 0))
     env: dict[str, str] = {}
     assert _runtime.tune_xla(env) == [] and env == {}
@@ -89,7 +85,7 @@ def test_a_second_esorl_run_loads_the_compiled_solve_from_the_cache(tmp_path):
     gives the same numbers (a short horizon keeps this test quick)."""
     cache = tmp_path / "cache"
     env = {**os.environ, "ESORL_CACHE_DIR": str(cache)}
-    cmd = [sys.executable, "-m", "esorl._cli.app", "run", str(ROOT / "examples/example1.toml"),
+    cmd = [sys.executable, "-m", "esorl_cli", "run", str(ROOT / "examples/example1.toml"),
            "--t-final", "2", "--no-figures"]  # fmt: skip
     for k in (1, 2):
         out = tmp_path / f"out{k}"
@@ -134,16 +130,74 @@ def test_the_command_skips_the_teardown_but_keeps_its_exit_code_output_and_exit_
     assert done.returncode == 0 and "Usage" in done.stdout and flag.read_text() == "ran"
 
 
-def test_checks_traced_as_nan_do_not_leave_the_block():
-    import equinox as eqx
-    import equinox._errors as eqx_errors
+def test_the_fast_exit_is_inert_until_the_command_ends():
+    """Importing the CLI module (its exit handler) changes neither another exit's code nor the
+    handlers registered before it."""
+    got = _python(
+        "import atexit, sys\n"
+        "atexit.register(lambda: print('before'))\n"
+        "import esorl._cli.app\n"
+        "sys.exit(3)\n"
+    )
+    assert got.returncode == 3 and got.stdout == "before\n", got.stderr
 
-    before = eqx_errors.EQX_ON_ERROR
-    with _runtime.runtime_errors_as_nan():
-        assert eqx_errors.EQX_ON_ERROR == "nan"
-        out = eqx.filter_jit(lambda x: eqx.error_if(x, x > 0, "positive"))(jnp.ones(()))
-        assert np.isnan(float(out))
-    assert eqx_errors.EQX_ON_ERROR == before
+
+def _python(code: str, **env: str) -> subprocess.CompletedProcess[str]:
+    """``python -c code`` in a fresh process, without the caller's EQX_ON_ERROR unless given."""
+    full = {k: v for k, v in os.environ.items() if k != "EQX_ON_ERROR"}
+    full.update(ESORL_CACHE_DIR="off", **env)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=full)
+
+
+CHECK_MODE = """
+import os, warnings
+{first}
+import equinox as eqx, jax, jax.numpy as jnp
+from esorl._base import runtime
+try:
+    out = float(eqx.filter_jit(lambda x: eqx.error_if(x, x > 0, "positive"))(jnp.ones(())))
+except Exception as err:
+    out = type(err).__name__
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    runtime.enable_compile_cache("{cache}")
+print(runtime.checks_mode(), os.environ.get("EQX_ON_ERROR"), out, len(caught))
+"""
+
+
+def test_importing_esorl_leaves_equinox_checks_alone_and_the_command_asks_for_nan(tmp_path):
+    """equinox's public switch is EQX_ON_ERROR, read when equinox is imported: the library does not
+    touch it; the esorl command's entry point (esorl_cli) sets it to nan unless the user set it."""
+    cache = tmp_path / "c"
+    got = _python(CHECK_MODE.format(first="import esorl", cache=cache))
+    assert got.stdout.split() == ["raise", "None", "EquinoxRuntimeError", "1"], got.stderr
+    got = _python(CHECK_MODE.format(first="import esorl", cache=cache), EQX_ON_ERROR="nan")
+    assert got.stdout.split() == ["nan", "nan", "nan", "0"], got.stderr  # the user's choice
+    entry = (  # the command's entry point with a stand-in for the Typer app
+        "import sys, types, esorl_cli\n"
+        "sys.modules['esorl._cli.app'] = types.SimpleNamespace(main=lambda: None)\n"
+        "esorl_cli.main()\n"
+        "del sys.modules['esorl._cli.app']\n"
+    )
+    got = _python(entry + CHECK_MODE.format(first="", cache=cache))
+    assert got.stdout.split() == ["nan", "nan", "nan", "0"], got.stderr
+    got = _python(entry + CHECK_MODE.format(first="", cache=cache), EQX_ON_ERROR="raise")
+    assert got.stdout.split()[:2] == ["raise", "raise"], got.stderr  # the user's value wins
+
+
+def test_a_vmapped_batch_in_equinox_raise_mode_reports_statuses(tmp_path):
+    """Under vmap diffrax root-finds the members without an event too; the solve's root finder
+    must not raise for them when equinox raises (EQX_ON_ERROR=raise): status, not a crash."""
+    code = (
+        "import dataclasses, esorl\n"
+        f"e = esorl.load_experiment({str(ROOT / 'examples/example1.toml')!r})\n"
+        "opts = dataclasses.replace(e.options, divergence_bound=50.0)\n"
+        "b = esorl.simulate_batch(e, {'initial.x': [[1.5, 1.5], [30.0, 30.0]]}, options=opts,\n"
+        "                         t_final=1.0, chunk=2)\n"
+        "print(*b.status)\n"
+    )
+    got = _python(code, EQX_ON_ERROR="raise")
+    assert got.stdout.split() == ["ok", "diverged"], got.stderr[-2000:]
 
 
 def test_the_compile_runs_on_another_thread_while_the_work_runs_here():
@@ -200,7 +254,7 @@ def test_the_result_runs_the_monitors_compiled_ahead_without_compiling_again(exa
     monkeypatch.setattr(_result.SimulationResult, "from_raw", classmethod(from_raw))
     monitoring.register_event_duration_secs_listener(listener)
     try:  # a horizon no other test uses: new shapes, so both the solve and the monitors compile
-        res = dataclasses.replace(example1, t_final=0.37).run()
+        res = esorl.run(dataclasses.replace(example1, t_final=0.37))
     finally:
         monitoring.unregister_event_duration_listener(listener)
     assert res.ok and res.t[-1] == 0.37

@@ -17,7 +17,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import esorl
-from esorl._loops.mixed import LoopOptions, Noise, simulate_sampled
+from esorl import LoopOptions, Noise, simulate_sampled
 from esorl._loops.sampled import Actuator, Controller, initial_step_state
 from esorl._loops.sampled import _step_jit as step
 
@@ -31,12 +31,12 @@ def ctrl(example1):
 
 @pytest.fixture(scope="module")
 def continuous(example1):
-    return example1.run(t_final=T_SHORT, rtol=1e-10, atol=1e-12)
+    return esorl.run(example1, t_final=T_SHORT, rtol=1e-10, atol=1e-12)
 
 
 @pytest.fixture(scope="module")
 def sampled(example1):
-    def run(h, **kw):
+    def run(h, noise=Noise(), actuator=Actuator()):
         return simulate_sampled(
             example1.plant,
             example1.controller,
@@ -45,7 +45,7 @@ def sampled(example1):
             h,
             T_SHORT,
             state0=example1.state0,
-            **kw,
+            loop=LoopOptions(noise=noise, actuator=actuator),
         )
 
     return run
@@ -128,8 +128,14 @@ def test_bad_inputs_are_config_errors(ctrl, example1):
     with pytest.raises(esorl.ConfigError, match="u_max"):
         Actuator(u_max=-1.0)
     cfg = dict(example1.config, loop={"sample_tim": 0.001})
-    with pytest.raises(esorl.ConfigError, match="sample_time"):
-        LoopOptions.from_config(cfg)
+    with pytest.raises(
+        esorl.ConfigError, match=r"\[loop\]: unknown key 'sample_tim' \(did you mean 'sample_time'"
+    ):
+        esorl.load_experiment(cfg)
+    with pytest.raises(
+        esorl.ConfigError, match=r"\[loop\] substeps: got 0; expected a whole number >= 1"
+    ):
+        esorl.load_experiment(dict(example1.config, loop={"substeps": 0}))
 
 
 def test_actuator_limits_and_the_eso_sees_the_saturated_u(example1):
@@ -199,5 +205,5 @@ def test_from_toml_reads_the_loop_table(tmp_path, example1):
     c = Controller.from_toml(p)
     assert c.actuator == Actuator(3.0, 50.0)
     assert c.config == tomllib.loads(text)
-    lo = LoopOptions.from_config(c.config)
+    lo = esorl.load_experiment(c.config).loop
     assert lo.sample_time == 0.002 and lo.noise == Noise(0.001, 0, None)

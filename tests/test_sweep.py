@@ -15,10 +15,10 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from esorl import ConfigError
+from esorl import ConfigError, SweepSpec, load_experiment
+from esorl._base.options import Dist, parse_values
 from esorl._cli.app import app
-from esorl._experiments.experiment import load_experiment
-from esorl._studies.sweep import Dist, SweepSpec, parse_values, plan, run_sweep
+from esorl._studies.sweep import plan, run_sweep
 
 THETA_STAR = np.array([1.5, 2.0, 1.0])
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -71,7 +71,7 @@ def test_sweep_table_in_the_toml(example1):
     cfg = copy.deepcopy(example1.config)
     cfg["sweep"] = {"vary": {"initial.x": "uniform(-2, 2)"}, "samples": 4}
     exp = load_experiment(cfg)  # the loader accepts [sweep]
-    spec = SweepSpec.from_table(exp.config["sweep"])
+    spec = exp.sweep
     assert spec.samples == 4 and isinstance(spec.vary["initial.x"], Dist)
     cfg["sweep"]["sample"] = 4
     with pytest.raises(ConfigError):

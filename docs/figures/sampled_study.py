@@ -17,9 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import esorl  # noqa: E402
-from esorl._experiments.experiment import load_experiment  # noqa: E402
-from esorl._loops.mixed import Noise, simulate_sampled  # noqa: E402
-from esorl._loops.sampled import Actuator  # noqa: E402
+from esorl import Actuator, LoopOptions, Noise, load_experiment, simulate_sampled  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = Path(__file__).resolve().parent
@@ -69,10 +67,11 @@ def cont(law):
     )
 
 
-def samp(law, h, **kw):
+def samp(law, h, noise=Noise(), actuator=Actuator()):
     return simulate_sampled(
-        exp.plant, law, exp.x0, exp.z0, h, T, state0=exp.state0, theta_ref=TH, **kw
-    )
+        exp.plant, law, exp.x0, exp.z0, h, T, state0=exp.state0, theta_ref=TH,
+        loop=LoopOptions(noise=noise, actuator=actuator),
+    )  # fmt: skip
 
 
 res: dict = {"h_scan": {}, "eps_scan": {}, "noise": {}, "actuator": {}}

@@ -1,11 +1,12 @@
 """python-control adapter: the plant and the controller as ``control.nlsys`` systems.
 
 >>> import control as ct
->>> from esorl.control_adapter import plant_system, controller_system, closed_loop
+>>> from esorl.control_adapter import closed_loop, controller_system, initial_state, plant_system
 >>> P = plant_system(exp.plant)                           # input 'u', output 'y'
->>> C = controller_system(exp.controller, exp.state0)     # input 'y', output 'u'
+>>> C = controller_system(exp.controller)                 # input 'y', output 'u'
 >>> loop = closed_loop(P, C)                              # ct.interconnect of the two
->>> resp = ct.input_output_response(loop, T, 0, X0=initial_state(P, C, x0, z0))
+>>> X0 = initial_state(exp.x0, exp.z0, exp.state0)        # plant states, then the controller's
+>>> resp = ct.input_output_response(loop, T, 0, X0=X0)
 
 The plant's states are ``x1..xn, z1..zp``; the controller's are x̂ (n+1), Θv (l), Θc (l) and Γ
 (l², row-major). The controller has no direct feedthrough: u = eq. 27 of its state. The eq. (16)
@@ -54,12 +55,12 @@ def _unpack(v: jnp.ndarray, m: int, l: int) -> ControllerState:
     return ControllerState(v[:m], v[m : m + l], v[m + l : m + 2 * l], v[m + 2 * l :].reshape(l, l))
 
 
-def controller_system(
-    law: ControlLaw, state0: ControllerState | None = None, name: str = "controller"
-) -> ct.NonlinearIOSystem:
+def controller_system(law: ControlLaw, *, name: str = "controller") -> ct.NonlinearIOSystem:
     """The controller (ESO + learning laws + eq. 27) as ``control.nlsys``: input y, output u.
 
-    ``state0`` is only used to document the state layout (see :func:`controller_state_vector`).
+    A ``control.nlsys`` holds no initial state: give the controller's with the closed loop's
+    (:func:`initial_state`, or :func:`controller_state_vector` of a
+    :class:`~esorl.ControllerState`).
     """
     m, l = law.n + 1, law.learner.size
 

@@ -21,8 +21,9 @@ import numpy as np
 from gymnasium import spaces
 
 from esorl._base import validate as V
+from esorl._config.load import load_experiment
 from esorl._core.plant import Cost, Plant
-from esorl._loops.mixed import hold_plant
+from esorl._loops.sampled_loop import hold_plant
 
 
 @eqx.filter_jit
@@ -98,11 +99,8 @@ class PlantEnv(gym.Env):
     @classmethod
     def from_toml(cls, source: str | Path | dict[str, Any], **kw: Any) -> PlantEnv:
         """The plant, cost and initial state of an experiment file; ``dt`` from ``[loop]``."""
-        from esorl._experiments.experiment import load_experiment
-        from esorl._loops.mixed import LoopOptions
-
         exp = load_experiment(source)
-        h = LoopOptions.from_config(exp.config).sample_time
+        h = exp.loop.sample_time
         kw.setdefault("dt", h if h is not None else 0.01)
         kw.setdefault("x0", exp.x0)
         kw.setdefault("z0", exp.z0)

@@ -12,6 +12,7 @@ format, a different control law — raises :class:`~esorl.CheckpointError`.
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
 import os
 import tempfile
@@ -30,9 +31,11 @@ FORMAT_VERSION = 1
 
 
 def esorl_version() -> str:
-    import esorl
-
-    return str(esorl.__version__)
+    """The installed esorl's version (from its metadata: written once, in pyproject.toml)."""
+    try:
+        return importlib.metadata.version("esorl")
+    except importlib.metadata.PackageNotFoundError:  # a source tree that is not installed
+        return "0+unknown"
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:

@@ -6,54 +6,55 @@ operations around it. For one trajectory the per-call overhead is most of the co
 multiply-and-sum is faster (Example 1: one right-hand side 3.2 → 2.3 µs, a 20 s run best 21 →
 17.5-19.8 ms). In a batch (``vmap`` over members) the products become matrix products, and there
 the dot is faster (1000 members of Example 1 on 2 devices: 4.4 s with dots, 7.7 s with
-multiply-and-sum). The form is chosen when the function is traced: multiply-and-sum by default,
-dots inside :func:`as_dots`, which :func:`esorl.simulate_batch` traces its vector field with, and
-which the data-grid terms use from a basis of 5 functions on (``_learning.GRID_DOTS_FROM_L``:
-Example 2, l = 6, 126 → 45 ms per run). Same arithmetic either way, equal up to rounding.
+multiply-and-sum). Same arithmetic either way, equal up to rounding.
+
+The form is a static choice held by the modules that compute products, :class:`~esorl.Learner`
+and :class:`~esorl.Cost`, in their ``products`` field: a :class:`Products` (:data:`SUMS` by
+default, :data:`DOTS`). It has no array leaves, its ``dots`` flag is static (part of the tree's
+structure: ``jax.jit`` and ``eqx.filter_jit`` trace each form once), and ``eqx.tree_at`` swaps
+it. A vmapped solve (``esorl._loops.simulate.solve(..., batched=True)``) traces its loop with
+:data:`DOTS` (:meth:`~esorl.Learner.with_dots`), and the data-grid terms use dots from a basis of
+5 functions on (``esorl._core.learning.GRID_DOTS_FROM_L``: Example 2, l = 6, 126 → 45 ms per
+run).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
-
+import equinox as eqx
 import jax.numpy as jnp
 from jax import Array
 
-_DOTS: list[bool] = [False]
+
+class Products(eqx.Module):
+    """The small products aᵀb, A x and xᵀAx as XLA dots (``dots``) or as multiply-and-sum."""
+
+    dots: bool = eqx.field(static=True, default=False)
+
+    def dot(self, a: Array, b: Array) -> Array:
+        """aᵀb of two vectors (the last axis)."""
+        if self.dots:
+            return jnp.einsum("...i,...i->...", a, b)
+        return jnp.sum(a * b, axis=-1)
+
+    def matvec(self, A: Array, x: Array) -> Array:
+        """A x."""
+        if self.dots:
+            return A @ x
+        return jnp.sum(A * x, axis=-1)
+
+    def quad(self, x: Array, A: Array) -> Array:
+        """xᵀ A x."""
+        if self.dots:
+            return x @ A @ x
+        return jnp.sum(x[..., :, None] * A * x[..., None, :], axis=(-2, -1))
 
 
-@contextmanager
-def as_dots(on: bool = True) -> Iterator[None]:
-    """Trace the products of the block as XLA dots (``on``) or as multiply-and-sum."""
-    _DOTS.append(on)
-    try:
-        yield
-    finally:
-        _DOTS.pop()
+#: Multiply-and-sum: fastest for one trajectory (the default).
+SUMS = Products(dots=False)
+#: XLA dots: fastest under ``vmap``.
+DOTS = Products(dots=True)
 
 
-def dots_now() -> bool:
-    """Whether the products are being traced as dots."""
-    return _DOTS[-1]
-
-
-def dot(a: Array, b: Array) -> Array:
-    """aᵀb of two vectors (the last axis)."""
-    if _DOTS[-1]:
-        return jnp.einsum("...i,...i->...", a, b)
-    return jnp.sum(a * b, axis=-1)
-
-
-def matvec(A: Array, x: Array) -> Array:
-    """A x."""
-    if _DOTS[-1]:
-        return A @ x
-    return jnp.sum(A * x, axis=-1)
-
-
-def quad(x: Array, A: Array) -> Array:
-    """xᵀ A x."""
-    if _DOTS[-1]:
-        return x @ A @ x
-    return jnp.sum(x[..., :, None] * A * x[..., None, :], axis=(-2, -1))
+def is_products(node: object) -> bool:
+    """``is_leaf`` for ``eqx.tree_at`` on a :class:`Products` (a node without leaves)."""
+    return isinstance(node, Products)

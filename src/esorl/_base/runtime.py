@@ -1,24 +1,33 @@
-"""How esorl runs JAX: float64, XLA's CPU settings, the persistent compile cache, runtime checks.
+"""How esorl runs JAX: float64, XLA's CPU settings, equinox's check mode, the compile cache.
 
-Everything process-wide that esorl does to JAX is in this module, and each part can be turned off:
+Everything process-wide that esorl does is in this module (called from ``esorl/__init__.py``), it
+uses only public APIs of JAX and equinox, and each part has its switch:
 
 * float64 (``jax_enable_x64``) is switched on at import: the method's gains (ε = 0.01, ς1 = 2000)
-  need it.
-* :func:`tune_xla` adds four XLA CPU settings to ``XLA_FLAGS`` at import, when JAX's backend has
-  not started yet and the user has not set them: the concurrency-optimised scheduler off (its
-  per-operation scheduling costs more than it gains on the small sequential loops of one
-  closed-loop solve: 25 → 20.5 ms on Example 1), the fusion emitters off (about 1 s less
-  compile: 3.6 → 2.6 s) and the byte limit of XLA's small-while-loop pass raised from 1 kB to
-  1 GB (``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=...``): the
-  Runge-Kutta stage loop, with the right-hand side, then runs as one compiled kernel instead of
-  one kernel call per operation (Example 1 17.5 → 4.7 ms); from jaxlib 0.9 also YNNPACK's library
-  fusions off (they keep a loop from being compiled whole: Example 2 47 → 26-32 ms).
+  need it. No switch: esorl does not run in float32.
+* :func:`tune_xla` adds four XLA CPU settings to ``XLA_FLAGS`` at import, unless the user has set
+  them: the concurrency-optimised scheduler off (its per-operation scheduling costs more than it
+  gains on the small sequential loops of one closed-loop solve: 25 → 20.5 ms on Example 1), the
+  fusion emitters off (about 1 s less compile: 3.6 → 2.6 s) and the byte limit of XLA's
+  small-while-loop pass raised from 1 kB to 1 GB
+  (``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=...``): the Runge-Kutta
+  stage loop, with the right-hand side, then runs as one compiled kernel instead of one kernel
+  call per operation (Example 1 17.5 → 4.7 ms); from jaxlib 0.9 also YNNPACK's library fusions
+  off (they keep a loop from being compiled whole: Example 2 47 → 26-32 ms). XLA reads
+  ``XLA_FLAGS`` once, when JAX's backend starts (the first JAX operation, not ``import jax``), so
+  they take effect when esorl is imported before any JAX operation runs.
   ``ESORL_XLA_TUNING=0`` leaves ``XLA_FLAGS`` alone.
+* equinox's check mode: the ``esorl`` command (:mod:`esorl_cli`) sets ``EQX_ON_ERROR=nan`` before
+  equinox is imported, unless the user set it; equinox's runtime checks (``error_if``) inside the
+  compiled solves then give NaN instead of a host callback that raises, so that the executables
+  can go into the persistent compile cache (JAX does not store an executable with host
+  callbacks). ``import esorl`` leaves the mode alone: in equinox's default (``raise``) the solves
+  give the same results (they report failures through their status, ``throw=False``), only they
+  are not stored in the persistent cache (:func:`checks_mode`; :func:`enable_compile_cache` warns).
+  Set ``EQX_ON_ERROR=nan`` before importing esorl to cache them from Python too.
 * :func:`enable_compile_cache` turns on JAX's persistent compilation cache (the CLI does it by
-  default), so a second ``esorl run`` in a fresh process loads the compiled solve from disk.
-* :func:`runtime_errors_as_nan` traces the compiled solves with equinox's runtime checks as NaN
-  instead of host callbacks: the solves report failures through their status anyway
-  (``throw=False``), and an executable with host callbacks cannot go into the persistent cache.
+  default, ``--no-cache`` or ``ESORL_CACHE_DIR=off`` to skip), so a second ``esorl run`` in a
+  fresh process loads the compiled solve from disk.
 * :func:`compile_while` runs XLA's compile of a lowered function on a second thread while Python
   work (tracing the next function) goes on: XLA does not hold the GIL while it compiles.
 """
@@ -27,9 +36,9 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Callable, Iterator
+import warnings
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -64,23 +73,17 @@ def _jaxlib_version() -> tuple[int, ...] | None:
         return None
 
 
-def _backend_started() -> bool:
-    try:
-        from jax._src import xla_bridge
-
-        return bool(getattr(xla_bridge, "_backends", {}))
-    except Exception:
-        return False
-
-
 def tune_xla(environ: Any = None) -> list[str]:
     """Add :data:`XLA_CPU_FLAGS` to ``XLA_FLAGS`` (flags the user set win). Returns those added.
 
-    Nothing is added when ``ESORL_XLA_TUNING=0``, when JAX's backend has already started (the
-    flags would have no effect), or when the installed jaxlib is outside the checked versions.
+    Nothing is added when ``ESORL_XLA_TUNING=0`` or when the installed jaxlib is outside the
+    checked versions. XLA reads ``XLA_FLAGS`` when JAX's backend starts (JAX has no public way to
+    ask whether it has), so the flags take effect when this runs before the first JAX operation:
+    ``import esorl`` does it, before or after ``import jax``. Added later, they have no effect in
+    this process and :func:`loops_compiled_whole` overestimates; the results are the same.
     """
     env = os.environ if environ is None else environ
-    if env.get("ESORL_XLA_TUNING", "1") == "0" or _backend_started():
+    if env.get("ESORL_XLA_TUNING", "1") == "0":
         return []
     ver = _jaxlib_version()
     if ver is None or not (_TUNED_JAXLIB[0] <= ver < _TUNED_JAXLIB[1]):
@@ -132,7 +135,8 @@ def enable_compile_cache(path: str | Path | None = None) -> Path | None:
 
     Executables that took at least 0.1 s to compile are stored (at most 512 MiB, least recently
     used entries go first); later processes load them instead of compiling. Returns the directory
-    (``None``: disabled).
+    (``None``: disabled). Warns when equinox's check mode (:func:`checks_mode`) keeps the solves
+    out of the cache.
     """
     import jax
 
@@ -152,48 +156,30 @@ def enable_compile_cache(path: str | Path | None = None) -> Path | None:
 
     if importlib.util.find_spec("filelock") is not None:
         jax.config.update("jax_compilation_cache_max_size", 512 * 2**20)
+    if checks_mode() not in _NO_CALLBACK_MODES:
+        warnings.warn(
+            f"equinox runs its checks with EQX_ON_ERROR={checks_mode()}: the compiled solves hold "
+            "host callbacks, which JAX does not store in the persistent compile cache (the "
+            "results are the same; leave EQX_ON_ERROR unset, or set it to nan, and import esorl "
+            "before equinox, to cache them)",
+            stacklevel=2,
+        )
     return d
 
 
-@contextmanager
-def runtime_errors_as_nan() -> Iterator[None]:
-    """Trace with equinox's runtime checks turning into NaN instead of raising.
+#: equinox's check modes in which ``error_if`` puts no host callback into a compiled function.
+_NO_CALLBACK_MODES = ("nan", "off")
 
-    This is ``EQX_ON_ERROR=nan`` for the traces made inside the block. The solves need it for two
-    reasons: an executable with host callbacks (how equinox raises) cannot be stored in the
-    persistent compile cache; and under ``vmap``, when some members have an event in a solve and
-    others do not, diffrax's final root find hands optimistix's bisection brackets that it rejects
-    (the non-event members' value is 0 at the upper end), and the ``error_if`` would raise for the
-    whole batch, whereas with NaN only those members' root find is marked failed, which diffrax
-    tolerates (``throw=False``). The mode is read when ``error_if`` is traced, and equinox caches
-    those traces in one jitted function, so a fresh copy of that function is used inside the
-    block and the original (with the traces of other callers, in the default mode) is put back
-    afterwards. This uses equinox's private ``_errors`` module; with another layout the block
-    traces in the default mode.
+
+def checks_mode() -> str:
+    """equinox's check mode: ``EQX_ON_ERROR`` as set in this process (``"raise"`` if unset).
+
+    equinox reads the variable when it is imported, so this is its mode unless the variable was
+    changed afterwards. ``"nan"`` or ``"off"``: the compiled solves have no host callbacks and can
+    be stored in the persistent compile cache; ``"raise"`` or ``"breakpoint"``: they cannot (same
+    results).
     """
-    try:
-        import equinox as eqx
-        import equinox._errors as eqx_errors
-
-        old_mode, old_jit = eqx_errors.EQX_ON_ERROR, eqx_errors.branched_error_if_impl_jit
-        impl = eqx_errors.branched_error_if_impl
-    except (ImportError, AttributeError):
-        yield
-        return
-    if old_mode == "nan":
-        yield
-        return
-    eqx_errors.EQX_ON_ERROR = "nan"
-
-    def fresh(*args: Any, **kwargs: Any) -> Any:  # a new function: its own trace cache
-        return impl(*args, **kwargs)
-
-    eqx_errors.branched_error_if_impl_jit = eqx.filter_jit(fresh)
-    try:
-        yield
-    finally:
-        eqx_errors.EQX_ON_ERROR = old_mode
-        eqx_errors.branched_error_if_impl_jit = old_jit
+    return str(os.environ.get("EQX_ON_ERROR", "raise"))
 
 
 def compile_while(lowered: Any, work: Callable[[], object]) -> Any:

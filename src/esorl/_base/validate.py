@@ -31,11 +31,23 @@ def fail(name: str, value: Any, expected: str) -> ConfigError:
 
 @contextmanager
 def context(prefix: str) -> Iterator[None]:
-    """Prefix the parameter names of errors raised inside the block (``[observer] L: ...``)."""
+    """Prefix the parameter names of errors raised inside the block (``[observer] L: ...``).
+
+    A message that already starts with a table (``[initial] xhat: ...`` from a nested context,
+    ``[plant]: missing required key ...``) keeps it: the innermost table is the one that holds
+    the key. A parameter named after the table is not named twice (``nominal.g0`` in
+    ``[nominal]`` reads ``[nominal] g0: ...``).
+    """
     try:
         yield
     except ConfigError as err:
-        raise type(err)(f"{prefix} {err}") from err
+        msg = str(err)
+        if msg.startswith("["):
+            raise
+        table = prefix.strip("[] ") + "."
+        if prefix.startswith("[") and msg.startswith(table):
+            msg = msg[len(table) :]
+        raise type(err)(f"{prefix} {msg}") from err
 
 
 def scalar(
@@ -63,20 +75,26 @@ def scalar(
     if integer and v != int(v):
         raise fail(name, value, "a whole number")
     if low is not None and (v < low or (low_open and v == low)):
-        raise fail(name, value, _interval(low, high, low_open, high_open))
+        raise fail(name, value, interval(low, high, low_open, high_open, integer))
     if high is not None and (v > high or (high_open and v == high)):
-        raise fail(name, value, _interval(low, high, low_open, high_open))
+        raise fail(name, value, interval(low, high, low_open, high_open, integer))
     return v
 
 
-def _interval(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
+def interval(
+    low: float | None, high: float | None, low_open: bool, high_open: bool, integer: bool = False
+) -> str:
+    """The interval in words: ``a number > 0``, ``a whole number >= 1``, ``a number in (0, 1)``."""
+    what = "a whole number" if integer else "a number"
+    if low is None and high is None:
+        return what
     if high is None:
-        return f"a number {'>' if low_open else '>='} {low:g}"
+        return f"{what} {'>' if low_open else '>='} {low:g}"
     if low is None:
-        return f"a number {'<' if high_open else '<='} {high:g}"
+        return f"{what} {'<' if high_open else '<='} {high:g}"
     lb = "(" if low_open else "["
     hb = ")" if high_open else "]"
-    return f"a number in {lb}{low:g}, {high:g}{hb}"
+    return f"{what} in {lb}{low:g}, {high:g}{hb}"
 
 
 def positive(name: str, value: Any) -> float:

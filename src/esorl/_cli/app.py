@@ -51,7 +51,7 @@ def _options(
 
 
 def _load(path: Path):
-    from esorl._experiments.experiment import load_experiment
+    from esorl._config.load import load_experiment
 
     try:
         return load_experiment(path)
@@ -92,7 +92,8 @@ def run(
     Continuous time by default; a sampled-data loop (plant solved between samples, controller
     stepped every h) when a sample time is given here or in the loop table of the file.
     """
-    from esorl._loops.mixed import LoopOptions, run_experiment
+    from esorl._experiments.run import run as run_experiment
+    from esorl._experiments.run import run_sampled
 
     t_start = time.perf_counter()
     with _progress() as prog:
@@ -100,20 +101,16 @@ def run(
         exp = _load(file)
         prog.update(task, description=f"compiling and simulating '{exp.name}'")
         try:
-            h = (
-                sample_time
-                if sample_time is not None
-                else LoopOptions.from_config(exp.config).sample_time
-            )
+            h = sample_time if sample_time is not None else exp.loop.sample_time
             if h is None and (checkpoint_every is not None or resume is not None):
                 raise ConfigError(
                     "--checkpoint-every/--resume: checkpoints are for the sampled loop; expected "
                     "--sample-time or [loop] sample_time"
                 )
             if h is None:
-                result = exp.run(**({} if t_final is None else {"t_final": t_final}))
+                result = run_experiment(exp, **({} if t_final is None else {"t_final": t_final}))
             else:
-                result = run_experiment(
+                result = run_sampled(
                     exp, t_final=t_final, sample_time=h, checkpoint_every=checkpoint_every,
                     checkpoint_path=out / "checkpoint.npz" if checkpoint_every else None,
                     resume=resume,
@@ -167,10 +164,11 @@ def check(
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
 ) -> None:
     """Validate an experiment and report A3 (eq. 29), A4 (eq. 30) and the ESO bounds."""
+    from esorl._experiments.checks import check_experiment
     from esorl._experiments.diagnostics import rate_checks
 
     exp = _load(file)
-    report = exp.check() + rate_checks(exp)
+    report = check_experiment(exp) + rate_checks(exp)
     if as_json:
         console.print_json(json.dumps([c.as_dict() for c in report]))
         return
@@ -189,34 +187,54 @@ for _commands in (cli_reproduce, cli_sweep, cli_compare, cli_loop):
     _commands.register(app)  # each module of esorl._cli defines register(app)
 
 
-def main() -> None:
-    """The ``esorl`` command. Ends without the interpreter's teardown (see :func:`_exit_now`)."""
-    try:
-        app()
-    except SystemExit as stop:
-        fast = os.environ.get("ESORL_FAST_EXIT", "1") != "0"
-        if fast and (stop.code is None or isinstance(stop.code, int)):
-            _exit_now(stop.code or 0)
-        raise
+#: The command's exit code, set by :func:`main` for :func:`_end_process` (empty: exit as usual).
+_exit_code: list[int] = []
 
 
-def _exit_now(code: int) -> None:
-    """Exit with ``code`` once the command is done, skipping the interpreter's teardown.
+def _end_process() -> None:
+    """Exit handler: end the process with the command's exit code, skipping the teardown.
 
     Tearing down JAX and XLA (the compiled executables, the compiler, their thread pools) takes
     0.5-0.8 s after a run, 10-15 % of a cold ``esorl run``; the command's output is complete by
-    then. The exit handlers still run (Ray's shutdown, temporary directories, JAX's own), the
-    standard streams and logging are flushed, then the process ends with ``os._exit``.
-    ``ESORL_FAST_EXIT=0`` exits the usual way.
+    then. This handler is registered when this module is imported, and exit handlers run in the
+    reverse order of registration, so it runs after those registered later: Ray's shutdown (Ray
+    is imported by the command), the finalizers of temporary directories, a caller's own. It
+    skips those registered before, when esorl was imported: JAX's and equinox's (they wait for
+    pending effects, which ``jax.effects_barrier()`` here does, and tear the backends down),
+    filelock's (the OS releases the locks), logging's (``logging.shutdown()`` here). It flushes
+    the standard streams and ends the process with ``os._exit``. Inert unless :func:`main` set
+    the code; ``ESORL_FAST_EXIT=0`` exits the usual way.
     """
-    atexit._run_exitfuncs()
+    if not _exit_code:
+        return
+    jax = sys.modules.get("jax")
+    if jax is not None:
+        jax.effects_barrier()
     logging.shutdown()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except (OSError, ValueError):  # closed or broken pipe: nothing left to write
             pass
-    os._exit(code)
+    os._exit(_exit_code[-1])
+
+
+atexit.register(_end_process)
+
+
+def main() -> None:
+    """The ``esorl`` command. Ends without the interpreter's teardown (see :func:`_end_process`).
+
+    The console entry point: its ``SystemExit`` ends the process with the command's exit code,
+    after the exit handlers registered since this module was imported.
+    """
+    try:
+        app()
+    except SystemExit as stop:
+        fast = os.environ.get("ESORL_FAST_EXIT", "1") != "0"
+        if fast and (stop.code is None or isinstance(stop.code, int)):
+            _exit_code[:] = [stop.code or 0]
+        raise
 
 
 if __name__ == "__main__":

@@ -40,7 +40,7 @@ def register(app: typer.Typer) -> None:
         """Run esorl, the oracle, classic ADRC, RL without the observer and LQR + ESO on the
         same plant (and on the disturbance-free nominal plant); write comparison.md/.csv/.json,
         series.npz and overlaid plots of x, u and the cumulative cost to OUT."""
-        from esorl._experiments.experiment import load_experiment
+        from esorl._config.load import load_experiment
         from esorl._studies.compare import compare as run_compare
 
         try:

@@ -25,18 +25,18 @@ def run_loop(
     resume: Path | None = None,
     figures: bool = True,
 ):
-    """Load ``file``, run :func:`esorl._loops.mixed.run_experiment`, write the result to ``out``.
+    """Load ``file``, run :func:`esorl.run_sampled`, write the result to ``out``.
 
     With ``checkpoint_every`` the loop state is checkpointed to ``checkpoint`` (default
     ``out/checkpoint.npz``); ``resume`` continues from such a file bit-for-bit.
     """
-    from esorl._experiments.experiment import load_experiment
-    from esorl._loops.mixed import run_experiment
+    from esorl._config.load import load_experiment
+    from esorl._experiments.run import run_sampled
 
     t_start = time.perf_counter()
     exp = load_experiment(file)
     ck_path = checkpoint or (out / "checkpoint.npz" if checkpoint_every is not None else None)
-    result = run_experiment(
+    result = run_sampled(
         exp,
         t_final=t_final,
         sample_time=sample_time,

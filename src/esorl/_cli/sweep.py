@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -32,25 +34,23 @@ def sweep(
     no_plots: bool = typer.Option(False, "--no-plots", help="Skip the summary plots."),
 ) -> None:
     """Run many closed loops (vmapped batches) and write sweep.csv/.parquet and plots to OUT."""
-    from esorl._experiments.experiment import load_experiment
-    from esorl._studies.sweep import SweepSpec, parse_values, run_sweep, summary
+    from esorl._base.options import SweepSpec, parse_values
+    from esorl._config.load import load_experiment
+    from esorl._studies.sweep import run_sweep, summary
 
     try:
         exp = load_experiment(file)
-        table = dict(exp.config.get("sweep", {}))
-        spec = SweepSpec.from_table(table) if table.get("vary") or not vary else None
-        base_vary = dict(spec.vary) if spec is not None else {}
+        base = exp.sweep or SweepSpec(vary={})
+        extra = {}
         for item in vary:
             if "=" not in item:
                 raise ConfigError(f"--vary: got '{item}'; expected KEY=VALUES")
             key, values = item.split("=", 1)
-            base_vary[key.strip()] = parse_values(key.strip(), values)
-        kw = {k: v for k, v in table.items() if k != "vary"}
-        for k, v in (("samples", samples), ("seed", seed), ("backend", backend),
-                     ("t_final", t_final), ("save_dt", save_dt)):  # fmt: skip
-            if v is not None:
-                kw[k] = v
-        spec = SweepSpec(vary=base_vary, **kw).checked()
+            extra[key.strip()] = parse_values(key.strip(), values)
+        given = (("samples", samples), ("seed", seed), ("backend", backend),
+                 ("t_final", t_final), ("save_dt", save_dt))  # fmt: skip
+        kw: dict[str, Any] = {k: v for k, v in given if v is not None}
+        spec = dataclasses.replace(base, vary={**base.vary, **extra}, **kw).checked()
     except ConfigError as err:
         console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
         raise typer.Exit(2) from None

@@ -15,6 +15,7 @@ import numpy as np
 from jax import Array
 
 from esorl._base import validate as V
+from esorl._base.options import check_gamma0
 from esorl._core.basis import Basis
 from esorl._core.learning import Learner, LearningGains
 from esorl._core.observer import ESO
@@ -95,8 +96,7 @@ class ControlLaw(eqx.Module):
             G = V.positive("Gamma0", Gamma) * np.eye(l)
         else:
             G = V.positive_definite("Gamma0", V.matrix("Gamma0", Gamma, (l, l)))
-        if np.linalg.eigvalsh(G)[-1] > float(self.learner.gains.gamma_bound):
-            raise V.fail("Gamma0", G, f"‖Γ(0)‖ <= ς1 = {float(self.learner.gains.gamma_bound)}")
+        check_gamma0(np.linalg.eigvalsh(G)[-1], self.learner.gains.gamma_bound)
         return ControllerState(jnp.asarray(xh), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G))
 
     def xbar(self, state: ControllerState) -> Array:

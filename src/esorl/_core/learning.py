@@ -15,7 +15,8 @@ import numpy as np
 from jax import Array
 
 from esorl._base import validate as V
-from esorl._base.products import as_dots, dot, dots_now, matvec, quad
+from esorl._base.options import GAIN_KEYS, check
+from esorl._base.products import DOTS, SUMS, Products, is_products
 from esorl._base.runtime import loops_compiled_whole
 from esorl._core.basis import Basis
 from esorl._core.plant import Cost, NominalModel
@@ -56,13 +57,9 @@ class LearningGains(eqx.Module):
         beta: float = 100.0,
         gamma_bound: float = 2000.0,
     ):
-        self.lambda_v1 = jnp.asarray(V.positive("lambda_v1", lambda_v1))
-        self.lambda_v2 = jnp.asarray(V.positive("lambda_v2", lambda_v2))
-        self.lambda_c1 = jnp.asarray(V.positive("lambda_c1", lambda_c1))
-        self.lambda_c2 = jnp.asarray(V.scalar("lambda_c2", lambda_c2, low=0.0, low_open=False))
-        self.gamma = jnp.asarray(V.positive("gamma", gamma))
-        self.beta = jnp.asarray(V.scalar("beta", beta, low=0.0, low_open=False))
-        self.gamma_bound = jnp.asarray(V.positive("gamma_bound", gamma_bound))
+        given = (lambda_v1, lambda_v2, lambda_c1, lambda_c2, gamma, beta, gamma_bound)
+        for key, value in zip(GAIN_KEYS, given, strict=True):  # the rules of esorl._base.options
+            setattr(self, key, jnp.asarray(check(f"learning.{key}", value)))
 
 
 class PointTerms(NamedTuple):
@@ -123,6 +120,13 @@ class Learner(eqx.Module):
         The data points x^i of eq. (49).
     gains : LearningGains
         λ_v1, λ_v2, λ_c1, λ_c2, γ, β, ς1.
+
+    Attributes
+    ----------
+    products : Products
+        How the small products are traced: ``SUMS`` (default) multiply-and-sum, fastest for one
+        trajectory; ``DOTS`` XLA dots, fastest under ``vmap`` (:meth:`with_dots`, which a
+        batched solve uses; see :mod:`esorl._base.products`). Same arithmetic up to rounding.
     """
 
     nominal: NominalModel
@@ -131,6 +135,7 @@ class Learner(eqx.Module):
     points: Array
     gains: LearningGains
     grid_cache: PointData | None
+    products: Products
 
     def __init__(
         self,
@@ -161,6 +166,7 @@ class Learner(eqx.Module):
         self.points = jnp.asarray(pts)
         self.gains = gains
         self.grid_cache = None
+        self.products = SUMS
 
     @property
     def size(self) -> int:
@@ -171,13 +177,13 @@ class Learner(eqx.Module):
     def policy(self, x: Array, theta_c: Array) -> Array:
         """Actor û0(x, Θ_c) = -½ R⁻¹ g0(x) Bᵀ φ_xᵀ(x) Θ_c (eq. 26)."""
         b = self.basis.jacobian(x)[:, -1]
-        return -0.5 / self.cost.R * self.nominal.g0(x) * dot(b, theta_c)
+        return -0.5 / self.cost.R * self.nominal.g0(x) * self.products.dot(b, theta_c)
 
     def point_data(self, x: Array) -> PointData:
         """φ_x(x) [A x + B f0(x)], φ_x(x) B, g0(x) and Q(x) at one point."""
         phix = self.basis.jacobian(x)
         return PointData(
-            matvec(phix, self.nominal.drift(x, jnp.zeros(()))),
+            self.products.matvec(phix, self.nominal.drift(x, jnp.zeros(()))),
             phix[:, -1],
             self.nominal.g0(x),
             self.cost.Q(x),
@@ -185,11 +191,11 @@ class Learner(eqx.Module):
 
     def terms_at(self, d: PointData, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
         """μ, δ, ρ, Gᵀ Θ_c and û0 from a point's :class:`PointData` (eq. 7, 15-17, 26)."""
-        s = dot(d.b, theta_c)
+        s = self.products.dot(d.b, theta_c)
         u0 = -0.5 / self.cost.R * d.g0 * s
         mu = d.a + (d.g0 * u0) * d.b
-        delta = dot(theta_v, mu) + d.q + self.cost.R * u0 * u0
-        rho = 1.0 + self.gains.gamma * quad(mu, Gamma)
+        delta = self.products.dot(theta_v, mu) + d.q + self.cost.R * u0 * u0
+        rho = 1.0 + self.gains.gamma * self.products.quad(mu, Gamma)
         g_theta = (d.g0 * d.g0 / self.cost.R) * s * d.b
         return PointTerms(mu, delta, rho, g_theta, u0)
 
@@ -213,6 +219,16 @@ class Learner(eqx.Module):
             lambda m: m.grid_cache, self, self.grid_data(), is_leaf=lambda v: v is None
         )
 
+    def with_dots(self, on: bool = True) -> Learner:
+        """This learner (and its cost) with the small products traced as XLA dots (``on``) or as
+        multiply-and-sum (see :attr:`products` and :mod:`esorl._base.products`)."""
+        if self.products.dots == on and self.cost.products.dots == on:
+            return self
+        form = DOTS if on else SUMS
+        return eqx.tree_at(
+            lambda m: (m.products, m.cost.products), self, (form, form), is_leaf=is_products
+        )
+
     def bellman_error(self, x: Array, theta_v: Array, theta_c: Array) -> Array:
         """δ(x, Θ_v, Θ_c) of eq. (7)."""
         return self.terms(x, theta_v, theta_c, jnp.zeros((self.size, self.size))).delta
@@ -220,10 +236,10 @@ class Learner(eqx.Module):
     def grid_terms(self, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
         """:meth:`terms` at every data point x^i (batched with ``jax.vmap``)."""
         grid_dots = self.size >= GRID_DOTS_FROM_L and not loops_compiled_whole()
-        with as_dots(dots_now() or grid_dots):
-            return jax.vmap(self.terms_at, in_axes=(0, None, None, None))(
-                self.grid_data(), theta_v, theta_c, Gamma
-            )
+        lr = self.with_dots() if grid_dots else self
+        return jax.vmap(lr.terms_at, in_axes=(0, None, None, None))(
+            lr.grid_data(), theta_v, theta_c, Gamma
+        )
 
     # --- update laws ---------------------------------------------------------------------------
     def derivative(
@@ -247,19 +263,20 @@ class Learner(eqx.Module):
         t = self.terms(xbar, theta_v, theta_c, Gamma)
         gi = self.grid_terms(theta_v, theta_c, Gamma)
         grid_sum = jnp.sum(gi.mu * (gi.delta / gi.rho)[:, None], axis=0)
-        d_theta_v = matvec(
+        d_theta_v = self.products.matvec(
             Gamma, -k.lambda_v1 * t.mu * (t.delta / t.rho) - (k.lambda_v2 / N) * grid_sum
         )
-        Gm = matvec(Gamma, t.mu)
+        Gm = self.products.matvec(Gamma, t.mu)
         d_gamma = k.beta * Gamma - k.lambda_v1 * jnp.outer(Gm, Gm) / t.rho**2
         if gamma_active is None:
             gamma_active = gamma_norm(Gamma) <= k.gamma_bound
         d_gamma = jnp.where(gamma_active, d_gamma, 0.0)
-        actor_grid = jnp.sum(gi.g_theta * (dot(gi.mu, theta_v) / gi.rho)[:, None], axis=0)
+        grid_v = self.products.dot(gi.mu, theta_v)
+        actor_grid = jnp.sum(gi.g_theta * (grid_v / gi.rho)[:, None], axis=0)
         d_theta_c = (
             -k.lambda_c1 * (theta_c - theta_v)
             - k.lambda_c2 * theta_c
-            + k.lambda_v1 / (4.0 * t.rho) * t.g_theta * dot(t.mu, theta_v)
+            + k.lambda_v1 / (4.0 * t.rho) * t.g_theta * self.products.dot(t.mu, theta_v)
             + k.lambda_v2 / (4.0 * N) * actor_grid
         )
         return d_theta_v, d_gamma, d_theta_c

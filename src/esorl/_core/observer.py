@@ -9,6 +9,7 @@ from jax import Array
 from numpy.typing import ArrayLike
 
 from esorl._base import validate as V
+from esorl._base.options import RULES, check, default_sat_eps
 from esorl._core.saturation import saturate
 
 
@@ -81,20 +82,21 @@ class ESO(eqx.Module):
                 Lv.tolist(),
                 f"gains that make E Hurwitz (eigenvalues of E: {np.round(eig, 4).tolist()})",
             )
-        e = V.scalar("ESO.eps", eps, low=0.0, high=1.0)
+        e = check("observer.eps", eps, "ESO.eps")
         m = Lv.shape[0]
         Mv = (
             np.full(m, np.inf)
             if M is None
             else V.vector("ESO.M", M, m, allow_inf=True, what="one bound per x̂_1..x̂_{n+1}")
         )
-        if (Mv <= 0).any():
-            raise V.fail("ESO.M", M, "positive bounds")
+        RULES["observer.M"].check_rows("ESO.M", Mv)
         self.L = jnp.asarray(Lv)
         self.eps = jnp.asarray(e)
         self.M = jnp.asarray(Mv)
         self.sat_eps = jnp.asarray(
-            e if sat_eps is None else V.scalar("ESO.sat_eps", sat_eps, low=0.0, high=1.0)
+            default_sat_eps(e)
+            if sat_eps is None
+            else check("observer.sat_eps", sat_eps, "ESO.sat_eps")
         )
 
     @classmethod

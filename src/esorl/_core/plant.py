@@ -16,7 +16,8 @@ import numpy as np
 from jax import Array
 
 from esorl._base import validate as V
-from esorl._base.products import quad
+from esorl._base.options import check
+from esorl._base.products import SUMS, Products
 from esorl._core.saturation import saturate
 
 PlantFn = Callable[[Array, Array, Array, Array], Array]
@@ -159,9 +160,9 @@ class NominalModel(eqx.Module):
         self.n = int(V.scalar("NominalModel.n", n, low=1, low_open=False, integer=True))
         self.f0_raw = V.callable_("NominalModel.f0", f0)
         self.g0_raw = V.callable_("NominalModel.g0", g0)
-        self.Mf = jnp.asarray(np.inf if Mf is None else V.positive("NominalModel.Mf", Mf))
-        self.Mg = jnp.asarray(np.inf if Mg is None else V.positive("NominalModel.Mg", Mg))
-        self.sat_eps = jnp.asarray(V.scalar("NominalModel.sat_eps", sat_eps, low=0, high=1))
+        self.Mf = jnp.asarray(np.inf if Mf is None else check("nominal.Mf", Mf, "NominalModel.Mf"))
+        self.Mg = jnp.asarray(np.inf if Mg is None else check("nominal.Mg", Mg, "NominalModel.Mg"))
+        self.sat_eps = jnp.asarray(check("nominal.sat_eps", sat_eps, "NominalModel.sat_eps"))
         x = jnp.zeros(self.n)
         _shape("NominalModel.f0", lambda: self.f0_raw(x), ())
         _shape("NominalModel.g0", lambda: self.g0_raw(x), ())
@@ -191,14 +192,22 @@ class Cost(eqx.Module):
         Control weight R > 0.
     n : int, optional
         Needed to check a matrix Q.
+
+    Attributes
+    ----------
+    products : Products
+        xᵀQ̄x traced as multiply-and-sum (``SUMS``, default) or XLA dots; set together with the
+        learner's (:meth:`esorl.Learner.with_dots`, :mod:`esorl._base.products`).
     """
 
     Q_fn: Callable[[Array], Array] | None = eqx.field(static=True)
     Q_matrix: Array | None
     R: Array
+    products: Products
 
     def __init__(self, Q: Any, R: float, n: int | None = None):
-        self.R = jnp.asarray(V.positive("Cost.R", R))
+        self.products = SUMS
+        self.R = jnp.asarray(check("cost.R", R, "Cost.R"))
         if callable(Q):
             self.Q_fn = Q
             self.Q_matrix = None
@@ -212,7 +221,7 @@ class Cost(eqx.Module):
         """State cost Q(x)."""
         if self.Q_fn is None:
             assert self.Q_matrix is not None
-            return quad(x, self.Q_matrix)
+            return self.products.quad(x, self.Q_matrix)
         return jnp.asarray(self.Q_fn(x), dtype=jnp.float64).reshape(())
 
     def r(self, x: Array, u0: Array) -> Array:

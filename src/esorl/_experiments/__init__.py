@@ -1,3 +1,2 @@
-"""Experiments: the TOML record, assumption checks, learning-rate diagnostics, the preconditioning
-remedy.
-"""
+"""Experiments run and checked: orchestration (run, run_sampled), assumption checks (A3, A4, E,
+Remark 8), learning-rate diagnostics."""

@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from esorl._config.experiment import Experiment
 from esorl._core.observer import observer_matrix
-
-if TYPE_CHECKING:
-    from esorl._experiments.experiment import Experiment
 
 
 @dataclass

@@ -1,3 +1,2 @@
-"""Closed loops and what they produce: loop types, continuous and sampled loops, baselines,
-results, figures.
-"""
+"""Closed loops and what they produce: loop types and interface, the continuous and sampled loops,
+plant variants, baselines, results, figures."""

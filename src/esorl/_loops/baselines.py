@@ -1,20 +1,24 @@
 """Alternative controllers on the same plant, as pure JAX closed loops (for ``esorl compare``).
 
-Every loop has the state :class:`~esorl._loops.simulate.LoopState` of the esorl closed loop (so the
-diffrax solve of :func:`esorl._loops.simulate.solve`, with its Γ-freeze event, is reused unchanged)
-and
-integrates three costs in ``J``: ``[∫ Q(x) + R u² dt, ∫ Q(x) + R u0_eq² dt, ∫ |x|² dt]`` where u is
-the applied control and ``u0_eq = (f + g u - f0)/g0`` the *equivalent nominal control*: the control
-that would make the nominal system (eq. 2) follow the same trajectory. For every controller
-``∫_0^T r(x, u0_eq) dt >= V*(x(0)) - V*(x(T))`` (V* of the nominal problem, eq. 5), with equality
-for the oracle, so the second integral has a provable floor.
+Every loop is an :class:`~esorl._loops.interface.AbstractContinuousLoop` with the state
+:class:`~esorl._loops.types.LoopState` of the esorl closed loop (so the diffrax solve of
+:func:`esorl._loops.simulate.solve`, with its Γ-freeze event, is reused unchanged) on a
+:class:`~esorl._loops.plants.PlantVariant` of the plant (blend κ: the true plant or its nominal
+model), and integrates three costs in ``J``: ``[∫ Q(x) + R u² dt, ∫ Q(x) + R u0_eq² dt, ∫ |x|²
+dt]`` where u is the applied control and u0_eq the *equivalent nominal control*
+(:func:`~esorl._loops.plants.equivalent_nominal_control`): the control that would make the
+nominal system (eq. 2) follow the same trajectory. For every controller ``∫_0^T r(x, u0_eq) dt >=
+V*(x(0)) - V*(x(T))`` (V* of the nominal problem, eq. 5), with equality for the oracle, so the
+second integral has a provable floor. The monitored ``x_ext`` is the total uncertainty of eq. (8)
+as everywhere in esorl (:func:`~esorl._loops.plants.total_uncertainty`: saturated f0, g0).
 
 Controllers (each reuses the core's blocks; none re-implements a learning law):
 
-* :class:`EsorlLoop` - the paper's method (ESO + actor-critic + eq. 27), :class:`~esorl.ControlLaw`.
+* :class:`EsorlLoop` - the paper's method (ESO + actor-critic + eq. 27): the control and controller
+  of :class:`~esorl.ClosedLoop`.
 * :class:`OracleLoop` - the exact optimal policy u0*(x) of the nominal system with the true state
-  and the true total uncertainty x_{n+1} = Δf + Δg u cancelled exactly:
-  ``u = (f0 + g0 u0* - f)/g`` (the solution of u = u0* - x_{n+1}/g0 for u).
+  and the true total uncertainty cancelled exactly: ``u = (f0 + g0 u0* - f)/g`` (unsaturated f0,
+  g0: the nominal system of eq. 2 then follows u0* exactly).
 * :class:`NoObserverLoop` - the learning laws (15)-(17) and the actor (26) fed with the true
   state x, without compensation: ``u = û0(x, Θc)``.
 * :class:`LqrEsoLoop` - the ESO and compensation of eq. 27 with ``u0 = -K x̄`` (K: CARE of the
@@ -25,7 +29,6 @@ Controllers (each reuses the core's blocks; none re-implements a learning law):
 
 from __future__ import annotations
 
-import abc
 from collections.abc import Callable
 from typing import Any
 
@@ -37,105 +40,60 @@ from jax import Array
 
 from esorl._base import validate as V
 from esorl._core.controller import ControlLaw, ControllerState
-from esorl._core.plant import NominalModel, Plant
+from esorl._core.plant import NominalModel
 from esorl._core.reference import care, linearize
-from esorl._loops.simulate import LoopState
-
-
-class BlendedPlant(eqx.Module):
-    """The true plant (κ = 1) or the plant replaced by its nominal model (κ = 0).
-
-    ``f = f0 + κ (f_true - f0)``, ``g = g0 + κ (g_true - g0)`` and ``ω = κ ω_true`` (unsaturated
-    f0, g0). With κ = 0: Δf = Δg = 0 and ω = 0; z still evolves by ``f_z(x, z, 0)`` but no longer
-    enters x. κ is an array leaf, so both variants share one compiled solve (``jax.vmap``).
-    """
-
-    plant: Plant
-    nominal: NominalModel
-    kappa: Array
-
-    @property
-    def n(self) -> int:
-        return self.plant.n
-
-    @property
-    def p(self) -> int:
-        return self.plant.p
-
-    def disturbance(self, t: Array) -> Array:
-        return self.kappa * self.plant.disturbance(t)
-
-    def f(self, x: Array, z: Array, w: Array, t: Array) -> Array:
-        f0 = self.nominal.f0_raw(x)
-        return f0 + self.kappa * (self.plant.f(x, z, w, t) - f0)
-
-    def g(self, x: Array, z: Array, w: Array, t: Array) -> Array:
-        g0 = self.nominal.g0_raw(x)
-        return g0 + self.kappa * (self.plant.g(x, z, w, t) - g0)
-
-    def derivative(self, t: Array, x: Array, z: Array, u: Array) -> tuple[Array, Array]:
-        """eq. (1) with the blended f, g, ω: ``(ẋ, ż)``."""
-        w = self.disturbance(t)
-        xn_dot = self.f(x, z, w, t) + self.g(x, z, w, t) * u
-        return jnp.concatenate([x[1:], jnp.reshape(xn_dot, (1,))]), self.plant.fz(x, z, w, t)
-
-    def output(self, x: Array) -> Array:
-        return x[0]
-
-    def total_uncertainty(self, t: Array, x: Array, z: Array, u: Array) -> Array:
-        """x_{n+1} = Δf + Δg u (eq. 8) with respect to the unsaturated nominal model."""
-        w = self.disturbance(t)
-        nom = self.nominal
-        return self.f(x, z, w, t) - nom.f0_raw(x) + (self.g(x, z, w, t) - nom.g0_raw(x)) * u
+from esorl._loops.interface import AbstractContinuousLoop
+from esorl._loops.plants import PlantVariant, equivalent_nominal_control, total_uncertainty
+from esorl._loops.simulate import ClosedLoop
+from esorl._loops.types import LoopState
 
 
 def _zeros(tree: Any) -> Any:
     return jax.tree_util.tree_map(jnp.zeros_like, tree)
 
 
-class BaselineLoop(eqx.Module):
-    """Plant + one controller; ``derivative(t, s, active)`` has the signature ``solve`` expects.
+class BaselineLoop(AbstractContinuousLoop):
+    """Plant variant + one controller, with the comparison's three costs (see the module notes).
 
     ``controller`` is the experiment's :class:`~esorl.ControlLaw`: it supplies the nominal model,
-    the cost, the ESO, the learner and ς1 (used by the Γ-freeze event of ``solve``).
+    the cost, the ESO, the learner and ς1 (used by the Γ-freeze event of ``solve``). Subclasses
+    give the applied :meth:`control` and, if the controller has a state, its derivative.
     """
 
-    plant: BlendedPlant
+    plant: PlantVariant
     controller: ControlLaw
 
     name: str = eqx.field(static=True, default="baseline", kw_only=True)
-
-    @abc.abstractmethod
-    def control(self, t: Array, s: LoopState) -> Array:
-        """Applied control u."""
+    learns: bool = eqx.field(static=True, default=False, kw_only=True)
 
     def controller_derivative(
-        self, t: Array, s: LoopState, u: Array, active: Array | bool | None
+        self, t: Array, s: LoopState, u: Array, gamma_active: Array | bool | None
     ) -> ControllerState:
         """Derivative of the controller state (default: constant)."""
         return _zeros(s.ctrl)
 
-    def monitor(self, t: Array, s: LoopState) -> dict[str, Array]:
-        """u, the equivalent nominal control u0_eq, x_{n+1} and the running costs at (t, s)."""
-        u = self.control(t, s)
-        x_ext = self.plant.total_uncertainty(t, s.x, s.z, u)
-        u0 = u + x_ext / self.controller.nominal.g0_raw(s.x)
+    def monitors(self, t: Array, s: LoopState, u: Array | None = None) -> dict[str, Array]:
+        """u, the equivalent nominal control u0_eq, x_{n+1} (eq. 8) and the running costs."""
+        u = self.control(t, s) if u is None else u
+        nom = self.controller.nominal
+        u0 = equivalent_nominal_control(self.plant, nom, t, s.x, s.z, u)
         cost = self.controller.learner.cost
         return {
             "u": u,
             "u0_eq": u0,
-            "x_ext": x_ext,
+            "x_ext": total_uncertainty(self.plant, nom, t, s.x, s.z, u),
             "cost_rate": cost.Q(s.x) + cost.R * u * u,
             "cost_rate_nominal": cost.Q(s.x) + cost.R * u0 * u0,
         }
 
-    learns: bool = eqx.field(static=True, default=False, kw_only=True)
+    def cost_rate(self, t: Array, s: LoopState, u: Array) -> Array:
+        """``[Q(x) + R u², Q(x) + R u0_eq², |x|²]``."""
+        m = self.monitors(t, s, u)
+        return jnp.stack([m["cost_rate"], m["cost_rate_nominal"], s.x @ s.x])
 
     def observed_total(self, t: Array, s: LoopState, u: Array) -> Array:
-        """What x̂_{n+1} estimates: ``f + g u - f0(x) - g0(x) u`` (eq. 8, saturated f0, g0)."""
-        p, nom = self.plant, self.controller.nominal
-        w = p.disturbance(t)
-        return p.f(s.x, s.z, w, t) + p.g(s.x, s.z, w, t) * u - nom.f0(s.x) - nom.g0(s.x) * u
+        """What the observer's x̂_{n+1} estimates: x_{n+1} of eq. (8)."""
+        return total_uncertainty(self.plant, self.controller.nominal, t, s.x, s.z, u)
 
     def exact_observer_init(self, s: LoopState) -> LoopState:
         """``s`` with x̂(0) = (x(0), x_{n+1}(0)): no initial observer error.
@@ -153,31 +111,32 @@ class BaselineLoop(eqx.Module):
         d = h0 / (1.0 - (h(jnp.ones(())) - h0))
         return s._replace(ctrl=s.ctrl._replace(xhat=jnp.concatenate([s.x, d[None]])))
 
-    def derivative(self, t: Array, s: LoopState, gamma_active: Array | bool | None) -> LoopState:
-        m = self.monitor(t, s)
-        u = m["u"]
-        dx, dz = self.plant.derivative(t, s.x, s.z, u)
-        dc = self.controller_derivative(t, s, u, gamma_active)
-        dJ = jnp.stack([m["cost_rate"], m["cost_rate_nominal"], s.x @ s.x])
-        return LoopState(dx, dz, dc, dJ)
-
 
 class EsorlLoop(BaselineLoop):
-    """The paper's controller: ESO (eq. eso, 28), learning (15)-(17), control (27)."""
+    """The paper's controller: ESO (eq. eso, 28), learning (15)-(17), control (27).
+
+    The control and the controller's derivative are those of :class:`~esorl.ClosedLoop` on the
+    same plant variant; only the costs are the comparison's.
+    """
+
+    def _paper(self) -> ClosedLoop:
+        return ClosedLoop(self.plant, self.controller)
 
     def control(self, t: Array, s: LoopState) -> Array:
-        return self.controller.control(s.ctrl)
+        return self._paper().control(t, s)
 
-    def controller_derivative(self, t, s, u, active):
-        return self.controller.derivative(s.ctrl, self.plant.output(s.x), u, active)
+    def controller_derivative(
+        self, t: Array, s: LoopState, u: Array, gamma_active: Array | bool | None
+    ) -> ControllerState:
+        return self._paper().controller_derivative(t, s, u, gamma_active)
 
 
-def esorl_loop(plant: BlendedPlant, controller: ControlLaw) -> EsorlLoop:
+def esorl_loop(plant: PlantVariant, controller: ControlLaw) -> EsorlLoop:
     """The paper's closed loop in the comparison's form."""
     return EsorlLoop(plant, controller, name="esorl", learns=True)
 
 
-def no_observer_loop(plant: BlendedPlant, controller: ControlLaw) -> NoObserverLoop:
+def no_observer_loop(plant: PlantVariant, controller: ControlLaw) -> NoObserverLoop:
     """RL without the observer."""
     return NoObserverLoop(plant, controller, name="rl_no_eso", learns=True)
 
@@ -322,7 +281,7 @@ def is_linear_nominal(nominal: NominalModel, box: np.ndarray, samples: int = 64)
 
 
 def make_oracle(
-    plant: BlendedPlant,
+    plant: PlantVariant,
     controller: ControlLaw,
     *,
     theta_ref: Any = None,
@@ -352,7 +311,7 @@ def make_oracle(
 
 
 def make_adrc(
-    plant: BlendedPlant, controller: ControlLaw, omega_c: float | None = None
+    plant: PlantVariant, controller: ControlLaw, omega_c: float | None = None
 ) -> AdrcLoop:
     """Classic ADRC with b0 = g0(0) and ω_c (default :func:`lqr_bandwidth`)."""
     n = controller.n
@@ -366,7 +325,7 @@ def make_adrc(
     )
 
 
-def make_lqr_eso(plant: BlendedPlant, controller: ControlLaw) -> LqrEsoLoop:
+def make_lqr_eso(plant: PlantVariant, controller: ControlLaw) -> LqrEsoLoop:
     """LQR + ESO with K from the CARE of the nominal model linearised at 0."""
     _, K = care(controller.nominal, controller.learner.cost)
     return LqrEsoLoop(plant, controller, jnp.asarray(K[0]), name="lqr_eso")

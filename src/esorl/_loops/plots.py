@@ -1,9 +1,16 @@
-"""Figures of a run, in the style of the paper's Figs. 3, 4 and 6, plus the learning monitors."""
+"""Figures of a run, in the style of the paper's Figs. 3, 4 and 6, the learning monitors, and the
+overlays of ``esorl compare``.
+
+This module imports no other esorl module (it is imported lazily, by
+:meth:`esorl.SimulationResult.plot` and :meth:`esorl.Comparison.plot`): the objects it draws are
+described by the protocols :class:`RunLike` and :class:`ComparisonLike`.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import matplotlib
 
@@ -11,11 +18,48 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-if TYPE_CHECKING:
-    from esorl._loops.result import SimulationResult
+
+class RunLike(Protocol):
+    """What the figures of a run read (:class:`esorl.SimulationResult` is one)."""
+
+    @property
+    def series(self) -> dict[str, np.ndarray]: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def basis_names(self) -> tuple[str, ...]: ...
+    @property
+    def theta_ref(self) -> np.ndarray | None: ...
+    @property
+    def gamma_bound(self) -> float: ...
 
 
-def states_figure(r: SimulationResult) -> Any:
+class ComparedRun(Protocol):
+    """One run of a comparison (:class:`esorl._studies.compare.Run` is one)."""
+
+    @property
+    def controller(self) -> str: ...
+    @property
+    def variant(self) -> str: ...
+    @property
+    def label(self) -> str: ...
+    @property
+    def series(self) -> dict[str, np.ndarray]: ...
+
+
+class ComparisonLike(Protocol):
+    """What :func:`comparison_figures` reads (:class:`esorl.Comparison` is one)."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def runs(self) -> Sequence[ComparedRun]: ...
+    @property
+    def meta(self) -> dict[str, Any]: ...
+    def get(self, controller: str, variant: str = ...) -> ComparedRun: ...
+
+
+def states_figure(r: RunLike) -> Any:
     """Fig. 3: each x_i with its ESO output x̄_i, and the total uncertainty x_{n+1} with x̄_{n+1}."""
     s = r.series
     n = s["x"].shape[1]
@@ -34,7 +78,7 @@ def states_figure(r: SimulationResult) -> Any:
     return fig
 
 
-def control_figure(r: SimulationResult) -> Any:
+def control_figure(r: RunLike) -> Any:
     """Fig. 4: the control u of eq. (27) and its learned nominal part û0."""
     s = r.series
     fig, ax = plt.subplots(figsize=(6.5, 2.8))
@@ -49,7 +93,7 @@ def control_figure(r: SimulationResult) -> Any:
     return fig
 
 
-def weights_figure(r: SimulationResult, others: list[SimulationResult] | None = None) -> Any:
+def weights_figure(r: RunLike, others: Sequence[RunLike] | None = None) -> Any:
     """Fig. 6: actor weights Θc(t), with the ideal Θ* dashed when known."""
     s = r.series
     fig, ax = plt.subplots(figsize=(6.5, 3.2))
@@ -88,7 +132,7 @@ def _positive_log(ax: Any, t: np.ndarray, y: np.ndarray, **kw: Any) -> None:
     ax.semilogy(t, yy, **kw)
 
 
-def a4_figure(r: SimulationResult) -> Any:
+def a4_figure(r: RunLike) -> Any:
     """Fig. 8: the A4 quantity (1/N) λmin(Σ μ_i μ_iᵀ/ρ_i) of eq. (30) along the run."""
     s = r.series
     fig, ax = plt.subplots(figsize=(6.5, 2.8))
@@ -101,7 +145,7 @@ def a4_figure(r: SimulationResult) -> Any:
     return fig
 
 
-def learning_figure(r: SimulationResult) -> Any:
+def learning_figure(r: RunLike) -> Any:
     """RMS of the grid Bellman errors δ_i (the loss curve) and ‖Γ‖."""
     s = r.series
     fig, axes = plt.subplots(2, 1, figsize=(6.5, 4.2), sharex=True)
@@ -128,7 +172,7 @@ FIGURES = {
 }
 
 
-def run_figures(r: SimulationResult, directory: str | Path | None = None) -> dict[str, Any]:
+def run_figures(r: RunLike, directory: str | Path | None = None) -> dict[str, Any]:
     """All figures of a run; with ``directory``, each is saved as ``<name>.png`` and closed."""
     figs = {name: make(r) for name, make in FIGURES.items()}
     if directory is not None:
@@ -143,3 +187,77 @@ def save_figures(figs: dict[str, Any], directory: str | Path) -> None:
     for name, fig in figs.items():
         fig.savefig(d / f"{name}.png", dpi=120)
         plt.close(fig)
+
+
+def comparison_figures(cmp: ComparisonLike, out: str | Path | None = None) -> dict[str, Any]:
+    """Overlays of ``esorl compare``: x_i, u, max_i |x_i| (log) and the cumulative cost J(t).
+
+    One column per plant variant (``disturbed``, ``nominal``), one colour per controller.
+
+    Parameters
+    ----------
+    cmp : ComparisonLike
+        The comparison (:func:`esorl.compare`); ``cmp.meta["band"]`` is the settling band.
+    out : path, optional
+        Save each figure as ``<out>/compare_{x,u,norm,cost}.png`` and close it.
+
+    Returns
+    -------
+    dict
+        ``name -> matplotlib Figure`` (closed when saved).
+    """
+    variants = list(dict.fromkeys(r.variant for r in cmp.runs))
+    ctrls = list(dict.fromkeys(r.controller for r in cmp.runs))
+    colors = dict(zip(ctrls, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
+    n = cmp.runs[0].series["x"].shape[1]
+    figs: dict[str, Any] = {}
+    Draw = Callable[[Any, ComparedRun, int, str], None]
+
+    def panel(
+        key: str, rows: int, draw: Draw, ylabel: Callable[[int], str], height: float = 1.9
+    ) -> None:
+        fig, axes = plt.subplots(rows, len(variants), figsize=(11, height * rows + 0.6),
+                                 sharex=True, squeeze=False)  # fmt: skip
+        for j, var in enumerate(variants):
+            for c in ctrls:
+                r = cmp.get(c, var)
+                for i in range(rows):
+                    draw(axes[i, j], r, i, colors[c])
+            axes[0, j].set_title(f"{cmp.name}: {var}", fontsize=10)
+            axes[-1, j].set_xlabel("t (s)")
+            for i in range(rows):
+                axes[i, j].grid(alpha=0.3)
+                axes[i, j].set_ylabel(ylabel(i))
+        axes[0, 0].legend(fontsize=7, loc="best")
+        fig.tight_layout()
+        figs[key] = fig
+
+    def x_draw(ax: Any, r: ComparedRun, i: int, col: str) -> None:
+        ax.plot(r.series["t"], r.series["x"][:, i], color=col, lw=1.1, label=r.label)
+
+    def u_draw(ax: Any, r: ComparedRun, i: int, col: str) -> None:
+        ax.plot(r.series["t"], r.series["u"], color=col, lw=1.0, label=r.label)
+
+    def norm_draw(ax: Any, r: ComparedRun, i: int, col: str) -> None:
+        v = np.maximum(np.abs(r.series["x"]).max(axis=1), 1e-12)
+        ax.semilogy(r.series["t"], v, color=col, lw=1.0, label=r.label)
+        ax.axhline(cmp.meta["band"], color="k", ls=":", lw=0.8)
+
+    def j_draw(ax: Any, r: ComparedRun, i: int, col: str) -> None:
+        ax.semilogy(r.series["t"], np.maximum(r.series["J"][:, 0], 1e-12), color=col, lw=1.1,
+                    label=r.label)  # fmt: skip
+
+    panel("compare_x", n, x_draw, lambda i: f"$x_{i + 1}$")
+    panel("compare_u", 1, u_draw, lambda i: "u", height=2.8)
+    umax = max(float(np.percentile(np.abs(r.series["u"]), 99)) for r in cmp.runs)
+    for ax in figs["compare_u"].axes:
+        ax.set_ylim(-1.3 * umax, 1.3 * umax)
+    figs["compare_u"].axes[0].set_title(
+        f"{cmp.name}: disturbed (|u| clipped at 1.3 x the 99th percentile; see peak_u)",
+        fontsize=9,
+    )
+    panel("compare_norm", 1, norm_draw, lambda i: r"$\max_i |x_i|$ (band dotted)", height=2.8)
+    panel("compare_cost", 1, j_draw, lambda i: r"$\int_0^t Q(x) + R u^2$", height=2.8)
+    if out is not None:
+        save_figures(figs, out)
+    return figs

@@ -1,10 +1,15 @@
-"""Result of a closed-loop run: time series, monitors, summary, ``.plot()`` and ``.save()``."""
+"""Result of a closed-loop run: time series, monitors, summary, ``.plot()`` and ``.save()``.
+
+The series of every loop are assembled the same way (:func:`loop_series`): the saved loop states
+(:class:`~esorl._loops.types.LoopState`) and the loop's monitors
+(:meth:`~esorl._loops.interface.AbstractLoop.monitors`) at the save times.
+"""
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -14,8 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from esorl._core.learning import gamma_norm
-from esorl._loops.simulate import ClosedLoop, LoopState, RawSolution, SolverOptions, _watched
+from esorl._base.options import SolverOptions
+from esorl._loops.interface import AbstractLoop
+from esorl._loops.types import LoopState, RawSolution, watched, watched_names
 
 #: Time series stored in the NPZ file (name -> description).
 SERIES = {
@@ -24,7 +30,7 @@ SERIES = {
     "z": "zero-dynamics state z (T, p)",
     "xhat": "ESO state x̂ (T, n+1)",
     "xbar": "saturated ESO output x̄ (T, n+1), eq. 28",
-    "x_ext": "true total uncertainty x_{n+1} = Δf + Δg u (T,), eq. 8",
+    "x_ext": "true total uncertainty x_{n+1} = Δf + Δg u (T,), eq. 8 (f0, g0 saturated, Remark 1)",
     "u": "control u (T,), eq. 27",
     "u0": "learned nominal control û0(x̄, Θc) (T,), eq. 26",
     "theta_v": "critic weights Θv (T, l)",
@@ -38,64 +44,75 @@ SERIES = {
     "J": "accumulated cost ∫ r dt (T,)",
 }
 
-
-def _monitors(loop: ClosedLoop, t: Array, s: LoopState) -> dict[str, Array]:
-    c = loop.controller
-    lr = c.learner
-    nom = c.nominal
-    plant = loop.plant
-    cs = s.ctrl
-    xb = c.xbar(cs)
-    u = c.control(cs)
-    u0 = c.policy(cs)
-    w = plant.disturbance(t)
-    x_ext = plant.f(s.x, s.z, w, t) + plant.g(s.x, s.z, w, t) * u - nom.f0(s.x) - nom.g0(s.x) * u
-    return {
-        "xbar": xb,
-        "x_ext": x_ext,
-        "u": u,
-        "u0": u0,
-        "gamma_norm": gamma_norm(cs.Gamma),
-        "a4": lr.a4(cs.theta_c, cs.Gamma),
-        "bellman_rms": lr.grid_bellman_rms(cs.theta_v, cs.theta_c),
-        "delta_t": lr.bellman_error(xb[:-1], cs.theta_v, cs.theta_c),
-        "eso_error": jnp.concatenate([s.x, x_ext[None]]) - cs.xhat,
-        "cost_rate": lr.cost.r(s.x, u0),
-    }
+#: The series that are weights of the basis φ: a run in the normalised basis φ̃_j = φ_j / s_j maps
+#: them back with Θ_j = Θ̃_j / s_j (:meth:`SimulationResult.to_original_basis`, ``esorl compare``).
+WEIGHT_SERIES = ("theta_v", "theta_c")
 
 
 @eqx.filter_jit
-def _monitors_batch(loop: ClosedLoop, ts: Array, ys: LoopState) -> dict[str, Array]:
-    return jax.vmap(_monitors, in_axes=(None, 0, 0))(loop, ts, ys)
+def monitor_series(
+    loop: AbstractLoop, ts: Array, ys: LoopState, us: Array | None = None
+) -> dict[str, Array]:
+    """The loop's monitors at every save time: its ``monitors`` mapped over ``(ts, ys[, us])``.
+
+    ``us``: the applied control at each save time, for a loop whose control is not a function of
+    the saved state (the sampled loop's actuator); default the loop's ``control``.
+    """
+    if us is None:
+        return jax.vmap(loop.monitors)(ts, ys)
+    return jax.vmap(loop.monitors)(ts, ys, us)
 
 
-def _zero_after_stop(ys: LoopState, valid: np.ndarray) -> LoopState:
+def loop_series(
+    loop: AbstractLoop,
+    ts: np.ndarray | Array,
+    ys: LoopState,
+    k: int,
+    us: np.ndarray | Array | None = None,
+) -> dict[str, np.ndarray]:
+    """The series of a run (:data:`SERIES`) at its first ``k`` save times ``ts``.
+
+    The saved states (``ys``: finite everywhere, see :func:`zero_after_stop`) and the loop's
+    monitors (:func:`monitor_series`).
+    """
+    tsj = jnp.asarray(ts)  # without us: the very call compile_monitors compiled ahead
+    if us is None:
+        mon = monitor_series(loop, tsj, ys)
+    else:
+        mon = monitor_series(loop, tsj, ys, jnp.asarray(us))
+    series = {
+        "t": np.asarray(ts)[:k],
+        "x": np.asarray(ys.x)[:k],
+        "z": np.asarray(ys.z)[:k],
+        "xhat": np.asarray(ys.ctrl.xhat)[:k],
+        "theta_v": np.asarray(ys.ctrl.theta_v)[:k],
+        "theta_c": np.asarray(ys.ctrl.theta_c)[:k],
+        "J": np.asarray(ys.J)[:k],
+    }
+    series.update({key: np.asarray(v)[:k] for key, v in mon.items()})
+    return series
+
+
+def zero_after_stop(ys: LoopState, valid: np.ndarray) -> LoopState:
     """The saved states as NumPy arrays, zero at the save times after a stop (they are inf)."""
     return jax.tree_util.tree_map(
         lambda a: np.where(valid.reshape((-1,) + (1,) * (np.ndim(a) - 1)), np.asarray(a), 0.0), ys
     )
 
 
-def compile_monitors(loop: ClosedLoop, ts: np.ndarray, y0: LoopState) -> None:
+def compile_monitors(loop: AbstractLoop, ts: np.ndarray, y0: LoopState) -> None:
     """Compile the monitors for a solve of ``loop`` from ``y0`` saved at ``ts``, ahead of it.
 
     The compiled function lands in JAX's cache, so :meth:`SimulationResult.from_raw` then only
     runs it. :func:`esorl.simulate` calls this while XLA compiles the solve on another thread.
     """
     like = jax.tree_util.tree_map(lambda a: np.zeros((len(ts),) + np.shape(a), a.dtype), y0)
-    ys = _zero_after_stop(like, np.ones(len(ts), dtype=bool))
-    _monitors_batch.lower(loop, jnp.asarray(ts), ys).compile()  # type: ignore[attr-defined]
-
-
-def _watched_names(n: int, p: int, l: int) -> list[str]:
-    """Names of the components checked for divergence, in the order of ``_watched``."""
-    names = [f"x{i + 1}" for i in range(n)] + [f"z{i + 1}" for i in range(p)]
-    names += [f"theta_v[{i}]" for i in range(l)] + [f"theta_c[{i}]" for i in range(l)]
-    return names
+    ys = zero_after_stop(like, np.ones(len(ts), dtype=bool))
+    monitor_series.lower(loop, jnp.asarray(ts), ys).compile()  # type: ignore[attr-defined]
 
 
 def _flat(y: LoopState) -> np.ndarray:
-    return np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in _watched(y)])
+    return np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in watched(y)])
 
 
 @dataclass
@@ -131,9 +148,45 @@ class SimulationResult:
         return self.status == "ok"
 
     @classmethod
+    def from_series(
+        cls,
+        loop: AbstractLoop,
+        series: dict[str, np.ndarray],
+        *,
+        status: str,
+        t_end: float,
+        t_final: float,
+        wall_s: float,
+        n_steps: int,
+        t_gamma: float,
+        theta_ref: Any = None,
+        set_box: Any = None,
+        name: str = "run",
+    ) -> SimulationResult:
+        """A result from the series of a run of ``loop`` (:func:`loop_series`) and its outcome.
+
+        ``t_gamma``: the time Γ froze (eq. 16), ``inf`` if it never did.
+        """
+        lr = loop.controller.learner
+        return cls(
+            series=series,
+            status=status,
+            t_end=float(t_end),
+            t_final=float(t_final),
+            wall_s=wall_s,
+            n_steps=int(n_steps),
+            gamma_freeze_t=float(t_gamma) if math.isfinite(t_gamma) else None,
+            gamma_bound=float(lr.gains.gamma_bound),
+            basis_names=lr.basis.names,
+            theta_ref=None if theta_ref is None else np.asarray(theta_ref, dtype=float),
+            set_box=None if set_box is None else np.asarray(set_box, dtype=float),
+            name=name,
+        )
+
+    @classmethod
     def from_raw(
         cls,
-        loop: ClosedLoop,
+        loop: AbstractLoop,
         ts: np.ndarray,
         raw: RawSolution,
         t_final: float,
@@ -144,48 +197,25 @@ class SimulationResult:
         set_box: Any = None,
         name: str = "run",
     ) -> SimulationResult:
+        """The result of a solve of ``loop`` saved at ``ts`` (``esorl._loops.simulate.solve``)."""
         t_end = float(raw.t_end)
         valid = ts <= t_end + 1e-12
-        ys = _zero_after_stop(raw.ys, valid)
-        mon = {k: np.asarray(v) for k, v in _monitors_batch(loop, jnp.asarray(ts), ys).items()}
-        k = int(valid.sum())
-        series = {
-            "t": ts[:k],
-            "x": np.asarray(ys.x)[:k],
-            "z": np.asarray(ys.z)[:k],
-            "xhat": np.asarray(ys.ctrl.xhat)[:k],
-            "theta_v": np.asarray(ys.ctrl.theta_v)[:k],
-            "theta_c": np.asarray(ys.ctrl.theta_c)[:k],
-            "J": np.asarray(ys.J)[:k],
-        }
-        series.update({key: v[:k] for key, v in mon.items()})
-        lr = loop.controller.learner
-        status = cls._status(loop, raw, t_end, t_final, opts)
-        tg = float(raw.t_gamma)
-        return cls(
-            series=series,
-            status=status,
-            t_end=t_end,
-            t_final=float(t_final),
-            wall_s=wall_s,
-            n_steps=int(raw.num_steps),
-            gamma_freeze_t=tg if math.isfinite(tg) else None,
-            gamma_bound=float(lr.gains.gamma_bound),
-            basis_names=lr.basis.names,
-            theta_ref=None if theta_ref is None else np.asarray(theta_ref, dtype=float),
-            set_box=None if set_box is None else np.asarray(set_box, dtype=float),
-            name=name,
-        )
+        series = loop_series(loop, ts, zero_after_stop(raw.ys, valid), int(valid.sum()))
+        return cls.from_series(
+            loop, series, status=cls._status(loop, raw, t_end, t_final, opts), t_end=t_end,
+            t_final=t_final, wall_s=wall_s, n_steps=int(raw.num_steps),
+            t_gamma=float(raw.t_gamma), theta_ref=theta_ref, set_box=set_box, name=name,
+        )  # fmt: skip
 
     @staticmethod
     def _status(
-        loop: ClosedLoop, raw: RawSolution, t_end: float, t_final: float, opts: SolverOptions
+        loop: AbstractLoop, raw: RawSolution, t_end: float, t_final: float, opts: SolverOptions
     ) -> str:
         plant = loop.plant
         l = loop.controller.learner.size
         if bool(raw.diverged):
             flat = _flat(raw.y_end)
-            names = _watched_names(plant.n, plant.p, l)
+            names = watched_names(plant.n, plant.p, l)
             lim = opts.divergence_bound * (1 - 1e-7)
             bad = [i for i, v in enumerate(flat) if not abs(v) < lim]
             shown = ", ".join(f"{names[i]} = {flat[i]:.3g}" for i in bad[:4])
@@ -200,6 +230,21 @@ class SimulationResult:
                 f"(step budget max_steps = {opts.max_steps} used up or step size collapsed)"
             )
         return "ok"
+
+    def to_original_basis(self, scale: np.ndarray | list[float]) -> SimulationResult:
+        """This run of a normalised basis φ̃_j = φ_j / s_j with the original weights Θ_j = Θ̃_j / s_j.
+
+        The result mapping of ``[learning] precondition`` (:mod:`esorl._config.remedy`). The
+        Bellman errors, the state and the control are the same in both bases; the A4 column stays
+        the value in the normalised basis (the one the learning law sees).
+        """
+        s = np.asarray(scale, dtype=float)
+        series = dict(self.series)
+        for key in WEIGHT_SERIES:
+            series[key] = series[key] / s
+        meta = {**self.meta, "precondition_scale": s.tolist()}
+        ref = None if self.theta_ref is None else self.theta_ref / s
+        return replace(self, series=series, theta_ref=ref, meta=meta)
 
     # --- summary -----------------------------------------------------------------------------
     def theta_error(self) -> np.ndarray | None:

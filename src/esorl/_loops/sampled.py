@@ -37,24 +37,12 @@ from jax import Array
 from esorl._base import checkpoint as ck
 from esorl._base import validate as V
 from esorl._base.errors import CheckpointError
+from esorl._base.options import Actuator
+from esorl._config.load import load_experiment
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import gamma_norm
 
 BISECTIONS = 60
-
-
-@dataclass(frozen=True)
-class Actuator:
-    """Actuator limits: |u| <= ``u_max`` and |du/dt| <= ``du_max`` (``inf``: no limit)."""
-
-    u_max: float = math.inf
-    du_max: float = math.inf
-
-    def __post_init__(self) -> None:
-        for name in ("u_max", "du_max"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and v > 0) or math.isnan(v):
-                raise V.fail(name, v, "a number > 0 (or inf for no limit)")
 
 
 class StepState(NamedTuple):
@@ -223,13 +211,10 @@ class Controller:
     @classmethod
     def from_toml(cls, source: str | Path | dict[str, Any], **kw: Any) -> Controller:
         """Build from an experiment file; ``[loop]`` sets ``u_max``, ``du_max``, ``substeps``."""
-        from esorl._experiments.experiment import load_experiment
-        from esorl._loops.mixed import LoopOptions
-
         exp = load_experiment(source)
-        lo = LoopOptions.from_config(exp.config)
+        lo = exp.loop
         kw.setdefault("actuator", lo.actuator)
-        kw.setdefault("substeps", lo.substeps_for(exp.controller, lo.sample_time))
+        kw.setdefault("substeps", lo.substeps_for(float(exp.controller.eso.eps), lo.sample_time))
         return cls(exp.controller, exp.state0, config=exp.config, **kw)
 
     # --- running -------------------------------------------------------------------------------
@@ -318,8 +303,6 @@ class Controller:
                     f"checkpoint '{path}': the controller was not built from a TOML file, so its "
                     "control law cannot be rebuilt; pass law= (the ControlLaw it was saved from)"
                 )
-            from esorl._experiments.experiment import load_experiment
-
             try:
                 law = load_experiment(config).controller
             except Exception as err:

@@ -1,6 +1,9 @@
 """Closed-loop simulation of plant (eq. 1) + controller as one ODE, solved with diffrax.
 
-The pure core is :meth:`ClosedLoop.derivative` (``t, state -> derivative``) on a single trajectory.
+:class:`ClosedLoop` is the paper's loop (ESO + learning + eq. 27) as an
+:class:`~esorl._loops.interface.AbstractContinuousLoop`; :func:`solve` integrates any such loop (the
+comparison's baselines too). The pure core is the loop's ``derivative`` (``t, state ->
+derivative``) on a single trajectory.
 The switch of eq. (16) (Γ frozen once ‖Γ‖ reaches ς1) is located as an event by default, so that Γ
 freezes at exactly ς1 whatever the step size; divergence is an event too and stops the solve.
 """
@@ -9,8 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any
 
 import diffrax as dfx
 import equinox as eqx
@@ -22,11 +24,15 @@ from jax import Array
 from jax.flatten_util import ravel_pytree
 
 from esorl._base import validate as V
-from esorl._base.products import as_dots
-from esorl._base.runtime import compile_while, runtime_errors_as_nan
+from esorl._base.options import SOLVER_NAMES, SolverOptions
+from esorl._base.runtime import compile_while
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import gamma_norm
 from esorl._core.plant import Plant
+from esorl._loops.interface import AbstractContinuousLoop, law_monitors
+from esorl._loops.plants import PlantLike
+from esorl._loops.result import SimulationResult, compile_monitors
+from esorl._loops.types import LoopState, RawSolution, divergence_margin, too_large
 
 SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
     "tsit5": dfx.Tsit5,
@@ -38,84 +44,37 @@ SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
     "ralston": dfx.Ralston,
     "euler": dfx.Euler,
 }
+assert tuple(SOLVERS) == SOLVER_NAMES
 
 
-class LoopState(NamedTuple):
-    """State of the closed loop: plant x, z, the controller state and the accumulated cost J."""
+class ClosedLoop(AbstractContinuousLoop):
+    """Plant + controller: ``u`` (eq. 27) drives the plant (eq. 1) and the ESO (eq. eso).
 
-    x: Array
-    z: Array
-    ctrl: ControllerState
-    J: Array
-
-
-class ClosedLoop(eqx.Module):
-    """Plant + controller: ``u`` (eq. 27) drives the plant (eq. 1) and the ESO (eq. eso)."""
-
-    plant: Plant
-    controller: ControlLaw
-
-    def derivative(self, t: Array, s: LoopState, gamma_active: Array | bool | None) -> LoopState:
-        """Right-hand side of the whole closed loop.
-
-        ``J`` integrates the paper's running cost r(x, û0) = Q(x) + R û0² (eq. 24).
-        """
-        c = self.controller
-        u = c.control(s.ctrl)
-        dx, dz = self.plant.derivative(t, s.x, s.z, u)
-        dc = c.derivative(s.ctrl, self.plant.output(s.x), u, gamma_active)
-        dJ = c.learner.cost.r(s.x, c.policy(s.ctrl))
-        return LoopState(dx, dz, dc, dJ)
-
-
-@dataclass(frozen=True)
-class SolverOptions:
-    """How the closed-loop ODE is solved.
-
-    Parameters
-    ----------
-    solver : str
-        One of :data:`SOLVERS` (``"tsit5"`` default; adaptive unless ``dt`` is given).
-    rtol, atol : float
-        Tolerances of the adaptive PID controller.
-    dt : float, optional
-        Fixed step size; when given, the solve uses a constant step.
-    max_steps : int
-        Step budget of the solve (adaptive).
-    save_dt : float
-        Spacing of the saved time series.
-    divergence_bound : float
-        The solve stops when a component of x, z, Θv or Θc exceeds this magnitude (or is not
-        finite).
-    gamma_switch : str
-        ``"event"``: the indicator of eq. (16) is located as an event (exact freeze at ς1);
-        ``"indicator"``: evaluated literally in the right-hand side at every stage.
+    ``J`` integrates the paper's running cost r(x, û0) = Q(x) + R û0² (eq. 24).
     """
 
-    solver: str = "tsit5"
-    rtol: float = 1e-6
-    atol: float = 1e-8
-    dt: float | None = None
-    max_steps: int = 200_000
-    save_dt: float = 0.01
-    divergence_bound: float = 1e6
-    gamma_switch: str = "event"
+    plant: PlantLike
+    controller: ControlLaw
 
-    def __post_init__(self) -> None:
-        if self.solver not in SOLVERS:
-            raise V.fail("solver", self.solver, f"one of {', '.join(SOLVERS)}")
-        V.positive("rtol", self.rtol)
-        V.positive("atol", self.atol)
-        if self.dt is not None:
-            V.positive("dt", self.dt)
-        elif self.solver in ("euler", "heun", "midpoint", "ralston"):
-            if self.solver == "euler":
-                raise V.fail("dt", None, "a fixed step size for the solver 'euler'")
-        V.scalar("max_steps", self.max_steps, low=1, low_open=False, integer=True)
-        V.positive("save_dt", self.save_dt)
-        V.positive("divergence_bound", self.divergence_bound)
-        if self.gamma_switch not in ("event", "indicator"):
-            raise V.fail("gamma_switch", self.gamma_switch, "'event' or 'indicator'")
+    def control(self, t: Array, s: LoopState) -> Array:
+        """u = û0(x̄, Θc) - x̄_{n+1}/g0(x̄) (eq. 27)."""
+        return self.controller.control(s.ctrl)
+
+    def controller_derivative(
+        self, t: Array, s: LoopState, u: Array, gamma_active: Array | bool | None
+    ) -> ControllerState:
+        """The ESO (eq. eso) driven by y = x_1 and u; the learning laws (15)-(17) by x̄."""
+        return self.controller.derivative(s.ctrl, self.plant.output(s.x), u, gamma_active)
+
+    def cost_rate(self, t: Array, s: LoopState, u: Array) -> Array:
+        """r(x, û0) = Q(x) + R û0² (eq. 24)."""
+        c = self.controller
+        return c.learner.cost.r(s.x, c.policy(s.ctrl))
+
+    def monitors(self, t: Array, s: LoopState, u: Array | None = None) -> dict[str, Array]:
+        """The law's monitors (:func:`~esorl._loops.interface.law_monitors`)."""
+        u = self.control(t, s) if u is None else u
+        return law_monitors(self.plant, self.controller, t, s, u)
 
 
 def _step_control(opts: SolverOptions) -> tuple[Any, float | None]:
@@ -131,70 +90,24 @@ def step_budget(opts: SolverOptions, t_final: float) -> int:
     return int(opts.max_steps)
 
 
-def _watched(y: LoopState) -> tuple[Array, ...]:
-    """The components checked for divergence: x, z, Θv, Θc.
-
-    Γ is bounded by eq. (16) itself, x̂ peaks by design during the ESO transient (and enters the
-    loop only through the saturated x̄), and J is a running integral.
-    """
-    return (y.x, y.z, y.ctrl.theta_v, y.ctrl.theta_c)
-
-
-def _too_large(y: LoopState, bound: float) -> Array:
-    """True when a watched component is not below ``bound`` (or is not finite).
-
-    A small relative margin makes an event located by root finding at exactly the bound count.
-    """
-    leaves = _watched(y)
-    b = bound * (1.0 - 1e-7)
-    return jnp.any(jnp.stack([jnp.any(~(jnp.abs(v) < b)) for v in leaves]))
-
-
-def _divergence_margin(y: LoopState, bound: float) -> Array:
-    """``bound - max |component|``: crosses zero when the state diverges (event function)."""
-    leaves = _watched(y)
-    return bound - jnp.max(jnp.stack([jnp.max(jnp.abs(v), initial=0.0) for v in leaves]))
-
-
-def with_grid_cache(loop: Any) -> Any:
-    """The loop with its learner's data-grid constants precomputed (what a solve integrates).
-
-    Any loop ``solve`` takes (``ClosedLoop`` or a comparison baseline) holds its learner at
-    ``loop.controller.learner``.
-    """
-    lr = loop.controller.learner
-    return eqx.tree_at(lambda m: m.controller.learner, loop, lr.with_grid_cache())
-
-
 @eqx.filter_jit
 def _flat_derivative(
-    loop: ClosedLoop, t: Any, s: Array, active: Array | bool | None, unravel: Any, dots: bool
+    loop: AbstractContinuousLoop,
+    t: Any,
+    s: Array,
+    active: Array | bool | None,
+    unravel: Any,
 ) -> Array:
-    """:meth:`ClosedLoop.derivative` on the flat state vector of the solver.
+    """The loop's ``derivative`` on the flat state vector of the solver.
 
     Jitted so that the solver's several calls of the vector field (first stage, Runge-Kutta stages,
-    dense output, event) inside one trace reuse one trace of it (XLA inlines it again). ``dots``
-    (static): the small products as XLA dots (batches) or multiply-and-sum (one trajectory), see
-    :mod:`esorl._base.products`.
+    dense output, event) inside one trace reuse one trace of it (XLA inlines it again).
     """
-    with as_dots(dots):
-        return ravel_pytree(loop.derivative(t, unravel(s), active))[0]
-
-
-class RawSolution(NamedTuple):
-    """Arrays returned by the compiled solve (one trajectory)."""
-
-    ys: LoopState  # saved at ts (inf after a stop)
-    y_end: LoopState  # state at t_end
-    t_end: Array
-    t_gamma: Array  # time at which Γ froze (inf if it never did)
-    diverged: Array
-    result_ok: Array
-    num_steps: Array
+    return ravel_pytree(loop.derivative(t, unravel(s), active))[0]
 
 
 def solve(
-    loop: ClosedLoop,
+    loop: AbstractContinuousLoop,
     y0: LoopState,
     ts: Array,
     t_final: Array,
@@ -204,8 +117,11 @@ def solve(
 ) -> RawSolution:
     """Solve the closed loop on ``[0, t_final]`` saving at ``ts`` (pure; jit and vmap it).
 
+    Any :class:`~esorl._loops.interface.AbstractContinuousLoop` (the paper's :class:`ClosedLoop`,
+    a comparison baseline): the Γ-freeze event of eq. (16) uses the ς1 of ``loop.controller``.
     ``batched``: the solve is traced under ``vmap`` over members, so the small products of the
-    vector field are traced as XLA dots (faster there; see :mod:`esorl._base.products`).
+    vector field are traced as XLA dots (faster there; :meth:`~esorl.Learner.with_dots`, see
+    :mod:`esorl._base.products`).
     """
     solver = SOLVERS[opts.solver]()
     ctrl, dt0 = _step_control(opts)
@@ -215,16 +131,19 @@ def solve(
     # update) is then a few fused operations instead of one per leaf of LoopState (a third less
     # wall time on Example 1). The norm is the same RMS over all components either way.
     flat0, unravel = ravel_pytree(y0)
-    loop = with_grid_cache(loop)
+    loop = loop.with_grid_cache()
+    if batched:
+        dotted = loop.controller.learner.with_dots()
+        loop = eqx.tree_at(lambda m: m.controller.learner, loop, dotted)
 
     def rhs(active: Array | bool | None) -> dfx.ODETerm:
         def f(t: Any, s: Array, args: Any) -> Array:
-            return _flat_derivative(loop, t, s, active, unravel, batched)
+            return _flat_derivative(loop, t, s, active, unravel)
 
         return dfx.ODETerm(f)
 
     def diverge_cond(t, y, args, **kw):
-        return _divergence_margin(unravel(y), bound)
+        return divergence_margin(unravel(y), bound)
 
     def saveat(times: Array) -> dfx.SaveAt:
         return dfx.SaveAt(subs=[dfx.SubSaveAt(ts=times), dfx.SubSaveAt(t1=True)])
@@ -237,7 +156,14 @@ def solve(
         ok = (sol.result == dfx.RESULTS.successful) | (sol.result == dfx.RESULTS.event_occurred)
         return jnp.asarray(ok)
 
-    root: optx.AbstractRootFinder = optx.Bisection(rtol=1e-12, atol=1e-12)  # type: ignore[call-arg]
+    # flip=True: every event here is a downward crossing (ς1 - ‖Γ‖ or the divergence margin goes
+    # from > 0 to <= 0), the case in which Bisection's default flip="detect" finds True. Giving it
+    # skips detect's check that the root lies in [lower, upper], an error_if that fails under vmap
+    # for the members without an event (diffrax root-finds them too, on a function that is 0 at
+    # the upper end) and, unless EQX_ON_ERROR=nan, would raise for the whole batch.
+    root: optx.AbstractRootFinder = optx.Bisection(  # type: ignore[call-arg]
+        rtol=1e-12, atol=1e-12, flip=True
+    )
 
     def run(active: Array | bool | None, t0: Any, t1: Any, y: Array, times: Array, cond: Any):
         return dfx.diffeqsolve(
@@ -255,7 +181,7 @@ def solve(
             y_end_s,
             t_end,
             jnp.asarray(jnp.inf),
-            _too_large(y_end_s, bound),
+            too_large(y_end_s, bound),
             finished(sol),
             sol.stats["num_steps"],
         )
@@ -270,7 +196,7 @@ def solve(
 
         def cond(t, y, args, **kw):
             s = unravel(y)
-            margin = _divergence_margin(s, bound)
+            margin = divergence_margin(s, bound)
             g = jax.lax.cond(  # ‖Γ‖ (an eigvalsh) only in phase 1
                 active,
                 lambda: (gb - gamma_norm(s.ctrl.Gamma)).astype(margin.dtype),
@@ -282,7 +208,7 @@ def solve(
         t1, y1 = last(sol)
         s1 = unravel(y1)
         ok = finished(sol)
-        froze = (t1 < t_final) & ~_too_large(s1, bound) & jnp.all(jnp.isfinite(s1.ctrl.Gamma))
+        froze = (t1 < t_final) & ~too_large(s1, bound) & jnp.all(jnp.isfinite(s1.ctrl.Gamma))
         t_stop2 = jnp.where(froze & ok, t_final, t1)
         nxt = (t1, t_stop2, y1, jnp.clip(ts, t1, t_stop2))
         return nxt, (sol.ys[0], t1, y1, ok, froze, sol.stats["num_steps"])
@@ -299,7 +225,7 @@ def solve(
         y_end,
         t_ends[1],
         jnp.where(froze[0], t1, jnp.inf),
-        _too_large(y_end, bound),
+        too_large(y_end, bound),
         oks[0] & oks[1],
         steps[0] + steps[1],
     )
@@ -315,7 +241,7 @@ _solve_jit = eqx.filter_jit(solve)
 
 
 def initial_loop_state(
-    plant: Plant, controller: ControlLaw, x0: Any, z0: Any, cstate: ControllerState
+    plant: PlantLike, controller: ControlLaw, x0: Any, z0: Any, cstate: ControllerState
 ) -> LoopState:
     """Validate and assemble the closed-loop initial state."""
     x = V.vector("x0", x0, plant.n, what="x_1..x_n")
@@ -336,7 +262,7 @@ def simulate(
     theta_ref: Any = None,
     set_box: Any = None,
     name: str = "run",
-):
+) -> SimulationResult:
     """Simulate the closed loop and return a :class:`~esorl.SimulationResult`.
 
     Parameters
@@ -358,8 +284,6 @@ def simulate(
     set_box : array_like, optional
         The compact set X as (n, 2) bounds; the summary reports when x first left it.
     """
-    from esorl._loops.result import SimulationResult, compile_monitors
-
     opts = options or SolverOptions()
     T = V.positive("t_final", t_final)
     cstate = controller.init_state() if state0 is None else state0
@@ -368,8 +292,7 @@ def simulate(
     loop = ClosedLoop(plant, controller)
     t0 = time.perf_counter()
     args = (loop, y0, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T))
-    with runtime_errors_as_nan():  # no host callbacks: the executable can be cached on disk
-        lowered = _solve_jit.lower(*args)  # type: ignore[attr-defined]  # equinox types it as solve
+    lowered = _solve_jit.lower(*args)  # type: ignore[attr-defined]  # equinox types it as solve
     solve_now = compile_while(lowered, lambda: compile_monitors(loop, ts, y0))
     raw = jax.block_until_ready(solve_now(*args))
     wall = time.perf_counter() - t0

@@ -30,21 +30,26 @@ from jax import Array
 
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
-from esorl._base.runtime import runtime_errors_as_nan
+from esorl._base.options import (
+    DEFAULT_THETA0_UNIFORM,
+    GAIN_KEYS,
+    RULES,
+    check_gamma0,
+    default_sat_eps,
+)
 from esorl._core.observer import is_hurwitz
 from esorl._core.plant import Plant
+from esorl._loops.plants import PlantVariant
+from esorl._loops.result import SimulationResult
 from esorl._loops.simulate import (
     ClosedLoop,
-    LoopState,
-    RawSolution,
     SolverOptions,
     initial_loop_state,
     save_times,
     solve,
     step_budget,
 )
-
-GAINS = ("lambda_v1", "lambda_v2", "lambda_c1", "lambda_c2", "gamma", "beta", "gamma_bound")
+from esorl._loops.types import LoopState, RawSolution
 
 #: Member keys that can vary inside one batch (TOML-style names) -> short description.
 KEYS: dict[str, str] = {
@@ -55,7 +60,7 @@ KEYS: dict[str, str] = {
     "learning.theta_c0": "Θc(0), l values",
     "learning.Gamma0": "Γ(0) = value·I",
     "learning.seed": "seed of Θv(0) = Θc(0) ~ U(lo, hi)^l (lo, hi from learning.theta0.uniform)",
-    **{f"learning.{k}": "learning gain (eq. 15-17)" for k in GAINS},
+    **{f"learning.{k}": "learning gain (eq. 15-17)" for k in GAIN_KEYS},
     "observer.eps": "ESO ε (also the saturation widths that default to it)",
     "observer.L": "ESO gains L, n+1 values",
     "observer.M": "ESO output bounds M_i (eq. 28), n+1 values",
@@ -66,48 +71,12 @@ KEYS: dict[str, str] = {
 }
 
 
-class ScaledDisturbancePlant(eqx.Module):
-    """A :class:`~esorl.Plant` whose disturbance is multiplied by ``scale`` (an array leaf)."""
-
-    base: Plant
-    scale: Array
-
-    @property
-    def n(self) -> int:
-        return self.base.n
-
-    @property
-    def p(self) -> int:
-        return self.base.p
-
-    def disturbance(self, t: Array) -> Array:
-        return self.scale * self.base.disturbance(t)
-
-    def f(self, x: Array, z: Array, w: Array, t: Array) -> Array:
-        return self.base.f(x, z, w, t)
-
-    def g(self, x: Array, z: Array, w: Array, t: Array) -> Array:
-        return self.base.g(x, z, w, t)
-
-    def fz(self, x: Array, z: Array, w: Array, t: Array) -> Array:
-        return self.base.fz(x, z, w, t)
-
-    def derivative(self, t: Array, x: Array, z: Array, u: Array) -> tuple[Array, Array]:
-        """eq. (1) with ω scaled."""
-        w = self.disturbance(t)
-        xn_dot = self.base.f(x, z, w, t) + self.base.g(x, z, w, t) * u
-        return jnp.concatenate([x[1:], jnp.reshape(xn_dot, (1,))]), self.base.fz(x, z, w, t)
-
-    def output(self, x: Array) -> Array:
-        return self.base.output(x)
-
-
 def _gain_leaf(name: str) -> Callable[[ClosedLoop], Any]:
     return lambda lp: getattr(lp.controller.learner.gains, name)
 
 
 _MODULE_LEAF: dict[str, Callable[[ClosedLoop], Any]] = {
-    **{f"learning.{k}": _gain_leaf(k) for k in GAINS},
+    **{f"learning.{k}": _gain_leaf(k) for k in GAIN_KEYS},
     "observer.eps": lambda lp: lp.controller.eso.eps,
     "observer.L": lambda lp: lp.controller.eso.L,
     "observer.M": lambda lp: lp.controller.eso.M,
@@ -116,7 +85,7 @@ _MODULE_LEAF: dict[str, Callable[[ClosedLoop], Any]] = {
     "nominal.Mg": lambda lp: lp.controller.learner.nominal.Mg,
     "nominal.sat_eps": lambda lp: lp.controller.learner.nominal.sat_eps,
     "cost.R": lambda lp: lp.controller.learner.cost.R,
-    "plant.disturbance_scale": lambda lp: lp.plant.scale,  # type: ignore[attr-defined]
+    "plant.disturbance_scale": lambda lp: lp.plant.scale,  # type: ignore[union-attr]
 }
 
 
@@ -292,10 +261,8 @@ class BatchResult:
             return cols
         return pd.DataFrame(cols)
 
-    def result(self, i: int, name: str | None = None):
+    def result(self, i: int, name: str | None = None) -> SimulationResult:
         """Member ``i`` as a full :class:`~esorl.SimulationResult` (series, monitors, summary)."""
-        from esorl._loops.result import SimulationResult
-
         vals = {k: jnp.asarray(np.asarray(v)[i]) for k, v in self._vals.items()}
         loop, _ = _member(self.loop, self.y0, vals)
         raw = jax.tree_util.tree_map(lambda a: a[i], self.raw)
@@ -353,44 +320,24 @@ def _prepare(
     if B < 1:
         raise V.fail("members", 0, "at least one member")
     vals = dict(shown)
-    for key in [f"learning.{k}" for k in GAINS] + ["observer.eps", "cost.R"]:
-        if key in vals:
-            low = 0.0
-            bad = (
-                vals[key] < low
-                if key in ("learning.lambda_c2", "learning.beta")
-                else vals[key] <= low
-            )
-            if bad.any():
-                raise V.fail(key, vals[key][bad][0], "> 0" if "c2" not in key else ">= 0")
-    if "observer.eps" in vals and (vals["observer.eps"] > 1).any():
-        raise V.fail("observer.eps", vals["observer.eps"].max(), "a value in (0, 1]")
-    for key in ("observer.M", "nominal.Mf", "nominal.Mg"):
-        if key in vals and (vals[key] <= 0).any():
-            raise V.fail(key, vals[key].min(), "positive bounds")
+    for key, arr in vals.items():
+        if key in RULES:
+            RULES[key].check_rows(key, arr)
     if "observer.L" in vals:
         for row in np.unique(vals["observer.L"], axis=0):
             if not is_hurwitz(row):
                 raise V.fail("observer.L", row.tolist(), "gains that make E Hurwitz")
     if "learning.Gamma0" in vals:
         gb = vals.get("learning.gamma_bound", np.full(B, float(ctrl.learner.gains.gamma_bound)))
-        g0 = vals["learning.Gamma0"]
-        if (g0 <= 0).any() or (g0 > gb).any():
-            raise V.fail("learning.Gamma0", g0.max(), "0 < Γ0 <= ς1 (gamma_bound)")
+        check_gamma0(vals["learning.Gamma0"], gb, name="learning.Gamma0")
     if "learning.seed" in vals:
+        lo, hi = exp.theta0_uniform or DEFAULT_THETA0_UNIFORM
         seeds = vals.pop("learning.seed")
-        if not np.all(seeds == np.round(seeds)):
-            raise V.fail("learning.seed", seeds, "integers")
-        spec = exp.config.get("learning", {}).get("theta0")
-        lo, hi = spec["uniform"] if isinstance(spec, dict) else (0.0, 2.0)
         th = np.stack([np.random.default_rng(int(s)).uniform(lo, hi, size=l) for s in seeds])
         vals.setdefault("learning.theta0", th)
     if "observer.eps" in vals:
-        cfg = exp.config
-        if "sat_eps" not in cfg.get("observer", {}):
-            vals["observer.sat_eps"] = vals["observer.eps"]
-            if "sat_eps" not in cfg.get("nominal", {}):
-                vals["nominal.sat_eps"] = vals["observer.eps"]
+        for key in exp.eps_linked:  # smoothing widths that follow ε (not given in the file)
+            vals[key] = default_sat_eps(vals["observer.eps"])
     return shown, vals
 
 
@@ -474,7 +421,7 @@ def simulate_batch(
     T = V.positive("t_final", exp.t_final if t_final is None else t_final)
     plant = exp.plant
     if "plant.disturbance_scale" in vals:
-        plant = ScaledDisturbancePlant(plant, jnp.asarray(1.0))
+        plant = PlantVariant.scaled(plant, 1.0)
     loop = ClosedLoop(plant, exp.controller)
     y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
     ts = save_times(T, opts.save_dt)
@@ -486,12 +433,11 @@ def simulate_batch(
         k: jnp.asarray(np.concatenate([v, np.repeat(v[-1:], pad, axis=0)])) for k, v in vals.items()
     }
     t0 = time.perf_counter()
-    with runtime_errors_as_nan():
-        raw, umax = _batch_jit(
-            loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev,
-            int(chunk),
-        )  # fmt: skip
-        jax.block_until_ready((raw, umax))
+    raw, umax = _batch_jit(
+        loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev,
+        int(chunk),
+    )  # fmt: skip
+    jax.block_until_ready((raw, umax))
     wall = time.perf_counter() - t0
     raw = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], raw)
     return BatchResult(

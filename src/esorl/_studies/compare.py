@@ -1,10 +1,9 @@
 """Compare esorl with the oracle, classic ADRC, RL without the observer and LQR + ESO (issue 5).
 
 :func:`compare` runs every controller of :mod:`esorl._loops.baselines` on the same plant,
-disturbance,
-horizon and initial state, and on the disturbance-free variant (the plant replaced by its nominal
-model: Δf = Δg = 0, ω = 0). Both variants of one controller share one compiled, ``jax.vmap``-ed
-diffrax solve. Metrics (per run):
+disturbance, horizon and initial state, and on the disturbance-free variant (the plant replaced by
+its nominal model: Δf = Δg = 0, ω = 0). Both variants of one controller share one compiled,
+``jax.vmap``-ed diffrax solve. Metrics (per run):
 
 * ``J`` = ∫ Q(x) + R u² dt with the applied u;
 * ``J_nom`` = ∫ Q(x) + R u0_eq² dt with the equivalent nominal control u0_eq = (f + g u - f0)/g0
@@ -12,16 +11,18 @@ diffrax solve. Metrics (per run):
 * ``ISE`` = ∫ |x|² dt; ``t_settle``: first time after which max_i |x_i| stays below ``band``;
 * ``peak_u`` = max |u|; ``ultimate_bound`` = max_i |x_i| over the last 10 % of the horizon;
 * ``weight_err`` = max_j |Θc_j(T) - Θ*_j| for the learners (when Θ* is known).
+
+This module runs and measures; the files are written by :mod:`esorl._studies.compare_report`
+(Markdown, CSV, JSON, ``series.npz``) and the figures drawn by
+:func:`esorl._loops.plots.comparison_figures`, both called from :class:`Comparison`.
 """
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -29,19 +30,21 @@ import jax.numpy as jnp
 import numpy as np
 
 from esorl._base import validate as V
+from esorl._config.experiment import Experiment
+from esorl._core.reference import care
 from esorl._loops.baselines import (
     BaselineLoop,
-    BlendedPlant,
     esorl_loop,
     make_adrc,
     make_lqr_eso,
     make_oracle,
     no_observer_loop,
 )
-from esorl._loops.simulate import LoopState, SolverOptions, save_times, solve, step_budget
-
-if TYPE_CHECKING:
-    from esorl._experiments.experiment import Experiment
+from esorl._loops.plants import PlantVariant
+from esorl._loops.result import WEIGHT_SERIES, loop_series
+from esorl._loops.simulate import SolverOptions, save_times, solve, step_budget
+from esorl._loops.types import LoopState
+from esorl._studies import compare_report
 
 VARIANTS = {"disturbed": 1.0, "nominal": 0.0}
 LABELS = {
@@ -53,18 +56,6 @@ LABELS = {
 }
 OBSERVERS = ("esorl", "lqr_eso", "adrc")
 REMEDY_LABEL = "esorl + remedy (precondition = true)"
-COLUMNS = (
-    "controller",
-    "variant",
-    "status",
-    "J",
-    "J_nom",
-    "ISE",
-    "t_settle",
-    "peak_u",
-    "ultimate_bound",
-    "weight_err",
-)
 
 
 @eqx.filter_jit
@@ -74,15 +65,6 @@ def _solve_batch(loop, kappas, y0s, ts, t_final, opts, max_steps):
         return solve(lp, y0, ts, t_final, opts, max_steps)
 
     return jax.vmap(one)(kappas, y0s)
-
-
-@eqx.filter_jit
-def _monitor_batch(loop, kappas, ts, ys):
-    def one(k, y):
-        lp = eqx.tree_at(lambda m: m.plant.kappa, loop, k)
-        return jax.vmap(lp.monitor)(ts, y)
-
-    return jax.vmap(one)(kappas, ys)
 
 
 @dataclass
@@ -121,103 +103,42 @@ class Comparison:
         """Rows of the comparison table (one per controller and variant)."""
         return [r.row() for r in self.runs]
 
+    def observer_table(self) -> list[dict[str, Any]]:
+        """Rows of the observer-start table (x̂(0) = (x(0), x_{n+1}(0)))."""
+        return [r.row() for r in self.observer]
+
+    def study_table(self) -> list[dict[str, Any]]:
+        """Rows of the initial-weight study, Θ(0) = Θ* + α (Θ0 - Θ*)."""
+        return [{"alpha": r.label, **r.metrics} for r in self.study]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every series as ``<controller>/<variant>/<name>`` (observer runs: ``xhat0_exact``)."""
+        out = {f"{r.controller}/{r.variant}/{k}": v for r in self.runs for k, v in r.series.items()}
+        for r in self.observer:
+            out.update({f"{r.controller}/xhat0_exact/{k}": v for k, v in r.series.items()})
+        return out
+
     def to_markdown(self) -> str:
         """The comparison table (and the initial-weight study) as Markdown."""
-        m = self.meta
-        lines = [
-            f"### {self.name}: comparison on the same plant (T = {m['t_final']:g} s, "
-            f"x0 = {m['x0']})",
-            "",
-            _md_table(self.table()),
-            "",
-            f"- oracle u0*: {m['oracle_source']}; ADRC: b0 = g0(0) = {m['adrc_b0']:.6g}, "
-            f"ω_c = {m['omega_c']:.6g} ({m['omega_c_source']}), ω_o = 1/ε = {m['omega_o']:.6g}",
-            f"- LQR gain K = {m['K']}; settling band: max_i |x_i| < {m['band']:g}",
-            "- `disturbed`: the experiment's plant; `nominal`: plant replaced by the nominal model "
-            "(Δf = Δg = 0, ω = 0).",
-            f"- V*(x0) = {m['V0']:.6g} (floor of J_nom up to V*(x(T)))" if m["V0"] is not None
-            else "- V*(x0): unknown (no Θ* and no linear nominal model)",
-        ]  # fmt: skip
-        if self.observer:
-            lines += [
-                "",
-                "Observer-based controllers with the ESO started at the true extended state "
-                "(x̂(0) = (x(0), x_{n+1}(0)), disturbed plant): what the initial observer "
-                "error costs.",
-                "",
-                _md_table(
-                    [{"controller": r.label, "variant": r.variant, "status": r.status, **r.metrics}
-                     for r in self.observer]
-                ),
-            ]  # fmt: skip
-        if self.study:
-            lines += [
-                "",
-                "esorl from Θ(0) = Θ* + α (Θ0 - Θ*), disturbed plant (α = 1: the experiment's Θ0):",
-                "",
-                _md_table([{"alpha": r.label, **r.metrics} for r in self.study]),
-            ]
-        return "\n".join(lines) + "\n"
+        return compare_report.to_markdown(
+            self.name, self.meta, self.table(), self.observer_table(), self.study_table()
+        )
+
+    def plot(self, out: str | Path | None = None) -> dict[str, Any]:
+        """The figures of :func:`esorl._loops.plots.comparison_figures` (saved to ``out``)."""
+        from esorl._loops.plots import comparison_figures  # matplotlib: loaded only to plot
+
+        return comparison_figures(self, out)
 
     def save(self, out: str | Path, figures: bool = True) -> Path:
         """Write comparison.md/.csv/.json, the side tables, ``series.npz`` and the PNG figures."""
-        d = Path(out)
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "comparison.md").write_text(self.to_markdown())
-        rows = self.table()
-        with open(d / "comparison.csv", "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(COLUMNS))
-            w.writeheader()
-            w.writerows(rows)
-        if self.observer:
-            with open(d / "observer_init.csv", "w", newline="") as fh:
-                w = csv.DictWriter(fh, fieldnames=list(COLUMNS))
-                w.writeheader()
-                w.writerows([r.row() for r in self.observer])
-        if self.study:
-            with open(d / "initial_weights_study.csv", "w", newline="") as fh:
-                srow = [{"alpha": r.label, **r.metrics} for r in self.study]
-                w = csv.DictWriter(fh, fieldnames=list(srow[0]))
-                w.writeheader()
-                w.writerows(srow)
-        blob = {"name": self.name, "meta": self.meta, "rows": rows,
-                "observer_init": [r.row() for r in self.observer],
-                "study": [{"alpha": r.label, **r.metrics} for r in self.study]}  # fmt: skip
-        (d / "comparison.json").write_text(json.dumps(blob, indent=2, default=_json))
-        arrays = {
-            f"{r.controller}/{r.variant}/{k}": v for r in self.runs for k, v in r.series.items()
-        }
-        for r in self.observer:
-            arrays.update({f"{r.controller}/xhat0_exact/{k}": v for k, v in r.series.items()})
-        np.savez_compressed(d / "series.npz", **arrays)  # type: ignore[arg-type]
+        d = compare_report.write(
+            out, self.name, self.meta, self.table(), self.observer_table(), self.study_table(),
+            self.arrays(),
+        )  # fmt: skip
         if figures:
-            comparison_figures(self, d)
+            self.plot(d)
         return d
-
-
-def _json(v: Any) -> Any:
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    return str(v)
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, float):
-        if math.isinf(v):
-            return "never"
-        return f"{v:.4g}"
-    return str(v)
-
-
-def _md_table(rows: list[dict[str, Any]]) -> str:
-    keys = list(rows[0])
-    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    out += ["| " + " | ".join(_fmt(r[k]) for k in keys) + " |" for r in rows]
-    return "\n".join(out)
 
 
 # --- metrics ---------------------------------------------------------------------------------
@@ -271,24 +192,12 @@ def _run_batch(
     k = jnp.asarray(kappas, dtype=float)
     tsj = jnp.asarray(ts)
     raw = _solve_batch(loop, k, y0, tsj, jnp.asarray(t_final), opts, step_budget(opts, t_final))
-    ys = raw.ys
     out = []
     for i in range(len(kappas)):
         valid = ts <= float(raw.t_end[i]) + 1e-12
         valid[0] = True
-        ys_i = _take(ys, i, valid)
-        mon = _monitor_batch(
-            loop, k[i : i + 1], tsj, jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], ys_i)
-        )
-        kk = int(valid.sum())
-        series = {
-            "t": ts[:kk],
-            "x": np.asarray(ys_i.x)[:kk],
-            "xhat": np.asarray(ys_i.ctrl.xhat)[:kk],
-            "theta_c": np.asarray(ys_i.ctrl.theta_c)[:kk],
-            "J": np.asarray(ys_i.J)[:kk],
-        }
-        series.update({name: np.asarray(v[0])[:kk] for name, v in mon.items()})
+        lp = eqx.tree_at(lambda m: m.plant.kappa, loop, k[i])
+        series = loop_series(lp, ts, _take(raw.ys, i, valid), int(valid.sum()))
         out.append((_status(raw, i, t_final), series))
     return out
 
@@ -344,8 +253,8 @@ def compare(
         Subset of ``oracle, esorl, lqr_eso, adrc, rl_no_eso``.
     remedy : Experiment, optional
         The same experiment built with ``[learning] precondition = true``
-        (esorl._experiments.remedy); adds
-        the rows ``esorl + remedy`` (weights mapped back to the original basis).
+        (:mod:`esorl._config.remedy`); adds the rows ``esorl + remedy`` (Θv and Θc mapped back
+        to the original basis).
     """
     T = float(exp.t_final if t_final is None else V.positive("t_final", t_final))
     for c in controllers:
@@ -355,7 +264,7 @@ def compare(
     x0 = np.asarray(exp.x0, dtype=float)
     b = float(0.02 * np.abs(x0).max() if band is None else V.positive("band", band))
     ctrl = exp.controller
-    bp = BlendedPlant(exp.plant, ctrl.nominal, jnp.asarray(1.0))
+    bp = PlantVariant.blended(exp.plant, ctrl.nominal, 1.0)
     oracle, oracle_src = make_oracle(
         bp, ctrl, theta_ref=exp.theta_ref, box=exp.set_box, u0_star=u0_star
     )
@@ -410,9 +319,14 @@ def _remedy_runs(
     remedy: Experiment, x0: np.ndarray, ts: np.ndarray, T: float, opts: SolverOptions,
     band: float, theta_ref: np.ndarray | None,
 ) -> list[Run]:  # fmt: skip
-    """esorl with the remedy on both variants, its weights mapped back (Θ_j = Θ̃_j / s_j)."""
+    """esorl with the remedy on both variants, mapped back to the original basis.
+
+    The remedy runs in the normalised basis φ̃_j = φ_j / s_j; every weight series (Θv and Θc) is
+    mapped back, Θ_j = Θ̃_j / s_j, as :meth:`esorl.SimulationResult.to_original_basis` does
+    (:data:`esorl._loops.result.WEIGHT_SERIES`), before the metrics compare Θc with Θ*.
+    """
     rc = remedy.controller
-    loop = esorl_loop(BlendedPlant(remedy.plant, rc.nominal, jnp.asarray(1.0)), rc)
+    loop = esorl_loop(PlantVariant.blended(remedy.plant, rc.nominal, 1.0), rc)
     y0 = LoopState(jnp.asarray(x0), jnp.asarray(remedy.z0, dtype=float), remedy.state0,
                    jnp.zeros(3))  # fmt: skip
     scale = np.asarray(remedy.remedy["scale"]) if remedy.remedy else np.ones(rc.learner.size)
@@ -420,7 +334,8 @@ def _remedy_runs(
     results = _run_batch(loop, kappas, [y0] * len(kappas), ts, T, opts)
     runs = []
     for variant, (status, series) in zip(VARIANTS, results, strict=True):
-        series["theta_c"] = series["theta_c"] / scale
+        for key in WEIGHT_SERIES:
+            series[key] = series[key] / scale
         m = metrics(series, band, theta_ref, True)
         runs.append(Run("esorl_remedy", variant, status, series, m, REMEDY_LABEL))
     return runs
@@ -436,8 +351,6 @@ def _shift_weights(y0: LoopState, theta_ref: np.ndarray, alpha: float) -> LoopSt
 def _meta(exp, T, band, oracle, oracle_src, adrc, lqr, omega_c, theta_ref) -> dict[str, Any]:
     V0 = None
     if oracle.mode == "linear" and not oracle_src.startswith("CARE of the lin"):
-        from esorl._core.reference import care
-
         P, _ = care(exp.controller.nominal, exp.controller.learner.cost)
         V0 = float(exp.x0 @ P @ exp.x0)
     elif oracle.mode == "theta" and theta_ref is not None:
@@ -463,69 +376,3 @@ def run_loop(loop: BaselineLoop, y0: LoopState, t_final: float, opts: SolverOpti
     o = opts or SolverOptions()
     ts = comparison_times(float(t_final), o.save_dt)
     return _run_batch(loop, np.array([kappa]), [y0], ts, float(t_final), o)[0]
-
-
-# --- figures ---------------------------------------------------------------------------------
-
-
-def comparison_figures(cmp: Comparison, out: str | Path | None = None) -> dict[str, Any]:
-    """Overlaid x_i, u, max_i |x_i| (log) and cumulative cost J(t), one column per variant."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    variants = list(VARIANTS)
-    ctrls = list(dict.fromkeys(r.controller for r in cmp.runs))
-    colors = dict(zip(ctrls, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
-    n = cmp.runs[0].series["x"].shape[1]
-    figs: dict[str, Any] = {}
-
-    def panel(key: str, rows: int, draw, ylabel, height=1.9) -> None:
-        fig, axes = plt.subplots(rows, len(variants), figsize=(11, height * rows + 0.6),
-                                 sharex=True, squeeze=False)  # fmt: skip
-        for j, var in enumerate(variants):
-            for c in ctrls:
-                r = cmp.get(c, var)
-                for i in range(rows):
-                    draw(axes[i, j], r, i, colors[c])
-            axes[0, j].set_title(f"{cmp.name}: {var}", fontsize=10)
-            axes[-1, j].set_xlabel("t (s)")
-            for i in range(rows):
-                axes[i, j].grid(alpha=0.3)
-                axes[i, j].set_ylabel(ylabel(i))
-        axes[0, 0].legend(fontsize=7, loc="best")
-        fig.tight_layout()
-        figs[key] = fig
-
-    def x_draw(ax, r, i, col):
-        ax.plot(r.series["t"], r.series["x"][:, i], color=col, lw=1.1, label=r.label)
-
-    def u_draw(ax, r, i, col):
-        ax.plot(r.series["t"], r.series["u"], color=col, lw=1.0, label=r.label)
-
-    def norm_draw(ax, r, i, col):
-        v = np.maximum(np.abs(r.series["x"]).max(axis=1), 1e-12)
-        ax.semilogy(r.series["t"], v, color=col, lw=1.0, label=r.label)
-        ax.axhline(cmp.meta["band"], color="k", ls=":", lw=0.8)
-
-    def j_draw(ax, r, i, col):
-        ax.semilogy(r.series["t"], np.maximum(r.series["J"][:, 0], 1e-12), color=col, lw=1.1,
-                    label=r.label)  # fmt: skip
-
-    panel("compare_x", n, x_draw, lambda i: f"$x_{i + 1}$")
-    panel("compare_u", 1, u_draw, lambda i: "u", height=2.8)
-    umax = max(float(np.percentile(np.abs(r.series["u"]), 99)) for r in cmp.runs)
-    for ax in figs["compare_u"].axes:
-        ax.set_ylim(-1.3 * umax, 1.3 * umax)
-    figs["compare_u"].axes[0].set_title(
-        f"{cmp.name}: disturbed (|u| clipped at 1.3 x the 99th percentile; see peak_u)",
-        fontsize=9,
-    )
-    panel("compare_norm", 1, norm_draw, lambda i: r"$\max_i |x_i|$ (band dotted)", height=2.8)
-    panel("compare_cost", 1, j_draw, lambda i: r"$\int_0^t Q(x) + R u^2$", height=2.8)
-    if out is not None:
-        from esorl._loops.plots import save_figures
-
-        save_figures(figs, out)
-    return figs

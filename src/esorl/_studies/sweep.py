@@ -25,113 +25,10 @@ import numpy as np
 
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
+from esorl._base.options import Dist, SweepSpec
+from esorl._config.load import load_experiment
 from esorl._studies.batch import KEYS as BATCH_KEYS
 from esorl._studies.batch import member_sizes, simulate_batch
-
-SPEC_KEYS = ("vary", "samples", "seed", "t_final", "save_dt", "backend", "devices")
-_DIST = re.compile(r"^\s*(uniform|normal|linspace|range)\s*\((.*)\)\s*$")
-
-
-@dataclass(frozen=True)
-class Dist:
-    """A distribution drawn per sample: ``uniform(lo, hi)`` or ``normal(mean, std)``."""
-
-    kind: str
-    a: float
-    b: float
-
-    def draw(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-        if self.kind == "uniform":
-            return rng.uniform(self.a, self.b, size=shape)
-        return rng.normal(self.a, self.b, size=shape)
-
-    def __str__(self) -> str:
-        return f"{self.kind}({self.a:g}, {self.b:g})"
-
-
-def parse_values(key: str, text: Any) -> list[Any] | Dist:
-    """Values of one ``--vary KEY=VALUES``: ``1,5,10``, ``[1,2];[3,4]``, ``uniform(-2,2)``,
-    ``normal(0,1)``, ``linspace(1,10,4)``, ``range(0,8)`` (or a TOML list)."""
-    if isinstance(text, list):
-        if not text:
-            raise V.fail(key, text, "a non-empty list of values")
-        return list(text)
-    if isinstance(text, (int, float)):
-        return [text]
-    if not isinstance(text, str) or not text.strip():
-        raise V.fail(key, text, "values like 1,5,10 or uniform(-2,2)")
-    m = _DIST.match(text)
-    if m:
-        kind = m.group(1)
-        try:
-            args = [float(a) for a in m.group(2).split(",")]
-        except ValueError:
-            raise V.fail(key, text, f"{kind}(numbers)") from None
-        if kind in ("uniform", "normal"):
-            if len(args) != 2 or (kind == "uniform" and not args[0] < args[1]):
-                raise V.fail(key, text, f"{kind}(a, b) with a < b" if kind == "uniform" else
-                             "normal(mean, std)")  # fmt: skip
-            if kind == "normal" and args[1] <= 0:
-                raise V.fail(key, text, "normal(mean, std) with std > 0")
-            return Dist(kind, args[0], args[1])
-        if kind == "linspace":
-            if len(args) != 3 or args[2] < 1 or args[2] != int(args[2]):
-                raise V.fail(key, text, "linspace(start, stop, count)")
-            return [float(v) for v in np.linspace(args[0], args[1], int(args[2]))]
-        if len(args) not in (1, 2) or any(a != int(a) for a in args):
-            raise V.fail(key, text, "range(stop) or range(start, stop) with integers")
-        vals = list(range(*[int(a) for a in args]))
-        if not vals:
-            raise V.fail(key, text, "a non-empty range")
-        return vals
-    items = text.split(";") if "[" in text else text.split(",")
-    out = []
-    for item in items:
-        try:
-            out.append(json.loads(item.strip()))
-        except json.JSONDecodeError:
-            raise V.fail(key, item, "a number or a [list] of numbers") from None
-    return out
-
-
-@dataclass
-class SweepSpec:
-    """What to vary, how many samples, and where to run."""
-
-    vary: dict[str, list[Any] | Dist]
-    samples: int = 1
-    seed: int = 0
-    t_final: float | None = None
-    save_dt: float = 0.05
-    backend: str = "local"
-    devices: int | None = None
-
-    @classmethod
-    def from_table(cls, table: Mapping[str, Any]) -> SweepSpec:
-        """From a TOML ``[sweep]`` table (``vary = { key = values, ... }``, ``samples``, ...)."""
-        V.keys("[sweep]", dict(table), SPEC_KEYS)
-        vary = table.get("vary", {})
-        if not isinstance(vary, dict):
-            raise V.fail("[sweep] vary", vary, "a table { key = values }")
-        kw = {k: table[k] for k in SPEC_KEYS if k in table and k != "vary"}
-        return cls(vary={k: parse_values(k, v) for k, v in vary.items()}, **kw).checked()
-
-    def checked(self) -> SweepSpec:
-        if not self.vary:
-            raise V.fail("vary", {}, "at least one KEY=VALUES")
-        self.samples = int(V.scalar("samples", self.samples, low=1, low_open=False, integer=True))
-        self.seed = int(V.scalar("seed", self.seed, integer=True))
-        self.save_dt = V.positive("save_dt", self.save_dt)
-        if self.t_final is not None:
-            self.t_final = V.positive("t_final", self.t_final)
-        if self.backend not in ("local", "ray"):
-            raise V.fail("backend", self.backend, "'local' or 'ray'")
-        for key in self.vary:
-            if not re.fullmatch(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)+", key):
-                raise V.fail("vary", key, "a dotted TOML key like learning.lambda_v2")
-            if key in ("learning.seed",) and isinstance(self.vary[key], Dist):
-                raise V.fail(key, str(self.vary[key]), "a list of integer seeds")
-        return self
 
 
 @dataclass
@@ -161,8 +58,6 @@ def _size(exp: Any, key: str) -> int | None:
 
 def plan(base: Mapping[str, Any], spec: SweepSpec) -> list[Group]:
     """Expand the spec into groups of members (shape-changing keys define the groups)."""
-    from esorl._experiments.experiment import load_experiment
-
     cfg0 = {k: v for k, v in copy.deepcopy(dict(base)).items() if k != "sweep"}
     group_keys = [k for k in spec.vary if k not in BATCH_KEYS]
     member_keys = [k for k in spec.vary if k in BATCH_KEYS]
@@ -203,8 +98,6 @@ def plan(base: Mapping[str, Any], spec: SweepSpec) -> list[Group]:
 
 def run_group(group: Group, spec: SweepSpec) -> Any:
     """Run one group as one batch; returns its table (pandas DataFrame) with the group columns."""
-    from esorl._experiments.experiment import load_experiment
-
     exp = load_experiment(group.config)
     b = simulate_batch(
         exp, group.members, t_final=spec.t_final, save_dt=spec.save_dt, devices=spec.devices
@@ -224,7 +117,9 @@ def _ray_run(groups: list[Group], spec: SweepSpec, on_done: Callable[[int, Any],
             "backend: got 'ray'; expected ray to be installed (pip install ray)"
         ) from None
     if not ray.is_initialized():
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        # ray.init's own resolution of a missing address: the cluster at $RAY_ADDRESS, else the
+        # one last started on this machine, else a new local one with all of its cores
+        ray.init(include_dashboard=False, log_to_driver=False)
     task = ray.remote(run_group)
     pending = {task.remote(g, spec): i for i, g in enumerate(groups)}
     while pending:

@@ -1,15 +1,15 @@
-"""Experiments as TOML files: plant, nominal model, cost, ESO, basis, grid, gains, initial state.
+"""The experiment record and its TOML schema: plant, nominal model, cost, ESO, basis, grid, gains,
+initial state, solver, sampled loop and sweep.
 
-:func:`load_experiment` reads and validates a file (unknown keys, wrong lengths and unsafe
-expressions are :class:`~esorl.ConfigError`) and builds the Python objects; :class:`Experiment`
-runs or checks it.
+:func:`build` turns a parsed TOML dict into an :class:`Experiment` (validating every table through
+the one validator and the rules of :mod:`esorl._base.options`); :func:`esorl.load_experiment`
+reads the file. The record runs nothing: :func:`esorl.run`, :func:`esorl.run_sampled` and
+:func:`esorl.check_experiment` (one floor up, :mod:`esorl._experiments`) do.
 """
 
 from __future__ import annotations
 
-import copy
-import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -18,18 +18,21 @@ import numpy as np
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._base.expressions import PlantFn, StateFn, TimeFn, parse, symbol_names, to_jax
+from esorl._base.options import (
+    GAIN_KEYS,
+    LOOP_KEYS,
+    SPEC_KEYS,
+    LoopOptions,
+    SolverOptions,
+    SweepSpec,
+)
 from esorl._core.basis import Basis, check_points, grid
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import LearningGains
 from esorl._core.observer import ESO, gains_from_poles
 from esorl._core.plant import Cost, NominalModel, Plant
 from esorl._core.reference import care, weights_in_basis
-from esorl._loops.simulate import SolverOptions, simulate
 
-LOOP_KEYS = (
-    "sample_time", "substeps", "noise_std", "noise_seed", "noise_bandwidth", "u_max", "du_max",
-)  # fmt: skip
-GAIN_KEYS = ("lambda_v1", "lambda_v2", "lambda_c1", "lambda_c2", "gamma", "beta", "gamma_bound")
 TABLES: dict[str, tuple[str, ...]] = {
     "plant": ("n", "zero_dynamics", "f", "g", "disturbance", "z_bound"),
     "nominal": ("f0", "g0", "Mf", "Mg", "sat_eps"),
@@ -58,10 +61,8 @@ TABLES: dict[str, tuple[str, ...]] = {
         "gamma_switch",
     ),
     "reference": ("theta", "care", "note"),
-    "loop": LOOP_KEYS,  # sampled-data loop (esorl._loops.mixed.LoopOptions validates the values)
-    # parameter sweeps (esorl._studies.sweep.SweepSpec validates the values; ignored by a single
-    # run)
-    "sweep": ("vary", "samples", "seed", "t_final", "save_dt", "backend", "devices"),
+    "loop": LOOP_KEYS,  # sampled-data loop: LoopOptions
+    "sweep": SPEC_KEYS,  # parameter sweeps: SweepSpec (ignored by a single run)
 }
 TOP_KEYS = ("name", "description")
 REQUIRED = ("plant", "nominal", "cost", "observer", "learning", "initial")
@@ -69,7 +70,38 @@ REQUIRED = ("plant", "nominal", "cost", "observer", "learning", "initial")
 
 @dataclass
 class Experiment:
-    """A fully built experiment (what a TOML file says), ready to :meth:`run` or :meth:`check`."""
+    """A fully built experiment (what a TOML file says): a record, run by :func:`esorl.run`.
+
+    Attributes
+    ----------
+    plant : Plant
+        The true plant (eq. 1).
+    controller : ControlLaw
+        ESO + learning + control law (eq. 26-27).
+    x0, z0, state0
+        Initial plant state and controller state.
+    t_final : float
+        Horizon (s).
+    options : SolverOptions
+        ``[simulation]``.
+    loop : LoopOptions
+        ``[loop]`` (sampled-data runs).
+    sweep : SweepSpec or None
+        ``[sweep]``, when the file has one (its ``vary`` may be empty: the CLI adds to it).
+    theta_ref : array or None
+        Ideal weights Θ* (``[reference]``).
+    set_box : array
+        The compact set X as (n, 2) bounds (the grid's box).
+    config : dict
+        The parsed TOML this record was built from (stored in checkpoints, varied by sweeps).
+    remedy : dict or None
+        What ``[learning] precondition`` did (:mod:`esorl._config.remedy`).
+    theta0_uniform : (float, float) or None
+        The range of ``theta0 = { uniform = [lo, hi], seed = s }`` (batches redraw it per seed).
+    eps_linked : tuple of str
+        The smoothing widths (``observer.sat_eps``, ``nominal.sat_eps``) not given in the file,
+        which follow the ESO's ε (:func:`esorl._base.options.default_sat_eps`).
+    """
 
     name: str
     plant: Plant
@@ -82,73 +114,13 @@ class Experiment:
     theta_ref: np.ndarray | None
     set_box: np.ndarray
     z_bound: float
+    loop: LoopOptions = field(default_factory=LoopOptions)
+    sweep: SweepSpec | None = None
+    theta0_uniform: tuple[float, float] | None = None
+    eps_linked: tuple[str, ...] = ()
     config: dict[str, Any] = field(default_factory=dict)
     source: Path | None = None
-    remedy: dict[str, Any] | None = (
-        None  # what ``[learning] precondition`` did (esorl._experiments.remedy)
-    )
-
-    def run(self, **overrides: Any):
-        """Simulate the closed loop; ``overrides`` may set ``t_final`` or solver options."""
-        t_final = overrides.pop("t_final", self.t_final)
-        opts = replace(self.options, **overrides) if overrides else self.options
-        result = simulate(
-            self.plant,
-            self.controller,
-            self.x0,
-            self.z0,
-            self.state0,
-            t_final,
-            opts,
-            theta_ref=self.theta_ref,
-            set_box=self.set_box,
-            name=self.name,
-        )
-        if self.remedy is not None:
-            from esorl._experiments.remedy import to_original
-
-            result = to_original(result, self.remedy["scale"])
-        return result
-
-    def check(self):
-        """Assumption checks without simulating (see :func:`esorl.check_experiment`)."""
-        from esorl._experiments.checks import check_experiment
-
-        return check_experiment(self)
-
-
-def load_experiment(source: str | Path | dict[str, Any]) -> Experiment:
-    """Read, validate and build an experiment from a TOML file (or an already-parsed dict).
-
-    Raises
-    ------
-    ConfigError
-        Naming the table, the key, the value received and what was expected.
-    """
-    path: Path | None = None
-    if isinstance(source, dict):
-        cfg = copy.deepcopy(source)
-    else:
-        path = Path(source)
-        if not path.is_file():
-            raise ConfigError(f"experiment file: got '{path}'; expected an existing TOML file")
-        try:
-            cfg = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as err:
-            raise ConfigError(f"experiment file '{path}': not valid TOML ({err})") from err
-    learning = cfg.get("learning")
-    if isinstance(learning, dict) and "precondition" in learning:
-        flag = learning.pop("precondition")
-        if not isinstance(flag, bool):
-            raise V.fail("[learning] precondition", flag, "true or false")
-        if flag:
-            from esorl._experiments.remedy import preconditioned_config
-
-            cfg, info = preconditioned_config(cfg, lambda c: _build(c, path))
-            exp = _build(cfg, path)
-            exp.remedy = info
-            return exp
-    return _build(cfg, path)
+    remedy: dict[str, Any] | None = None
 
 
 def _table(cfg: dict[str, Any], name: str) -> dict[str, Any]:
@@ -159,7 +131,14 @@ def _table(cfg: dict[str, Any], name: str) -> dict[str, Any]:
     return t
 
 
-def _build(cfg: dict[str, Any], path: Path | None) -> Experiment:
+def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
+    """Validate a parsed experiment (TOML dict) and build its record.
+
+    Raises
+    ------
+    ConfigError
+        Naming the table, the key, the value received and what was expected.
+    """
     for key, val in cfg.items():
         if key not in TABLES and key not in TOP_KEYS:
             V.keys("experiment file", {key: val}, list(TABLES) + list(TOP_KEYS))
@@ -174,8 +153,9 @@ def _build(cfg: dict[str, Any], path: Path | None) -> Experiment:
     I0 = _table(cfg, "initial")
     S = _table(cfg, "simulation")
     Rf = _table(cfg, "reference")
-    _table(cfg, "loop")
-    _table(cfg, "sweep")
+    loop = LoopOptions.from_table(_table(cfg, "loop"))
+    sweep_t = _table(cfg, "sweep")
+    sweep = SweepSpec.from_table(sweep_t) if sweep_t else None
 
     with V.context("[plant]"):
         n = int(V.scalar("n", V.required("[plant]", P, "n"), low=1, low_open=False, integer=True))
@@ -295,6 +275,10 @@ def _build(cfg: dict[str, Any], path: Path | None) -> Experiment:
         theta_ref=theta_ref,
         set_box=box,
         z_bound=z_bound,
+        theta0_uniform=_uniform_range(Lr.get("theta0")),
+        eps_linked=_eps_linked(O, Nm),
+        loop=loop,
+        sweep=sweep,
         config=cfg,
         source=path,
     )
@@ -324,6 +308,19 @@ def _is_box(value: Any, n: int) -> bool:
     except (TypeError, ValueError):
         return False
     return b.shape == (n, 2)
+
+
+def _uniform_range(spec: Any) -> tuple[float, float] | None:
+    if not isinstance(spec, dict):
+        return None
+    lo, hi = spec["uniform"]
+    return float(lo), float(hi)
+
+
+def _eps_linked(observer: dict[str, Any], nominal: dict[str, Any]) -> tuple[str, ...]:
+    if "sat_eps" in observer:
+        return ()
+    return ("observer.sat_eps",) + (() if "sat_eps" in nominal else ("nominal.sat_eps",))
 
 
 def _theta(spec: Any, l: int, name: str) -> np.ndarray:

@@ -3,9 +3,9 @@
 ``[learning] precondition = true`` (default off: the paper's laws, bit-identical).
 
 Why. With the state held (simulation of experience) the critic law (15) is linear in Θ_v with rate
-matrix (λ_v2/N) Γ Σ μ_i μ_iᵀ/ρ_i (:mod:`esorl._experiments.diagnostics`). With the paper's β the
-gain Γ reaches
-ς1 I within a fraction of a second, and ρ_i = 1 + γ μ_iᵀΓμ_i >> 1 then normalises each regressor,
+matrix (λ_v2/N) Γ Σ μ_i μ_iᵀ/ρ_i (:mod:`esorl._core.rates`). With the paper's β the gain Γ
+reaches ς1 I within a fraction of a second, and ρ_i = 1 + γ μ_iᵀΓμ_i >> 1 then normalises each
+regressor,
 so the rates no longer depend on ς1: their sum is at most λ_v2/γ and only their spread matters.
 When the basis functions have very different sizes over the data grid (Example 2: x3 ∈ [-5, 5]
 beside x1, x2 ∈ [-1, 1], so x3² is 25 times x1²), λmin of Σ μ_i μ_iᵀ/ρ_i is tiny and the slowest
@@ -29,7 +29,8 @@ from typing import Any
 import jax
 import numpy as np
 
-from esorl._loops.result import SimulationResult
+from esorl._config.experiment import Experiment
+from esorl._core.rates import rates
 
 #: The fastest critic rate of the remedy, as a fraction of λ_c1 (see the module docstring).
 ACTOR_SEPARATION = 0.25
@@ -42,27 +43,25 @@ def basis_scale(learner: Any) -> np.ndarray:
     return np.where(s > 0, s, 1.0)
 
 
-def preconditioned_config(cfg: dict[str, Any], build: Any) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The experiment dict with the remedy applied, and what it did.
+def rescaled_config(cfg: dict[str, Any], exp: Experiment, scale: np.ndarray) -> dict[str, Any]:
+    """Step 1 of the remedy: the configuration in the normalised basis φ̃_j = φ_j / s_j.
 
     Parameters
     ----------
     cfg : dict
         A parsed experiment (``[learning] precondition`` already removed).
-    build : callable
-        ``dict -> Experiment`` (the loader's builder), used on intermediate configurations.
+    exp : Experiment
+        ``cfg`` built (:func:`esorl._config.experiment.build`).
+    scale : array
+        s = :func:`basis_scale` of its learner.
 
     Returns
     -------
-    (dict, dict)
-        The new configuration (explicit basis, Θ(0), Θ*, λ_v2) and ``{"scale": s, "lambda_v2":
-        (old, new), "fastest_critic_rate": (old, new)}``.
+    dict
+        A new configuration: explicit basis φ̃, Θ(0) and Θ* in it (Θ̃_j = s_j Θ_j).
     """
-    from esorl._experiments.diagnostics import rates
-
-    exp = build(copy.deepcopy(cfg))
     lr = exp.controller.learner
-    s = basis_scale(lr)
+    s = np.asarray(scale, dtype=float)
     out = copy.deepcopy(cfg)
     L = out["learning"]
     L["basis"] = [f"({b})/{float(sj)!r}" for b, sj in zip(cfg["learning"]["basis"], s, strict=True)]
@@ -74,46 +73,38 @@ def preconditioned_config(cfg: dict[str, Any], build: Any) -> tuple[dict[str, An
         ref.pop("care", None)
         ref["theta"] = (np.asarray(exp.theta_ref) * s).tolist()
         out["reference"] = ref
-    mid = build(copy.deepcopy(out))
-    lr2 = mid.controller.learner
-    r = rates(lr2, mid.state0.theta_v, mid.state0.theta_c)
+    return out
+
+
+def tuned_config(
+    cfg: dict[str, Any], exp: Experiment, scale: np.ndarray
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Step 2 of the remedy: λ_v2 raised so the fastest critic rate is a quarter of λ_c1.
+
+    Parameters
+    ----------
+    cfg, exp : dict, Experiment
+        The output of :func:`rescaled_config` and its build.
+    scale : array
+        The basis scale s of step 1 (:func:`basis_scale` of the original learner).
+
+    Returns
+    -------
+    (dict, dict)
+        The final configuration and ``{"scale": s, "lambda_v2": (old, new),
+        "fastest_critic_rate": (old, new)}``; a run of it maps back to the original basis with
+        :meth:`esorl.SimulationResult.to_original_basis`.
+    """
+    lr2 = exp.controller.learner
+    r = rates(lr2, exp.state0.theta_v, exp.state0.theta_c)
     lv2 = float(lr2.gains.lambda_v2)
     target = ACTOR_SEPARATION * float(lr2.gains.lambda_c1)
     new = lv2 * max(1.0, target / r.critic_fastest) if r.critic_fastest > 0 else lv2
-    L["lambda_v2"] = new
+    out = copy.deepcopy(cfg)
+    out["learning"]["lambda_v2"] = new
     info = {
-        "scale": s.tolist(),
+        "scale": np.asarray(scale).tolist(),
         "lambda_v2": [lv2, new],
         "fastest_critic_rate": [r.critic_fastest, r.critic_fastest * new / lv2],
     }
     return out, info
-
-
-def to_original(result: SimulationResult, scale: np.ndarray | list[float]) -> SimulationResult:
-    """Map a run of the normalised basis back to the original weights, Θ_j = Θ̃_j / s_j.
-
-    The Bellman errors, the state and the control are the same in both; the A4 column stays the
-    value in the normalised basis (the one the learning law sees).
-    """
-    s = np.asarray(scale, dtype=float)
-    series = dict(result.series)
-    for key in ("theta_v", "theta_c"):
-        series[key] = series[key] / s
-    ref = None if result.theta_ref is None else result.theta_ref / s
-    meta = dict(result.meta)
-    meta["precondition_scale"] = s.tolist()
-    return SimulationResult(
-        series=series,
-        status=result.status,
-        t_end=result.t_end,
-        t_final=result.t_final,
-        wall_s=result.wall_s,
-        n_steps=result.n_steps,
-        gamma_freeze_t=result.gamma_freeze_t,
-        gamma_bound=result.gamma_bound,
-        basis_names=result.basis_names,
-        theta_ref=ref,
-        set_box=result.set_box,
-        name=result.name,
-        meta=meta,
-    )

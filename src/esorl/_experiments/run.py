@@ -1,0 +1,80 @@
+"""Running an experiment: the continuous loop (:func:`run`), sampled (:func:`run_sampled`).
+
+The orchestration floor above the record (:class:`~esorl.Experiment`) and the loops: it reads the
+record's typed options and hands them to :func:`esorl.simulate` or :func:`esorl.simulate_sampled`,
+then maps a preconditioned run back to the original basis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from esorl._base.errors import ConfigError
+from esorl._config.experiment import Experiment
+from esorl._loops.result import SimulationResult
+from esorl._loops.sampled_checkpoint import Checkpointing
+from esorl._loops.sampled_loop import SAMPLED_OPTIONS, simulate_sampled
+from esorl._loops.simulate import simulate
+
+
+def _in_original_basis(exp: Experiment, result: SimulationResult) -> SimulationResult:
+    return result if exp.remedy is None else result.to_original_basis(exp.remedy["scale"])
+
+
+def run(exp: Experiment, **overrides: Any) -> SimulationResult:
+    """Simulate the experiment's closed loop (eq. 1 + eq. 27); ``overrides`` may set ``t_final``
+    or fields of :class:`~esorl.SolverOptions`."""
+    t_final = overrides.pop("t_final", exp.t_final)
+    opts = replace(exp.options, **overrides) if overrides else exp.options
+    result = simulate(
+        exp.plant,
+        exp.controller,
+        exp.x0,
+        exp.z0,
+        exp.state0,
+        t_final,
+        opts,
+        theta_ref=exp.theta_ref,
+        set_box=exp.set_box,
+        name=exp.name,
+    )
+    return _in_original_basis(exp, result)
+
+
+def run_sampled(
+    exp: Experiment,
+    *,
+    t_final: float | None = None,
+    sample_time: float | None = None,
+    checkpoint_every: float | None = None,
+    checkpoint_path: str | Path | None = None,
+    resume: str | Path | None = None,
+) -> SimulationResult:
+    """Run the experiment as a sampled loop with its ``[loop]`` options.
+
+    ``sample_time`` overrides ``[loop] sample_time`` (one of them is required).
+    """
+    lo = exp.loop
+    h = sample_time if sample_time is not None else lo.sample_time
+    if h is None:
+        raise ConfigError("[loop] sample_time: missing; expected the sample time of the loop (s)")
+    result = simulate_sampled(
+        exp.plant,
+        exp.controller,
+        exp.x0,
+        exp.z0,
+        h,
+        exp.t_final if t_final is None else t_final,
+        state0=exp.state0,
+        loop=lo,
+        # the experiment's save_dt and divergence bound; the plant's tolerances inside a sample
+        # stay the sampled loop's own
+        options=replace(exp.options, rtol=SAMPLED_OPTIONS.rtol, atol=SAMPLED_OPTIONS.atol),
+        theta_ref=exp.theta_ref,
+        set_box=exp.set_box,
+        name=exp.name,
+        checkpoint=Checkpointing(checkpoint_path, checkpoint_every, resume, exp.config),
+    )
+    return _in_original_basis(exp, result)

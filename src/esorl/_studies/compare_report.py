@@ -1,0 +1,144 @@
+"""The files of ``esorl compare``: the comparison table as Markdown, CSV and JSON, and the series.
+
+Everything here takes plain rows (one ``dict`` per run, keys :data:`COLUMNS`) and the comparison's
+``meta`` dict, so this module depends on no other esorl module: :mod:`esorl._studies.compare`
+runs the controllers, computes the metrics and calls down into these writers. The figures are
+:func:`esorl._loops.plots.comparison_figures`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: Columns of the comparison table (``comparison.csv``, ``observer_init.csv``).
+COLUMNS = (
+    "controller",
+    "variant",
+    "status",
+    "J",
+    "J_nom",
+    "ISE",
+    "t_settle",
+    "peak_u",
+    "ultimate_bound",
+    "weight_err",
+)
+
+Row = dict[str, Any]
+
+
+def to_markdown(
+    name: str, meta: dict[str, Any], rows: list[Row], observer: list[Row], study: list[Row]
+) -> str:
+    """The comparison table, the observer-start table and the initial-weight study as Markdown.
+
+    Parameters
+    ----------
+    name : str
+        The experiment's name (the heading).
+    meta : dict
+        The comparison's settings: ``t_final``, ``x0``, ``oracle_source``, ``adrc_b0``,
+        ``omega_c``, ``omega_c_source``, ``omega_o``, ``K``, ``band``, ``V0`` (V*(x0) or None).
+    rows, observer : list of dict
+        Rows with the keys :data:`COLUMNS` (the main table; esorl, LQR + ESO and ADRC with
+        x̂(0) = (x(0), x_{n+1}(0))); ``observer`` may be empty.
+    study : list of dict
+        ``{"alpha": ..., **metrics}`` rows of Θ(0) = Θ* + α (Θ0 - Θ*); may be empty.
+    """
+    m = meta
+    lines = [
+        f"### {name}: comparison on the same plant (T = {m['t_final']:g} s, x0 = {m['x0']})",
+        "",
+        _md_table(rows),
+        "",
+        f"- oracle u0*: {m['oracle_source']}; ADRC: b0 = g0(0) = {m['adrc_b0']:.6g}, "
+        f"ω_c = {m['omega_c']:.6g} ({m['omega_c_source']}), ω_o = 1/ε = {m['omega_o']:.6g}",
+        f"- LQR gain K = {m['K']}; settling band: max_i |x_i| < {m['band']:g}",
+        "- `disturbed`: the experiment's plant; `nominal`: plant replaced by the nominal model "
+        "(Δf = Δg = 0, ω = 0).",
+        f"- V*(x0) = {m['V0']:.6g} (floor of J_nom up to V*(x(T)))" if m["V0"] is not None
+        else "- V*(x0): unknown (no Θ* and no linear nominal model)",
+    ]  # fmt: skip
+    if observer:
+        lines += [
+            "",
+            "Observer-based controllers with the ESO started at the true extended state "
+            "(x̂(0) = (x(0), x_{n+1}(0)), disturbed plant): what the initial observer error costs.",
+            "",
+            _md_table(observer),
+        ]
+    if study:
+        lines += [
+            "",
+            "esorl from Θ(0) = Θ* + α (Θ0 - Θ*), disturbed plant (α = 1: the experiment's Θ0):",
+            "",
+            _md_table(study),
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def write(
+    out: str | Path,
+    name: str,
+    meta: dict[str, Any],
+    rows: list[Row],
+    observer: list[Row],
+    study: list[Row],
+    arrays: dict[str, np.ndarray],
+) -> Path:
+    """Write comparison.md/.csv/.json, observer_init.csv, initial_weights_study.csv, series.npz.
+
+    The arguments are those of :func:`to_markdown`, plus ``arrays`` (``"<controller>/<variant>/
+    <series>"`` -> array) for ``series.npz``. The side tables are written only when not empty.
+    Returns the directory (created).
+    """
+    d = Path(out)
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "comparison.md").write_text(to_markdown(name, meta, rows, observer, study))
+    _csv(d / "comparison.csv", rows, list(COLUMNS))
+    if observer:
+        _csv(d / "observer_init.csv", observer, list(COLUMNS))
+    if study:
+        _csv(d / "initial_weights_study.csv", study, list(study[0]))
+    blob = {"name": name, "meta": meta, "rows": rows, "observer_init": observer, "study": study}
+    (d / "comparison.json").write_text(json.dumps(blob, indent=2, default=_json))
+    np.savez_compressed(d / "series.npz", **arrays)  # type: ignore[arg-type]
+    return d
+
+
+def _csv(path: Path, rows: list[Row], fields: list[str]) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _json(v: Any) -> Any:
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return str(v)
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "never"
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _md_table(rows: list[Row]) -> str:
+    keys = list(rows[0])
+    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    out += ["| " + " | ".join(_fmt(r[k]) for k in keys) + " |" for r in rows]
+    return "\n".join(out)

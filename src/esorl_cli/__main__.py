@@ -1,0 +1,3 @@
+from esorl_cli import main
+
+main()
