@@ -53,7 +53,7 @@ def test_member_equals_the_single_run(x_batch, example1_run):
 
 def test_diverging_member_is_flagged_and_does_not_poison_the_others(x_batch):
     tab = x_batch.table()
-    assert tab["status"][4] == "diverged"
+    assert tab["status"][4].startswith("diverged at t = ")  # the status of a single run
     assert tab["t_end"][4] < 20.0
     others = tab.drop(index=4)
     assert np.isfinite(others[["theta_c[0]", "theta_c[1]", "theta_c[2]", "J"]].to_numpy()).all()

@@ -194,7 +194,7 @@ def test_a_vmapped_batch_in_equinox_raise_mode_reports_statuses(tmp_path):
         "opts = dataclasses.replace(e.options, divergence_bound=50.0)\n"
         "b = esorl.simulate_batch(e, {'initial.x': [[1.5, 1.5], [30.0, 30.0]]}, options=opts,\n"
         "                         t_final=1.0, chunk=2)\n"
-        "print(*b.status)\n"
+        "print(*[s.split()[0] for s in b.status])\n"
     )
     got = _python(code, EQX_ON_ERROR="raise")
     assert got.stdout.split() == ["ok", "diverged"], got.stderr[-2000:]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import ast
 import functools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -51,7 +51,9 @@ _BINOPS: dict[type, Callable[[sp.Expr, sp.Expr], sp.Expr]] = {
 }
 
 
-def parse(text: str, symbols: Sequence[str], *, name: str) -> sp.Expr:
+def parse(
+    text: str, symbols: Sequence[str], *, name: str, names: Mapping[str, sp.Expr] | None = None
+) -> sp.Expr:
     """Parse ``text`` into a sympy expression over ``symbols``.
 
     Parameters
@@ -62,6 +64,9 @@ def parse(text: str, symbols: Sequence[str], *, name: str) -> sp.Expr:
         Symbol names the expression may use (for example ``x1, x2, z1, w, t``).
     name : str
         Parameter name used in error messages (for example ``"[plant] f"``).
+    names : mapping, optional
+        Further names the expression may use, each standing for an expression: the experiment's
+        ``[constants]``, and ``f0``, ``g0`` in the plant's f and g.
 
     Raises
     ------
@@ -96,6 +101,8 @@ def parse(text: str, symbols: Sequence[str], *, name: str) -> sp.Expr:
         if isinstance(node, ast.Name):
             if node.id in allowed:
                 return allowed[node.id]
+            if names is not None and node.id in names:
+                return names[node.id]
             if node.id in CONSTANTS:
                 return CONSTANTS[node.id]
             raise bad(node, "the symbol")

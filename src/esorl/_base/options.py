@@ -97,6 +97,7 @@ RULES: dict[str, Rule] = {
     "learning.gamma_bound": _POS,
     "learning.Gamma0": _POS,
     "learning.seed": Rule(integer=True),
+    "learning.pi_rate": _POS,
     "simulation.t_final": _POS,
     "simulation.rtol": _POS,
     "simulation.atol": _POS,

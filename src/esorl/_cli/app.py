@@ -22,6 +22,7 @@ from esorl._cli import compare as cli_compare
 from esorl._cli import loop as cli_loop
 from esorl._cli import reproduce as cli_reproduce
 from esorl._cli import sweep as cli_sweep
+from esorl._cli import zoo as cli_zoo
 
 app = typer.Typer(
     add_completion=False,
@@ -91,6 +92,10 @@ def run(
 
     Continuous time by default; a sampled-data loop (plant solved between samples, controller
     stepped every h) when a sample time is given here or in the loop table of the file.
+
+    Exit code 0: status "ok"; 1: the run failed (diverged, the solver stopped, the state left X
+    and did not come back, the learned policy does not stabilise the nominal model), everything
+    it computed written all the same; 2: bad input (the configuration).
     """
     from esorl._experiments.run import run as run_experiment
     from esorl._experiments.run import run_sampled
@@ -133,8 +138,21 @@ def run(
 
 
 def _print_summary(s: dict, out: Path) -> None:
-    t = Table(title=f"{s['name']}: {s['status']}", show_header=False)
+    """The summary as a table: the status and its checks first (red when they fail), then the
+    learned weights and the run's numbers; the warnings below it."""
+    ok = s["status"] == "ok"
+    colour = "green" if ok else "red"
+    verdict = "ok" if ok else "failed (see status)"
+    t = Table(title=f"{escape(s['name'])}: [{colour}]{verdict}[/]", show_header=False)
+    t.add_row("status", f"[{colour}]{escape(s['status'])}[/]")
+    for key in ("converged", "policy_stabilising", "v_positive_on_grid", "x_returned_to_set"):
+        v = s.get(key)
+        t.add_row(key, str(v) if v is not False else f"[red]{v}[/]")
     for key in (
+        "x_left_set_at",
+        "x_left_set_final_at",
+        "policy_max_real_eig",
+        "v_min_on_grid",
         "theta_c",
         "theta_ref",
         "theta_err_max",
@@ -150,11 +168,15 @@ def _print_summary(s: dict, out: Path) -> None:
     ):
         v = s.get(key)
         if isinstance(v, list):
-            v = "[" + ", ".join(f"{a:.6g}" for a in v) + "]"
+            v = "[" + ", ".join("None" if a is None else f"{a:.6g}" for a in v) + "]"
         elif isinstance(v, float):
             v = f"{v:.6g}"
         t.add_row(key, str(v))
+    warnings = s.get("warnings") or []
+    t.add_row("warnings", str(len(warnings)) if warnings else "none")
     console.print(t)
+    for w in warnings:
+        console.print(f"[yellow]warning[/]: {escape(w)}")
     console.print(f"results written to [bold]{out}[/]")
 
 
@@ -163,27 +185,42 @@ def check(
     file: Path = typer.Argument(..., help="Experiment TOML file."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
 ) -> None:
-    """Validate an experiment and report A3 (eq. 29), A4 (eq. 30) and the ESO bounds."""
+    """Report, before the run, whether the learning can work: A3 (eq. 29), A4 (eq. 30), the ESO
+    bounds, the gain conditions of eq. 47, the initial policy's admissibility, the learning rates
+    and (linear nominal model, quadratic basis) the other equilibria of the learning."""
     from esorl._experiments.checks import check_experiment
-    from esorl._experiments.diagnostics import rate_checks
+    from esorl._experiments.diagnostics import learning_checks
 
     exp = _load(file)
-    report = check_experiment(exp) + rate_checks(exp)
+    report = check_experiment(exp) + learning_checks(exp)
     if as_json:
         console.print_json(json.dumps([c.as_dict() for c in report]))
         return
-    t = Table(title=f"{exp.name}: checks (no simulation)")
+    shown = {
+        "pass": "[green]pass[/]",
+        "fail": "[red]FAIL[/]",
+        "warn": "[yellow]warn[/]",
+        "info": "[blue]info[/]",
+    }
+    t = Table(title=f"{exp.name}: checks before the run")
     for col in ("check", "value", "requirement", "result", "note"):
         t.add_column(col)
     for c in report:
         t.add_row(
-            c.name, c.value, c.requirement, "[green]pass[/]" if c.ok else "[red]FAIL[/]", c.note
-        )
+            escape(c.name), escape(c.value), escape(c.requirement), shown[str(c.level)],
+            escape(c.note),
+        )  # fmt: skip
+    counts = {k: sum(c.level == k for c in report) for k in shown}
     console.print(f"[green]{file} is valid[/]")
     console.print(t)
+    console.print(
+        ", ".join(f"{v} {k}" for k, v in counts.items())
+        + " (warn: a sufficient condition or a diagnostic that does not hold; it does not predict"
+        " a failure by itself)"
+    )
 
 
-for _commands in (cli_reproduce, cli_sweep, cli_compare, cli_loop):
+for _commands in (cli_reproduce, cli_sweep, cli_compare, cli_loop, cli_zoo):
     _commands.register(app)  # each module of esorl._cli defines register(app)
 
 

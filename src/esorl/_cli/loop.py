@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from esorl._base.errors import ConfigError
 
@@ -88,10 +89,14 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         s = result.summary()
         console.print(
-            f"{s['name']}: {s['status']}; h = {s.get('sample_time')} s; "
+            f"{escape(s['name'])}: {escape(s['status'])}; h = {s.get('sample_time')} s; "
             f"Θc = {[round(v, 6) for v in s['theta_c']]}; "
-            f"max|x| last 10% = {[round(v, 6) for v in s['x_absmax_last_10pct']]}"
+            f"max|x| last 10% = {[round(v, 6) for v in s['x_absmax_last_10pct']]}; "
+            f"converged = {s['converged']}; policy stabilising = {s['policy_stabilising']}; "
+            f"left X at = {s['x_left_set_at']}"
         )
+        for w in s["warnings"]:
+            console.print(f"[yellow]warning[/]: {escape(w)}")
         console.print(f"results written to [bold]{out}[/]")
-        if not result.ok:
+        if not result.ok:  # 1: the run failed (its status says why), all it computed written
             raise typer.Exit(1)

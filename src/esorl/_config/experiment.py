@@ -14,10 +14,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import sympy as sp
 
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
-from esorl._base.expressions import PlantFn, StateFn, TimeFn, parse, symbol_names, to_jax
+from esorl._base.expressions import (
+    CONSTANTS,
+    FUNCTIONS,
+    PlantFn,
+    StateFn,
+    TimeFn,
+    parse,
+    symbol_names,
+    to_jax,
+)
 from esorl._base.options import (
     GAIN_KEYS,
     LOOP_KEYS,
@@ -25,13 +35,14 @@ from esorl._base.options import (
     LoopOptions,
     SolverOptions,
     SweepSpec,
+    check,
 )
 from esorl._core.basis import Basis, check_points, grid
 from esorl._core.controller import ControlLaw, ControllerState
-from esorl._core.learning import LearningGains
+from esorl._core.learning import LAWS, LearningGains
 from esorl._core.observer import ESO, gains_from_poles
 from esorl._core.plant import Cost, NominalModel, Plant
-from esorl._core.reference import care, weights_in_basis
+from esorl._core.reference import care, lqr_weights, weights_in_basis
 
 TABLES: dict[str, tuple[str, ...]] = {
     "plant": ("n", "zero_dynamics", "f", "g", "disturbance", "z_bound"),
@@ -47,6 +58,8 @@ TABLES: dict[str, tuple[str, ...]] = {
         "theta0",
         "theta_c0",
         "precondition",
+        "law",
+        "pi_rate",
     ),  # fmt: skip
     "initial": ("x", "z", "xhat"),
     "simulation": (
@@ -64,7 +77,7 @@ TABLES: dict[str, tuple[str, ...]] = {
     "loop": LOOP_KEYS,  # sampled-data loop: LoopOptions
     "sweep": SPEC_KEYS,  # parameter sweeps: SweepSpec (ignored by a single run)
 }
-TOP_KEYS = ("name", "description")
+TOP_KEYS = ("name", "description", "constants")
 REQUIRED = ("plant", "nominal", "cost", "observer", "learning", "initial")
 
 
@@ -98,6 +111,9 @@ class Experiment:
         What ``[learning] precondition`` did (:mod:`esorl._config.remedy`).
     theta0_uniform : (float, float) or None
         The range of ``theta0 = { uniform = [lo, hi], seed = s }`` (batches redraw it per seed).
+    theta0_lqr_fit : float or None
+        With ``theta0 = "lqr"``: the relative residual of the least-squares fit of the CARE value
+        of the linearised nominal model in the basis (:func:`esorl._core.reference.lqr_weights`).
     eps_linked : tuple of str
         The smoothing widths (``observer.sat_eps``, ``nominal.sat_eps``) not given in the file,
         which follow the ESO's ε (:func:`esorl._base.options.default_sat_eps`).
@@ -117,6 +133,7 @@ class Experiment:
     loop: LoopOptions = field(default_factory=LoopOptions)
     sweep: SweepSpec | None = None
     theta0_uniform: tuple[float, float] | None = None
+    theta0_lqr_fit: float | None = None
     eps_linked: tuple[str, ...] = ()
     config: dict[str, Any] = field(default_factory=dict)
     source: Path | None = None
@@ -167,10 +184,17 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         p = len(zd)
         xs, zs = symbol_names("x", n), symbol_names("z", p)
         plant_syms = [*xs, *zs, "w", "t"]
-        f_e = parse(V.required("[plant]", P, "f"), plant_syms, name="f")
-        g_e = parse(V.required("[plant]", P, "g"), plant_syms, name="g")
-        zd_e = [parse(e, plant_syms, name=f"zero_dynamics[{i}]") for i, e in enumerate(zd)]
-        w_e = parse(P.get("disturbance", "0"), ["t"], name="disturbance")
+        consts = _constants(cfg.get("constants", {}), plant_syms)
+        with V.context("[nominal]"):
+            f0_e = parse(V.required("[nominal]", Nm, "f0"), xs, name="f0", names=consts)
+            g0_e = parse(V.required("[nominal]", Nm, "g0"), xs, name="g0", names=consts)
+        with_nominal = {**consts, "f0": f0_e, "g0": g0_e}  # f and g may be written through them
+        f_e = parse(V.required("[plant]", P, "f"), plant_syms, name="f", names=with_nominal)
+        g_e = parse(V.required("[plant]", P, "g"), plant_syms, name="g", names=with_nominal)
+        zd_e = [
+            parse(e, plant_syms, name=f"zero_dynamics[{i}]", names=consts) for i, e in enumerate(zd)
+        ]
+        w_e = parse(P.get("disturbance", "0"), ["t"], name="disturbance", names=consts)
         fg = to_jax([f_e, g_e], plant_syms)
         fz = to_jax(zd_e, plant_syms) if p else None
         wf = to_jax([w_e], ["t"])
@@ -196,8 +220,6 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         eso = ESO(L, eps, O.get("M"), sat_eps)
 
     with V.context("[nominal]"):
-        f0_e = parse(V.required("[nominal]", Nm, "f0"), xs, name="f0")
-        g0_e = parse(V.required("[nominal]", Nm, "g0"), xs, name="g0")
         nom_fn = to_jax([f0_e, g0_e], xs)
         nominal = NominalModel(
             n,
@@ -211,7 +233,7 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
     with V.context("[cost]"):
         Qv = V.required("[cost]", C, "Q")
         if isinstance(Qv, str):
-            q_fn = to_jax([parse(Qv, xs, name="Q")], xs)
+            q_fn = to_jax([parse(Qv, xs, name="Q", names=consts)], xs)
             cost = Cost(StateFn(q_fn, 0), V.required("[cost]", C, "R"))
         else:
             cost = Cost(V.matrix("Q", Qv, (n, n)), V.required("[cost]", C, "R"), n=n)
@@ -220,20 +242,35 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         basis_src = V.required("[learning]", Lr, "basis")
         if not isinstance(basis_src, list) or not basis_src:
             raise V.fail("basis", basis_src, "a non-empty list of expressions in " + ", ".join(xs))
-        b_e = [parse(e, xs, name=f"basis[{i}]") for i, e in enumerate(basis_src)]
+        b_e = [parse(e, xs, name=f"basis[{i}]", names=consts) for i, e in enumerate(basis_src)]
+        _distinct_functions(b_e, basis_src)
         b_fn = to_jax(b_e, xs)
         names = Lr.get("basis_names", [str(e) for e in basis_src])
         basis = Basis(StateFn(b_fn), n, names)
         points, box = _grid(V.required("[learning]", Lr, "grid"), n)
         gains = LearningGains(**{k: Lr[k] for k in GAIN_KEYS if k in Lr})
 
+        law = Lr.get("law", "paper")
+        if law not in LAWS:
+            raise V.fail("law", law, " or ".join(repr(k) for k in LAWS))
+        pi_rate = check("learning.pi_rate", Lr.get("pi_rate", 5.0), "pi_rate")
+
     with V.context("[nominal]"):
-        controller = ControlLaw(nominal, cost, eso, basis, points, gains)
+        controller = ControlLaw(nominal, cost, eso, basis, points, gains, law=law, pi_rate=pi_rate)
 
     with V.context("[learning]"):
         l = basis.size
-        theta0 = _theta(Lr.get("theta0", 0.0), l, "theta0")
-        theta_c0 = _theta(Lr["theta_c0"], l, "theta_c0") if "theta_c0" in Lr else theta0
+        lqr_fit: float | None = None
+        if "lqr" in (Lr.get("theta0"), Lr.get("theta_c0")):
+            lqr, lqr_fit = lqr_weights(nominal, cost, basis, np.asarray(points))
+        theta0 = lqr if Lr.get("theta0") == "lqr" else _theta(Lr.get("theta0", 0.0), l, "theta0")
+        theta_c0 = (
+            theta0
+            if "theta_c0" not in Lr
+            else lqr
+            if Lr["theta_c0"] == "lqr"
+            else _theta(Lr["theta_c0"], l, "theta_c0")
+        )
         xhat0 = I0.get("xhat")
         if xhat0 is not None:
             with V.context("[initial]"):
@@ -276,12 +313,46 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         set_box=box,
         z_bound=z_bound,
         theta0_uniform=_uniform_range(Lr.get("theta0")),
+        theta0_lqr_fit=lqr_fit,
         eps_linked=_eps_linked(O, Nm),
         loop=loop,
         sweep=sweep,
         config=cfg,
         source=path,
     )
+
+
+def _constants(table: Any, symbols: list[str]) -> dict[str, Any]:
+    """The ``[constants]`` table: named numbers usable in every expression of the file."""
+    if not isinstance(table, dict):
+        raise V.fail("[constants]", table, "a table of named numbers, e.g. { m = 1.5, tau = 0.1 }")
+    taken = {*symbols, "f0", "g0", *FUNCTIONS, *CONSTANTS}
+    out = {}
+    with V.context("[constants]"):
+        for key, value in table.items():
+            if not key.isidentifier() or key in taken:
+                raise V.fail(
+                    key, value, "a name that is not a state, w, t, f0, g0, a function or pi/e"
+                )
+            out[key] = sp.Float(V.scalar(key, value))
+    return out
+
+
+def _distinct_functions(exprs: list[Any], source: list[Any]) -> None:
+    """Reject a constant basis function and one that repeats another: V̂ = Θᵀφ needs l distinct,
+    non-constant functions (a constant has φ_x = 0, a repeat makes the weights unidentifiable)."""
+    seen: dict[Any, int] = {}
+    for i, e in enumerate(exprs):
+        if not e.free_symbols:
+            raise V.fail(f"basis[{i}]", source[i], "a function of the state (a constant is not)")
+        key = sp.expand(e)
+        if key in seen:
+            raise V.fail(
+                f"basis[{i}]",
+                source[i],
+                f"a function not already in the basis (basis[{seen[key]}])",
+            )
+        seen[key] = i
 
 
 def _grid(spec: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -329,6 +400,10 @@ def _theta(spec: Any, l: int, name: str) -> np.ndarray:
         lo, hi = V.vector(f"{name}.uniform", V.required(name, spec, "uniform"), 2)
         seed = int(V.scalar(f"{name}.seed", V.required(name, spec, "seed"), integer=True))
         return np.random.default_rng(seed).uniform(lo, hi, size=l)
+    if isinstance(spec, str):
+        raise V.fail(
+            name, spec, 'a number, a list of weights, { uniform = [lo, hi], seed = s } or "lqr"'
+        )
     if np.ndim(spec) == 0:
         return np.full(l, V.scalar(name, spec))
     return V.vector(name, spec, l, what="one weight per basis function")

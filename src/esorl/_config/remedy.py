@@ -26,6 +26,7 @@ from __future__ import annotations
 import copy
 from typing import Any
 
+import equinox as eqx
 import jax
 import numpy as np
 
@@ -36,9 +37,14 @@ from esorl._core.rates import rates
 ACTOR_SEPARATION = 0.25
 
 
+@eqx.filter_jit
+def _on_points(basis: Any, points: Any) -> Any:
+    return jax.vmap(basis.phi)(points)
+
+
 def basis_scale(learner: Any) -> np.ndarray:
     """s_j = sqrt(mean over the data points of φ_j(x^i)²) (1 for a function that is 0 there)."""
-    Phi = np.asarray(jax.vmap(learner.basis.phi)(learner.points))
+    Phi = np.asarray(_on_points(learner.basis, learner.points))
     s = np.sqrt(np.mean(Phi**2, axis=0))
     return np.where(s > 0, s, 1.0)
 

@@ -48,6 +48,9 @@ class ControlLaw(eqx.Module):
         Data points x^i (for example :func:`esorl.grid`).
     gains : LearningGains
         Adaptation gains.
+    law, pi_rate : str, float
+        The learning law (``"paper"``: eq. 15-17; ``"pi"``: policy iteration) and the rate k of
+        the latter's actor (see :class:`~esorl.Learner`).
     """
 
     eso: ESO
@@ -61,11 +64,15 @@ class ControlLaw(eqx.Module):
         basis: Basis,
         points: Array | np.ndarray,
         gains: LearningGains | None = None,
+        law: str = "paper",
+        pi_rate: float = 5.0,
     ):
         if eso.order != nominal.n + 1:
             raise V.fail("ESO.L", np.asarray(eso.L).tolist(), f"n+1 = {nominal.n + 1} gains")
         self.eso = eso
-        self.learner = Learner(nominal, cost, basis, points, gains or LearningGains())
+        self.learner = Learner(
+            nominal, cost, basis, points, gains or LearningGains(), law=law, pi_rate=pi_rate
+        )
 
     @property
     def n(self) -> int:

@@ -93,6 +93,11 @@ class PointData(NamedTuple):
 #: With it: Example 2 23 / 26-32 ms, Example 1 with 7 basis functions 8.6 / 26 µs per step.
 GRID_DOTS_FROM_L = 5
 
+#: The learning laws: the paper's eq. (15)-(17), or policy iteration (Learner.pi_derivative).
+LAWS = ("paper", "pi")
+#: The discounts α the law ``"pi"`` chooses from (:meth:`Learner.pi_discount`).
+PI_DISCOUNTS = (0.0, 0.25, 1.0, 4.0, 16.0, 64.0)
+
 
 @eqx.filter_jit
 def _g0_on_points(nominal: NominalModel, pts: Array) -> Array:
@@ -120,6 +125,11 @@ class Learner(eqx.Module):
         The data points x^i of eq. (49).
     gains : LearningGains
         λ_v1, λ_v2, λ_c1, λ_c2, γ, β, ς1.
+    law : str
+        ``"paper"``: the critic and actor laws (15)-(17); ``"pi"``: least-squares policy iteration
+        in continuous time (:meth:`pi_derivative`).
+    pi_rate : float
+        k of the ``"pi"`` actor law dΘ_c/dt = -k (Θ_c - Θ_v*).
 
     Attributes
     ----------
@@ -136,6 +146,8 @@ class Learner(eqx.Module):
     gains: LearningGains
     grid_cache: PointData | None
     products: Products
+    law: str = eqx.field(static=True)
+    pi_rate: Array
 
     def __init__(
         self,
@@ -144,6 +156,8 @@ class Learner(eqx.Module):
         basis: Basis,
         points: Array | np.ndarray,
         gains: LearningGains,
+        law: str = "paper",
+        pi_rate: float = 5.0,
     ):
         if basis.n != nominal.n:
             raise V.fail("Basis.n", basis.n, f"the nominal model's n = {nominal.n}")
@@ -167,6 +181,10 @@ class Learner(eqx.Module):
         self.gains = gains
         self.grid_cache = None
         self.products = SUMS
+        if law not in LAWS:
+            raise V.fail("law", law, " or ".join(repr(k) for k in LAWS))
+        self.law = law
+        self.pi_rate = jnp.asarray(check("learning.pi_rate", pi_rate))
 
     @property
     def size(self) -> int:
@@ -258,6 +276,8 @@ class Learner(eqx.Module):
             The indicator 1{‖Γ‖ <= ς1} of eq. (16). ``None`` evaluates it from Γ literally; the
             closed-loop simulation passes it explicitly to treat the switch as an event.
         """
+        if self.law == "pi":
+            return self.pi_derivative(xbar, theta_v, theta_c, Gamma, gamma_active)
         k = self.gains
         N = self.points.shape[0]
         t = self.terms(xbar, theta_v, theta_c, Gamma)
@@ -279,6 +299,91 @@ class Learner(eqx.Module):
             + k.lambda_v1 / (4.0 * t.rho) * t.g_theta * self.products.dot(t.mu, theta_v)
             + k.lambda_v2 / (4.0 * N) * actor_grid
         )
+        return d_theta_v, d_gamma, d_theta_c
+
+    # --- law "pi": policy iteration in continuous time -----------------------------------
+    def pi_critic(self, xbar: Array, theta_c: Array, Gamma: Array, alpha: Array) -> Array:
+        """Θ_v*: the policy evaluation of the actor Θ_c by least squares (law ``"pi"``).
+
+        With the regressors of eq. (15) at the actor, μ_i = μ(x^i, Θ_c), and the running costs
+        r_i = Q(x^i) + R û0(x^i, Θ_c)² (δ_i of eq. 49 at Θ_v = 0), discounted by α:
+        m_i = μ_i - α φ(x^i), Θ_v* minimises the functional whose Γ-gradient eq. (15) follows,
+        λ_v1 (Θ_vᵀm_t + r_t)²/ρ + (λ_v2/N) Σ (Θ_vᵀm_i + r_i)²/ρ_i + ε ‖Θ_v - Θ_c‖², i.e.
+        Θ_v* = (H + εI)⁻¹ (εΘ_c - h), H = λ_v1 m_t m_tᵀ/ρ + (λ_v2/N) Σ m_i m_iᵀ/ρ_i,
+        h = λ_v1 m_t r_t/ρ + (λ_v2/N) Σ m_i r_i/ρ_i, ε = 1e-10 tr(H)/l (a ridge towards the actor
+        for directions the data do not excite). One symmetric solve of size l.
+        """
+        k = self.gains
+        l, N = self.size, self.points.shape[0]
+        zero = jnp.zeros(l)
+        t = self.terms(xbar, zero, theta_c, Gamma)
+        gi = self.grid_terms(zero, theta_c, Gamma)
+        m_t = t.mu - alpha * self.basis.phi(xbar)
+        m_i = gi.mu - alpha * jax.vmap(self.basis.phi)(self.points)
+        w_i = (k.lambda_v2 / N) / gi.rho
+        H = (k.lambda_v1 / t.rho) * jnp.outer(m_t, m_t) + (m_i * w_i[:, None]).T @ m_i
+        h = (k.lambda_v1 / t.rho) * t.delta * m_t + (m_i * (w_i * gi.delta)[:, None]).sum(0)
+        ridge = 1e-10 * jnp.trace(H) / l
+        return jnp.linalg.solve(H + ridge * jnp.eye(l), ridge * theta_c - h)
+
+    def pi_discount(self, xbar: Array, theta_c: Array, Gamma: Array) -> tuple[Array, Array]:
+        """The smallest discount α whose critic is positive on the data points, and that critic.
+
+        Positive means Θ_v*ᵀφ(x^i) > 0.01 ‖x^i‖² at every x^i ≠ 0; its margin m(α) is the smallest
+        Θ_v*ᵀφ(x^i) - 0.01 ‖x^i‖². A policy that does not stabilise the nominal model has no finite
+        value (V = ∞): its undiscounted evaluation is meaningless, and with a quadratic basis it is
+        an indefinite solution of a Lyapunov equation. With e^{-αt} in the cost the evaluation is
+        finite for α large enough, and α falls to 0 as the policy improves (α = 0 as soon as the
+        actor is admissible). m is evaluated at the discounts of :data:`PI_DISCOUNTS`; between the
+        last negative and the first positive one, α is where the straight line through the two
+        margins crosses zero, so α moves continuously with Θ_c (a jump from one listed value to the
+        next would make the right-hand side discontinuous and the solver chatter). If no listed α
+        gives a positive critic, the largest is used.
+        """
+        alphas = jnp.asarray(PI_DISCOUNTS)
+        crit = jax.vmap(lambda a: self.pi_critic(xbar, theta_c, Gamma, a))(alphas)
+        phi = jax.vmap(self.basis.phi)(self.points)
+        r2 = jnp.sum(self.points**2, axis=1)
+        margin = jnp.min(jnp.where(r2 > 0, crit @ phi.T - 0.01 * r2, jnp.inf), axis=1)
+        ok = margin > 0
+        k = jnp.argmax(ok)  # the first positive one
+        lo, hi = jnp.maximum(k - 1, 0), k
+        frac = -margin[lo] / (margin[hi] - margin[lo])
+        alpha = jnp.where(
+            ~jnp.any(ok),
+            alphas[-1],
+            jnp.where(k == 0, 0.0, alphas[lo] + frac * (alphas[hi] - alphas[lo])),
+        )
+        return alpha, self.pi_critic(xbar, theta_c, Gamma, alpha)
+
+    def pi_derivative(
+        self,
+        xbar: Array,
+        theta_v: Array,
+        theta_c: Array,
+        Gamma: Array,
+        gamma_active: Array | bool | None = None,
+    ) -> tuple[Array, Array, Array]:
+        """``(dΘ_v/dt, dΓ/dt, dΘ_c/dt)`` of the law ``"pi"``: policy iteration in continuous time.
+
+        The critic is the policy evaluation Θ_v* of the current actor (:meth:`pi_critic`, with the
+        discount of :meth:`pi_discount`), the actor follows it, dΘ_c/dt = -k (Θ_c - Θ_v*), and the
+        stored Θ_v tracks it at the rate λ_c1 (it is what the monitors show). Γ follows eq. (16)
+        (it only weighs the data through ρ). With a linear nominal model and a quadratic basis,
+        Θ_v* - Θ_c is the Newton (Kleinman) step of the Riccati equation: from an admissible actor
+        the residual decays as e^{-kt} and the actor stays stabilising, so the weights cannot
+        settle on an indefinite Riccati solution, where eq. (15)-(17) may (docs/learning.md).
+        """
+        k = self.gains
+        _, target = self.pi_discount(xbar, theta_c, Gamma)
+        d_theta_c = -self.pi_rate * (theta_c - target)
+        d_theta_v = -k.lambda_c1 * (theta_v - target)
+        t = self.terms(xbar, theta_v, theta_c, Gamma)
+        Gm = self.products.matvec(Gamma, t.mu)
+        d_gamma = k.beta * Gamma - k.lambda_v1 * jnp.outer(Gm, Gm) / t.rho**2
+        if gamma_active is None:
+            gamma_active = gamma_norm(Gamma) <= k.gamma_bound
+        d_gamma = jnp.where(gamma_active, d_gamma, 0.0)
         return d_theta_v, d_gamma, d_theta_c
 
     # --- monitors ------------------------------------------------------------------------------

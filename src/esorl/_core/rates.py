@@ -92,15 +92,26 @@ def jacobian(
     """
     lr = learner if xbar is not None else _grid_only(learner)
     xb = jnp.zeros(learner.nominal.n) if xbar is None else jnp.asarray(xbar)
-    G = jnp.asarray(Gamma)
+    w = jnp.concatenate([jnp.asarray(theta_v), jnp.asarray(theta_c)])
+    return np.asarray(_jacobian(lr, xb, w, jnp.asarray(Gamma)))
+
+
+@eqx.filter_jit
+def _a4(lr: Learner, theta_c: Array, G: Array) -> Array:
+    return lr.a4(theta_c, G)
+
+
+@eqx.filter_jit
+def _jacobian(lr: Learner, xb: Array, w: Array, G: Array) -> Array:
+    """The Jacobian of the weight flow, compiled as one program (eagerly, every operation of the
+    learning laws is compiled on its own: seconds on the first call)."""
+    l = lr.size
 
     def flow(w: Array) -> Array:
-        l = learner.size
         dv, _, dc = lr.derivative(xb, w[:l], w[l:], G, False)
         return jnp.concatenate([dv, dc])
 
-    w = jnp.concatenate([jnp.asarray(theta_v), jnp.asarray(theta_c)])
-    return np.asarray(jax.jacfwd(flow)(w))
+    return jax.jacfwd(flow)(w)
 
 
 def rates(
@@ -133,7 +144,7 @@ def rates(
     J = jacobian(learner, tv, tc, G, None if xbar is None else jnp.asarray(xbar, dtype=float))
     ev = np.linalg.eigvals(J)
     ev_c = np.linalg.eigvals(J[:l, :l])
-    a4 = float(learner.a4(tc, G))
+    a4 = float(_a4(learner, tc, G))
     slow = float(-ev.real.max())
     gnorm = float(np.linalg.eigvalsh(np.asarray(0.5 * (G + G.T)))[-1])
     return Rates(

@@ -77,3 +77,24 @@ def weights_in_basis(
             "reference", f"residual {resid:.3g}", "a basis that contains the quadratic V* = xᵀPx"
         )
     return theta
+
+
+def lqr_weights(
+    nominal: NominalModel, cost: Cost, basis: Basis, points: np.ndarray
+) -> tuple[np.ndarray, float]:
+    """The LQR start ``theta0 = "lqr"``: the CARE value xᵀPx of the nominal model linearised at
+    the origin, projected onto the basis by least squares over ``points``.
+
+    Returns
+    -------
+    (theta, residual)
+        The weights and the fit residual max_i |Θᵀφ(x^i) - x^iᵀPx^i| / max_i x^iᵀPx^i (0 where
+        the basis contains every quadratic form; then the initial policy is the LQR policy).
+    """
+    P, _ = care(nominal, cost)
+    X = np.asarray(points, dtype=float)
+    Phi = np.asarray(jax.vmap(basis.phi)(jnp.asarray(X)))
+    target = np.einsum("ni,ij,nj->n", X, P, X)
+    theta, *_ = np.linalg.lstsq(Phi, target, rcond=None)
+    scale = max(float(np.abs(target).max()), 1e-300)
+    return theta, float(np.abs(Phi @ theta - target).max() / scale)

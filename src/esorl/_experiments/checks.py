@@ -1,10 +1,12 @@
-"""Checks before simulating: A3 (eq. 29), A4 (eq. 30), E Hurwitz and the Remark 8 bounds."""
+"""Checks before simulating: A3 (eq. 29), A4 (eq. 30), E Hurwitz, the Remark 8 bounds, the gain
+conditions of eq. (47), the admissibility of the initial policy and the reference's validity.
+
+The pieces live in their own modules (:mod:`~esorl._experiments.gain_ratio` A3,
+:mod:`~esorl._experiments.gain_conditions` eq. 47, :mod:`~esorl._experiments.admissibility`);
+the learning rates and the other equilibria are in :mod:`esorl._experiments.diagnostics`.
+"""
 
 from __future__ import annotations
-
-import itertools
-from dataclasses import dataclass
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -12,107 +14,53 @@ import numpy as np
 
 from esorl._config.experiment import Experiment
 from esorl._core.observer import observer_matrix
+from esorl._experiments.admissibility import admissibility_check
+from esorl._experiments.gain_conditions import gain_condition_checks
+from esorl._experiments.gain_ratio import control_gain_ratio, disturbance_range
+from esorl._experiments.report import Check, sample_box
+from esorl._loops.baselines import is_linear_nominal
+
+__all__ = ["Check", "check_experiment", "control_gain_ratio", "disturbance_range", "sample_box"]
 
 
-@dataclass
-class Check:
-    """One line of the report: what was checked, the value found, the requirement, pass/fail."""
-
-    name: str
-    value: str
-    requirement: str
-    ok: bool
-    note: str = ""
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "name": self.name,
-            "value": self.value,
-            "requirement": self.requirement,
-            "ok": self.ok,
-            "note": self.note,
-        }
-
-
-def sample_box(box: np.ndarray, max_points: int = 20000, max_per_axis: int = 41) -> np.ndarray:
-    """A uniform grid over the box with at most ``max_points`` points (endpoints included)."""
-    n = box.shape[0]
-    a = int(max(2, min(max_per_axis, np.floor(max_points ** (1.0 / n)))))
-    axes = [np.linspace(lo, hi, a) for lo, hi in box]
-    return np.array(list(itertools.product(*axes)))
-
-
-def _z_samples(p: int, c_z: float) -> np.ndarray:
-    if p == 0:
-        return np.zeros((1, 0))
-    a = 5 if p <= 3 else 3
-    pts = np.array(list(itertools.product(*[np.linspace(-c_z, c_z, a)] * p)))
-    return pts[np.linalg.norm(pts, axis=1) <= c_z * (1 + 1e-12)]
-
-
-def disturbance_range(exp: Experiment, samples: int = 4001) -> tuple[float, float]:
-    """[min, max] of ω(t) over t in [0, t_final] (the compact set W of Section III-B), sampled."""
-    t = jnp.linspace(0.0, exp.t_final, samples)
-    w = np.asarray(jax.vmap(exp.plant.disturbance)(t))
-    return float(w.min()), float(w.max())
-
-
-def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
-    """k_g of eq. (29): max over Ξ = X × Z × W of |g - g0(x)|, over min over X of |g0(x̄)|.
-
-    Both extrema are found by dense sampling followed by a bounded local optimisation
-    (SciPy L-BFGS-B) from the best samples; Z is the box of half-width ``z_bound`` intersected with
-    the ball (the optimiser works on the box, a slight over-estimate of the ball's maximum).
-    """
-    from scipy.optimize import minimize
-
-    plant = exp.plant
-    nom = exp.controller.nominal
-    n, p = plant.n, plant.p
-    X = sample_box(exp.set_box, max_points=4000)
-    Z = _z_samples(p, exp.z_bound)
-    wlo, whi = disturbance_range(exp)
-    W = np.linspace(wlo, whi, 11)
-    xs, zs, ws = (np.array(v) for v in zip(*itertools.product(X, Z, W), strict=True))
-
-    def mismatch(x, z, w):
-        return jnp.abs(plant.g(x, z, w, jnp.zeros(())) - nom.g0(x))
-
-    num = np.asarray(jax.vmap(mismatch)(jnp.asarray(xs), jnp.asarray(zs), jnp.asarray(ws)))
-    Xg = sample_box(exp.set_box)
-    g0 = np.abs(np.asarray(jax.vmap(nom.g0)(jnp.asarray(Xg))))
-
-    def neg_mismatch(v):
-        return -float(mismatch(jnp.asarray(v[:n]), jnp.asarray(v[n : n + p]), jnp.asarray(v[-1])))
-
-    bounds_num = [tuple(b) for b in exp.set_box] + [(-exp.z_bound, exp.z_bound)] * p
-    bounds_num += [(wlo, whi)]
-    best_num = float(num.max())
-    for i in np.argsort(num)[-3:]:
-        v0 = np.concatenate([xs[i], zs[i], [ws[i]]])
-        res = minimize(neg_mismatch, v0, method="L-BFGS-B", bounds=bounds_num)
-        best_num = max(best_num, -float(res.fun))
-    best_g0 = float(g0.min())
-    for i in np.argsort(g0)[:3]:
-        res = minimize(
-            lambda v: float(jnp.abs(nom.g0(jnp.asarray(v)))),
-            Xg[i],
-            method="L-BFGS-B",
-            bounds=[tuple(b) for b in exp.set_box],
-        )
-        best_g0 = min(best_g0, float(res.fun))
-    kg = best_num / best_g0
-    return kg, {
-        "max_mismatch": best_num,
-        "min_abs_g0": best_g0,
-        "W": [wlo, whi],
-        "z_bound": exp.z_bound,
-        "samples": int(num.size),
-    }
+def reference_check(exp: Experiment) -> Check | None:
+    """``[reference] care = true`` on a nonlinear nominal model: Θ* is the linearisation's only."""
+    ref = exp.config.get("reference", {}) if isinstance(exp.config, dict) else {}
+    box = np.asarray(exp.set_box, dtype=float)
+    lr = exp.controller.learner
+    if not (isinstance(ref, dict) and ref.get("care")) or exp.theta_ref is None:
+        return None
+    if is_linear_nominal(lr.nominal, box):
+        return None
+    th = jnp.asarray(exp.theta_ref)
+    gi = lr.grid_terms(th, th, jnp.zeros((lr.size, lr.size)))
+    delta = np.abs(np.asarray(gi.delta))
+    qmax = float(np.abs(np.asarray(jax.vmap(lr.cost.Q)(lr.points))).max())
+    exact = bool(delta.max() <= 1e-8 * (1.0 + qmax))
+    what = (
+        "here they happen to solve the HJB on the grid (its Bellman errors vanish), so Θ* is "
+        "V*'s weights as far as the grid can tell"
+        if exact
+        else "exact only near the origin: the errors against Θ* and the rate at Θ* measure the "
+        "distance to that, not to V*; give [reference] theta when V* is known"
+    )
+    return Check(
+        "[reference] care = true, nonlinear nominal model",
+        f"grid Bellman error at Θ*: max {delta.max():.3g}, RMS {np.sqrt(np.mean(delta**2)):.3g} "
+        f"(max Q on the grid {qmax:.3g})",
+        "Θ* solves the HJB (a linear nominal model, or zero Bellman errors)",
+        exact,
+        "Θ* is the CARE value function of the nominal model linearised at 0, projected on the "
+        f"basis; {what}",
+        "info" if exact else "warn",
+    )
 
 
 def check_experiment(exp: Experiment) -> list[Check]:
-    """Run every check that needs no simulation and return the report lines."""
+    """Run every check of the experiment before its run and return the report lines.
+
+    Only the admissibility line simulates (the nominal closed loop, no ESO, no learning).
+    """
     ctrl = exp.controller
     lr = ctrl.learner
     nom = ctrl.nominal
@@ -137,8 +85,10 @@ def check_experiment(exp: Experiment) -> list[Check]:
             f"{kg:.4g}",
             "< 1",
             kg < 1,
-            f"max|g-g0| = {info['max_mismatch']:.4g}, min|g0| = {info['min_abs_g0']:.4g}, "
-            f"W = [{info['W'][0]:.3g}, {info['W'][1]:.3g}], ‖z‖ <= {info['z_bound']:.3g}",
+            f"max|g-g0| = {info['max_mismatch']:.4g} at t = {info['at']['t']:.4g} "
+            f"(w = {info['at']['w']:.3g}), min|g0| = {info['min_abs_g0']:.4g}; over x in X, "
+            f"‖z‖ <= {info['z_bound']:.3g}, t in [0, {exp.t_final:g}] with w = ω(t) "
+            f"(W = [{info['W'][0]:.3g}, {info['W'][1]:.3g}])",
         )
     )
     a4 = float(lr.a4(exp.state0.theta_c, exp.state0.Gamma))
@@ -200,4 +150,9 @@ def check_experiment(exp: Experiment) -> list[Check]:
     )
     q = np.asarray(jax.vmap(lr.cost.Q)(Xs))
     out.append(Check("Q(x) >= 0 on X", f"min Q = {q.min():.4g}", ">= 0", bool(q.min() >= -1e-12)))
+    ref = reference_check(exp)
+    if ref is not None:
+        out.append(ref)
+    out += gain_condition_checks(exp)
+    out.append(admissibility_check(exp))
     return out

@@ -1,16 +1,27 @@
 """Learning-rate diagnostics of an experiment (``esorl check``): the rates of
-:mod:`esorl._core.rates` at its initial and ideal weights, as report lines."""
+:mod:`esorl._core.rates` at its initial and ideal weights, and the other equilibria of the
+learning laws where they are known (:mod:`esorl._experiments.equilibria`), as report lines.
+
+What the rates can tell: at an equilibrium of the learning laws, how fast the weights settle once
+near it (-Re λ of the Jacobian, Γ and x̄ held). What they cannot: Θ(0) is not an equilibrium, so
+a negative rate there describes the first instants only and does not predict a failure (a
+3rd-order plant with zero dynamics shows a negative rate at Θ(0) and converges); and a slow rate
+at Θ* does not mean that a longer run gets there (the weights may go to another equilibrium).
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
 from esorl._config.experiment import Experiment
 from esorl._core.rates import rates
-from esorl._experiments.checks import Check
+from esorl._experiments.equilibria import equilibrium_checks
+from esorl._experiments.report import Check, Level
 
 
 def diagnose(exp: Experiment, Gamma: Array | np.ndarray | float | None = None) -> dict[str, Any]:
@@ -34,12 +45,22 @@ def diagnose(exp: Experiment, Gamma: Array | np.ndarray | float | None = None) -
     return out
 
 
+def weight_speed(exp: Experiment) -> float:
+    """‖(dΘv/dt, dΘc/dt)‖ at Θ(0), grid terms only, Γ = ς1 I (zero at an equilibrium)."""
+    lr = exp.controller.learner
+    lr = eqx.tree_at(lambda m: m.gains.lambda_v1, lr, jnp.asarray(0.0))
+    G = lr.gains.gamma_bound * jnp.eye(lr.size)
+    s0 = exp.state0
+    dv, _, dc = lr.derivative(jnp.zeros(lr.nominal.n), s0.theta_v, s0.theta_c, G, False)
+    return float(jnp.sqrt(jnp.sum(dv * dv) + jnp.sum(dc * dc)))
+
+
 def rate_checks(exp: Experiment) -> list[Check]:
     """Report lines for ``esorl check``: the learning rates next to A4 (grid terms, Γ = ς1 I).
 
-    A line fails (``ok = False``) when the linearised flow is not contracting, or when the slowest
-    mode needs longer than the experiment's horizon to shrink to 1 % (a warning that the weights
-    cannot converge within ``t_final``, whatever the rest of the loop does).
+    ``ok = False`` when the linearised flow is not contracting, or when the slowest mode needs
+    longer than the experiment's horizon to shrink to 1 %. At Θ(0) that is a warning only (not an
+    equilibrium); at Θ* a non-contracting flow is a failure and a slow one a warning.
     """
     d = diagnose(exp)
     out: list[Check] = []
@@ -47,8 +68,22 @@ def rate_checks(exp: Experiment) -> list[Check]:
         r = d[where]
         if r is None:
             continue
-        label = "Θ(0)" if where == "initial" else "Θ*"
         ok = r["slowest"] > 0 and r["t_1pct"] <= exp.t_final
+        if where == "initial":
+            label = "Θ(0)"
+            level: Level | None = None if ok else "warn"
+            meaning = (
+                f"Θ(0) is not an equilibrium (the weights move at {weight_speed(exp):.3g}/s "
+                "there): the rates describe the first instants only, and a negative one does not "
+                "predict a failure"
+            )
+        else:
+            label = "Θ*"
+            level = None if ok else ("fail" if r["slowest"] <= 0 else "warn")
+            meaning = (
+                "How fast the weights settle once near Θ*; a slow rate does not mean a longer run "
+                "gets there: the weights may go to another equilibrium"
+            )
         out.append(
             Check(
                 f"learning rate at {label} (linearised eq. 15-17, Γ = ς1 I)",
@@ -57,7 +92,13 @@ def rate_checks(exp: Experiment) -> list[Check]:
                 bool(ok),
                 f"critic slowest {r['critic_slowest']:.3g}/s = λv2 ς1 A4 "
                 f"({r['estimate']:.3g}/s, A4 = {r['a4']:.3g}); τ = {r['time_constant']:.3g} s, "
-                f"1 % after {r['t_1pct']:.3g} s",
+                f"1 % after {r['t_1pct']:.3g} s. {meaning}",
+                level,
             )
         )
     return out
+
+
+def learning_checks(exp: Experiment) -> list[Check]:
+    """:func:`rate_checks` and the other equilibria (:func:`equilibrium_checks`)."""
+    return rate_checks(exp) + equilibrium_checks(exp)

@@ -20,6 +20,8 @@ from esorl._loops.simulate import simulate
 
 
 def _in_original_basis(exp: Experiment, result: SimulationResult) -> SimulationResult:
+    if exp.theta0_lqr_fit is not None:
+        result.meta["theta0_lqr_fit_residual"] = exp.theta0_lqr_fit
     return result if exp.remedy is None else result.to_original_basis(exp.remedy["scale"])
 
 

@@ -21,7 +21,8 @@ from jax import Array
 
 from esorl._base.options import SolverOptions
 from esorl._loops.interface import AbstractLoop
-from esorl._loops.types import LoopState, RawSolution, watched, watched_names
+from esorl._loops.status import CHECK_KEYS, assess, converged, set_excursions, solver_status
+from esorl._loops.types import LoopState, RawSolution
 
 #: Time series stored in the NPZ file (name -> description).
 SERIES = {
@@ -111,8 +112,25 @@ def compile_monitors(loop: AbstractLoop, ts: np.ndarray, y0: LoopState) -> None:
     monitor_series.lower(loop, jnp.asarray(ts), ys).compile()  # type: ignore[attr-defined]
 
 
-def _flat(y: LoopState) -> np.ndarray:
-    return np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in watched(y)])
+def strict_json(value: Any) -> Any:
+    """``value`` with every non-finite float (and NumPy scalar or array) as JSON's null / lists.
+
+    ``json.dumps(strict_json(v), allow_nan=False)`` then writes no bare ``Infinity``/``NaN``
+    token, which strict JSON parsers reject.
+    """
+    if isinstance(value, dict):
+        return {str(k): strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return strict_json(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
 
 
 @dataclass
@@ -120,7 +138,9 @@ class SimulationResult:
     """Everything a closed-loop run produced.
 
     Attributes hold the time series listed in :data:`SERIES` (truncated at the stop time if the run
-    stopped early), the final ``status`` (``"ok"`` or what went wrong) and run metadata.
+    stopped early), the final ``status`` (``"ok"`` or what went wrong, by the rules of
+    :mod:`esorl._loops.status`), its ``warnings``, the ``checks`` of the learned policy and of the
+    set X (:data:`~esorl._loops.status.CHECK_KEYS`) and run metadata.
     """
 
     series: dict[str, np.ndarray]
@@ -136,6 +156,8 @@ class SimulationResult:
     set_box: np.ndarray | None = None
     name: str = "run"
     meta: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    checks: dict[str, Any] = field(default_factory=dict)
 
     def __getattr__(self, key: str) -> np.ndarray:
         series = self.__dict__.get("series", {})
@@ -165,12 +187,19 @@ class SimulationResult:
     ) -> SimulationResult:
         """A result from the series of a run of ``loop`` (:func:`loop_series`) and its outcome.
 
+        ``status``: the solver's (:func:`~esorl._loops.status.solver_status`); the result's status
+        adds the checks of :func:`~esorl._loops.status.assess` (the set X, the learned policy).
         ``t_gamma``: the time Γ froze (eq. 16), ``inf`` if it never did.
         """
         lr = loop.controller.learner
+        box = None if set_box is None else np.asarray(set_box, dtype=float)
+        verdict = assess(
+            loop, status, series["t"], series["x"], box, series["theta_v"][-1],
+            series["theta_c"][-1],
+        )  # fmt: skip
         return cls(
             series=series,
-            status=status,
+            status=verdict.status,
             t_end=float(t_end),
             t_final=float(t_final),
             wall_s=wall_s,
@@ -179,8 +208,10 @@ class SimulationResult:
             gamma_bound=float(lr.gains.gamma_bound),
             basis_names=lr.basis.names,
             theta_ref=None if theta_ref is None else np.asarray(theta_ref, dtype=float),
-            set_box=None if set_box is None else np.asarray(set_box, dtype=float),
+            set_box=box,
             name=name,
+            warnings=verdict.warnings,
+            checks=verdict.checks,
         )
 
     @classmethod
@@ -202,34 +233,10 @@ class SimulationResult:
         valid = ts <= t_end + 1e-12
         series = loop_series(loop, ts, zero_after_stop(raw.ys, valid), int(valid.sum()))
         return cls.from_series(
-            loop, series, status=cls._status(loop, raw, t_end, t_final, opts), t_end=t_end,
+            loop, series, status=solver_status(loop, raw, t_end, t_final, opts), t_end=t_end,
             t_final=t_final, wall_s=wall_s, n_steps=int(raw.num_steps),
             t_gamma=float(raw.t_gamma), theta_ref=theta_ref, set_box=set_box, name=name,
         )  # fmt: skip
-
-    @staticmethod
-    def _status(
-        loop: AbstractLoop, raw: RawSolution, t_end: float, t_final: float, opts: SolverOptions
-    ) -> str:
-        plant = loop.plant
-        l = loop.controller.learner.size
-        if bool(raw.diverged):
-            flat = _flat(raw.y_end)
-            names = watched_names(plant.n, plant.p, l)
-            lim = opts.divergence_bound * (1 - 1e-7)
-            bad = [i for i, v in enumerate(flat) if not abs(v) < lim]
-            shown = ", ".join(f"{names[i]} = {flat[i]:.3g}" for i in bad[:4])
-            more = f" (+{len(bad) - 4} more)" if len(bad) > 4 else ""
-            return (
-                f"diverged at t = {t_end:.4g} s: {shown}{more} "
-                f"(|value| > divergence_bound = {opts.divergence_bound:g} or not finite)"
-            )
-        if not bool(raw.result_ok):
-            return (
-                f"solver stopped at t = {t_end:.4g} s before t_final = {t_final:g} s "
-                f"(step budget max_steps = {opts.max_steps} used up or step size collapsed)"
-            )
-        return "ok"
 
     def to_original_basis(self, scale: np.ndarray | list[float]) -> SimulationResult:
         """This run of a normalised basis φ̃_j = φ_j / s_j with the original weights Θ_j = Θ̃_j / s_j.
@@ -271,10 +278,7 @@ class SimulationResult:
         """First time the state x left the compact set X (``set_box``), or None."""
         if self.set_box is None:
             return None
-        x = self.series["x"]
-        out = (x < self.set_box[:, 0]) | (x > self.set_box[:, 1])
-        idx = np.nonzero(out.any(axis=1))[0]
-        return float(self.series["t"][idx[0]]) if idx.size else None
+        return set_excursions(self.series["t"], self.series["x"], self.set_box).first_exit_t
 
     def _ref_scale(self) -> float:
         return float(np.abs(self.theta_ref).max()) if self.theta_ref is not None else 1.0
@@ -288,6 +292,7 @@ class SimulationResult:
         out: dict[str, Any] = {
             "name": self.name,
             "status": self.status,
+            "warnings": list(self.warnings),
             "t_final": self.t_final,
             "t_end": self.t_end,
             "theta_c": s["theta_c"][-1].tolist(),
@@ -296,10 +301,12 @@ class SimulationResult:
             "theta_err_max": None if err is None else float(err[-1]),
             "theta_err_rel": None if err is None else float(err[-1] / self._ref_scale()),
             "t_converged_1pct": self.convergence_time(0.01),
+            "converged": self.converged(),
             "basis": list(self.basis_names),
             "x_final": s["x"][-1].tolist(),
             "x_absmax_last_10pct": np.abs(s["x"][last]).max(axis=0).tolist(),
             "x_left_set_at": self.left_set_at(),
+            **{k: self.checks.get(k) for k in CHECK_KEYS},
             "u_absmax": float(np.abs(s["u"]).max()),
             "a4_min": float(s["a4"].min()),
             "a4_final": float(s["a4"][-1]),
@@ -317,14 +324,24 @@ class SimulationResult:
         out.update(self.meta)
         return out
 
+    def converged(self) -> bool:
+        """Learned: both checks of the policy hold and Θc is within 1 % of Θ* (without a
+        reference: the grid Bellman error is small), see :func:`esorl._loops.status.converged`."""
+        err = self.theta_error()
+        rel = None if err is None else float(err[-1] / self._ref_scale())
+        return converged(self.checks, rel)
+
     # --- persistence -------------------------------------------------------------------------
     def save(self, directory: str | Path) -> Path:
-        """Write ``series.npz`` and ``summary.json`` into ``directory`` (created if needed)."""
+        """Write ``series.npz`` and ``summary.json`` into ``directory`` (created if needed).
+
+        ``summary.json`` is strict JSON: a non-finite number is written as ``null``.
+        """
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(d / "series.npz", **self.series)  # type: ignore[arg-type]
         tmp = d / "summary.json.tmp"
-        tmp.write_text(json.dumps(self.summary(), indent=2, allow_nan=True))
+        tmp.write_text(json.dumps(strict_json(self.summary()), indent=2, allow_nan=False))
         tmp.replace(d / "summary.json")
         return d
 
@@ -360,6 +377,8 @@ class SimulationResult:
             theta_ref=None if summ["theta_ref"] is None else np.asarray(summ["theta_ref"]),
             name=summ["name"],
             meta={k: v for k, v in summ.items() if k not in known and k not in cls._computed()},
+            warnings=list(summ.get("warnings", [])),
+            checks={k: summ.get(k) for k in CHECK_KEYS},
         )
 
     @staticmethod
@@ -373,6 +392,9 @@ class SimulationResult:
             "x_final",
             "x_absmax_last_10pct",
             "x_left_set_at",
+            "warnings",
+            "converged",
+            *CHECK_KEYS,
             "u_absmax",
             "a4_min",
             "a4_final",

@@ -32,7 +32,14 @@ from esorl._core.plant import Plant
 from esorl._loops.interface import AbstractContinuousLoop, law_monitors
 from esorl._loops.plants import PlantLike
 from esorl._loops.result import SimulationResult, compile_monitors
-from esorl._loops.types import LoopState, RawSolution, divergence_margin, too_large
+from esorl._loops.status import compile_checks
+from esorl._loops.types import (
+    SOLVER_RESULTS,
+    LoopState,
+    RawSolution,
+    divergence_margin,
+    too_large,
+)
 
 SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
     "tsit5": dfx.Tsit5,
@@ -75,6 +82,39 @@ class ClosedLoop(AbstractContinuousLoop):
         """The law's monitors (:func:`~esorl._loops.interface.law_monitors`)."""
         u = self.control(t, s) if u is None else u
         return law_monitors(self.plant, self.controller, t, s, u)
+
+
+class EventBisection(optx.Bisection):
+    """Bisection that also stops once its bracket is down to two adjacent floats.
+
+    ``optx.Bisection`` stops when the bracket is narrower than ``atol + rtol |t|`` *and* the
+    event function is below ``atol`` at the last midpoint. For the Γ-freeze event of eq. (16),
+    ς1 - ‖Γ(t)‖, the second test can be unreachable: with ς1 = 2000 one float step of ‖Γ‖ is
+    2.3e-13 and ‖Γ‖ grows at β ς1 = 2e5 /s, so between two adjacent floats of t the function
+    jumps by several 1e-13, plus the rounding of the eigenvalue solve and of the dense output
+    (a 10×10 Γ on the 4th-order chain of issue 12: |ς1 - ‖Γ‖| stays at 1.1e-12 > atol). The
+    midpoint then no longer moves, the 256 iterations of the root find run out and diffrax
+    stops the solve with ``nonlinear_max_steps_reached``, whatever ``max_steps`` of the solve.
+    Here the root find also ends when the midpoint equals an end of the bracket (the event time
+    is then known to the resolution of t): a root find that converged before returns the very
+    same time (the midpoint stays put once the bracket is two adjacent floats), so runs that
+    worked are bitwise unchanged.
+    """
+
+    def terminate(self, fn, y, args, options, state, tags):  # type: ignore[no-untyped-def]
+        done, result = super().terminate(fn, y, args, options, state, tags)
+        mid = state.lower + 0.5 * (state.upper - state.lower)
+        at_resolution = ((mid == state.lower) | (mid == state.upper)) & jnp.isfinite(state.error)
+        return done | at_resolution, result
+
+
+def result_code(result: Any) -> Array:
+    """The index in :data:`~esorl._loops.types.SOLVER_RESULTS` of diffrax's ``sol.result``
+    (``len(SOLVER_RESULTS)`` for a result not named there)."""
+    names = [n for n in SOLVER_RESULTS if hasattr(dfx.RESULTS, n)]
+    hits = jnp.stack([jnp.asarray(result == getattr(dfx.RESULTS, n)) for n in names])
+    codes = jnp.asarray([SOLVER_RESULTS.index(n) for n in names])
+    return jnp.where(jnp.any(hits), codes[jnp.argmax(hits)], len(SOLVER_RESULTS))
 
 
 def _step_control(opts: SolverOptions) -> tuple[Any, float | None]:
@@ -161,7 +201,7 @@ def solve(
     # skips detect's check that the root lies in [lower, upper], an error_if that fails under vmap
     # for the members without an event (diffrax root-finds them too, on a function that is 0 at
     # the upper end) and, unless EQX_ON_ERROR=nan, would raise for the whole batch.
-    root: optx.AbstractRootFinder = optx.Bisection(  # type: ignore[call-arg]
+    root: optx.AbstractRootFinder = EventBisection(  # type: ignore[call-arg]
         rtol=1e-12, atol=1e-12, flip=True
     )
 
@@ -184,6 +224,7 @@ def solve(
             too_large(y_end_s, bound),
             finished(sol),
             sol.stats["num_steps"],
+            result_code(sol.result),
         )
 
     # The two phases of eq. (16) are the two iterations of one scan, so the solver loop is traced
@@ -211,10 +252,11 @@ def solve(
         froze = (t1 < t_final) & ~too_large(s1, bound) & jnp.all(jnp.isfinite(s1.ctrl.Gamma))
         t_stop2 = jnp.where(froze & ok, t_final, t1)
         nxt = (t1, t_stop2, y1, jnp.clip(ts, t1, t_stop2))
-        return nxt, (sol.ys[0], t1, y1, ok, froze, sol.stats["num_steps"])
+        out = (sol.ys[0], t1, y1, ok, froze, sol.stats["num_steps"], result_code(sol.result))
+        return nxt, out
 
     init = (jnp.asarray(0.0), jnp.asarray(t_final, dtype=float), flat0, ts)
-    _, (ys2, t_ends, y_ends, oks, froze, steps) = jax.lax.scan(
+    _, (ys2, t_ends, y_ends, oks, froze, steps, codes) = jax.lax.scan(
         phase, init, jnp.array([True, False])
     )
     t1 = t_ends[0]
@@ -228,6 +270,7 @@ def solve(
         too_large(y_end, bound),
         oks[0] & oks[1],
         steps[0] + steps[1],
+        jnp.where(oks[0], codes[1], codes[0]),
     )
 
 
@@ -293,7 +336,12 @@ def simulate(
     t0 = time.perf_counter()
     args = (loop, y0, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T))
     lowered = _solve_jit.lower(*args)  # type: ignore[attr-defined]  # equinox types it as solve
-    solve_now = compile_while(lowered, lambda: compile_monitors(loop, ts, y0))
+
+    def ahead() -> None:  # while XLA compiles the solve: the monitors and the final checks
+        compile_monitors(loop, ts, y0)
+        compile_checks(controller.learner)
+
+    solve_now = compile_while(lowered, ahead)
     raw = jax.block_until_ready(solve_now(*args))
     wall = time.perf_counter() - t0
     return SimulationResult.from_raw(

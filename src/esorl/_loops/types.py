@@ -29,6 +29,26 @@ class LoopState(NamedTuple):
     J: Array
 
 
+#: diffrax's ``RESULTS`` by name, in the order of the code :attr:`RawSolution.result` carries
+#: (``len(SOLVER_RESULTS)``: a result not named here).
+SOLVER_RESULTS = (
+    "successful",
+    "event_occurred",
+    "max_steps_reached",
+    "dt_min_reached",
+    "max_steps_rejected",
+    "nonlinear_max_steps_reached",
+    "nonlinear_divergence",
+    "nonfinite",
+    "singular",
+    "breakdown",
+    "stagnation",
+    "conlim",
+    "nonfinite_input",
+    "internal_error",
+)
+
+
 class RawSolution(NamedTuple):
     """Arrays returned by the compiled solve (one trajectory)."""
 
@@ -39,6 +59,7 @@ class RawSolution(NamedTuple):
     diverged: Array
     result_ok: Array
     num_steps: Array
+    result: Array  # diffrax's result of the first phase that failed (index in SOLVER_RESULTS)
 
 
 def watched(y: LoopState) -> tuple[Array, ...]:

@@ -49,6 +49,7 @@ from esorl._loops.simulate import (
     solve,
     step_budget,
 )
+from esorl._loops.status import Assessment, assess, converged, solver_status
 from esorl._loops.types import LoopState, RawSolution
 
 #: Member keys that can vary inside one batch (TOML-style names) -> short description.
@@ -166,6 +167,8 @@ class BatchResult:
         max |u| over the saved points of each member.
     wall_s : float
         Wall time of the batched solve (excluding the compile when ``compile_s`` is separate).
+    set_box : ndarray or None
+        The set X as (n, 2) bounds, for the members' status (None: no check of the set).
     """
 
     members: dict[str, np.ndarray]
@@ -180,6 +183,7 @@ class BatchResult:
     y0: LoopState
     n_devices: int = 1
     meta: dict[str, Any] = field(default_factory=dict)
+    set_box: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -187,12 +191,50 @@ class BatchResult:
 
     @property
     def status(self) -> list[str]:
-        """``"ok"``, ``"diverged"`` or ``"stopped"`` (step budget / step collapse) per member."""
-        div = np.asarray(self.raw.diverged)
-        ok = np.asarray(self.raw.result_ok)
-        return [
-            "diverged" if d else ("ok" if o else "stopped") for d, o in zip(div, ok, strict=True)
-        ]
+        """The status of each member: ``"ok"`` or what went wrong, by the rules of a single run
+        (:func:`esorl._loops.status.assess`: the solve, the set X, the learned policy), the very
+        string ``result(i).status`` gives."""
+        return [v.status for v in self.verdicts()]
+
+    def verdicts(self) -> list[Assessment]:
+        """Each member's :class:`~esorl._loops.status.Assessment` (status, warnings, checks)."""
+        if self._verdicts is None:
+            self._verdicts = [self._verdict(i) for i in range(self.size)]
+        return self._verdicts
+
+    def _member_loop(self, i: int) -> ClosedLoop:
+        vals = {k: jnp.asarray(np.asarray(v)[i]) for k, v in self._vals.items()}
+        return _member(self.loop, self.y0, vals)[0]
+
+    def _last_saved(self, i: int) -> int:
+        """Index of member ``i``'s last saved time (the saved states after its stop are inf)."""
+        return int((self.ts <= float(self.raw.t_end[i]) + 1e-12).sum()) - 1
+
+    def _verdict(self, i: int) -> Assessment:
+        """What :meth:`SimulationResult.from_raw` gives :func:`assess` for member ``i``: the saved
+        x up to the stop and the weights at the last saved time."""
+        raw = jax.tree_util.tree_map(lambda a: np.asarray(a)[i], self.raw)
+        loop = self._member_loop(i)
+        t_end = float(raw.t_end)
+        k = self._last_saved(i)
+        solver = solver_status(loop, raw, t_end, self.t_final, self.options)
+        c = raw.ys.ctrl
+        return assess(
+            loop, solver, self.ts[: k + 1], raw.ys.x[: k + 1], self.set_box, c.theta_v[k],
+            c.theta_c[k],
+        )  # fmt: skip
+
+    def converged(self) -> list[bool]:
+        """Per member, :func:`esorl._loops.status.converged` on its checks and its error at the
+        last saved time, as :meth:`esorl.SimulationResult.converged`."""
+        out = []
+        for i, v in enumerate(self.verdicts()):
+            err = None
+            if self.theta_ref is not None:
+                tc = np.asarray(self.raw.ys.ctrl.theta_c[i, self._last_saved(i)])
+                err = float(np.abs(tc - self.theta_ref).max() / np.abs(self.theta_ref).max())
+            out.append(converged(v.checks, err))
+        return out
 
     def theta_c(self) -> np.ndarray:
         """Final actor weights Θc(t_end), shape (B, l)."""
@@ -227,7 +269,9 @@ class BatchResult:
         return out
 
     def table(self):
-        """One row per member: varied values, status, errors, convergence time, J, max|u|.
+        """One row per member: varied values, status, errors, convergence time, J, max|u|, and the
+        checks of a single run's summary (``converged``, ``x_left_set_at``, ``policy_stabilising``,
+        ``warnings`` joined by "; ", ...).
 
         Returns a pandas DataFrame if pandas is installed, else a dict of columns.
         """
@@ -239,7 +283,16 @@ class BatchResult:
             else:
                 for j in range(v.shape[1]):
                     cols[f"{key}[{j}]"] = v[:, j]
-        cols["status"] = self.status
+        verdicts = self.verdicts()
+        cols["status"] = [v.status for v in verdicts]
+        cols["converged"] = self.converged()
+        cols["x_left_set_at"] = [
+            np.nan if v.left_set_at is None else v.left_set_at for v in verdicts
+        ]
+        for key in ("x_returned_to_set", "policy_stabilising", "policy_max_real_eig",
+                    "v_positive_on_grid", "v_min_on_grid"):  # fmt: skip
+            cols[key] = [v.checks.get(key) for v in verdicts]
+        cols["warnings"] = ["; ".join(v.warnings) for v in verdicts]
         cols["t_end"] = np.asarray(self.raw.t_end)
         tc = self.theta_c()
         for j in range(tc.shape[1]):
@@ -263,17 +316,17 @@ class BatchResult:
 
     def result(self, i: int, name: str | None = None) -> SimulationResult:
         """Member ``i`` as a full :class:`~esorl.SimulationResult` (series, monitors, summary)."""
-        vals = {k: jnp.asarray(np.asarray(v)[i]) for k, v in self._vals.items()}
-        loop, _ = _member(self.loop, self.y0, vals)
+        loop = self._member_loop(i)
         raw = jax.tree_util.tree_map(lambda a: a[i], self.raw)
         res = SimulationResult.from_raw(
             loop,
             self.ts,
             raw,
             self.t_final,
-            self.wall_s / max(1, len(self.status)),
+            self.wall_s / max(1, self.size),
             self.options,
             theta_ref=self.theta_ref,
+            set_box=self.set_box,
             name=name or f"member{i}",
         )
         res.meta["member"] = i
@@ -281,6 +334,7 @@ class BatchResult:
         return res
 
     _vals: dict[str, np.ndarray] = field(default_factory=dict)
+    _verdicts: list[Assessment] | None = field(default=None, repr=False, compare=False)
 
 
 def _as_rows(key: str, value: Any, size: int | None, B: int | None) -> np.ndarray:
@@ -379,6 +433,7 @@ def simulate_batch(
     save_dt: float | None = None,
     devices: int | None = None,
     chunk: int = 1,
+    set_box: Any = None,
 ) -> BatchResult:
     """Simulate many members of one experiment in a single compiled solve.
 
@@ -406,6 +461,9 @@ def simulate_batch(
         members on 2 devices: 0.53 s, against 1.12 s vmapped; Example 2, 64 members: 1.67 s
         against 2.36 s). Larger: ``jax.lax.map`` over vmapped chunks of that size; at least the
         members per device: one vmap of them all (members advance in lockstep; for accelerators).
+    set_box : array_like, optional
+        The set X as (n, 2) bounds for the members' status (default the experiment's grid box;
+        none for a (Plant, ControlLaw) source).
 
     Returns
     -------
@@ -452,8 +510,20 @@ def simulate_batch(
         loop=loop,
         y0=y0,
         n_devices=n_dev,
+        set_box=_box(exp, set_box),
         _vals=vals,
     )
+
+
+def _box(exp: Any, set_box: Any) -> np.ndarray | None:
+    box = getattr(exp, "set_box", None) if set_box is None else set_box
+    if box is None:
+        return None
+    n = exp.plant.n
+    arr = np.asarray(box, dtype=float)
+    if arr.shape != (n, 2) or not (arr[:, 0] <= arr[:, 1]).all():
+        raise V.fail("set_box", arr.tolist(), f"({n}, 2) bounds [lo, hi] with lo <= hi")
+    return arr
 
 
 @dataclass

@@ -27,6 +27,7 @@ from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._base.options import Dist, SweepSpec
 from esorl._config.load import load_experiment
+from esorl._loops.status import status_kind
 from esorl._studies.batch import KEYS as BATCH_KEYS
 from esorl._studies.batch import member_sizes, simulate_batch
 
@@ -249,9 +250,14 @@ def sweep_plots(table: Any, keys: list[str], out: Path) -> list[Path]:
 
 
 def summary(table: Any) -> dict[str, Any]:
-    """Counts of each status and the spread of the final error and convergence time."""
+    """Counts of each kind of status (:func:`~esorl._loops.status.status_kind`: ``"ok"``,
+    ``"left X"``, ``"diverged"``, ...), of the converged members, and the spread of the final error
+    and convergence time."""
     out: dict[str, Any] = {"members": int(len(table))}
-    out["status"] = {str(k): int(v) for k, v in table["status"].value_counts().items()}
+    kinds = table["status"].map(status_kind)
+    out["status"] = {str(k): int(v) for k, v in kinds.value_counts().items()}
+    if "converged" in table.columns:
+        out["converged"] = int(table["converged"].astype(bool).sum())
     for col in ("theta_err_rel", "t_converged_1pct", "J", "u_absmax"):
         if col in table.columns:
             v = table[col].to_numpy(dtype=float)

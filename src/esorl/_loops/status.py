@@ -1,0 +1,381 @@
+"""The status of a run: did the solve finish, did the state stay in X, does the learned policy work.
+
+One function, :func:`assess`, judges every run, single (:class:`~esorl.SimulationResult`, the
+sampled loop) or a member of a batch (:class:`~esorl._studies.batch.BatchResult`), from the same
+inputs: the solver's own status (:func:`solver_status`), the saved state x(t) against the set X, and
+the weights at the last saved time.
+
+Failures (each one makes the status say so; ``"ok"`` only when none holds, and ``esorl run`` then
+exits 1):
+
+- the solve diverged or stopped early (:func:`solver_status`; the cause diffrax reports);
+- the state left X and did not come back (:func:`set_excursions`): it is outside X at some saved
+  time of the last :data:`TAIL` (10 %) of the run, or at the end;
+- the learned policy does not stabilise the nominal model (:func:`policy_checks`): the nominal
+  closed loop under û0(·, Θc) (eq. 23, 26) linearised at x = 0 is not Hurwitz.
+
+Warnings (``warnings``; the status stays ``"ok"``): an excursion out of X after which the state is
+back inside for the last 10 % of the run and at the end (the ESO's peaking, eq. 28, can push x out
+for a moment at the start); V̂ = Θcᵀφ not positive on the data points.
+
+``converged`` (:func:`converged`) needs both checks of the learned policy (V̂ > 0 on the data points
+but the origin, Hurwitz nominal closed loop) and, with a reference Θ*, max|Θc - Θ*| <= 1 % of
+max|Θ*|; without one, a grid Bellman-error RMS (eq. 49) <= 1 % of the RMS of Q(x^i) over the data
+points (the Bellman error relative to the running cost it balances).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from esorl._base.options import SolverOptions
+from esorl._core.learning import Learner
+from esorl._loops.interface import AbstractLoop
+from esorl._loops.types import SOLVER_RESULTS, RawSolution, watched, watched_names
+
+#: The last part of a run (fraction of its saved time span) in which the state must be inside X,
+#: as at the end, to count as back in X after an excursion.
+TAIL = 0.1
+
+#: Relative tolerance of ``converged``: on the weights (of max|Θ*|) or on the Bellman error.
+CONVERGED_REL_TOL = 0.01
+
+#: The keys :func:`assess` adds to a summary (besides ``status``, ``warnings``, ``converged``).
+CHECK_KEYS = (
+    "x_returned_to_set",
+    "x_left_set_final_at",
+    "v_positive_on_grid",
+    "v_min_on_grid",
+    "policy_max_real_eig",
+    "policy_stabilising",
+    "bellman_rms_rel_final",
+)
+
+_ROOT_FIND = "the root find locating the {event} did not converge (diffrax: {name})"
+_CAUSES = {
+    "max_steps_reached": "the step budget max_steps = {max_steps} was used up ({steps} steps)",
+    "dt_min_reached": "the step size fell below the step controller's minimum",
+    "max_steps_rejected": "the step controller rejected too many steps",
+    "nonlinear_max_steps_reached": _ROOT_FIND,
+    "nonlinear_divergence": _ROOT_FIND,
+    "nonfinite": "the solve produced non-finite values (NaN or inf)",
+}
+
+
+def _float(v: Any) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def solver_status(
+    loop: AbstractLoop, raw: RawSolution, t_end: float, t_final: float, opts: SolverOptions
+) -> str:
+    """``"ok"``, ``"diverged at t = … s: x1 = …"`` or ``"solver stopped at t = … s …: cause"``.
+
+    The cause of a stop is diffrax's ``sol.result`` (:attr:`RawSolution.result`), in words.
+    """
+    plant = loop.plant
+    l = loop.controller.learner.size
+    if bool(raw.diverged):
+        flat = np.concatenate([np.asarray(a, dtype=float).reshape(-1) for a in watched(raw.y_end)])
+        names = watched_names(plant.n, plant.p, l)
+        lim = opts.divergence_bound * (1 - 1e-7)
+        bad = [i for i, v in enumerate(flat) if not abs(v) < lim]
+        shown = ", ".join(f"{names[i]} = {flat[i]:.3g}" for i in bad[:4])
+        more = f" (+{len(bad) - 4} more)" if len(bad) > 4 else ""
+        return (
+            f"diverged at t = {t_end:.4g} s: {shown}{more} "
+            f"(|value| > divergence_bound = {opts.divergence_bound:g} or not finite)"
+        )
+    if bool(raw.result_ok):
+        return "ok"
+    code = int(raw.result)
+    name = SOLVER_RESULTS[code] if code < len(SOLVER_RESULTS) else "unnamed result"
+    event = (
+        "Γ-freeze event (‖Γ‖ = ς1, eq. 16)"
+        if opts.gamma_switch != "indicator" and not math.isfinite(float(raw.t_gamma))
+        else "divergence event"
+    )
+    cause = _CAUSES.get(name, "diffrax: {name}").format(
+        name=name, event=event, max_steps=opts.max_steps, steps=int(raw.num_steps)
+    )
+    return f"solver stopped at t = {t_end:.4g} s before t_final = {t_final:g} s: {cause}"
+
+
+# --- the set X --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Excursion:
+    """Saved samples ``start..stop-1`` outside X; ``worst``: the sample, component most outside."""
+
+    start: int
+    stop: int
+    worst: tuple[int, int]
+
+
+@dataclass(frozen=True)
+class SetExcursions:
+    """The excursions of x(t) out of the box X = Π [lo_j, hi_j], judged on the saved samples."""
+
+    t: np.ndarray
+    x: np.ndarray
+    excursions: tuple[Excursion, ...]
+    back: bool  # inside X over the last TAIL of the run and at the end
+
+    @property
+    def first_exit_t(self) -> float | None:
+        """The first saved time at which x is outside X (``x_left_set_at``), or None."""
+        return float(self.t[self.excursions[0].start]) if self.excursions else None
+
+    @property
+    def final_exit_t(self) -> float | None:
+        """Start of the final excursion when the state did not come back, else None."""
+        return None if self.back else float(self.t[self.excursions[-1].start])
+
+    def _at(self, k: int, box: np.ndarray) -> str:
+        viol = np.maximum(box[:, 0] - self.x[k], self.x[k] - box[:, 1]) / _widths(box)
+        j = int(np.argmax(viol))
+        return f"x{j + 1} = {self.x[k, j]:.3g}"
+
+    def failure(self, box: np.ndarray) -> str | None:
+        """``"left X at t = 7.76 s: x4 = 1.02 …"`` when the state did not come back."""
+        if self.back:
+            return None
+        e = self.excursions[-1]
+        k_end = self.t.size - 1
+        where = (
+            f"still outside at t = {self.t[k_end]:.4g} s: {self._at(k_end, box)}"
+            if e.stop == self.t.size
+            else f"outside X during the last {TAIL:.0%} of the run"
+        )
+        return f"left X at t = {self.t[e.start]:.4g} s: {self._at(e.start, box)} ({where})"
+
+    def warning(self) -> str | None:
+        """The excursions the state came back from, with their times and worst values."""
+        done = self.excursions if self.back else self.excursions[:-1]
+        if not done:
+            return None
+        parts = []
+        for e in done[:3]:
+            k, j = e.worst
+            back_t = self.t[e.stop]
+            parts.append(
+                f"t = {self.t[e.start]:.4g}-{back_t:.4g} s (x{j + 1} = {self.x[k, j]:.3g} "
+                f"at t = {self.t[k]:.4g} s)"
+            )
+        more = f" (+{len(done) - 3} more)" if len(done) > 3 else ""
+        return (
+            f"x left X and came back: {', '.join(parts)}{more}; inside X over the last "
+            f"{TAIL:.0%} of the run"
+            if self.back
+            else f"x left X and came back before its final excursion: {', '.join(parts)}{more}"
+        )
+
+
+def _widths(box: np.ndarray) -> np.ndarray:
+    w = box[:, 1] - box[:, 0]
+    return np.where(w > 0, w, 1.0)
+
+
+def set_excursions(t: np.ndarray, x: np.ndarray, box: Any) -> SetExcursions:
+    """The excursions of the saved x(t) out of ``box`` ((n, 2) bounds) and whether x came back.
+
+    "Came back" means: inside X at every saved time of the last :data:`TAIL` of the run
+    (t >= t0 + 0.9 (t_end - t0)) and at the end.
+    """
+    b = np.asarray(box, dtype=float)
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    viol = np.maximum(b[:, 0] - x, x - b[:, 1]) / _widths(b)  # > 0 outside, (T, n)
+    out = (viol > 0).any(axis=1) | ~np.isfinite(x).all(axis=1)
+    viol = np.where(np.isfinite(viol), viol, np.inf)
+    edges = np.diff(np.concatenate([[0], out.astype(np.int8), [0]]))
+    starts, stops = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    excursions = []
+    for s, e in zip(starts, stops, strict=True):
+        k, j = np.unravel_index(int(np.argmax(viol[s:e])), viol[s:e].shape)
+        excursions.append(Excursion(int(s), int(e), (int(s + k), int(j))))
+    tail = t >= t[0] + (1.0 - TAIL) * (t[-1] - t[0]) if t.size else np.zeros(0, bool)
+    back = not (out[tail].any() or (out.size > 0 and out[-1]))
+    return SetExcursions(t, x, tuple(excursions), back)
+
+
+# --- the learned policy ---------------------------------------------------------------------------
+def _closed_loop_field(learner: Learner, x: Array, theta_c: Array) -> Array:
+    """A x + B (f0(x) + g0(x) û0(x, Θc)), the nominal closed loop of eq. (23) under eq. (26).
+
+    f0 unsaturated: the smooth saturation of Remark 1 is the identity where |f0| < M_f (so near
+    x = 0), and JAX differentiates s(ν) = sign(ν)|ν| to 0 at exactly ν = 0.
+    """
+    nom = learner.nominal
+    last = nom.f0_raw(x) + nom.g0(x) * learner.policy(x, theta_c)
+    return jnp.concatenate([x[1:], jnp.reshape(last, (1,))])
+
+
+@eqx.filter_jit
+def _policy_terms(
+    learner: Learner, theta_v: Array, theta_c: Array
+) -> tuple[Array, Array, Array, Array]:
+    """V̂ at the data points, ∂/∂x of the nominal closed loop at 0, the grid Bellman RMS, rms Q."""
+    pts = learner.points
+    v = jax.vmap(learner.basis.phi)(pts) @ theta_c
+    a_cl = jax.jacfwd(lambda x: _closed_loop_field(learner, x, theta_c))(jnp.zeros(pts.shape[1]))
+    q = jax.vmap(learner.cost.Q)(pts)
+    return v, a_cl, learner.grid_bellman_rms(theta_v, theta_c), jnp.sqrt(jnp.mean(q * q))
+
+
+def compile_checks(learner: Learner) -> None:
+    """Compile :func:`policy_checks`'s function for ``learner`` ahead of its call (into JAX's
+    cache): :func:`esorl.simulate` does it while XLA compiles the solve on another thread."""
+    w = jnp.zeros(learner.size)
+    _policy_terms.lower(learner, w, w).compile()  # type: ignore[attr-defined]
+
+
+@dataclass(frozen=True)
+class PolicyChecks:
+    """The learned V̂ = Θcᵀφ and policy û0(·, Θc) at the end of a run (None: not computable)."""
+
+    v_min: float | None  # min of V̂ over the data points but the origin
+    v_argmin: list[float] | None
+    max_real_eig: float | None  # of the linearised nominal closed loop at x = 0
+    bellman_rms_rel: float | None  # grid Bellman RMS / rms of Q over the data points
+
+    @property
+    def v_positive(self) -> bool | None:
+        return None if self.v_min is None else self.v_min > 0.0
+
+    @property
+    def stabilising(self) -> bool | None:
+        return None if self.max_real_eig is None else self.max_real_eig < 0.0
+
+
+def policy_checks(learner: Learner, theta_v: Any, theta_c: Any) -> PolicyChecks:
+    """(a) V̂ = Θcᵀφ > 0 on the data points but the origin; (b) the nominal closed loop
+    A_cl = ∂/∂x [A x + B (f0 + g0 û0(x, Θc))] at x = 0 (``jax.jacfwd``) Hurwitz; and the grid
+    Bellman RMS relative to the RMS of Q(x^i)."""
+    tv = np.asarray(theta_v, dtype=float)
+    tc = np.asarray(theta_c, dtype=float)
+    if not (np.isfinite(tv).all() and np.isfinite(tc).all()):
+        return PolicyChecks(None, None, None, None)
+    v, a_cl, rms, q = (
+        np.asarray(a) for a in _policy_terms(learner, jnp.asarray(tv), jnp.asarray(tc))
+    )
+    pts = np.asarray(learner.points)
+    scale = max(float(np.abs(pts).max()), 1e-300)
+    away = np.linalg.norm(pts, axis=1) > 1e-12 * scale
+    v_min = v_arg = None
+    if away.any() and np.isfinite(v[away]).all():
+        i = int(np.argmin(np.where(away, v, np.inf)))
+        v_min, v_arg = float(v[i]), pts[i].tolist()
+    eig = None
+    if np.isfinite(a_cl).all():
+        eig = float(np.linalg.eigvals(a_cl).real.max())
+    rel = _float(rms / q) if q > 0 else _float(rms)
+    return PolicyChecks(v_min, v_arg, eig, rel)
+
+
+# --- the verdict ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Assessment:
+    """The status of a run, its warnings and the check fields of its summary (``CHECK_KEYS``)."""
+
+    status: str
+    warnings: list[str] = field(default_factory=list)
+    checks: dict[str, Any] = field(default_factory=dict)
+    left_set_at: float | None = None  # first time x left X (None: never, or no set)
+
+
+def assess(
+    loop: AbstractLoop,
+    solver: str,
+    t: np.ndarray,
+    x: np.ndarray,
+    set_box: Any,
+    theta_v: Any,
+    theta_c: Any,
+) -> Assessment:
+    """The status of a run (see the module docstring for the rules).
+
+    Parameters
+    ----------
+    loop : AbstractLoop
+        The loop that ran (its learner gives the basis, the data points and the nominal model).
+    solver : str
+        :func:`solver_status` (or a sampled loop's own).
+    t, x : array
+        Saved times and plant states up to the stop.
+    set_box : array or None
+        X as (n, 2) bounds; None: no check of the set.
+    theta_v, theta_c : array
+        The weights at the last saved time.
+    """
+    failures = [] if solver == "ok" else [solver]
+    warnings: list[str] = []
+    checks: dict[str, Any] = dict.fromkeys(CHECK_KEYS)
+    left = None
+    if set_box is not None and np.size(t):
+        ex = set_excursions(t, x, set_box)
+        box = np.asarray(set_box, dtype=float)
+        left = ex.first_exit_t
+        checks["x_returned_to_set"] = ex.back
+        checks["x_left_set_final_at"] = ex.final_exit_t
+        if (msg := ex.failure(box)) is not None:
+            failures.append(msg)
+        if (msg := ex.warning()) is not None:
+            warnings.append(msg)
+    pc = policy_checks(loop.controller.learner, theta_v, theta_c)
+    checks.update(
+        v_positive_on_grid=pc.v_positive,
+        v_min_on_grid=pc.v_min,
+        policy_max_real_eig=pc.max_real_eig,
+        policy_stabilising=pc.stabilising,
+        bellman_rms_rel_final=pc.bellman_rms_rel,
+    )
+    if pc.stabilising is False:
+        failures.append(
+            f"learned policy not stabilising: max Re λ = {pc.max_real_eig:+.3g} "
+            "(nominal closed loop at x = 0)"
+        )
+    if pc.v_positive is False:
+        warnings.append(
+            f"V̂ = Θcᵀφ not positive on the data points: min {pc.v_min:.3g} at x = "
+            f"[{', '.join(f'{a:.3g}' for a in pc.v_argmin or [])}]"
+        )
+    return Assessment("; ".join(failures) or "ok", warnings, checks, left)
+
+
+def converged(checks: dict[str, Any], theta_err_rel: float | None) -> bool:
+    """Both checks of the learned policy hold and the weights (with a reference: max|Θc - Θ*| <=
+    1 % of max|Θ*|) or the grid Bellman error (without one: RMS <= 1 % of rms Q(x^i)) are small."""
+    if not (checks.get("v_positive_on_grid") and checks.get("policy_stabilising")):
+        return False
+    if theta_err_rel is not None:
+        return bool(theta_err_rel <= CONVERGED_REL_TOL)
+    rel = checks.get("bellman_rms_rel_final")
+    return rel is not None and bool(rel <= CONVERGED_REL_TOL)
+
+
+def status_kind(status: str) -> str:
+    """The kinds of failure in a status, without times and values (``"left X; diverged"``)."""
+    kinds = []
+    for part in status.split("; "):
+        for kind in (
+            "ok",
+            "diverged",
+            "solver stopped",
+            "left X",
+            "learned policy not stabilising",
+        ):
+            if part.startswith(kind):
+                kinds.append(kind)
+                break
+        else:
+            kinds.append(part)
+    return "; ".join(kinds)

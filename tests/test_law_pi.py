@@ -1,0 +1,141 @@
+"""The learning law ``"pi"`` (policy iteration in continuous time) converges where eq. 15-17 do not.
+
+Ground truth from outside the code: SciPy's CARE for the linear nominal models (the 4th-order chain
+of issue 12, Example 2) and the analytic V* = 1.5 x1² + 2 x1 x2 + x2² of Example 1.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+import esorl
+from esorl import ConfigError, load_experiment
+
+ROOT = Path(__file__).resolve().parents[1]
+CHAIN = """
+name = "chain4"
+[plant]
+n = 4
+f = "-(x1 + 3*x2 + 3*x3 + 2*x4) + 0.2*sin(x1) + w"
+g = "2.4"
+disturbance = "0.2*sin(t)"
+[nominal]
+f0 = "-(x1 + 3*x2 + 3*x3 + 2*x4)"
+g0 = "2"
+[cost]
+Q = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+R = 1.0
+[observer]
+poles = [-1, -1, -1, -1, -1]
+eps = 0.01
+[learning]
+basis = ["x1**2", "x2**2", "x3**2", "x4**2", "x1*x2", "x1*x3", "x1*x4", "x2*x3", "x2*x4", "x3*x4"]
+grid = { box = [[-1, 1], [-1, 1], [-1, 1], [-1, 1]], points = 3 }
+theta0 = 0.5
+law = "pi"
+[initial]
+x = [0.3, 0.3, 0.3, 0.3]
+xhat = [0.3, 0.3, 0.3, 0.3, 0.0]  # no observer peaking: the test is about the learning law
+[simulation]
+t_final = 4
+"""
+PAIRS = [(0, 0), (1, 1), (2, 2), (3, 3), (0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+
+
+def _chain_theta_star() -> np.ndarray:
+    """Θ* of the chain from SciPy's CARE, written in the basis by hand (P_ii, 2 P_ij)."""
+    A = np.diag(np.ones(3), 1)
+    A[3] = [-1.0, -3.0, -3.0, -2.0]
+    B = np.array([[0.0], [0.0], [0.0], [2.0]])
+    P = scipy.linalg.solve_continuous_are(A, B, np.eye(4), np.eye(1))
+    return np.array([P[i, j] * (1 if i == j else 2) for i, j in PAIRS])
+
+
+def _config(file: str, **learning) -> dict:
+    cfg = tomllib.loads((ROOT / "examples" / file).read_text())
+    cfg["learning"].update(learning)
+    return cfg
+
+
+def _rel_err(theta: np.ndarray, ref: np.ndarray) -> float:
+    return float(np.abs(theta - ref).max() / np.abs(ref).max())
+
+
+@pytest.fixture(scope="module")
+def chain() -> dict:
+    return tomllib.loads(CHAIN)
+
+
+def test_the_chain_reaches_the_care_weights_within_1_percent_in_4_s(chain):
+    res = esorl.run(load_experiment(chain))
+    assert res.status == "ok", res.status
+    assert _rel_err(res.series["theta_c"][-1], _chain_theta_star()) < 0.01
+    assert np.abs(res.series["x"]).max() <= 1.0  # the state stays in X (the grid's box) throughout
+
+
+def test_the_papers_law_leaves_the_care_weights_on_the_chain(chain):
+    """Eq. 15-17 from the same admissible start: after 4 s the weights are far from Θ* (they head
+    for an indefinite Riccati solution) although the grid Bellman error keeps falling."""
+    cfg = copy.deepcopy(chain)
+    cfg["learning"]["law"] = "paper"
+    res = esorl.run(load_experiment(cfg))
+    assert _rel_err(res.series["theta_c"][-1], _chain_theta_star()) > 0.1
+
+
+def test_the_policy_evaluation_of_the_optimal_actor_is_the_optimal_critic(chain):
+    """At Θc = Θ* the least-squares critic (α = 0) is Θ* itself: CARE is its fixed point."""
+    lr = load_experiment(chain).controller.learner
+    star = _chain_theta_star()
+    crit = np.asarray(lr.pi_critic(np.zeros(4), star, 2000.0 * np.eye(10), 0.0))
+    assert np.abs(crit - star).max() < 1e-8
+    alpha, _ = lr.pi_discount(np.zeros(4), star, 2000.0 * np.eye(10))
+    assert float(alpha) == 0.0  # an admissible actor needs no discount
+
+
+def test_example1_with_7_terms_converges_from_the_papers_start():
+    """Θ(0) = 0.5 is not admissible (the discount starts > 0), yet the weights reach V*."""
+    exp = load_experiment(_config("example1_basis7.toml", law="pi"))
+    lr, s0 = exp.controller.learner, exp.state0
+    alpha, _ = lr.pi_discount(np.zeros(2), s0.theta_c, s0.Gamma)
+    assert float(alpha) > 0.0
+    res = esorl.run(exp, t_final=3.0)
+    assert res.status == "ok", res.status
+    v_star = np.array([1.5, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0])  # analytic V* in the 7-term basis
+    assert _rel_err(res.series["theta_c"][-1], v_star) < 0.01
+
+
+def test_example2_converges_in_seconds_where_the_papers_law_needs_thousands():
+    res = esorl.run(load_experiment(_config("example2.toml", law="pi")), t_final=4.0)
+    assert res.status == "ok", res.status
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -10.0, -11.0]])
+    B = np.array([[0.0], [0.0], [10.0]])
+    P = scipy.linalg.solve_continuous_are(A, B, np.eye(3), np.eye(1))
+    ref = np.array([P[0, 0], P[1, 1], P[2, 2], 2 * P[0, 1], 2 * P[0, 2], 2 * P[1, 2]])
+    assert _rel_err(res.series["theta_c"][-1], ref) < 0.01
+
+
+def test_theta0_lqr_is_the_analytic_value_of_example1():
+    """The CARE value of the linearised nominal model of Example 1 is its exact V*, which the
+    7-term basis contains: the LQR start is Θ* with a zero fit residual."""
+    exp = load_experiment(_config("example1_basis7.toml", theta0="lqr"))
+    v_star = np.array([1.5, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0])
+    assert np.abs(np.asarray(exp.state0.theta_c) - v_star).max() < 1e-9
+    assert exp.theta0_lqr_fit is not None and exp.theta0_lqr_fit < 1e-12
+
+
+def test_an_unknown_law_or_start_is_a_config_error():
+    with pytest.raises(
+        ConfigError, match=r"\[learning\] law: got 'newton'; expected 'paper' or 'pi'"
+    ):
+        load_experiment(_config("example1.toml", law="newton"))
+    with pytest.raises(ConfigError, match=r"\[learning\] theta0: got 'lq'; expected a number"):
+        load_experiment(_config("example1.toml", theta0="lq"))
+    cfg = copy.deepcopy(_config("example1.toml", pi_rate=-1))
+    with pytest.raises(ConfigError, match=r"\[learning\] pi_rate: got -1; expected a number > 0"):
+        load_experiment(cfg)
