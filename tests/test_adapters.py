@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 import esorl
-from esorl._loops.sampled import Controller
-from esorl._loops.sampled_loop import simulate_sampled
+from esorl import Controller, simulate_sampled
 from esorl.gym import PlantEnv
 
 H = 1e-3

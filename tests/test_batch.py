@@ -11,8 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from esorl import ConfigError
-from esorl._studies.batch import simulate_batch
+from esorl import ConfigError, simulate_batch
 
 THETA_STAR = np.array([1.5, 2.0, 1.0])
 

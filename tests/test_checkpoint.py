@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 
 import esorl
+from esorl import Controller, simulate_sampled
 from esorl._base import checkpoint as ck
-from esorl._loops.sampled import Controller
 from esorl._loops.sampled_checkpoint import Checkpointing
-from esorl._loops.sampled_loop import simulate_sampled
 
 H = 1e-3
 

@@ -14,10 +14,9 @@ import pytest
 import scipy.linalg
 from typer.testing import CliRunner
 
-from esorl import load_experiment
+from esorl import compare, load_experiment
 from esorl._loops.baselines import bandwidth_gains, make_adrc
 from esorl._loops.plants import PlantVariant
-from esorl._studies.compare import compare
 
 V0_EXAMPLE1 = 1.5 * 1.5**2 + 2 * 1.5 * 1.5 + 1.5**2  # V*(x0) = 10.125, analytic
 
@@ -210,8 +209,7 @@ def test_the_remedy_rows_learn_example2_where_the_papers_law_does_not():
     import copy
     from pathlib import Path
 
-    from esorl import load_experiment
-    from esorl._studies.compare import compare
+    from esorl import compare, load_experiment
 
     exp = load_experiment(Path(__file__).resolve().parents[1] / "examples" / "example2.toml")
     cfg = copy.deepcopy(exp.config)

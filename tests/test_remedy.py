@@ -44,7 +44,7 @@ def test_off_is_the_paper_law(example1):
 
 def test_normalised_basis_represents_the_same_value_function(example2_remedy):
     """Θ̃_j φ̃_j = Θ_j φ_j: V̂ with the mapped Θ* equals the CARE value xᵀPx at random points."""
-    from esorl._core.reference import care
+    from esorl import care
 
     lr = example2_remedy.controller.learner
     P, _ = care(lr.nominal, lr.cost)

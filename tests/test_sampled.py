@@ -17,9 +17,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import esorl
-from esorl import LoopOptions, Noise, simulate_sampled
-from esorl._loops.sampled import Actuator, Controller, initial_step_state
+from esorl import Actuator, Controller, LoopOptions, Noise, simulate_sampled
 from esorl._loops.sampled import _step_jit as step
+from esorl._loops.sampled import initial_step_state
 
 T_SHORT = 2.0
 

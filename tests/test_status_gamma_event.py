@@ -20,11 +20,10 @@ import optimistix as optx
 import pytest
 
 import esorl
-from esorl import SolverOptions
+from esorl import SolverOptions, simulate_batch
 from esorl._loops.simulate import EventBisection
 from esorl._loops.status import solver_status
 from esorl._loops.types import SOLVER_RESULTS
-from esorl._studies.batch import simulate_batch
 
 #: The 4th-order chain of issue 12 with ``precondition = true`` and λv2 = 1000, from an x(0) where
 #: the plain bisection ran out of iterations at the freeze (t = 0.02996 s, 53 steps).

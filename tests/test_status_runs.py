@@ -19,10 +19,10 @@ import pytest
 from typer.testing import CliRunner
 
 import esorl
+from esorl import simulate_batch
 from esorl._cli.app import app
 from esorl._loops.simulate import ClosedLoop
 from esorl._loops.status import TAIL, assess, set_excursions
-from esorl._studies.batch import simulate_batch
 
 
 def scalar_plant(

@@ -15,10 +15,10 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from esorl import ConfigError, SweepSpec, load_experiment
+from esorl import ConfigError, SweepSpec, load_experiment, run_sweep
 from esorl._base.options import Dist, parse_values
 from esorl._cli.app import app
-from esorl._studies.sweep import plan, run_sweep
+from esorl._studies.sweep import plan
 
 THETA_STAR = np.array([1.5, 2.0, 1.0])
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
