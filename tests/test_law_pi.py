@@ -139,3 +139,14 @@ def test_an_unknown_law_or_start_is_a_config_error():
     cfg = copy.deepcopy(_config("example1.toml", pi_rate=-1))
     with pytest.raises(ConfigError, match=r"\[learning\] pi_rate: got -1; expected a number > 0"):
         load_experiment(cfg)
+
+
+def test_esorl_check_reports_the_discount_the_start_needs_not_rates():
+    """Rates say nothing about law "pi" (rate k at every equilibrium): the check reports α(0).
+    The chain's Θ(0) is admissible (α(0) = 0); Example 1's 7-term Θ(0) = 0.5 is not."""
+    from esorl._experiments.diagnostics import learning_checks
+
+    (row,) = learning_checks(load_experiment(tomllib.loads(CHAIN)))
+    assert row.level == "pass" and row.value.startswith("α(0) = 0,")
+    (row,) = learning_checks(load_experiment(_config("example1_basis7.toml", law="pi")))
+    assert row.level == "warn" and not row.value.startswith("α(0) = 0,")

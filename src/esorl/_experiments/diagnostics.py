@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Any
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -100,5 +101,37 @@ def rate_checks(exp: Experiment) -> list[Check]:
 
 
 def learning_checks(exp: Experiment) -> list[Check]:
-    """:func:`rate_checks` and the other equilibria (:func:`equilibrium_checks`)."""
+    """:func:`rate_checks` and the other equilibria (:func:`equilibrium_checks`); for the law
+    ``"pi"``, what tells whether it can start instead (:func:`pi_start_check`)."""
+    if exp.controller.learner.law == "pi":
+        return [pi_start_check(exp)]
     return rate_checks(exp) + equilibrium_checks(exp)
+
+
+def pi_start_check(exp: Experiment) -> Check:
+    """The start of the law ``"pi"``: the discount α(0) its critic needs to be positive on the
+    data points at Θ_c(0), Γ(0) (α = 0: the initial actor is admissible, plain policy iteration).
+
+    Linearised, this law has the rate k (``pi_rate``) at every equilibrium, so rates tell nothing
+    about it (docs/learning.md); what matters is whether its critic can certify the start.
+    """
+    lr, s0 = exp.controller.learner, exp.state0
+    xbar = exp.controller.xbar(s0)[:-1]
+    alpha, crit = lr.pi_discount(xbar, s0.theta_c, s0.Gamma)
+    phi = np.asarray(jax.vmap(lr.basis.phi)(lr.points))
+    r2 = np.sum(np.asarray(lr.points) ** 2, axis=1)
+    margin = float(np.min(np.where(r2 > 0, phi @ np.asarray(crit) - 0.01 * r2, np.inf)))
+    a = float(alpha)
+    ok = margin > 0
+    return Check(
+        "law pi: discount at the start (critic positive on the data points)",
+        f"α(0) = {a:.3g}, min over x^i of Θv*ᵀφ - 0.01|x|² = {margin:.3g}",
+        "a positive critic for some α (α = 0: Θc(0) admissible)",
+        ok,
+        "α(0) = 0: the initial actor's evaluation is positive on the grid, plain policy iteration"
+        if a == 0.0
+        else f"the initial actor needs the discount α = {a:.3g}; it falls to 0 as the actor "
+        "becomes admissible. Linearised rates are k = pi_rate at every equilibrium of this law and "
+        "say nothing about convergence (docs/learning.md).",
+        "pass" if ok and a == 0.0 else ("warn" if ok else "fail"),
+    )
