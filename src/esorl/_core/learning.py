@@ -260,6 +260,17 @@ class Learner(eqx.Module):
         )
 
     # --- update laws ---------------------------------------------------------------------------
+    def gamma_law(self, t: PointTerms, Gamma: Array, gamma_active: Array | bool | None) -> Array:
+        """dΓ/dt of eq. (16) at the trajectory point's terms ``t``: forgetting β Γ minus the
+        normalised rank-one update, switched off by the indicator 1{‖Γ‖ <= ς1} (``None``:
+        evaluated from Γ literally)."""
+        k = self.gains
+        Gm = self.products.matvec(Gamma, t.mu)
+        d_gamma = k.beta * Gamma - k.lambda_v1 * jnp.outer(Gm, Gm) / t.rho**2
+        if gamma_active is None:
+            gamma_active = gamma_norm(Gamma) <= k.gamma_bound
+        return jnp.where(gamma_active, d_gamma, 0.0)
+
     def derivative(
         self,
         xbar: Array,
@@ -286,11 +297,7 @@ class Learner(eqx.Module):
         d_theta_v = self.products.matvec(
             Gamma, -k.lambda_v1 * t.mu * (t.delta / t.rho) - (k.lambda_v2 / N) * grid_sum
         )
-        Gm = self.products.matvec(Gamma, t.mu)
-        d_gamma = k.beta * Gamma - k.lambda_v1 * jnp.outer(Gm, Gm) / t.rho**2
-        if gamma_active is None:
-            gamma_active = gamma_norm(Gamma) <= k.gamma_bound
-        d_gamma = jnp.where(gamma_active, d_gamma, 0.0)
+        d_gamma = self.gamma_law(t, Gamma, gamma_active)
         grid_v = self.products.dot(gi.mu, theta_v)
         actor_grid = jnp.sum(gi.g_theta * (grid_v / gi.rho)[:, None], axis=0)
         d_theta_c = (
@@ -379,11 +386,7 @@ class Learner(eqx.Module):
         d_theta_c = -self.pi_rate * (theta_c - target)
         d_theta_v = -k.lambda_c1 * (theta_v - target)
         t = self.terms(xbar, theta_v, theta_c, Gamma)
-        Gm = self.products.matvec(Gamma, t.mu)
-        d_gamma = k.beta * Gamma - k.lambda_v1 * jnp.outer(Gm, Gm) / t.rho**2
-        if gamma_active is None:
-            gamma_active = gamma_norm(Gamma) <= k.gamma_bound
-        d_gamma = jnp.where(gamma_active, d_gamma, 0.0)
+        d_gamma = self.gamma_law(t, Gamma, gamma_active)
         return d_theta_v, d_gamma, d_theta_c
 
     # --- monitors ------------------------------------------------------------------------------
