@@ -103,9 +103,51 @@ def command(cache: str | None, fast_exit: bool = True) -> float:
         return time.perf_counter() - t0
 
 
+#: Packages whose import time ``imports`` reports on its own row (the rest: "other").
+PACKAGES = ("jax", "jaxlib", "numpy", "scipy", "sympy", "mpmath", "equinox", "diffrax",
+            "optimistix", "lineax", "jaxtyping", "typer", "click", "rich", "pydantic",
+            "pydantic_core", "esorl", "esorl_cli", "matplotlib", "pandas", "ray")  # fmt: skip
+
+
+def imports(repeats: int = 3) -> dict[str, float]:
+    """Self time of every module imported by ``import esorl._cli.app`` (what ``esorl run`` loads
+    before it reads the TOML), summed by top-level package, best of ``repeats`` fresh processes
+    (``python -X importtime``)."""
+    best: dict[str, float] = {}
+    for _ in range(repeats):
+        out = subprocess.run([sys.executable, "-X", "importtime", "-c", "import esorl._cli.app"],
+                             capture_output=True, text=True, check=True)  # fmt: skip
+        tot: dict[str, float] = {}
+        for line in out.stderr.splitlines():
+            parts = line.split("|")
+            if len(parts) != 3 or not parts[0].startswith("import time:"):
+                continue
+            try:
+                self_us = int(parts[0].split(":")[1])
+            except ValueError:
+                continue
+            top = parts[2].strip().split(".")[0]
+            key = top if top in PACKAGES else "other"
+            tot[key] = tot.get(key, 0.0) + self_us / 1e6
+        tot["total"] = sum(tot.values())
+        if not best or tot["total"] < best["total"]:
+            best = tot
+    return best
+
+
+def import_rows(tot: dict[str, float]) -> list[str]:
+    rows = sorted(((v, k) for k, v in tot.items() if k != "total"), reverse=True)
+    return [f"| {k} | {v:.2f} | {100 * v / tot['total']:.0f} % |" for v, k in rows if v >= 0.01]
+
+
 def main() -> None:
     sys.path.insert(0, str(HERE))
     from _report import machine, write_section
+
+    if "--imports" in sys.argv:  # only the import breakdown (seconds)
+        tot = imports()
+        print("\n".join(import_rows(tot)) + f"\ntotal {tot['total']:.2f} s")
+        return
 
     rows, stages = [], {}
     default = ("XLA defaults, no cache", "off", False, True)
@@ -186,12 +228,24 @@ def main() -> None:
         f"and XLA: {slow:.2f} → {nc:.2f} s (best of 3). Warm cache against no cache: {nc:.2f} → "
         f"{warm:.2f} s ({nc / warm:.2f}x). Target (issue 4): under 5 s.",
     ])  # fmt: skip
+    tot = imports()
+    text += "\n".join([
+        "",
+        "",
+        f"Where `import esorl._cli.app` (what the command imports before it reads the TOML) spends "
+        f"its {tot['total']:.2f} s (`python -X importtime`, self time of each module summed by "
+        "package, best of 3 fresh processes; `python benchmarks/bench_cold.py --imports`):",
+        "",
+        "| package | import [s] | share |",
+        "|---|---|---|",
+        *import_rows(tot),
+    ])  # fmt: skip
     print(text)
     write_section("bench_cold", "## Cold start of `esorl run`\n\n" + text)
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1:
+    if len(sys.argv) > 1 and sys.argv[1] != "--imports":
         child(sys.argv[1], overlap=sys.argv[2] == "overlap")
     else:
         main()

@@ -31,7 +31,11 @@ def main() -> None:
     args = ap.parse_args()
 
     steps = int(round(args.t_final / args.dt))
-    env = PlantEnv.from_toml(args.toml, dt=args.dt, max_steps=steps, observe="y")
+    # the Controller returns u itself (not an action in [-1, 1]) and reads y in float64
+    env = PlantEnv.from_toml(
+        args.toml, dt=args.dt, max_steps=steps, observe="y", normalize_actions=False,
+        dtype=np.float64,
+    )  # fmt: skip
     ctrl = Controller.from_toml(args.toml)
     obs, info = env.reset(seed=args.seed)
     ret, xs = 0.0, [info["x"]]

@@ -14,25 +14,101 @@ from esorl.gym import PlantEnv
 H = 1e-3
 
 
+#: physical actions, float64 spaces, termination only beyond |x| = 1e3: the sampled loop itself
+EXACT = {"normalize_actions": False, "dtype": np.float64, "u_max": 100.0, "bound": 1e3}
+
+
 @pytest.fixture(scope="module")
 def env(example1):
-    return PlantEnv.from_toml(example1.source, dt=H, max_steps=500)
+    return PlantEnv.from_toml(example1.source, dt=H, max_steps=500, **EXACT)
 
 
-def test_env_passes_gymnasium_checker(example1):
+def _f0_g0(x1, x2):
+    """Example 1's nominal model (eq. 55), written here again in NumPy."""
+    c = np.cos(2 * x1) + 2
+    return -x1 - 1.5 * x2 + 0.5 * (x1 + x2) * c**2, c
+
+
+def test_env_passes_gymnasium_checker_without_warnings(example1):
+    """Defaults (normalised float32 actions, float32 observations in X): no remark at all."""
     from gymnasium.utils.env_checker import check_env
 
-    for observe in ("y", "x"):
-        e = PlantEnv.from_toml(
-            example1.source, dt=0.01, observe=observe, x0_box=[[-1, 1], [-1, 1]], u_max=5.0
-        )
+    for observe in ("y", "x", "x,z,t"):
+        e = PlantEnv.from_toml(example1.source, dt=0.01, observe=observe, x0_box=[[-1, 1], [-1, 1]])
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             check_env(e, skip_render_check=True)
-            # the only remark: actions are in physical units (u in [-5, 5]), not in [-1, 1]
-        assert all("normalized space" in str(w.message) for w in caught), [
-            str(w.message) for w in caught
-        ]
+        assert not caught, [str(w.message) for w in caught]
+
+
+def test_defaults_come_from_the_set_X(example1):
+    """box = X = [-2, 2]², u_max = 2 max_X |(-f0(x) - Kx)/g0(x)| with K of SciPy's CARE of the
+    linearisation by hand (∂f0/∂x = [-1 + 4.5, -1.5 + 4.5] at 0, g0(0) = 3), float32 spaces,
+    actions in [-1, 1], max_steps = t_final/dt."""
+    import scipy.linalg
+
+    e = PlantEnv.from_toml(example1.source, dt=0.05)
+    A = np.array([[0.0, 1.0], [3.5, 3.0]])
+    B = np.array([[0.0], [3.0]])
+    P = scipy.linalg.solve_continuous_are(A, B, np.array([[2.0, 1.0], [1.0, 1.0]]), np.eye(1))
+    K = (B.T @ P).ravel()
+    g = np.linspace(-2, 2, 9)
+    x1, x2 = np.meshgrid(g, g, indexing="ij")
+    f0, g0 = _f0_g0(x1, x2)
+    u_ref = 2 * np.abs((-f0 - K[0] * x1 - K[1] * x2) / g0).max()
+    assert e.u_max == pytest.approx(u_ref, rel=1e-9)
+    np.testing.assert_array_equal(e.box, [[-2, 2], [-2, 2]])
+    assert e.action_space.dtype == np.float32 and e.observation_space.dtype == np.float32
+    assert e.action_space.low[0] == -1 and e.action_space.high[0] == 1
+    assert e.observation_space.low[0] == -2 and e.observation_space.high[0] == 2
+    assert e.max_steps == 400
+    obs, _ = e.reset()
+    assert obs.dtype == np.float32
+    _, _, _, _, info = e.step(np.array([0.5], dtype=np.float32))
+    assert info["u"] == pytest.approx(0.5 * u_ref)
+
+
+def test_leaving_X_costs_the_rest_of_the_episode(example1):
+    """u = +u_max from x(0) = (1.5, 1.5) drives x2 out of X = [-2, 2]² in the first 50 ms step;
+    the penalty is (max_steps - 1) dt max_X Q, max_X Q = Q(2, 2) = 8 + 8 + 4 = 20 (hand)."""
+    e = PlantEnv.from_toml(example1.source, dt=0.05)
+    e.reset()
+    _, r, term, trunc, info = e.step(np.array([1.0], dtype=np.float32))
+    assert term and not trunc and info["x"][1] > 2
+    e0 = PlantEnv.from_toml(example1.source, dt=0.05, termination_penalty=0.0)
+    e0.reset()
+    _, r0, term0, _, _ = e0.step(np.array([1.0], dtype=np.float32))
+    assert term0 and r0 < 0
+    assert r - r0 == pytest.approx(-(400 - 1) * 0.05 * 20.0, rel=1e-12)
+    # staying in X all episode long costs at most 20 per second: never better to leave
+    assert r < -(400 - 1) * 0.05 * 20.0
+    with pytest.raises(esorl.ConfigError, match="termination_penalty"):
+        PlantEnv.from_toml(example1.source, termination_penalty="huge")
+
+
+def test_observe_z_and_t(example1):
+    e = PlantEnv.from_toml(example1.source, dt=0.01, observe=("t", "z", "x"))
+    assert e.observe == "x,z,t"
+    obs, info = e.reset()
+    np.testing.assert_allclose(obs, [1.5, 1.5, 1.0, 0.0], rtol=1e-7)
+    obs, _, _, _, info = e.step(np.zeros(1, dtype=np.float32))
+    np.testing.assert_allclose(obs, [*info["x"], *info["z"], 0.01], rtol=1e-6)
+    assert e.observation_space.high[-1] == pytest.approx(20.0)  # t <= max_steps dt
+    with pytest.raises(esorl.ConfigError, match="observe"):
+        PlantEnv.from_toml(example1.source, observe="x,x")
+
+
+def test_gymnasium_make_builds_the_experiment_env(example1):
+    import gymnasium as gym
+
+    import esorl.gym as eg
+
+    e = gym.make(eg.ENV_ID, experiment=example1.source, dt=0.05)
+    assert isinstance(e.unwrapped, PlantEnv) and e.unwrapped.dt == 0.05
+    obs, _ = e.reset(seed=3)
+    assert e.observation_space.contains(obs)
+    e2 = gym.make("esorl.gym:esorl/Plant-v0", experiment=example1.source, observe="x")
+    assert e2.unwrapped.observe == "x"
 
 
 def test_seeded_reset_and_observation(example1):
@@ -43,7 +119,7 @@ def test_seeded_reset_and_observation(example1):
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     assert np.all(np.abs(a) <= 1) and a.shape == (2,)
     with pytest.raises(esorl.ConfigError, match="observe"):
-        PlantEnv.from_toml(example1.source, observe="z")
+        PlantEnv.from_toml(example1.source, observe="w")
 
 
 def test_reward_is_minus_running_cost_times_dt(env, example1):

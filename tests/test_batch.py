@@ -92,3 +92,40 @@ def test_a_bad_chunk_is_a_config_error(example1, chunk):
 def test_bad_members_are_config_errors(example1, members):
     with pytest.raises(ConfigError):
         simulate_batch(example1, members)
+
+
+def test_summary_only_gives_the_full_batch_table(example1, x_batch, tmp_path):
+    """simulate_summary reduces the series on the device, block by block (here 2 members per
+    block, the last block padded), and streams the table to Parquet: the same status strings,
+    checks, errors, convergence times and final states as the full batch's table."""
+    import pandas as pd
+
+    from esorl._studies.batch import simulate_summary
+
+    opts = dataclasses.replace(example1.options, divergence_bound=50.0)
+    seen = []
+    s = simulate_summary(example1, X_MEMBERS, options=opts, save_dt=0.05, block=2,
+                         parquet=tmp_path / "m.parquet",
+                         progress=lambda d, t: seen.append((d, t)))  # fmt: skip
+    full, summ = x_batch.table(), s.table()
+    assert s.blocks == 3 and seen == [(2, 5), (4, 5), (5, 5)]
+    assert list(summ.columns) == list(full.columns)
+    for col in full.columns:
+        a, b = full[col], summ[col]
+        if a.dtype.kind == "f":
+            assert np.allclose(a.to_numpy(float), b.to_numpy(float), rtol=1e-9, equal_nan=True)
+        else:
+            assert list(a.astype(str)) == list(b.astype(str)), col
+    assert summ["status"][4].startswith("diverged at t = ")
+    assert "x left X and came back" in summ["warnings"][3]  # the corner members leave X briefly
+    assert np.allclose(s.theta_c(), x_batch.theta_c(), rtol=1e-9)
+    streamed = pd.read_parquet(tmp_path / "m.parquet")
+    assert list(streamed["member"]) == [0, 1, 2, 3, 4]
+    assert list(streamed["status"]) == list(full["status"])
+
+
+def test_summary_bad_block_is_a_config_error(example1):
+    from esorl._studies.batch import simulate_summary
+
+    with pytest.raises(ConfigError, match="block"):
+        simulate_summary(example1, {"initial.x": [[0.5, 0.5]]}, block=0)

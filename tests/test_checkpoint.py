@@ -130,17 +130,16 @@ def test_sampled_loop_resumes_bit_for_bit(example1, tmp_path):
     write = Checkpointing(ckp, every, config=example1.config)
     part = simulate_sampled(*args, every, checkpoint=write, **kw)
     assert part.ok and full.ok
-    rest = simulate_sampled(*args, 2 * every, checkpoint=Checkpointing(resume=ckp), **kw)
+    resume = Checkpointing(resume=ckp, config=example1.config)  # the experiment it was written by
+    rest = simulate_sampled(*args, 2 * every, checkpoint=resume, **kw)
     assert set(rest.series) == set(full.series)
     for key, val in full.series.items():
         assert np.array_equal(val, rest.series[key]), key
     with pytest.raises(esorl.CheckpointError, match="sample_time"):
-        simulate_sampled(*args[:4], 2 * H, 2 * every, checkpoint=Checkpointing(resume=ckp), **kw)
+        simulate_sampled(*args[:4], 2 * H, 2 * every, checkpoint=resume, **kw)
     other = esorl.LoopOptions(noise=esorl.Noise(0.01, 4, 20.0))
     with pytest.raises(esorl.CheckpointError, match="noise"):
-        simulate_sampled(
-            *args, 2 * every, checkpoint=Checkpointing(resume=ckp), **{**kw, "loop": other}
-        )
+        simulate_sampled(*args, 2 * every, checkpoint=resume, **{**kw, "loop": other})
 
 
 def test_cli_loop_checkpoint_and_resume(example1, tmp_path):
@@ -180,3 +179,160 @@ def test_cli_loop_checkpoint_and_resume(example1, tmp_path):
         + ["--resume", str(ckp), "--sample-time", "0.002", "--no-figures"],
     )
     assert r3.exit_code == 2 and "sample_time" in r3.output
+
+
+# --- checkpoints bound to their experiment (issue 13) --------------------------------------------
+
+
+def test_config_digest_is_the_content_not_the_file(example1, tmp_path):
+    """The digest of the parsed TOML: another path, comments, blank lines and key order do not
+    change it; one value does, and the key that differs is named."""
+    text = example1.source.read_text()
+    moved = tmp_path / "elsewhere" / "renamed.toml"
+    moved.parent.mkdir()
+    indented = "\n".join("   " + line for line in text.splitlines())  # TOML ignores indentation
+    moved.write_text("# a comment\n\n" + indented + "\n\n# end\n")
+    a = ck.config_digest(example1.config)
+    assert ck.config_digest(esorl.load_experiment(moved).config) == a
+    reordered = dict(reversed(list(copy.deepcopy(example1.config).items())))
+    assert ck.config_digest(reordered) == a
+    other = copy.deepcopy(example1.config)
+    other["plant"]["f"] = other["plant"]["f"] + " + 0"
+    assert ck.config_digest(other) != a
+    assert ck.config_differences(example1.config, other) == ["[plant] f"]
+    assert ck.config_digest(None) is None
+    assert len(a) == 64 and int(a, 16) >= 0  # SHA-256 hex
+
+
+HS = 1e-3  # sample time of the short loop runs below (0.1 s = 100 samples)
+
+
+def _loop_args(example1):
+    return (example1.plant, example1.controller, example1.x0, example1.z0, HS)
+
+
+def test_loop_checkpoint_past_the_horizon_is_rejected(example1, tmp_path):
+    """A checkpoint at t = 0.2 s cannot give a 0.1 s run (the issue's 2 s checkpoint resumed with
+    --t-final 1 ran to 1.01 s while t_end said 1.0): CheckpointError naming both horizons."""
+    ckp = tmp_path / "loop.npz"
+    write = Checkpointing(ckp, 0.1, config=example1.config)
+    simulate_sampled(*_loop_args(example1), 0.2, state0=example1.state0, checkpoint=write)
+    _, meta = ck.read(ckp, "loop")
+    assert meta["t_final"] == 0.2
+    assert meta["experiment"] == {"digest": ck.config_digest(example1.config), "name": "example1"}
+    resume = Checkpointing(resume=ckp, config=example1.config)
+    with pytest.raises(
+        esorl.CheckpointError, match=r"t_final differs.*at t = 0\.2 s.*t_final = 0\.1 s"
+    ):
+        simulate_sampled(*_loop_args(example1), 0.1, state0=example1.state0, checkpoint=resume)
+
+
+def test_loop_checkpoint_resumed_to_a_shorter_horizon_stops_exactly(
+    example1, tmp_path, monkeypatch
+):
+    """A 0.2 s run stopped after its checkpoint at 0.1 s, resumed with t_final = 0.1 s: the result
+    ends at exactly 0.1 s and equals the uninterrupted 0.1 s run bit for bit."""
+    from esorl._loops import sampled_loop
+
+    ckp = tmp_path / "loop.npz"
+    real = sampled_loop.save_loop
+
+    class Stop(Exception):
+        pass
+
+    def save_then_stop(*a, **k):
+        real(*a, **k)
+        raise Stop
+
+    monkeypatch.setattr(sampled_loop, "save_loop", save_then_stop)
+    write = Checkpointing(ckp, 0.1, config=example1.config)
+    with pytest.raises(Stop):
+        simulate_sampled(*_loop_args(example1), 0.2, state0=example1.state0, checkpoint=write)
+    monkeypatch.undo()
+    resume = Checkpointing(resume=ckp, config=example1.config)
+    rest = simulate_sampled(*_loop_args(example1), 0.1, state0=example1.state0, checkpoint=resume)
+    full = simulate_sampled(*_loop_args(example1), 0.1, state0=example1.state0)
+    assert rest.t_end == 0.1 and rest.series["t"][-1] == pytest.approx(0.1, abs=1e-15)
+    for key, val in full.series.items():
+        assert np.array_equal(val, rest.series[key]), key
+
+
+def _rewrite(path, out, kind, edit):
+    """Edit the arrays of a checkpoint and write it again with a valid digest (an attacker's or
+    a buggy tool's file: the SHA-256 alone cannot catch it)."""
+    arrays, meta = ck.read(path, kind)
+    edit(arrays)
+    keep = {k: v for k, v in meta.items() if k not in ck.HEADER_KEYS}
+    ck.write(out, kind, arrays, keep)
+    return out
+
+
+def _gamma_key(arrays):
+    (key,) = [k for k, v in arrays.items() if k.startswith("carry.") and np.ndim(v) == 2]
+    return key
+
+
+def test_loop_checkpoint_invariants_hold_even_with_a_valid_digest(example1, tmp_path):
+    ckp = tmp_path / "loop.npz"
+    write = Checkpointing(ckp, 0.05, config=example1.config)
+    simulate_sampled(*_loop_args(example1), 0.05, state0=example1.state0, checkpoint=write)
+
+    def resume_bad(edit):
+        _rewrite(ckp, tmp_path / "bad.npz", "loop", edit)
+        resume = Checkpointing(resume=tmp_path / "bad.npz", config=example1.config)
+        simulate_sampled(*_loop_args(example1), 0.1, state0=example1.state0, checkpoint=resume)
+
+    def big_gamma(a):  # ‖Γ‖ = 1e9 > ς1 = 2000
+        a[_gamma_key(a)] = 1e9 * np.eye(3)
+
+    with pytest.raises(esorl.CheckpointError, match=r"‖Γ‖ = 1e\+09 > ς1 = 2000"):
+        resume_bad(big_gamma)
+
+    def nan_weight(a):
+        g = _gamma_key(a)
+        theta_c = f"carry.{int(g.split('.')[1]) - 1}"  # the leaf before Γ (x̂, Θv, Θc, Γ)
+        a[theta_c] = np.array([np.nan, 1.0, 1.0])
+
+    with pytest.raises(esorl.CheckpointError, match="non-finite"):
+        resume_bad(nan_weight)
+
+    def wrong_shape(a):
+        a[_gamma_key(a)] = np.eye(4)
+
+    with pytest.raises(esorl.CheckpointError, match=r"shape \(4, 4\); expected \(3, 3\)"):
+        resume_bad(wrong_shape)
+
+    def far_ahead(a):
+        a["done"] = np.asarray(10**6)
+
+    with pytest.raises(esorl.CheckpointError, match="done = 1000000"):
+        resume_bad(far_ahead)
+
+
+def test_controller_checkpoint_invariants_hold_even_with_a_valid_digest(ctrl_toml, tmp_path):
+    c = ctrl_toml
+    c.reset()
+    _drive(c, 0, 3)
+    path = c.save(tmp_path / "c.npz")
+
+    def gamma(a):
+        a["Gamma"] = 1e9 * np.eye(3)
+
+    with pytest.raises(esorl.CheckpointError, match=r"‖Γ‖ = 1e\+09 > ς1 = 2000"):
+        Controller.load(_rewrite(path, tmp_path / "g.npz", "controller", gamma))
+
+    def nan(a):
+        a["theta_c"] = np.array([0.5, np.nan, 0.5])
+
+    with pytest.raises(esorl.CheckpointError, match="'theta_c' holds 1 non-finite"):
+        Controller.load(_rewrite(path, tmp_path / "n.npz", "controller", nan))
+    assert _same_state(Controller.load(_rewrite(path, tmp_path / "ok.npz", "controller", id)), c)
+
+
+def test_checkpoint_path_must_be_a_file(tmp_path):
+    with pytest.raises(esorl.ConfigError, match="checkpoint_path.*not a directory"):
+        Checkpointing(tmp_path, 1.0)
+    with pytest.raises(esorl.CheckpointError, match="existing checkpoint file"):
+        Checkpointing(resume=tmp_path / "missing.npz")
+    with pytest.raises(esorl.CheckpointError, match="a directory"):
+        ck.write(tmp_path, "loop", {}, {})

@@ -240,3 +240,42 @@ def test_the_remedy_rows_report_every_weight_series_in_the_original_basis(exampl
         for key in ("theta_v", "theta_c"):
             np.testing.assert_allclose(run.series[key][0], [0.5, 0.5, 0.5], rtol=1e-12)
             np.testing.assert_allclose(run.series[key][-1], theta_star, atol=0.02)
+
+
+# --- one cost (issue 14, item 4) -------------------------------------------------------------
+
+
+def _q(x):
+    """Q(x) = xᵀ[[2, 1], [1, 1]]x of Example 1, per row."""
+    return 2 * x[:, 0] ** 2 + 2 * x[:, 0] * x[:, 1] + x[:, 1] ** 2
+
+
+def test_summary_J_is_the_cost_of_the_applied_u(example1_run, cmp1):
+    """summary J = ∫ Q(x) + R u² dt of the applied u: an independent trapezoid integral of the
+    saved x and u (10 ms grid) to 1e-3, and the J of `esorl compare`'s esorl row; J_u0 is the
+    nominal part ∫ Q(x) + R û0² dt (trapezoid to 1e-2: û0 moves fast in the observer transient)."""
+    s = example1_run.series
+    summ = example1_run.summary()
+    trap = np.trapezoid(_q(s["x"]) + s["u"] ** 2, s["t"])
+    assert summ["J"] == pytest.approx(trap, rel=1e-3)
+    assert summ["J"] == pytest.approx(s["J"][-1]) and summ["J_u0"] == pytest.approx(s["J_u0"][-1])
+    assert summ["J_u0"] == pytest.approx(np.trapezoid(_q(s["x"]) + s["u0"] ** 2, s["t"]), rel=1e-2)
+    assert summ["J"] == pytest.approx(cmp1.get("esorl").metrics["J"], rel=1e-4)
+    np.testing.assert_allclose(s["cost_rate"], _q(s["x"]) + s["u"] ** 2, rtol=1e-12, atol=1e-12)
+
+
+def test_sampled_run_J_is_the_cost_of_the_held_u(example1):
+    """Sampled loop (h = 1 ms, saved every sample): J = ∫ Q(x) dt + Σ R u_k² h with the applied
+    (held) u_k, J_u0 the same with û0_k; Q by the trapezoid rule over the samples."""
+    from esorl import SolverOptions, simulate_sampled
+
+    h = 1e-3
+    r = simulate_sampled(
+        example1.plant, example1.controller, example1.x0, example1.z0, h, 0.2,
+        state0=example1.state0, options=SolverOptions(rtol=1e-8, atol=1e-10, save_dt=h),
+    )  # fmt: skip
+    s = r.series
+    q = np.trapezoid(_q(s["x"]), s["t"])
+    assert s["J"][-1] == pytest.approx(q + np.sum(s["u"][:-1] ** 2) * h, rel=1e-4)
+    assert s["J_u0"][-1] == pytest.approx(q + np.sum(s["u0"][:-1] ** 2) * h, rel=1e-4)
+    assert r.summary()["J"] == pytest.approx(s["J"][-1])

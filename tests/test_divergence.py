@@ -28,6 +28,9 @@ def test_a_plant_whose_control_sign_is_wrong_diverges_and_is_reported(tmp_path):
     assert r.status.startswith("diverged at t = ")
     assert "x1" in r.status or "x2" in r.status or "xhat" in r.status
     assert 0 < r.t_end < 10.0
+    # and the cause is named: g = -g0 pushes the wrong way (issue 13)
+    assert "; no control authority: the plant's g = " in r.status
+    assert "(of the other sign) while g0 = " in r.status and "u acts the wrong way" in r.status
     # what was computed before the stop is kept, finite, and saved
     assert r.series["t"][-1] <= r.t_end
     assert np.isfinite(r.series["x"]).all() and len(r.series["t"]) > 10

@@ -104,10 +104,59 @@ def test_example1_with_7_terms_converges_from_the_papers_start():
     lr, s0 = exp.controller.learner, exp.state0
     alpha, _ = lr.pi_discount(np.zeros(2), s0.theta_c, s0.Gamma)
     assert float(alpha) > 0.0
-    res = esorl.run(exp, t_final=3.0)
+    res = esorl.run(exp, t_final=6.0)
     assert res.status == "ok", res.status
     v_star = np.array([1.5, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0])  # analytic V* in the 7-term basis
     assert _rel_err(res.series["theta_c"][-1], v_star) < 0.01
+
+
+def _n1_quartic_by_hand(theta: np.ndarray, x: np.ndarray):
+    """V̂, dV̂/dt along the nominal closed loop under û0 and r = Q + R û0² of examples/zoo/
+    n1_quartic.toml, by hand (NumPy) from its f0, g0, Q, R = 1 and basis [x², x³, x⁴]."""
+    f0 = -0.25 * x - x**3 + (1.5 + 0.5 * np.cos(x)) ** 2 * (0.5 * x**3 + 0.5 * x)
+    g0 = 1.5 + 0.5 * np.cos(x)
+    V = theta[0] * x**2 + theta[1] * x**3 + theta[2] * x**4
+    Vx = 2 * theta[0] * x + 3 * theta[1] * x**2 + 4 * theta[2] * x**3
+    u0 = -0.5 * g0 * Vx
+    r = 2 * x**6 + 2.5 * x**4 + 0.5 * x**2 + u0**2
+    return V, Vx * (f0 + g0 * u0), r
+
+
+def test_n1_quartic_converges_from_its_only_locally_admissible_start():
+    """Θ(0) = 0.5 stabilises the linearisation but stalls half the grid at x1 = -0.83. The
+    critic-positivity discount (0.16-0.24) does not make the actor's V̂ a discounted Lyapunov
+    function (ℓ < 0), so α(0) is the Lyapunov one, max_i (V̂̇_i + ½ r_i)/V̂_i, computed here by
+    hand; from there α only falls, and the weights reach the constructed V* = x1² + 0.5 x1⁴
+    (Θ* = [1, 0, 0.5] by the converse-HJB construction, not from esorl) within 1 %."""
+    exp = load_experiment(_config("zoo/n1_quartic.toml", law="pi"))
+    lr, s0 = exp.controller.learner, exp.state0
+    xbar0 = exp.controller.xbar(s0)[:-1]
+    a_pos, _ = lr.pi_discount(xbar0, s0.theta_c, s0.Gamma)
+    ell, _ = lr.pi_lyapunov(s0.theta_c, s0.Gamma, a_pos)
+    assert 0.0 < float(a_pos) < 1.0 and float(ell) < 0.0
+    x = np.linspace(-1.5, 1.5, 7)
+    x = x[x != 0]
+    V, Vdot, r = _n1_quartic_by_hand(np.full(3, 0.5), x)
+    assert float(s0.alpha[0]) == pytest.approx(np.max((Vdot + 0.5 * r) / V), rel=1e-9)
+    assert np.min((float(s0.alpha[0]) * V - Vdot) / r) == pytest.approx(0.5, rel=1e-9)
+    res = esorl.run(exp, t_final=5.0)
+    assert res.status == "ok", res.status
+    assert _rel_err(res.series["theta_c"][-1], np.array([1.0, 0.0, 0.5])) < 0.01
+    assert np.abs(res.series["x"]).max() <= 1.5  # inside X, the grid's box [-1.5, 1.5]
+
+
+def test_the_discount_is_a_state_of_law_pi_only():
+    """The paper's law carries no discount (a zero-size α, so its flat state is x̂, Θv, Θc, Γ);
+    law "pi" carries α(0) = 0 for an actor whose V̂ decreases with margin (Example 2's CARE
+    start is the optimum: ℓ = 1 there)."""
+    from jax.flatten_util import ravel_pytree
+
+    paper = load_experiment(_config("example1.toml"))
+    assert np.shape(paper.state0.alpha) == (0,)
+    m, l = 3, 3
+    assert ravel_pytree(paper.state0)[0].size == m + 2 * l + l * l
+    pi = load_experiment(_config("example2.toml", law="pi", theta0="lqr"))
+    assert np.shape(pi.state0.alpha) == (1,) and float(pi.state0.alpha[0]) == 0.0
 
 
 def test_example2_converges_in_seconds_where_the_papers_law_needs_thousands():
@@ -137,16 +186,17 @@ def test_an_unknown_law_or_start_is_a_config_error():
     with pytest.raises(ConfigError, match=r"\[learning\] theta0: got 'lq'; expected a number"):
         load_experiment(_config("example1.toml", theta0="lq"))
     cfg = copy.deepcopy(_config("example1.toml", pi_rate=-1))
-    with pytest.raises(ConfigError, match=r"\[learning\] pi_rate: got -1; expected a number > 0"):
+    with pytest.raises(ConfigError, match=r"\[learning\] pi_rate: got -1; expected a number"):
         load_experiment(cfg)
 
 
 def test_esorl_check_reports_the_discount_the_start_needs_not_rates():
     """Rates say nothing about law "pi" (rate k at every equilibrium): the check reports α(0).
-    The chain's Θ(0) is admissible (α(0) = 0); Example 1's 7-term Θ(0) = 0.5 is not."""
+    Example 2's LQR start is the optimum (α(0) = 0); Example 1's 7-term Θ(0) = 0.5 is not
+    admissible (α(0) > 0)."""
     from esorl._experiments.diagnostics import learning_checks
 
-    (row,) = learning_checks(load_experiment(tomllib.loads(CHAIN)))
+    (row,) = learning_checks(load_experiment(_config("example2.toml", law="pi", theta0="lqr")))
     assert row.level == "pass" and row.value.startswith("α(0) = 0,")
     (row,) = learning_checks(load_experiment(_config("example1_basis7.toml", law="pi")))
     assert row.level == "warn" and not row.value.startswith("α(0) = 0,")

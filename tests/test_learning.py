@@ -127,7 +127,8 @@ def test_g0_that_vanishes_on_the_grid_is_rejected():
 
 
 def test_negative_gains_are_rejected_by_name():
-    with pytest.raises(ConfigError, match=r"lambda_v2: got -1; expected a number > 0"):
+    # the admissible range comes from esorl._base.options (GAIN_KEYS' rules)
+    with pytest.raises(ConfigError, match=r"lambda_v2: got -1; expected a number (> 0|in \[)"):
         LearningGains(lambda_v2=-1)
 
 

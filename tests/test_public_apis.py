@@ -96,21 +96,28 @@ def test_no_module_uses_a_private_api_of_a_library(path):
 
 
 def test_the_ray_backend_lets_ray_choose_the_cluster(monkeypatch):
-    """ray.init() without num_cpus or address: the cluster at $RAY_ADDRESS, else a local one with
-    the machine's cores (passing num_cpus fails when Ray connects to an existing cluster)."""
+    """ray.init() without num_cpus: the cluster given by --address, else Ray's own resolution
+    ($RAY_ADDRESS, else a local one with the machine's cores); passing num_cpus fails when Ray
+    connects to an existing cluster."""
     from esorl._studies import sweep
 
     calls: list[tuple[tuple, dict]] = []
-    fake = types.SimpleNamespace(
-        is_initialized=lambda: False,
-        init=lambda *args, **kwargs: calls.append((args, kwargs)),
-        remote=lambda fn: fn,
-    )
+
+    class Stop(Exception):
+        pass
+
+    def init(*args, **kwargs):
+        calls.append((args, kwargs))
+        raise Stop
+
+    fake = types.SimpleNamespace(is_initialized=lambda: False, init=init)
     monkeypatch.setitem(sys.modules, "ray", fake)
-    sweep._ray_run([], None, lambda i, table: None)  # type: ignore[arg-type]
-    assert len(calls) == 1
-    args, kwargs = calls[0]
-    assert args == () and not {"address", "num_cpus", "num_gpus", "resources"} & set(kwargs)
+    for address in (None, "10.0.0.1:6379"):
+        with pytest.raises(Stop):
+            sweep._ray_run([], None, [], lambda i, table: None, address=address)  # type: ignore[arg-type]
+    assert [kw.get("address") for _, kw in calls] == [None, "10.0.0.1:6379"]
+    for args, kwargs in calls:
+        assert args == () and not {"num_cpus", "num_gpus", "resources"} & set(kwargs)
 
 
 def test_the_version_is_written_once_in_pyproject():

@@ -133,7 +133,8 @@ def test_bad_inputs_are_config_errors(ctrl, example1):
     ):
         esorl.load_experiment(cfg)
     with pytest.raises(
-        esorl.ConfigError, match=r"\[loop\] substeps: got 0; expected a whole number >= 1"
+        esorl.ConfigError,
+        match=r"\[loop\] substeps: got 0; expected a whole number in \[1, 100000\]",
     ):
         esorl.load_experiment(dict(example1.config, loop={"substeps": 0}))
 
@@ -207,3 +208,45 @@ def test_from_toml_reads_the_loop_table(tmp_path, example1):
     assert c.config == tomllib.loads(text)
     lo = esorl.load_experiment(c.config).loop
     assert lo.sample_time == 0.002 and lo.noise == Noise(0.001, 0, None)
+
+
+def test_discrete_eso_keeps_example1_in_X_at_50_ms(example1):
+    """Issue 14: at h = 50 ms (ω_o·h = 2.5) the held scheme leaves X at 0.45 s; the discrete ESO
+    (current-estimator form, y_k used at step k) keeps x in X = [-2, 2]², and the run warns with the number only when h is above the discrete limit."""
+    r = simulate_sampled(
+        example1.plant, example1.controller, example1.x0, example1.z0, 0.05, 2.0,
+        state0=example1.state0, loop=LoopOptions(observer="discrete"),
+    )  # fmt: skip
+    assert r.ok, r.status
+    x = np.asarray(r.series["x"])
+    assert np.abs(x).max() < 2.0
+    assert r.meta["observer"] == "discrete"
+    from esorl._core.discrete_observer import sample_limit
+
+    assert (2.5 > sample_limit("discrete", 3)) == any("ω_o·h = 2.5" in w for w in r.warnings)
+
+
+def test_stiff_stable_plant_names_the_per_sample_step_budget(example1):
+    """Issue 13: a stiff but stable plant (zero dynamics z' = -1e5 z: Tsit5 needs more than 256 steps per
+    10 ms sample) used up the old hard-coded 256-step budget and read 'diverged at t = 0 s'. The
+    status now names the budget, and [loop] plant_max_steps (default 4096) lets it run."""
+    cfg = dict(example1.config)
+    cfg["plant"] = dict(cfg["plant"], zero_dynamics=["-1e5*z1"])
+    cfg["simulation"] = dict(cfg.get("simulation", {}), t_final=0.02)
+    exp = esorl.load_experiment(cfg)
+
+    def run(budget):
+        return simulate_sampled(
+            exp.plant, exp.controller, exp.x0, exp.z0, 0.01, 0.02, state0=exp.state0,
+            loop=LoopOptions(plant_max_steps=budget),
+        )  # fmt: skip
+
+    r = run(256)
+    assert not r.ok
+    assert r.status.startswith("plant solver stopped at t = 0 s")
+    assert "step budget of 256 steps per sample" in r.status and "plant_max_steps" in r.status
+    r2 = run(4096)  # runs to the end (its status may still flag the young learned policy)
+    assert r2.t_end == pytest.approx(0.02) and "step budget" not in r2.status
+    assert "diverged" not in r2.status and "solver" not in r2.status
+    with pytest.raises(esorl.ConfigError, match="plant_max_steps"):
+        LoopOptions(plant_max_steps=0)

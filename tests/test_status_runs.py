@@ -252,6 +252,30 @@ def test_summary_json_is_strict_json(unstable, tmp_path):
     assert back.summary()["converged"] is False
 
 
+def test_every_json_writer_is_strict():
+    """The JSON of summary.json, comparison.json, sweep.json, the sweep's summary, zoo.json and
+    report.json all go through dumps_strict: no bare json.dumps writes a file."""
+    import jax.numpy as jnp
+
+    from esorl._loops.result import dumps_strict
+
+    value = {"a": math.inf, "b": [np.nan, np.float64(-np.inf), 1.5], "c": np.array([1.0, np.inf]),
+             "d": jnp.asarray([np.nan, 2.0]), "e": np.int64(3), "f": np.bool_(True)}  # fmt: skip
+    assert _strict(dumps_strict(value)) == {
+        "a": None, "b": [None, None, 1.5], "c": [1.0, None], "d": [None, 2.0], "e": 3, "f": True
+    }  # fmt: skip
+    src = Path(__file__).resolve().parents[1] / "src" / "esorl"
+    offenders = [
+        f"{path.relative_to(src)}:{i + 1}"
+        for path in src.rglob("*.py")
+        for i, line in enumerate(path.read_text().splitlines())
+        if "write_text(json.dumps(" in line
+        or "print_json(json.dumps(" in line
+        and "allow_nan=False" not in line
+    ]
+    assert offenders == []
+
+
 def test_a_zero_reference_gives_null_not_nan(tmp_path):
     """max|Θ*| = 0 makes the relative error 0/0: summary.json says null."""
     cfg = scalar_plant(-1.0, theta0=0.4, x0=0.5, t_final=0.2, reference=False)
@@ -283,3 +307,133 @@ def test_a_sweep_summary_counts_kinds_of_status_not_each_string():
     s = summary(tab)
     assert s["status"] == {"left X": 2, "ok": 1, "left X; learned policy not stabilising": 1}
     assert s["converged"] == 1
+
+
+# --- issue 13: statuses that say what happened ----------------------------------------------------
+EX1_CFG = esorl.load_experiment(
+    Path(__file__).resolve().parents[1] / "examples" / "example1.toml"
+).config
+
+
+def _example1(t_final: float, **tables) -> dict:
+    """Example 1 with some keys of some tables replaced (None: the key removed)."""
+    import copy
+
+    cfg = copy.deepcopy(EX1_CFG)
+    for table, keys in tables.items():
+        for k, v in keys.items():
+            if v is None:
+                cfg[table].pop(k, None)
+            else:
+                cfg[table][k] = v
+    cfg["simulation"]["t_final"] = t_final
+    return cfg
+
+
+def test_a_plant_without_control_authority_is_not_ok():
+    """g = 0: u does not reach the plant. g0(x(0)) = cos(3) + 2 = 1.0100 at x(0) = (1.5, 1.5)."""
+    res = esorl.run(esorl.load_experiment(_example1(0.5, plant={"g": "0"})))
+    assert not res.ok
+    assert (
+        "no control authority: the plant's g = 0 (zero) while g0 = 1.01 at t = 0 s, x = [1.5, 1.5] "
+        "(x in X): u acts not at all: |g - g0| >= |g0| there, so A3 (eq. 29, k_g < 1) fails"
+    ) in res.status
+
+
+def test_a_nan_disturbance_is_named_with_its_time():
+    """ω = sqrt(0.3 - t) is NaN from t = 0.3 s on: the solve cannot pass it."""
+    cfg = _example1(0.5, plant={"disturbance": "sqrt(0.3 - t)"}, simulation={"max_steps": 3000})
+    res = esorl.run(esorl.load_experiment(cfg))
+    assert res.status == (
+        "solver stopped at t = 0.3 s before t_final = 0.5 s: the disturbance ω(t) is not finite "
+        "from t = 0.3 s (ω = nan), so the step budget max_steps = 3000 was used up "
+        f"({res.n_steps} steps)"
+    )
+
+
+def test_a_nan_in_the_plant_is_named_with_its_time_and_state():
+    cfg = scalar_plant(-1.0, theta0=math.sqrt(2) - 1, x0=0.5, t_final=0.5)
+    cfg["plant"]["f"] = "-x1 + sqrt(0.3 - t)"
+    cfg["simulation"] = {"t_final": 0.5, "max_steps": 3000}
+    res = esorl.run(esorl.load_experiment(cfg))
+    assert res.status.startswith("solver stopped at t = 0.3 s before t_final = 0.5 s: ")
+    x = res.series["x"][-1, 0]
+    assert f"the plant's f is not finite from t = 0.3 s at x = [{x:.3g}] (f = nan)" in res.status
+
+
+def test_example1_without_M_warns_of_the_peaking_with_its_numbers():
+    """The issue's numbers: without the observer's output bound M, x peaks to |x| = 19 and u to
+    |u| = 829 (at t < 0.12 s, then x is back in X): "ok" with the peaking as a warning."""
+    res = esorl.run(esorl.load_experiment(_example1(0.5, observer={"M": None})))
+    s = res.summary()
+    assert s["status"] == "ok"
+    assert len(s["warnings"]) == 2 and s["warnings"][0].startswith("x left X and came back")
+    peak = s["warnings"][1]
+    assert peak.startswith("the ESO's peaking reaches the plant: max|x_2 - x̂_2| = ")
+    assert "max|x| = 19 at t = " in peak and "max|u| = 829 at t = " in peak
+    assert peak.endswith("the observer output is not saturated (observer M not given for x_2; "
+                         "eq. 28 bounds x̄ by M)")  # fmt: skip
+    assert np.abs(res.series["x"]).max() == pytest.approx(19, abs=0.5)
+    assert np.abs(res.series["u"]).max() == pytest.approx(829, abs=0.5)
+
+
+def test_a_single_data_point_is_not_ok():
+    """grid points = 1: the one data point is x = 0, where ∇φ = 0 for φ = [x1², x1x2, x2²], so
+    μ = 0 and Σ μ μᵀ = 0: A4 (eq. 30) is zero, by hand."""
+    exp = esorl.load_experiment(
+        _example1(0.3, learning={"grid": {"box": [[-2, 2], [-2, 2]], "points": 1}})
+    )
+    assert np.asarray(exp.controller.learner.points).tolist() == [[0.0, 0.0]]
+    res = esorl.run(exp)
+    assert not res.ok
+    assert (
+        "A4 fails (eq. 30): λmin(Σ μ_i μ_iᵀ) = 0 <= 1e-12 · λmax = 0 at the final weights (N = 1 "
+        "data point for l = 3 weights, rank <= N < l): some direction of Θ is not excited and not "
+        "learned"
+    ) in res.status.split("; "), res.status
+
+
+def _assess_at(cfg: dict, x: list[float], t: list[float]):
+    """assess on a made-up trajectory resting at x (no solve): the model checks only."""
+    exp = esorl.load_experiment(cfg)
+    loop = ClosedLoop(exp.plant, exp.controller)
+    xs = np.tile(np.asarray(x, dtype=float), (len(t), 1))
+    zs = np.zeros((len(t), exp.plant.p))
+    th = np.asarray(exp.theta_ref if exp.theta_ref is not None else exp.state0.theta_c)
+    return assess(loop, "ok", np.asarray(t), xs, exp.set_box, th, th, z=zs)
+
+
+def test_f0_beyond_M_f_inside_X_is_a_warning():
+    """M_f = 1 < |f0(1.5, 1.5)| = |-1.5 - 2.25 + 1.5 (cos 3 + 2)²| = 2.2198, by hand."""
+    v = _assess_at(_example1(1.0, nominal={"Mf": 1.0}), [1.5, 1.5], [0.0, 0.1, 0.2])
+    assert v.status == "ok"
+    assert v.warnings == [
+        "f0 beyond its bound inside X: |f0| = 2.22 at t = 0 s, x = [1.5, 1.5] > M_f = 1 (3 of 3 "
+        "saved states in X): the model used there is the saturated M_f s(f0/M_f) (Remark 1); "
+        "Remark 8 asks M_f >= sup_X |f0|"
+    ]
+
+
+def test_f0_exp_1e6_is_refused_not_saturated_silently():
+    with pytest.raises(esorl.ConfigError, match=r"^\[nominal\] f0: got 'exp\(1e6\)'"):
+        esorl.load_experiment(_example1(1.0, nominal={"f0": "exp(1e6)"}))
+
+
+def test_g0_zero_on_the_trajectory_is_no_control_authority():
+    """g0 = (x1 - 0.5)² is positive on the data grid (x1 = -2, -1, 0, 1, 2) and 0 at x1 = 0.5."""
+    cfg = _example1(1.0, nominal={"g0": "(x1 - 0.5)**2", "Mg": None}, plant={"g": "(x1 - 0.5)**2"})
+    v = _assess_at(cfg, [0.5, 0.5], [0.0, 0.1])
+    assert v.status.startswith(
+        "no control authority: the nominal g0 = 0 at t = 0 s, x = [0.5, 0.5] (x in X; "
+        "u = û0 - x̄_{n+1}/g0 of eq. 27 divides by it)"
+    ), v.status
+
+
+def test_a_plant_gain_of_the_other_sign_is_no_control_authority():
+    """g = -(cos 2x1 + 2) = -g0: at x = (0, 0), g = -3 and g0 = 3."""
+    cfg = _example1(1.0, plant={"g": "-(cos(2*x1) + 2)"})
+    v = _assess_at(cfg, [0.0, 0.0], [0.0, 0.1])
+    assert (
+        "no control authority: the plant's g = -3 (of the other sign) while g0 = 3 at t = 0 s, "
+        "x = [0, 0] (x in X): u acts the wrong way"
+    ) in v.status

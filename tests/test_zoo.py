@@ -129,6 +129,18 @@ def test_the_zoo_table_lists_every_plant_and_law():
     cfg = tomllib.loads((ZOO / "n2_msd_fast.toml").read_text())
     rows = [(law, start) for law, start, _ in variants(cfg, ("paper", "pi"))]
     assert rows == [("paper", "0.5"), ("paper", "lqr"), ("pi", "0.5")]
+    # Example 2 keeps the paper's x̂(0) = 0 in its own rows; law "pi" also runs with the ESO at
+    # the true state, x̂(0) = [x(0), 0], as every zoo file starts it (no observer peaking)
+    ex2 = tomllib.loads((ROOT / "examples" / "example2.toml").read_text())
+    rows2 = variants(ex2, ("paper", "pi"))
+    assert [(law, start) for law, start, _ in rows2] == [
+        ("paper", "U(0, 2), seed 0"),
+        ("paper", "lqr"),
+        ("pi", "U(0, 2), seed 0"),
+        ("pi", "U(0, 2), seed 0; x̂(0) = [x(0), 0]"),
+    ]
+    assert rows2[2][2]["initial"]["xhat"] == [0, 0, 0, 0]
+    assert rows2[3][2]["initial"]["xhat"] == [0.5, 0.5, 4.0, 0.0]
 
 
 @pytest.fixture(scope="module")

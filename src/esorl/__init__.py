@@ -81,16 +81,20 @@ from esorl._loops.sampled_loop import simulate_sampled as simulate_sampled  # no
 from esorl._loops.simulate import ClosedLoop as ClosedLoop  # noqa: E402
 from esorl._loops.simulate import simulate as simulate  # noqa: E402
 from esorl._studies.batch import BatchResult as BatchResult  # noqa: E402
+from esorl._studies.batch import BatchSummary as BatchSummary  # noqa: E402
 from esorl._studies.batch import simulate_batch as simulate_batch  # noqa: E402
+from esorl._studies.batch import simulate_summary as simulate_summary  # noqa: E402
 from esorl._studies.compare import Comparison as Comparison  # noqa: E402
 from esorl._studies.compare import compare as compare  # noqa: E402
 from esorl._studies.sweep import run_sweep as run_sweep  # noqa: E402
 
 __all__ = [
     "BatchResult",
+    "BatchSummary",
     "SweepSpec",
     "run_sweep",
     "simulate_batch",
+    "simulate_summary",
     "Actuator",
     "Controller",
     "LoopOptions",

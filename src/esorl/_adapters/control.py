@@ -48,11 +48,14 @@ def plant_system(plant: Plant, name: str = "plant") -> ct.NonlinearIOSystem:
 
 
 def _pack(c: ControllerState) -> jnp.ndarray:
-    return jnp.concatenate([c.xhat, c.theta_v, c.theta_c, c.Gamma.reshape(-1)])
+    alpha = jnp.asarray(c.alpha, dtype=float).reshape(-1)  # law "pi" only (else zero-size)
+    return jnp.concatenate([c.xhat, c.theta_v, c.theta_c, c.Gamma.reshape(-1), alpha])
 
 
 def _unpack(v: jnp.ndarray, m: int, l: int) -> ControllerState:
-    return ControllerState(v[:m], v[m : m + l], v[m + l : m + 2 * l], v[m + 2 * l :].reshape(l, l))
+    k = m + 2 * l + l * l
+    G = v[m + 2 * l : k].reshape(l, l)
+    return ControllerState(v[:m], v[m : m + l], v[m + l : m + 2 * l], G, v[k:])
 
 
 def controller_system(law: ControlLaw, *, name: str = "controller") -> ct.NonlinearIOSystem:
@@ -84,6 +87,7 @@ def controller_system(law: ControlLaw, *, name: str = "controller") -> ct.Nonlin
         + [f"theta_v{i}" for i in range(l)]
         + [f"theta_c{i}" for i in range(l)]
         + [f"Gamma{i}_{j}" for i in range(l) for j in range(l)]
+        + (["alpha"] if law.learner.law == "pi" else [])
     )
     return ct.nlsys(upd, out, inputs=["y"], outputs=["u"], states=states, name=name)
 

@@ -2,18 +2,24 @@
 
 A checkpoint is one ``.npz`` file holding named float/int/bool arrays plus a JSON header
 (``__meta__``) with the format version, the esorl version, what was saved (``kind``), the
-configuration (the experiment's TOML dict when there is one), a fingerprint of the control law and a
-SHA-256 digest of every array. It is written to a temporary file in the same directory, flushed to
-disk and renamed over the target, so a crash never leaves a half-written checkpoint behind.
-Anything that does not read back exactly — a truncated or edited file, a wrong digest, another
-format, a different control law — raises :class:`~esorl.CheckpointError`.
+configuration (the experiment's TOML dict when there is one) and its content digest
+(:func:`config_digest`), a fingerprint of the control law and a SHA-256 digest of every array. It
+is written to a temporary file in the same directory, flushed to disk and renamed over the target,
+so a crash never leaves a half-written checkpoint behind. Anything that does not read back exactly
+— a truncated or edited file, a wrong digest, another format, a different control law — raises
+:class:`~esorl.CheckpointError`. A file whose digest is valid is still checked for what no
+legitimate run writes (:func:`check_controller_state`: a non-finite weight or state, ‖Γ‖ above ς1
+of eq. 16, a wrong shape).
 """
 
 from __future__ import annotations
 
+import datetime
+import glob
 import hashlib
 import importlib.metadata
 import json
+import math
 import os
 import tempfile
 import warnings
@@ -28,6 +34,14 @@ from esorl._base.errors import CheckpointError
 
 FORMAT = "esorl-checkpoint"
 FORMAT_VERSION = 1
+
+#: The largest checkpoint file :func:`read` opens (bytes): far above any run's (a 20 s sampled loop
+#: of Example 1 with every record is a few MB), far below what would exhaust memory.
+MAX_BYTES = 2**32
+
+
+#: The keys :func:`write` puts in every header itself (the rest is the caller's ``meta``).
+HEADER_KEYS = ("format", "format_version", "esorl_version", "kind", "sha256")
 
 
 def esorl_version() -> str:
@@ -47,6 +61,124 @@ def _digest(arrays: dict[str, np.ndarray]) -> str:
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
     return h.hexdigest()
+
+
+def _canonical(value: Any) -> Any:
+    """A JSON-able image of a parsed TOML value (dates as ISO text, tuples as lists)."""
+    if isinstance(value, dict):
+        return {str(k): _canonical(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_canonical(v) for v in value]
+    if isinstance(value, datetime.date | datetime.time):
+        return value.isoformat()
+    if isinstance(value, bool | int | str) or value is None:
+        return value
+    if isinstance(value, float | np.floating):
+        f = float(value)
+        return f if math.isfinite(f) else repr(f)  # 'nan', 'inf', '-inf': no bare JSON tokens
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.ndarray):
+        return _canonical(value.tolist())
+    return repr(value)
+
+
+def config_digest(config: dict[str, Any] | None) -> str | None:
+    """SHA-256 of an experiment's parsed configuration: its content, not its file.
+
+    The digest is taken over canonical JSON (sorted keys, no whitespace), so the file's path, its
+    layout, comments, key order and whitespace do not change it; any value, key or expression
+    does. ``None`` (no configuration: a run built in Python) gives ``None``.
+    """
+    if config is None:
+        return None
+    text = json.dumps(_canonical(config), sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def config_differences(stored: Any, current: Any, prefix: str = "", limit: int = 5) -> list[str]:
+    """The keys (``[plant] f``, ``t_final``) whose values differ between two configurations."""
+    out: list[str] = []
+
+    def walk(a: Any, b: Any, where: str) -> None:
+        if len(out) >= limit:
+            return
+        if isinstance(a, dict) and isinstance(b, dict):
+            for key in sorted(set(a) | set(b), key=str):
+                if key not in a or key not in b:
+                    side = "this run" if key not in a else "the checkpoint"
+                    out.append(f"{_key(where, key)} (only in {side})")
+                else:
+                    walk(a[key], b[key], f"{where}.{key}" if where else str(key))
+                if len(out) >= limit:
+                    return
+        elif _canonical(a) != _canonical(b):
+            out.append(_key(*where.rsplit(".", 1)) if "." in where else where)
+
+    walk(stored, current, prefix)
+    return out
+
+
+def _key(table: str, key: Any) -> str:
+    return f"[{table}] {key}" if table else str(key)
+
+
+def check_controller_state(
+    path: str | Path,
+    state: dict[str, np.ndarray],
+    shapes: dict[str, tuple[int, ...]],
+    gamma_bound: float,
+    gamma_start: float = 0.0,
+) -> None:
+    """Invariants of a stored controller state, checked even when the file's digest is valid.
+
+    Parameters
+    ----------
+    path : path
+        The checkpoint (for the message).
+    state : dict
+        ``xhat``, ``theta_v``, ``theta_c``, ``Gamma`` (and any other array that must be finite).
+    shapes : dict
+        The expected shape of each array named in it.
+    gamma_bound : float
+        ς1 of eq. (16): the Γ law stops when ‖Γ‖ reaches it, so no run stores a larger ‖Γ‖.
+    gamma_start : float
+        ‖Γ(0)‖ of the run (a Γ that starts above ς1 is frozen there from t = 0).
+
+    Raises
+    ------
+    CheckpointError
+        Naming the array and what is wrong (shape, non-finite entries, ‖Γ‖ > ς1).
+    """
+    for name, want in shapes.items():
+        a = state.get(name)
+        if a is None:
+            raise CheckpointError(f"checkpoint '{path}': missing array '{name}'")
+        if tuple(np.shape(a)) != tuple(want):
+            raise CheckpointError(
+                f"checkpoint '{path}': '{name}' has shape {tuple(np.shape(a))}; "
+                f"expected {tuple(want)}"
+            )
+    for name, a in state.items():
+        arr = np.asarray(a)
+        if arr.dtype.kind not in "biuf":
+            raise CheckpointError(
+                f"checkpoint '{path}': '{name}' holds {arr.dtype}; expected numbers"
+            )
+        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            raise CheckpointError(
+                f"checkpoint '{path}': '{name}' holds {int(np.sum(~np.isfinite(arr)))} non-finite "
+                "value(s); a run never stores NaN or infinity in its state"
+            )
+    if "Gamma" in state:
+        G = np.asarray(state["Gamma"], dtype=float)
+        norm = float(np.linalg.eigvalsh(0.5 * (G + G.T))[-1]) if G.size else 0.0
+        limit = max(float(gamma_bound), float(gamma_start)) * (1.0 + 1e-9)
+        if norm > limit:
+            raise CheckpointError(
+                f"checkpoint '{path}': ‖Γ‖ = {norm:.6g} > ς1 = {float(gamma_bound):.6g} "
+                "(eq. 16 freezes Γ at ‖Γ‖ = ς1, so no run stores a larger one)"
+            )
 
 
 def law_fingerprint(law: Any) -> str:
@@ -69,6 +201,8 @@ def law_fingerprint(law: Any) -> str:
 def write(path: str | Path, kind: str, arrays: dict[str, Any], meta: dict[str, Any]) -> Path:
     """Write a checkpoint atomically (temporary file in the same directory, fsync, rename)."""
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint: got '{path}', a directory; expected a file path")
     path.parent.mkdir(parents=True, exist_ok=True)
     arr = {k: np.asarray(v) for k, v in arrays.items()}
     header = {
@@ -80,12 +214,15 @@ def write(path: str | Path, kind: str, arrays: dict[str, Any], meta: dict[str, A
         **meta,
     }
     try:
+        # NaN/inf tokens allowed: the header must give the configuration back exactly (u_max = inf)
         text = json.dumps(header, allow_nan=True)
-    except TypeError as err:
+    except (TypeError, ValueError) as err:
         msg = f"checkpoint '{path}': metadata is not JSON-serialisable ({err})"
         raise CheckpointError(msg) from None
     arr["__meta__"] = np.frombuffer(text.encode(), dtype=np.uint8)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent
+    )
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arr)  # type: ignore[arg-type]
@@ -96,7 +233,23 @@ def write(path: str | Path, kind: str, arrays: dict[str, Any], meta: dict[str, A
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    _remove_orphans(path)
     return path
+
+
+def _remove_orphans(path: Path) -> None:
+    """Remove the temporary files of ``path`` left by writers that were killed (kill -9, power
+    loss) mid-write: their name holds the writer's process id, and that process is gone."""
+    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        pid = tmp.name[len(path.name) + 2 :].split(".", 1)[0]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)  # signal 0: only asks whether the process exists
+        except ProcessLookupError:
+            tmp.unlink(missing_ok=True)
+        except OSError:  # it exists (another user's process): leave its file alone
+            pass
 
 
 def read(path: str | Path, kind: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -104,6 +257,11 @@ def read(path: str | Path, kind: str) -> tuple[dict[str, np.ndarray], dict[str, 
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint: got '{path}'; expected an existing checkpoint file")
+    if path.stat().st_size > MAX_BYTES:
+        raise CheckpointError(
+            f"checkpoint '{path}': {path.stat().st_size} bytes; expected at most {MAX_BYTES} "
+            "(not a checkpoint esorl wrote)"
+        )
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}

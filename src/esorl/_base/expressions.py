@@ -10,13 +10,26 @@ from __future__ import annotations
 
 import ast
 import functools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import sympy as sp
 
 from esorl._base.errors import ExpressionError
+
+#: At most this many characters in one expression.
+MAX_LENGTH = 10_000
+#: At most this many syntax nodes (numbers, symbols, operations, calls) in one expression.
+MAX_NODES = 2_000
+#: At most this nesting depth (a chain of ``+ -``, or of ``* /``, counts as one level).
+MAX_DEPTH = 100
+#: Every constant (literal or constant subexpression) is finite and at most this in magnitude.
+MAX_CONSTANT = 1e300
+#: A constant exponent of a non-constant base is at most this in magnitude (``x1**100``).
+MAX_EXPONENT = 100
 
 #: Functions an expression may call, with their sympy counterparts.
 FUNCTIONS: dict[str, Callable[..., sp.Expr]] = {
@@ -42,6 +55,37 @@ FUNCTIONS: dict[str, Callable[..., sp.Expr]] = {
 #: Named constants an expression may use.
 CONSTANTS: dict[str, sp.Expr] = {"pi": sp.pi, "e": sp.E}
 
+#: The float counterparts of :data:`FUNCTIONS`, used to fold constant subexpressions safely.
+_FLOAT_FUNCTIONS: dict[str, Callable[..., float]] = {
+    "sin": math.sin,
+    "cos": math.cos,
+    "tan": math.tan,
+    "asin": math.asin,
+    "acos": math.acos,
+    "atan": math.atan,
+    "atan2": math.atan2,
+    "sinh": math.sinh,
+    "cosh": math.cosh,
+    "tanh": math.tanh,
+    "exp": math.exp,
+    "log": math.log,
+    "sqrt": math.sqrt,
+    "abs": abs,
+    "sign": lambda v: float((v > 0) - (v < 0)),
+    "min": min,
+    "max": max,
+}
+_FLOAT_CONSTANTS = {"pi": math.pi, "e": math.e}
+_FLOAT_BINOPS: dict[type, Callable[[float, float], float | complex]] = {
+    ast.Add: lambda a, b: a + b,
+    ast.Sub: lambda a, b: a - b,
+    ast.Mult: lambda a, b: a * b,
+    ast.Div: lambda a, b: a / b,
+    ast.Pow: lambda a, b: a**b,
+}
+#: Operators that chain without adding depth: ``+ -`` (1) and ``* /`` (2).
+_CHAIN = {ast.Add: 1, ast.Sub: 1, ast.Mult: 2, ast.Div: 2}
+
 _BINOPS: dict[type, Callable[[sp.Expr, sp.Expr], sp.Expr]] = {
     ast.Add: lambda a, b: a + b,
     ast.Sub: lambda a, b: a - b,
@@ -55,6 +99,14 @@ def parse(
     text: str, symbols: Sequence[str], *, name: str, names: Mapping[str, sp.Expr] | None = None
 ) -> sp.Expr:
     """Parse ``text`` into a sympy expression over ``symbols``.
+
+    The text is bounded before anything is built (at most :data:`MAX_LENGTH` characters,
+    :data:`MAX_NODES` syntax nodes, nesting depth :data:`MAX_DEPTH`, a chain of ``+ -`` or of
+    ``* /`` counting as one level), and every constant subexpression is first evaluated in floats:
+    a division by zero, a value outside a function's domain (``log(0)``, ``sqrt(-1)``), a
+    non-finite constant or one larger than :data:`MAX_CONSTANT` in magnitude (``9**9**9``,
+    ``exp(1000)``) is rejected before sympy evaluates anything exactly. A constant exponent of a
+    non-constant base is bounded by :data:`MAX_EXPONENT`.
 
     Parameters
     ----------
@@ -71,62 +123,243 @@ def parse(
     Raises
     ------
     ExpressionError
-        For a syntax error, an unknown symbol or function, or any non-arithmetic construct.
+        For a syntax error, an unknown symbol or function, any non-arithmetic construct, an
+        expression over the bounds, or a constant that is not a finite real number.
     """
     if isinstance(text, int | float) and not isinstance(text, bool):
+        if abs(text) > MAX_CONSTANT or not math.isfinite(text):  # no float() of a huge int
+            raise ExpressionError(
+                f"{name}: got {_shown(text)}; expected a finite number of magnitude <= "
+                f"{MAX_CONSTANT:g}"
+            )
         return sp.Float(text) if isinstance(text, float) else sp.Integer(text)
     if not isinstance(text, str):
-        raise ExpressionError(f"{name}: got {text!r}; expected an expression string")
+        raise ExpressionError(f"{name}: got {_shown(text)}; expected an expression string")
+    src = text.strip()
+    if len(src) > MAX_LENGTH:
+        raise ExpressionError(
+            f"{name}: got {_shown(text)} ({len(src)} characters); expected an expression of at "
+            f"most {MAX_LENGTH} characters"
+        )
     allowed = {s: sp.Symbol(s, real=True) for s in symbols}
     try:
-        tree = ast.parse(text.strip(), mode="eval")
+        tree = ast.parse(src, mode="eval")
     except SyntaxError as err:
         raise ExpressionError(
-            f"{name}: got {text!r}; expected a valid expression ({err.msg})"
+            f"{name}: got {_shown(text)}; expected a valid expression ({err.msg})"
         ) from None
+    except (RecursionError, MemoryError):
+        raise ExpressionError(
+            f"{name}: got {_shown(text)}; expected an expression nested at most {MAX_DEPTH} deep "
+            "(Python's parser ran out of depth)"
+        ) from None
+    except ValueError as err:  # an integer literal of more than 4300 digits
+        raise ExpressionError(
+            f"{name}: got {_shown(text)}; expected constants of magnitude <= {MAX_CONSTANT:g} "
+            f"({err})"
+        ) from None
+    _check_size(tree, name, text)
+
+    def seg_of(node: ast.AST) -> str:
+        return ast.get_source_segment(src, node) or type(node).__name__
 
     def bad(node: ast.AST, what: str) -> ExpressionError:
-        seg = ast.get_source_segment(text.strip(), node) or type(node).__name__
         return ExpressionError(
-            f"{name}: got {text!r}; {what} '{seg}' is not allowed; {_help(symbols)}"
+            f"{name}: got {_shown(text)}; {what} '{seg_of(node)}' is not allowed; {_help(symbols)}"
         )
 
-    def build(node: ast.AST) -> sp.Expr:
+    def bad_value(node: ast.AST, problem: str) -> ExpressionError:
+        return ExpressionError(
+            f"{name}: got {_shown(text)}; '{seg_of(node)}' {problem}; expected constants that "
+            f"are finite real numbers of magnitude <= {MAX_CONSTANT:g}"
+        )
+
+    def folded(node: ast.AST, compute: Callable[[], float | complex]) -> float:
+        """A constant subexpression evaluated in floats, or the reason it is rejected."""
+        try:
+            v = compute()
+        except ZeroDivisionError:
+            raise bad_value(node, "divides by zero") from None
+        except OverflowError:
+            raise bad_value(node, "is too large") from None
+        except ValueError:
+            raise bad_value(node, "is undefined (outside the function's domain)") from None
+        if isinstance(v, complex):
+            raise bad_value(node, "is not a real number")
+        if math.isnan(v):
+            raise bad_value(node, "is undefined")
+        if not math.isfinite(v) or abs(v) > MAX_CONSTANT:
+            raise bad_value(node, "is too large" if math.isfinite(v) else "is not finite")
+        return v
+
+    # build returns the sympy expression and, for a constant subexpression, its float value
+    Built = tuple[sp.Expr, float | None]
+
+    def constant(node: ast.Constant) -> Built:
+        v = node.value
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise bad(node, "the constant")
+        if isinstance(v, int):
+            if abs(v) > MAX_CONSTANT:
+                raise bad_value(node, "is too large")
+            return sp.Integer(v), float(v)
+        if not math.isfinite(v):
+            raise bad_value(node, "is not finite")
+        if abs(v) > MAX_CONSTANT:
+            raise bad_value(node, "is too large")
+        return sp.Float(v), v
+
+    def binop(node: ast.BinOp, left: Built, right: Built) -> Built:
+        (a, av), (b, bv) = left, right
+        op = type(node.op)
+        if op is ast.Div and bv == 0.0:
+            raise bad_value(node, "divides by zero")
+        if op is ast.Pow:
+            if av == 0.0 and bv is not None and bv < 0:
+                raise bad_value(node, "divides by zero")
+            if av is None and bv is not None and abs(bv) > MAX_EXPONENT:
+                raise bad_value(node, f"has an exponent larger than {MAX_EXPONENT} in magnitude")
+        v = None
+        if av is not None and bv is not None:
+            x, y = av, bv
+            v = folded(node, lambda: _FLOAT_BINOPS[op](x, y))
+        return _BINOPS[op](a, b), v
+
+    def build(node: ast.AST) -> Built:
         if isinstance(node, ast.Expression):
             return build(node.body)
         if isinstance(node, ast.Constant):
-            if isinstance(node.value, bool) or not isinstance(node.value, int | float):
-                raise bad(node, "the constant")
-            return sp.Integer(node.value) if isinstance(node.value, int) else sp.Float(node.value)
+            return constant(node)
         if isinstance(node, ast.Name):
             if node.id in allowed:
-                return allowed[node.id]
+                return allowed[node.id], None
             if names is not None and node.id in names:
-                return names[node.id]
+                e = names[node.id]
+                return e, (float(e) if isinstance(e, sp.Number) else None)
             if node.id in CONSTANTS:
-                return CONSTANTS[node.id]
+                return CONSTANTS[node.id], _FLOAT_CONSTANTS[node.id]
             raise bad(node, "the symbol")
         if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
-            return _BINOPS[type(node.op)](build(node.left), build(node.right))
+            # a left-nested chain (a + b - c + ..., a * b / c ...) is folded in a loop, in the
+            # order Python would, so a long sum does not recurse
+            chain: list[ast.BinOp] = []
+            head: ast.AST = node
+            while isinstance(head, ast.BinOp) and type(head.op) in _BINOPS:
+                chain.append(head)
+                if type(head.op) is ast.Pow:
+                    break
+                head = head.left
+            if type(chain[-1].op) is ast.Pow:
+                last = chain.pop()
+                acc = binop(last, build(last.left), build(last.right))
+            else:
+                acc = build(head)
+            for link in reversed(chain):
+                acc = binop(link, acc, build(link.right))
+            return acc
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
-            arg = build(node.operand)
-            return -arg if isinstance(node.op, ast.USub) else arg
+            arg, v = build(node.operand)
+            if isinstance(node.op, ast.UAdd):
+                return arg, v
+            return -arg, (None if v is None else -v)
         if isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Name):
                 raise bad(node.func, "the construct")
-            if node.func.id not in FUNCTIONS:
+            fname = node.func.id
+            if fname not in FUNCTIONS:
                 raise bad(node.func, "the function")
             if node.keywords:
                 raise bad(node, "the keyword argument in")
-            return FUNCTIONS[node.func.id](*[build(a) for a in node.args])
+            args = [build(a) for a in node.args]
+            v = None
+            if args and all(av is not None for _, av in args):
+                vals = [float(av) for _, av in args if av is not None]
+                if fname == "log" and len(vals) == 1 and vals[0] == 0.0:
+                    raise bad_value(node, "is infinite (log(0))")
+                try:
+                    v = folded(node, lambda: _FLOAT_FUNCTIONS[fname](*vals))
+                except TypeError as err:
+                    raise ExpressionError(
+                        f"{name}: got {_shown(text)}; expected a valid expression ({err})"
+                    ) from None
+            return FUNCTIONS[fname](*[e for e, _ in args]), v
         raise bad(node, "the construct")
 
     try:
-        return build(tree)
+        expr, _ = build(tree)
     except ExpressionError:
         raise
     except (TypeError, ValueError) as err:
-        raise ExpressionError(f"{name}: got {text!r}; expected a valid expression ({err})") from err
+        raise ExpressionError(
+            f"{name}: got {_shown(text)}; expected a valid expression ({err})"
+        ) from err
+    except RecursionError:
+        raise ExpressionError(
+            f"{name}: got {_shown(text)}; expected an expression nested at most {MAX_DEPTH} deep"
+        ) from None
+    _check_values(expr, name, text)
+    return expr
+
+
+def _shown(text: object) -> str:
+    """``repr`` of a received value, cut to 120 characters."""
+    try:
+        r = repr(text)
+    except ValueError:  # an int of more than 4300 digits
+        r = f"an integer of {text.bit_length() if isinstance(text, int) else '?'} bits"
+    return r if len(r) <= 120 else r[:117] + "..."
+
+
+def _check_size(tree: ast.AST, name: str, text: str) -> None:
+    """At most :data:`MAX_NODES` nodes and nesting depth :data:`MAX_DEPTH` (iteratively)."""
+    count = 0
+    stack: list[tuple[ast.AST, int]] = [(tree, 0)]
+    while stack:
+        node, depth = stack.pop()
+        count += isinstance(node, ast.expr)  # numbers, names, operations, calls (not op tokens)
+        if count > MAX_NODES:
+            raise ExpressionError(
+                f"{name}: got {_shown(text)}; expected an expression of at most {MAX_NODES} "
+                "terms and operations"
+            )
+        if depth > MAX_DEPTH:
+            raise ExpressionError(
+                f"{name}: got {_shown(text)}; expected an expression nested at most {MAX_DEPTH} "
+                "deep"
+            )
+        for child in ast.iter_child_nodes(node):
+            same = (
+                isinstance(node, ast.BinOp)
+                and isinstance(child, ast.BinOp)
+                and child is node.left
+                and _CHAIN.get(type(child.op), 0) == _CHAIN.get(type(node.op), -1)
+            )
+            stack.append((child, depth if same else depth + 1))
+
+
+def _check_values(expr: sp.Expr, name: str, text: str) -> None:
+    """What sympy made of the expression: no ∞, no undefined or complex value, no huge number."""
+    problem = None
+    if expr.has(sp.zoo, sp.oo, -sp.oo):
+        problem = "is infinite (a division by zero)"
+    elif expr.has(sp.nan):
+        problem = "is undefined"
+    elif expr.has(sp.I):
+        problem = "is not a real number"
+    else:
+        for a in expr.atoms(sp.Number):
+            try:
+                big = not math.isfinite(float(a)) or abs(float(a)) > MAX_CONSTANT
+            except (OverflowError, TypeError, ValueError):
+                big = True
+            if big:
+                problem = "has a constant too large"
+                break
+    if problem is not None:
+        raise ExpressionError(
+            f"{name}: got {_shown(text)}; the expression {problem}; expected constants that are "
+            f"finite real numbers of magnitude <= {MAX_CONSTANT:g}"
+        )
 
 
 def _help(symbols: Sequence[str]) -> str:
@@ -137,20 +370,48 @@ def _help(symbols: Sequence[str]) -> str:
     )
 
 
-def to_jax(exprs: Sequence[sp.Expr], symbols: Sequence[str]) -> Callable[..., jnp.ndarray]:
+def to_jax(
+    exprs: Sequence[sp.Expr], symbols: Sequence[str], names: Sequence[str] | None = None
+) -> Callable[..., jnp.ndarray]:
     """Compile sympy expressions over ``symbols`` into one JAX function returning a vector.
 
     The returned function takes one scalar per symbol (in order) and returns an array of shape
     ``(len(exprs),)`` in float64. Identical expressions give the identical function object, so
     JAX's compilation cache is shared between experiments that differ only in numbers.
+
+    Each expression is printed and traced once (abstractly, :func:`jax.eval_shape`) here: any
+    failure of the sympy -> JAX step, or a result that is not one real number, raises an
+    :class:`~esorl.ExpressionError` naming ``names[i]`` (the TOML key), not a traceback later.
     """
-    return _to_jax(tuple(exprs), tuple(symbols))
+    try:
+        return _to_jax(tuple(exprs), tuple(symbols))
+    except _CompileError as err:
+        i, cause = err.args
+        key = names[i] if names is not None and i < len(names) else f"expression {i}"
+        raise ExpressionError(
+            f"{key}: got {_shown(str(exprs[i]))}; expected an expression that compiles to a real "
+            f"JAX function ({cause})"
+        ) from None
+
+
+class _CompileError(Exception):
+    """The index of the expression that failed to compile, and why."""
 
 
 @functools.lru_cache(maxsize=512)
 def _to_jax(exprs: tuple[sp.Expr, ...], symbols: tuple[str, ...]) -> Callable[..., jnp.ndarray]:
     syms = [sp.Symbol(s, real=True) for s in symbols]
-    fns = [sp.lambdify(syms, e, modules="jax") for e in exprs]
+    fns = []
+    spec = jax.ShapeDtypeStruct((), jnp.float64)
+    for i, e in enumerate(exprs):
+        try:
+            f = sp.lambdify(syms, e, modules="jax")
+            out = jax.eval_shape(lambda *a, f=f: jnp.asarray(f(*a)), *([spec] * len(syms)))
+        except Exception as err:  # any failure of the printer or of the trace is the user's input
+            raise _CompileError(i, f"{type(err).__name__}: {err}") from None
+        if out.shape != () or jnp.issubdtype(out.dtype, jnp.complexfloating):
+            raise _CompileError(i, f"it gives {out.dtype} of shape {out.shape}")
+        fns.append(f)
 
     def fn(*args: jnp.ndarray) -> jnp.ndarray:
         ref = jnp.asarray(args[0]) if args else jnp.asarray(0.0)

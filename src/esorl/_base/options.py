@@ -45,20 +45,17 @@ class Rule:
 
     def check(self, name: str, value: Any) -> float:
         """One value: a finite number (or inf where allowed) that obeys the rule."""
-        if self.allow_inf and not isinstance(value, bool):
-            try:
-                if math.isinf(float(value)) and float(value) > 0:
-                    return math.inf
-            except (TypeError, ValueError):
-                pass
+        if self.allow_inf and V.number(name, value) == math.inf:
+            return math.inf
         return V.scalar(
             name, value, low=self.low, high=self.high, low_open=self.low_open,
             high_open=self.high_open, integer=self.integer,
         )  # fmt: skip
 
     def check_rows(self, name: str, values: np.ndarray) -> np.ndarray:
-        """One value per member (any shape): all obey the rule, else the first bad one is named."""
-        a = np.asarray(values, dtype=float)
+        """One value per member (any shape): all obey the rule, else the first bad one is named
+        (numbers only: a string or a bool among them is rejected, not converted)."""
+        a = V.numeric_array(name, values, self.expected())
         ok = np.isfinite(a) | (self.allow_inf & (a == np.inf))
         if self.low is not None:
             ok &= (a > self.low) if self.low_open else (a >= self.low)
@@ -77,46 +74,99 @@ _BOUND = Rule(low=0.0, allow_inf=True)
 _UNIT = Rule(low=0.0, high=1.0)  # (0, 1)
 _COUNT = Rule(low=1, low_open=False, integer=True)
 
+# --- limits that protect the machine (README, "The TOML format": bounds) -----------------------
+#: The largest plant order n (symbols x1..xn, ESO of order n + 1).
+MAX_N = 32
+#: The most basis functions l (Γ is l × l, saved at every save point).
+MAX_BASIS = 500
+#: The most grid points per axis, and data points N in all (grid, point set or list).
+MAX_GRID_AXIS = 1_000
+MAX_POINTS = 100_000
+#: The most saved samples t_final / save_dt + 1 of one run.
+MAX_SAVED = 1_000_000
+#: The most solver steps: ``max_steps`` and the fixed-step count t_final / dt; the most samples
+#: t_final / sample_time of a sampled loop.
+MAX_STEPS = 100_000_000
+MAX_SAMPLES = 10_000_000
+#: The longest horizon (s).
+MAX_T_FINAL = 1e6
+#: The largest sweep: samples per combination, and members in all.
+MAX_SWEEP = 1_000_000
+#: The learning gains λ_v1, λ_v2, λ_c1, γ lie in [MIN_GAIN, MAX_GAIN] (λ_c2, β: 0 or in that
+#: range), ς1 and Γ(0) in [MIN_GAIN, MAX_GAMMA]: the rates of eq. (15)-(17) and the gain
+#: conditions of eq. (47) stay representable in float64 (the paper: 0.1 to 2000).
+MIN_GAIN, MAX_GAIN = 1e-6, 1e6
+MAX_GAMMA = 1e9
+#: R of the cost x'Qx + R u² lies in [R_MIN, R_MAX] (its inverse enters eq. 26 and the CARE).
+R_MIN, R_MAX = 1e-6, 1e6
+#: Seeds are whole numbers in [0, MAX_SEED].
+MAX_SEED = 2**32 - 1
+#: The estimated memory of one run (saved series and data-grid constants, :func:`memory_estimate`)
+#: must stay below this many bytes.
+MAX_MEMORY = 2 * 1024**3
+
+_GAIN = Rule(low=MIN_GAIN, high=MAX_GAIN, low_open=False, high_open=False)
+_GAIN0 = Rule(low=0.0, high=MAX_GAIN, low_open=False, high_open=False)
+_SEED = Rule(low=0, high=MAX_SEED, low_open=False, high_open=False, integer=True)
+_TIME = Rule(low=0.0, high=MAX_T_FINAL, high_open=False)
+_TOL = Rule(low=0.0, high=1.0, high_open=False)
+
+
+def _count(high: float) -> Rule:
+    return Rule(low=1, high=high, low_open=False, high_open=False, integer=True)
+
+
 #: The rule of every numeric field, by its TOML key ``table.key``.
 RULES: dict[str, Rule] = {
-    "plant.n": _COUNT,
-    "plant.z_bound": _NONNEG,
+    "plant.n": _count(MAX_N),
+    "plant.z_bound": Rule(low=0.0, high=1e12, low_open=False, high_open=False),
     "nominal.Mf": _BOUND,
     "nominal.Mg": _BOUND,
     "nominal.sat_eps": _UNIT,
-    "cost.R": _POS,
+    "cost.R": Rule(low=R_MIN, high=R_MAX, low_open=False, high_open=False),
     "observer.eps": _UNIT,
     "observer.M": _BOUND,
     "observer.sat_eps": _UNIT,
-    "learning.lambda_v1": _POS,
-    "learning.lambda_v2": _POS,
-    "learning.lambda_c1": _POS,
-    "learning.lambda_c2": _NONNEG,
-    "learning.gamma": _POS,
-    "learning.beta": _NONNEG,
-    "learning.gamma_bound": _POS,
-    "learning.Gamma0": _POS,
-    "learning.seed": Rule(integer=True),
-    "learning.pi_rate": _POS,
-    "simulation.t_final": _POS,
-    "simulation.rtol": _POS,
-    "simulation.atol": _POS,
-    "simulation.dt": _POS,
-    "simulation.max_steps": _COUNT,
-    "simulation.save_dt": _POS,
-    "simulation.divergence_bound": _POS,
-    "loop.sample_time": _POS,
-    "loop.substeps": _COUNT,
-    "loop.noise_std": _NONNEG,
-    "loop.noise_seed": Rule(low=0, low_open=False, integer=True),
-    "loop.noise_bandwidth": _POS,
+    "learning.lambda_v1": _GAIN,
+    "learning.lambda_v2": _GAIN,
+    "learning.lambda_c1": _GAIN,
+    "learning.lambda_c2": _GAIN0,
+    "learning.gamma": _GAIN,
+    "learning.beta": _GAIN0,
+    "learning.gamma_bound": Rule(low=MIN_GAIN, high=MAX_GAMMA, low_open=False, high_open=False),
+    "learning.Gamma0": Rule(low=MIN_GAIN, high=MAX_GAMMA, low_open=False, high_open=False),
+    "learning.seed": _SEED,
+    "learning.theta0": Rule(low=-1e12, high=1e12, low_open=False, high_open=False),
+    "learning.pi_rate": _GAIN,
+    "learning.basis_size": _count(MAX_BASIS),
+    "learning.grid.points_per_axis": _count(MAX_GRID_AXIS),
+    "learning.grid.total_points": _count(MAX_POINTS),
+    # N of grid = { kind = "sobol" | "halton" | "uniform", ... }
+    "learning.grid.points": _count(MAX_POINTS),
+    "learning.grid.seed": _SEED,
+    "learning.grid.level": Rule(low=0, high=30, low_open=False, high_open=False, integer=True),
+    "simulation.t_final": _TIME,
+    "simulation.rtol": _TOL,
+    "simulation.atol": _TOL,
+    "simulation.dt": _TIME,
+    "simulation.max_steps": _count(MAX_STEPS),
+    "simulation.save_dt": _TIME,
+    "simulation.divergence_bound": Rule(low=0.0, high=1e100, high_open=False),
+    "loop.sample_time": _TIME,
+    "loop.substeps": _count(100_000),
+    "loop.checkpoint_every": _TIME,
+    "loop.plant_max_steps": Rule(low=1, high=1e7, low_open=False, high_open=False, integer=True),
+    "loop.noise_std": Rule(low=0.0, high=1e6, low_open=False, high_open=False),
+    "loop.noise_seed": _SEED,
+    "loop.noise_bandwidth": Rule(low=0.0, high=1e9, high_open=False),
     "loop.u_max": _BOUND,
     "loop.du_max": _BOUND,
-    "sweep.samples": _COUNT,
-    "sweep.seed": Rule(integer=True),
-    "sweep.t_final": _POS,
-    "sweep.save_dt": _POS,
-    "sweep.devices": _COUNT,
+    "sweep.samples": _count(MAX_SWEEP),
+    "sweep.members": _count(MAX_SWEEP),
+    "sweep.seed": _SEED,
+    "sweep.t_final": _TIME,
+    "sweep.save_dt": _TIME,
+    "sweep.devices": _count(4096),
 }
 
 #: The learning gains of eq. (15)-(17) (``[learning]`` keys, :class:`~esorl.LearningGains`).
@@ -126,6 +176,49 @@ GAIN_KEYS = ("lambda_v1", "lambda_v2", "lambda_c1", "lambda_c2", "gamma", "beta"
 def check(key: str, value: Any, name: str | None = None) -> float:
     """``value`` checked by the rule of ``key`` (``table.key``); errors name ``name`` or the key."""
     return RULES[key].check(name or key.split(".", 1)[1], value)
+
+
+def check_count(key: str, count: int, name: str | None = None) -> int:
+    """A size computed from the input (basis size, grid points, sweep members): a Python int
+    checked by the rule of ``key`` without converting it to a float first (no overflow)."""
+    rule = RULES[key]
+    if rule.high is not None and count > rule.high:
+        raise V.fail(name or key.split(".", 1)[1], count, rule.expected())
+    return int(rule.check(name or key.split(".", 1)[1], count))
+
+
+def check_ratio(t_final: float, step: float, limit: int, name: str, what: str = "steps") -> int:
+    """The count ``t_final / step`` (saved samples, fixed steps, sampled-loop samples), at most
+    ``limit``; computed in floats from checked finite positive numbers, so it cannot overflow
+    (``step = 1e-300`` gives a count of 1e300, which is rejected, not converted to an int)."""
+    count = t_final / step
+    if not math.isfinite(count) or count > limit:
+        raise V.fail(
+            name, step, f"a value with t_final / {name} <= {limit:.3g} {what} (t_final = "
+            f"{t_final:g} gives {count:.3g})"
+        )  # fmt: skip
+    return math.floor(count)
+
+
+def memory_estimate(n: int, p: int, l: int, points: int, saved: int) -> int:
+    """Bytes one run holds (float64): the saved series, 3 buffers of ``saved`` rows of the loop
+    state (x, z, x̂, Θv, Θc, Γ, J: n + p + (n + 1) + 2l + l² + 1), and the data-grid constants of
+    the learning laws (φ, φ_x, μ terms: ``points`` × l × (n + 4))."""
+    state = n + p + (n + 1) + 2 * l + l * l + 1
+    return 8 * (3 * saved * state + points * l * (n + 4))
+
+
+def check_memory(n: int, p: int, l: int, points: int, saved: int) -> int:
+    """:func:`memory_estimate`, rejected above :data:`MAX_MEMORY` (before anything is allocated)."""
+    need = memory_estimate(n, p, l, points, saved)
+    if need > MAX_MEMORY:
+        raise V.fail(
+            "memory", f"{need / 1024**3:.3g} GiB",
+            f"at most {MAX_MEMORY / 1024**3:g} GiB (n = {n}, p = {p}, l = {l} basis functions, "
+            f"{points} data points, {saved} saved samples: raise save_dt, or use fewer points "
+            "or basis functions)",
+        )  # fmt: skip
+    return need
 
 
 def check_gamma0(gamma0: Any, gamma_bound: Any, name: str = "Gamma0") -> None:
@@ -197,11 +290,28 @@ class SolverOptions:
             raise V.fail("gamma_switch", self.gamma_switch, "'event' or 'indicator'")
 
 
+def check_horizon(
+    t_final: float, options: SolverOptions, sample_time: float | None = None, name: str = "t_final"
+) -> None:
+    """A horizon that fits the machine: t_final <= :data:`MAX_T_FINAL`, t_final / save_dt + 1 <=
+    :data:`MAX_SAVED` saved samples, t_final / dt <= :data:`MAX_STEPS` fixed steps, and
+    t_final / sample_time <= :data:`MAX_SAMPLES` samples of a sampled loop (overflow-safe)."""
+    T = check("simulation.t_final", t_final, name)
+    check_ratio(T, options.save_dt, MAX_SAVED - 1, "save_dt", "saved samples")
+    if options.dt is not None:
+        check_ratio(T, options.dt, MAX_STEPS, "dt", "fixed steps")
+    if sample_time is not None:
+        check_ratio(T, sample_time, MAX_SAMPLES, "sample_time", "samples")
+
+
 # --- [loop] ------------------------------------------------------------------------------------
 #: Keys of the ``[loop]`` table (sampled-data loop).
 LOOP_KEYS = (
     "sample_time", "substeps", "noise_std", "noise_seed", "noise_bandwidth", "u_max", "du_max",
+    "observer", "plant_max_steps",
 )  # fmt: skip
+#: The observer schemes of the sampled controller (``[loop] observer``; esorl._loops.sampled).
+LOOP_OBSERVERS = ("held", "discrete")
 
 
 @dataclass(frozen=True)
@@ -233,14 +343,24 @@ class Actuator:
 
 @dataclass(frozen=True)
 class LoopOptions:
-    """The ``[loop]`` table: sample time, RK4 sub-steps, noise and actuator limits."""
+    """The ``[loop]`` table: sample time, RK4 sub-steps, noise and actuator limits, the observer
+    scheme (``"held"``: the continuous ESO with y held; ``"discrete"``: the exact discrete ESO)
+    and the plant solver's step budget per sample (``plant_max_steps``)."""
 
     sample_time: float | None = None
     substeps: int | None = None
     noise: Noise = field(default_factory=Noise)
     actuator: Actuator = field(default_factory=Actuator)
+    observer: str = "held"
+    plant_max_steps: int = 4096
 
     def __post_init__(self) -> None:
+        if self.observer not in LOOP_OBSERVERS:
+            what = "one of " + ", ".join(map(repr, LOOP_OBSERVERS))
+            raise V.fail("observer", self.observer, what)
+        object.__setattr__(
+            self, "plant_max_steps", int(check("loop.plant_max_steps", self.plant_max_steps))
+        )
         if self.sample_time is not None:
             object.__setattr__(self, "sample_time", check("loop.sample_time", self.sample_time))
         if self.substeps is not None:
@@ -256,6 +376,8 @@ class LoopOptions:
                 t.get("substeps"),
                 Noise(t.get("noise_std", 0.0), t.get("noise_seed", 0), t.get("noise_bandwidth")),
                 Actuator(t.get("u_max", math.inf), t.get("du_max", math.inf)),
+                t.get("observer", "held"),
+                t.get("plant_max_steps", 4096),
             )
 
     def substeps_for(self, eps: float, h: float | None) -> int:
@@ -319,6 +441,8 @@ def _distribution(key: str, text: str, kind: str, inner: str) -> list[Any] | Dis
     except ValueError:
         raise V.fail(key, text, f"{kind}(numbers)") from None
     if kind in ("uniform", "normal"):
+        if not all(map(math.isfinite, args)):
+            raise V.fail(key, text, f"{kind}(a, b) with finite numbers")
         if len(args) != 2 or (kind == "uniform" and not args[0] < args[1]):
             raise V.fail(key, text, f"{kind}(a, b) with a < b" if kind == "uniform" else
                          "normal(mean, std)")  # fmt: skip
@@ -326,12 +450,21 @@ def _distribution(key: str, text: str, kind: str, inner: str) -> list[Any] | Dis
             raise V.fail(key, text, "normal(mean, std) with std > 0")
         return Dist(kind, args[0], args[1])
     if kind == "linspace":
-        if len(args) != 3 or args[2] < 1 or args[2] != int(args[2]):
-            raise V.fail(key, text, "linspace(start, stop, count)")
+        if len(args) != 3 or not all(map(math.isfinite, args)) or args[2] != int(args[2]):
+            raise V.fail(key, text, "linspace(start, stop, count) with finite numbers")
+        if not 1 <= args[2] <= MAX_SWEEP:
+            raise V.fail(key, text, f"linspace(start, stop, count) with 1 <= count <= {MAX_SWEEP}")
         return [float(v) for v in np.linspace(args[0], args[1], int(args[2]))]
-    if len(args) not in (1, 2) or any(a != int(a) for a in args):
+    if (
+        len(args) not in (1, 2)
+        or not all(map(math.isfinite, args))
+        or any(a != int(a) for a in args)
+    ):
         raise V.fail(key, text, "range(stop) or range(start, stop) with integers")
-    vals = list(range(*[int(a) for a in args]))
+    span = range(*[int(a) for a in args])
+    if len(span) > MAX_SWEEP:
+        raise V.fail(key, text, f"a range of at most {MAX_SWEEP} values")
+    vals = list(span)
     if not vals:
         raise V.fail(key, text, "a non-empty range")
     return vals
@@ -371,6 +504,12 @@ class SweepSpec:
             self.t_final = check("sweep.t_final", self.t_final)
         if self.devices is not None:
             self.devices = int(check("sweep.devices", self.devices))
+        if self.t_final is not None:
+            check_ratio(self.t_final, self.save_dt, MAX_SAVED - 1, "save_dt", "saved samples")
+        members = self.samples
+        for values in self.vary.values():
+            members *= 1 if isinstance(values, Dist) else len(values)
+        check_count("sweep.members", members, "members (samples x the sizes of the value lists)")
         if self.backend not in ("local", "ray"):
             raise V.fail("backend", self.backend, "'local' or 'ray'")
         for key in self.vary:

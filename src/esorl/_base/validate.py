@@ -60,16 +60,12 @@ def scalar(
     high_open: bool = True,
     integer: bool = False,
 ) -> float:
-    """A finite real number, optionally inside an interval (open ends by default)."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise fail(name, value, "a real number") from None
-        if arr.shape != ():
-            raise fail(name, value, "a single real number")
-        value = float(arr)
-    v = float(value)
+    """A finite real number, optionally inside an interval (open ends by default).
+
+    Only numbers are numbers: a bool (``true``), a string (``"1e-6"``) or anything else that is
+    not an int, a float or a 0-d numeric array is rejected, never converted.
+    """
+    v = number(name, value)
     if not np.isfinite(v):
         raise fail(name, value, "a finite real number")
     if integer and v != int(v):
@@ -81,20 +77,72 @@ def scalar(
     return v
 
 
+def number(name: str, value: Any) -> float:
+    """``value`` as a float (inf and nan kept), if it is a number: an int or a float (not a bool),
+    or a 0-d array of a real numeric dtype; a string, a bool or a sequence is rejected."""
+    if isinstance(value, bool | np.bool_):
+        raise fail(name, value, "a real number (not true/false)")
+    if isinstance(value, int):
+        try:
+            return float(value)
+        except OverflowError:
+            raise fail(name, value, "a real number of magnitude < 1.8e308") from None
+    if isinstance(value, float | np.integer | np.floating):
+        return float(value)
+    if isinstance(value, str | bytes):
+        raise fail(name, value, "a real number (not a string)")
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        raise fail(name, value, "a real number") from None
+    if arr.dtype.kind not in "iuf":
+        raise fail(name, value, "a real number")
+    if arr.shape != ():
+        raise fail(name, value, "a single real number")
+    return float(arr)
+
+
+def numeric_array(name: str, value: Any, expected: str) -> np.ndarray:
+    """``value`` as a float array if every entry is a number (no bool, no string), else the error
+    ``expected`` (a ragged list is rejected too)."""
+    if isinstance(value, str | bytes | bool | np.bool_):
+        raise fail(name, value, expected)
+    stack = [value]
+    while stack:  # NumPy reads [True, 1.5] as [1.0, 1.5]: look at the items of nested lists
+        item = stack.pop()
+        if isinstance(item, list | tuple):
+            stack.extend(item)
+        elif isinstance(item, str | bytes | bool | np.bool_):
+            raise fail(name, value, expected)
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raise fail(name, value, expected) from None
+    if raw.dtype.kind not in "iuf":
+        raise fail(name, value, expected)
+    return raw.astype(float)
+
+
 def interval(
     low: float | None, high: float | None, low_open: bool, high_open: bool, integer: bool = False
 ) -> str:
     """The interval in words: ``a number > 0``, ``a whole number >= 1``, ``a number in (0, 1)``."""
     what = "a whole number" if integer else "a number"
+
+    def _num(v: float) -> str:  # whole-number bounds up to 10 digits written out (4294967295)
+        return f"{int(v)}" if integer and v == int(v) and abs(v) < 1e10 else f"{v:g}"
+
     if low is None and high is None:
         return what
     if high is None:
-        return f"{what} {'>' if low_open else '>='} {low:g}"
+        assert low is not None
+        return f"{what} {'>' if low_open else '>='} {_num(low)}"
     if low is None:
-        return f"{what} {'<' if high_open else '<='} {high:g}"
+        return f"{what} {'<' if high_open else '<='} {_num(high)}"
+    assert low is not None
     lb = "(" if low_open else "["
     hb = ")" if high_open else "]"
-    return f"{what} in {lb}{low:g}, {high:g}{hb}"
+    return f"{what} in {lb}{_num(low)}, {_num(high)}{hb}"
 
 
 def positive(name: str, value: Any) -> float:
@@ -111,10 +159,7 @@ def vector(
     allow_inf: bool = False,
 ) -> np.ndarray:
     """A 1-D float vector of the given length (a scalar is not accepted)."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise fail(name, value, f"a list of {length or ''} numbers".replace("  ", " ")) from None
+    arr = numeric_array(name, value, f"a list of {length or ''} numbers".replace("  ", " "))
     if arr.ndim != 1 or (length is not None and arr.shape[0] != length):
         exp = f"a vector of length {length}" if length is not None else "a 1-D vector"
         if what:
@@ -128,10 +173,7 @@ def vector(
 
 def matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
     """A float matrix of the given shape."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise fail(name, value, f"a {shape[0]}x{shape[1]} matrix of numbers") from None
+    arr = numeric_array(name, value, f"a {shape[0]}x{shape[1]} matrix of numbers")
     if arr.shape != shape:
         raise fail(name, value, f"a {shape[0]}x{shape[1]} matrix (got shape {arr.shape})")
     if not np.isfinite(arr).all():
@@ -146,6 +188,40 @@ def positive_definite(name: str, value: np.ndarray) -> np.ndarray:
     eig = np.linalg.eigvalsh(value)
     if eig.min() <= 0:
         raise fail(name, value, f"a positive-definite matrix (smallest eigenvalue {eig.min():.3g})")
+    return value
+
+
+def text_problem(value: str) -> str | None:
+    """Why matplotlib cannot draw ``value`` as a title or legend entry, or None when it can.
+
+    Text without an unescaped ``$`` is plain text; text with one must be valid math text on its own
+    (balanced ``$...$`` that matplotlib's mathtext parser accepts), so that it stays valid inside a
+    label that has math text of its own.
+    """
+    dollars = value.count("$") - value.count(r"\$")
+    if dollars == 0:
+        return None
+    if dollars % 2:
+        return r"an unbalanced '$' (write \$ for a dollar sign)"
+    from matplotlib.mathtext import MathTextParser  # heavy: only for text with math in it
+
+    try:
+        MathTextParser("path").parse(value)
+    except (ValueError, RuntimeError) as err:
+        return "math text that matplotlib cannot parse (" + " ".join(str(err).split())[:120] + ")"
+    return None
+
+
+def label(name: str, value: Any, max_length: int = 200) -> str:
+    """A name drawn in figures (experiment ``name``, ``basis_names``): a non-empty string of at
+    most ``max_length`` printable characters that matplotlib can draw (:func:`text_problem`)."""
+    if not isinstance(value, str) or not value.strip():
+        raise fail(name, value, "a non-empty string")
+    if len(value) > max_length or any(ord(c) < 32 for c in value):
+        raise fail(name, value, f"text of at most {max_length} printable characters")
+    problem = text_problem(value)
+    if problem is not None:
+        raise fail(name, value, f"text matplotlib can draw, not {problem}")
     return value
 
 

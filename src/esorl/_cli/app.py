@@ -1,33 +1,113 @@
-"""Command-line interface: esorl run, check, reproduce, compare, sweep, loop."""
+"""Command-line interface: esorl run, check, reproduce, compare, sweep, loop, zoo.
+
+Exit codes (one meaning each, :data:`EXIT_CODES`): 0 ok; 1 the run failed (its status says why:
+diverged, left X, the solver stopped, no control authority, ...) or ``esorl check`` found a
+check that FAILs; 2 bad input (a :class:`~esorl.ConfigError`: the file, an option, a path, a
+checkpoint); 3 an internal error (a bug): one line on the console and the traceback in a log file
+(:func:`internal_error_log`).
+"""
 
 from __future__ import annotations
 
 import atexit
+import datetime
 import json
 import logging
 import os
 import shutil
 import sys
+import tempfile
 import time
+import traceback
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from typer.core import TyperGroup
 
 from esorl._base.errors import ConfigError
 from esorl._cli import compare as cli_compare
+from esorl._cli import inputs
 from esorl._cli import loop as cli_loop
 from esorl._cli import reproduce as cli_reproduce
 from esorl._cli import sweep as cli_sweep
 from esorl._cli import zoo as cli_zoo
 
+#: The exit codes of every command.
+EXIT_CODES = {
+    0: "ok (esorl check: no check FAILs)",
+    1: "the run failed: its status says why (diverged, left X, the solver stopped, no control "
+    "authority, A4 = 0, policy not stabilising); everything it computed is written all the same. "
+    "esorl check: a check FAILs",
+    2: "bad input: the experiment file, an option or a path (a configuration error, the message "
+    "names the parameter, the value and what was expected)",
+    3: "internal error (a bug in esorl): one line here, the traceback in the log file it names",
+}
+
+_HELP = (
+    "ESO-based reinforcement-learning disturbance-rejection control (esorl).\n\n"
+    "Exit codes: 0 ok; 1 the run failed (diverged, left X, the solver stopped, no control "
+    "authority, ...: the status says why; esorl check: a check FAILs); 2 bad input (the file, an "
+    "option or a path: a configuration error naming it); 3 an internal error (a one-line "
+    "message and the log file holding the traceback, in $ESORL_LOG_DIR or <temp dir>/esorl-logs)."
+    ' Details in the README, section "Command line".'
+)
+
+
+def internal_error_log(err: BaseException, argv: list[str] | None = None) -> Path:
+    """Write the traceback of an internal error to a log file and return its path.
+
+    The folder is ``$ESORL_LOG_DIR`` if set, else ``<temp dir>/esorl-logs``; the file is named
+    after the time and the process id, and holds the command line and the traceback.
+    """
+    folder = Path(os.environ.get("ESORL_LOG_DIR") or Path(tempfile.gettempdir()) / "esorl-logs")
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"esorl-{stamp}-{os.getpid()}.log"
+        with path.open("a", encoding="utf-8") as fh:
+            fh.write(f"esorl {' '.join(argv if argv is not None else sys.argv[1:])}\n")
+            fh.write("".join(traceback.format_exception(err)))
+    except OSError:  # no writable log folder: a file in the temp dir
+        fd, name = tempfile.mkstemp(prefix="esorl-", suffix=".log")
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write("".join(traceback.format_exception(err)))
+        path = Path(name)
+    return path
+
+
+class _Commands(TyperGroup):
+    """The command group: a :class:`~esorl.ConfigError` that a command lets through exits 2 with
+    its message, any other exception exits 3 with one line and a log file (:data:`EXIT_CODES`)."""
+
+    def invoke(self, ctx: typer.Context) -> Any:  # type: ignore[override]
+        try:
+            return super().invoke(ctx)  # type: ignore[arg-type]
+        except (typer.Exit, typer.Abort, typer.TyperException, SystemExit):
+            raise  # exit codes, and usage errors (exit 2) that typer reports itself
+        except ConfigError as err:
+            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
+            raise typer.Exit(2) from None
+        except Exception as err:  # an internal error: never a traceback on the console
+            log = internal_error_log(err)
+            first = (str(err).splitlines() or [""])[0][:200]
+            console.print(
+                f"[bold red]internal error[/] ({type(err).__name__}: {escape(first)}); this is a "
+                f"bug in esorl, the traceback is in {escape(str(log))}"
+            )
+            raise typer.Exit(3) from None
+
+
 app = typer.Typer(
+    cls=_Commands,
     add_completion=False,
     no_args_is_help=True,
-    help="ESO-based reinforcement-learning disturbance-rejection control (esorl).",
+    pretty_exceptions_enable=False,
+    help=_HELP,
 )
 console = Console()
 
@@ -94,17 +174,28 @@ def run(
     stepped every h) when a sample time is given here or in the loop table of the file.
 
     Exit code 0: status "ok"; 1: the run failed (diverged, the solver stopped, the state left X
-    and did not come back, the learned policy does not stabilise the nominal model), everything
-    it computed written all the same; 2: bad input (the configuration).
+    and did not come back, no control authority, A4 = 0, the learned policy does not stabilise
+    the nominal model), everything it computed written all the same; 2: bad input (the
+    configuration, an option, the output path: checked before the run); 3: an internal error.
     """
+    from esorl._experiments.run import check_run, run_sampled
     from esorl._experiments.run import run as run_experiment
-    from esorl._experiments.run import run_sampled
 
     t_start = time.perf_counter()
+    try:
+        t_final = inputs.number("simulation.t_final", t_final, "--t-final")
+        sample_time = inputs.number("loop.sample_time", sample_time, "--sample-time")
+        checkpoint_every = inputs.number(
+            "loop.checkpoint_every", checkpoint_every, "--checkpoint-every"
+        )
+        inputs.read_file(file, "FILE")
+        inputs.read_file(resume, "--resume")
+    except ConfigError as err:
+        console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
+        raise typer.Exit(2) from None
     with _progress() as prog:
         task = prog.add_task(f"loading {file}", total=None)
         exp = _load(file)
-        prog.update(task, description=f"compiling and simulating '{exp.name}'")
         try:
             h = sample_time if sample_time is not None else exp.loop.sample_time
             if h is None and (checkpoint_every is not None or resume is not None):
@@ -112,13 +203,20 @@ def run(
                     "--checkpoint-every/--resume: checkpoints are for the sampled loop; expected "
                     "--sample-time or [loop] sample_time"
                 )
+            check_run(
+                exp, t_final=t_final, sample_time=h,
+                names=("--t-final", "--sample-time" if sample_time is not None else "sample_time"),
+            )  # fmt: skip
+            inputs.out_dir(out)
+            ck_path = out / "checkpoint.npz" if checkpoint_every else None
+            inputs.write_file(ck_path, "--out")
+            prog.update(task, description=f"compiling and simulating '{exp.name}'")
             if h is None:
                 result = run_experiment(exp, **({} if t_final is None else {"t_final": t_final}))
             else:
                 result = run_sampled(
                     exp, t_final=t_final, sample_time=h, checkpoint_every=checkpoint_every,
-                    checkpoint_path=out / "checkpoint.npz" if checkpoint_every else None,
-                    resume=resume,
+                    checkpoint_path=ck_path, resume=resume,
                 )  # fmt: skip
         except ConfigError as err:
             console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
@@ -141,8 +239,13 @@ def _print_summary(s: dict, out: Path) -> None:
     """The summary as a table: the status and its checks first (red when they fail), then the
     learned weights and the run's numbers; the warnings below it."""
     ok = s["status"] == "ok"
-    colour = "green" if ok else "red"
-    verdict = "ok" if ok else "failed (see status)"
+    n_warn = len(s.get("warnings") or [])
+    colour = ("yellow" if n_warn else "green") if ok else "red"
+    verdict = (
+        (f"ok, {n_warn} warning{'s' if n_warn > 1 else ''}" if n_warn else "ok")
+        if ok
+        else ("failed (see status)")
+    )
     t = Table(title=f"{escape(s['name'])}: [{colour}]{verdict}[/]", show_header=False)
     t.add_row("status", f"[{colour}]{escape(s['status'])}[/]")
     for key in ("converged", "policy_stabilising", "v_positive_on_grid", "x_returned_to_set"):
@@ -187,14 +290,22 @@ def check(
 ) -> None:
     """Report, before the run, whether the learning can work: A3 (eq. 29), A4 (eq. 30), the ESO
     bounds, the gain conditions of eq. 47, the initial policy's admissibility, the learning rates
-    and (linear nominal model, quadratic basis) the other equilibria of the learning."""
+    and (linear nominal model, quadratic basis) the other equilibria of the learning.
+
+    Exit code 0: no line FAILs (pass, warn and info lines only); 1: at least one FAILs (a
+    hypothesis of Theorem 1 that can be checked is violated: the run cannot be trusted), with
+    ``--json`` too; 2: the file is not valid; 3: an internal error.
+    """
     from esorl._experiments.checks import check_experiment
     from esorl._experiments.diagnostics import learning_checks
 
     exp = _load(file)
     report = check_experiment(exp) + learning_checks(exp)
+    failed = [c for c in report if c.level == "fail"]
     if as_json:
-        console.print_json(json.dumps([c.as_dict() for c in report]))
+        console.print_json(json.dumps([c.as_dict() for c in report], allow_nan=False))
+        if failed:
+            raise typer.Exit(1)
         return
     shown = {
         "pass": "[green]pass[/]",
@@ -211,13 +322,22 @@ def check(
             escape(c.note),
         )  # fmt: skip
     counts = {k: sum(c.level == k for c in report) for k in shown}
-    console.print(f"[green]{file} is valid[/]")
+    if failed:
+        names = ", ".join(c.name for c in failed)
+        console.print(
+            f"[bold red]{escape(str(file))} loads, but {len(failed)} check"
+            f"{'s' if len(failed) > 1 else ''} FAIL[/]: {escape(names)}"
+        )
+    else:
+        console.print(f"[green]{escape(str(file))} is valid[/]")
     console.print(t)
     console.print(
         ", ".join(f"{v} {k}" for k, v in counts.items())
         + " (warn: a sufficient condition or a diagnostic that does not hold; it does not predict"
         " a failure by itself)"
     )
+    if failed:
+        raise typer.Exit(1)
 
 
 for _commands in (cli_reproduce, cli_sweep, cli_compare, cli_loop, cli_zoo):
@@ -266,7 +386,15 @@ def main() -> None:
     after the exit handlers registered since this module was imported.
     """
     try:
-        app()
+        try:
+            app()
+        except Exception as err:  # outside a command (parsing, the group): an internal error too
+            log = internal_error_log(err)
+            console.print(
+                f"[bold red]internal error[/] ({type(err).__name__}); this is a bug in esorl, "
+                f"the traceback is in {escape(str(log))}"
+            )
+            raise SystemExit(3) from None
     except SystemExit as stop:
         fast = os.environ.get("ESORL_FAST_EXIT", "1") != "0"
         if fast and (stop.code is None or isinstance(stop.code, int)):

@@ -8,9 +8,11 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from esorl._base.errors import ConfigError
+from esorl._cli import inputs
 
 console = Console()
 
@@ -36,15 +38,33 @@ def register(app: typer.Typer) -> None:
             False, "--no-remedy", help="Skip the esorl + remedy rows (precondition = true)."
         ),
         no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
+        peers: list[str] = typer.Option(
+            [], "--peers", help="Add rows of other libraries: 'mpc' (do-mpc NMPC, esorl[mpc])."
+        ),
+        mpc_horizon: float = typer.Option(1.0, help="NMPC prediction horizon (s)."),
+        mpc_sample_time: float = typer.Option(0.05, help="NMPC sample time h (s)."),
     ) -> None:
         """Run esorl, the oracle, classic ADRC, RL without the observer and LQR + ESO on the
         same plant (and on the disturbance-free nominal plant); write comparison.md/.csv/.json,
-        series.npz and overlaid plots of x, u and the cumulative cost to OUT."""
+        series.npz and overlaid plots of x, u and the cumulative cost to OUT.
+
+        Exit code 0: esorl's runs are "ok"; 1: one of esorl's runs failed (its status says why);
+        2: bad input (the file, an option, OUT: checked before the runs); 3: an internal error."""
         from esorl._config.load import load_experiment
+        from esorl._experiments.run import check_run
         from esorl._studies.compare import compare as run_compare
+        from esorl._studies.peers_mpc import MpcOptions
 
         try:
+            t_final = inputs.number("simulation.t_final", t_final, "--t-final")
+            omega_c = inputs.positive(omega_c, "--omega-c")
+            band = inputs.positive(band, "--band")
+            inputs.positive(mpc_horizon, "--mpc-horizon")
+            inputs.positive(mpc_sample_time, "--mpc-sample-time")
+            inputs.read_file(file, "FILE")
             exp = load_experiment(file)
+            check_run(exp, t_final=t_final, names=("--t-final", "sample_time"))
+            inputs.out_dir(out)  # before the work: a bad --out fails now, not after the runs
             remedy = None
             if not no_remedy and exp.remedy is None:
                 cfg = copy.deepcopy(exp.config)
@@ -58,9 +78,13 @@ def register(app: typer.Typer) -> None:
                     band=band,
                     alphas=() if no_study else (0.5, 0.2, 0.1, 0.0),
                     remedy=remedy,
+                    peers=tuple(peers),
+                    mpc_options=MpcOptions(sample_time=mpc_sample_time, horizon=mpc_horizon)
+                    if "mpc" in peers
+                    else None,
                 )
         except ConfigError as err:
-            console.print(f"[bold red]configuration error[/]: {err}")
+            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
             raise typer.Exit(2) from None
         cmp.save(out, figures=not no_figures)
         if exp.source is not None:
@@ -70,7 +94,7 @@ def register(app: typer.Typer) -> None:
         for c in ("controller", "variant", "status", *cols):
             t.add_column(c)
         for r in cmp.runs:
-            status = r.status if r.status == "ok" else "[red]" + r.status + "[/]"
+            status = escape(r.status) if r.status == "ok" else "[red]" + escape(r.status) + "[/]"
             t.add_row(r.controller, r.variant, status, *(_cell(r.metrics[c]) for c in cols))
         Console(width=max(console.width, 150)).print(t)
         console.print(f"results written to [bold]{out}[/]")

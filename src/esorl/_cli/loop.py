@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from esorl._base.errors import ConfigError
+from esorl._cli import inputs
 
 console = Console()
 
@@ -29,14 +30,33 @@ def run_loop(
     """Load ``file``, run :func:`esorl.run_sampled`, write the result to ``out``.
 
     With ``checkpoint_every`` the loop state is checkpointed to ``checkpoint`` (default
-    ``out/checkpoint.npz``); ``resume`` continues from such a file bit-for-bit.
+    ``out/checkpoint.npz``); ``resume`` continues from such a file bit-for-bit. Every option and
+    path is checked before the run (:mod:`esorl._cli.inputs`): a bad one raises
+    :class:`~esorl.ConfigError` before any work.
     """
     from esorl._config.load import load_experiment
-    from esorl._experiments.run import run_sampled
+    from esorl._experiments.run import check_run, run_sampled
 
     t_start = time.perf_counter()
+    t_final = inputs.number("simulation.t_final", t_final, "--t-final")
+    sample_time = inputs.number("loop.sample_time", sample_time, "--sample-time")
+    checkpoint_every = inputs.number(
+        "loop.checkpoint_every", checkpoint_every, "--checkpoint-every"
+    )
+    inputs.read_file(file, "FILE")
+    inputs.read_file(resume, "--resume")
+    inputs.write_file(checkpoint, "--checkpoint")
     exp = load_experiment(file)
+    h = sample_time if sample_time is not None else exp.loop.sample_time
+    if h is None:
+        raise ConfigError("--sample-time: missing; expected a sample time (s) here or in [loop]")
+    check_run(
+        exp, t_final=t_final, sample_time=h,
+        names=("--t-final", "--sample-time" if sample_time is not None else "sample_time"),
+    )  # fmt: skip
+    inputs.out_dir(out)
     ck_path = checkpoint or (out / "checkpoint.npz" if checkpoint_every is not None else None)
+    inputs.write_file(ck_path, "--checkpoint")
     result = run_sampled(
         exp,
         t_final=t_final,
@@ -72,7 +92,11 @@ def register(app: typer.Typer) -> None:
         resume: Path | None = typer.Option(None, "--resume", help="Continue from a checkpoint."),
         no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
     ) -> None:
-        """Run FILE as a sampled-data loop (controller at h, plant continuous) and write OUT."""
+        """Run FILE as a sampled-data loop (controller at h, plant continuous) and write OUT.
+
+        Exit code 0: status "ok"; 1: the run failed (its status says why), everything written;
+        2: bad input (the file, an option, a path, a checkpoint), checked before the run; 3: an
+        internal error (the traceback in the log file it names)."""
         try:
             result = run_loop(
                 file,
@@ -85,7 +109,7 @@ def register(app: typer.Typer) -> None:
                 figures=not no_figures,
             )
         except ConfigError as err:  # includes CheckpointError
-            console.print(f"[bold red]configuration error[/]: {err}")
+            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
             raise typer.Exit(2) from None
         s = result.summary()
         console.print(

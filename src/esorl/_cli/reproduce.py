@@ -6,6 +6,9 @@ from pathlib import Path
 
 import typer
 
+from esorl._base.errors import ConfigError
+from esorl._cli import inputs
+
 
 def register(app: typer.Typer) -> None:
     """Add the ``reproduce`` command to the esorl CLI."""
@@ -15,9 +18,17 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(Path("reproduction"), "--out", help="output directory"),
     ) -> None:
         """Run all experiments of the paper (paper settings and the remedy, side by side), write
-        Figs 1, 3, 4, 6-14, report.md and report.json into OUT."""
+        Figs 1, 3, 4, 6-14, report.md and report.json into OUT.
+
+        Exit code 0: done; 2: OUT is not a writable directory (checked before the work); 3: an
+        internal error (the traceback in the log file it names)."""
         from esorl._studies.reproduce import reproduce as run_all
 
+        try:
+            inputs.out_dir(out, "--out")  # before the work: a bad --out fails now
+        except ConfigError as err:
+            typer.echo(f"configuration error: {err}")
+            raise typer.Exit(2) from None
         res = run_all(out)
         typer.echo(
             f"wrote {out}/report.md, report.json and {len(res['figures'])} figures "

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +12,8 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from esorl._base.errors import ConfigError
+from esorl._cli import inputs
+from esorl._loops.result import dumps_strict
 
 console = Console()
 
@@ -29,6 +30,18 @@ def sweep(
     seed: int | None = typer.Option(None, help="Seed of the random draws."),
     out: Path = typer.Option(Path("sweep_out"), "--out", "-o", help="Output directory."),
     backend: str | None = typer.Option(None, help="'local' (default) or 'ray'."),
+    address: str | None = typer.Option(
+        None,
+        "--address",
+        help="Ray cluster to join (with --backend ray; default $RAY_ADDRESS, else the cluster last "
+        "started on this machine, else a new local one).",
+    ),
+    chunk: int | None = typer.Option(
+        None,
+        "--chunk",
+        help="Members per task / compiled call (default: Ray about 4 chunks per cluster CPU, at "
+        "most 1024; local 1024).",
+    ),
     t_final: float | None = typer.Option(None, help="Horizon of every member (s)."),
     save_dt: float | None = typer.Option(None, help="Saved-series spacing (s), default 0.05."),
     no_plots: bool = typer.Option(False, "--no-plots", help="Skip the summary plots."),
@@ -39,6 +52,7 @@ def sweep(
     from esorl._studies.sweep import run_sweep, summary
 
     try:
+        inputs.out_dir(out)  # before the runs: a bad --out fails now, not after them
         exp = load_experiment(file)
         base = exp.sweep or SweepSpec(vary={})
         extra = {}
@@ -64,17 +78,18 @@ def sweep(
     with Progress(*cols, console=console) as prog:
         task = prog.add_task(f"sweep '{exp.name}' ({spec.backend})", total=None)
 
-        def progress(groups: int, done: int, total: int) -> None:
-            prog.update(task, completed=done, total=total, description=f"{groups} group(s) done")
+        def progress(chunks: int, done: int, total: int) -> None:
+            prog.update(task, completed=done, total=total, description=f"{chunks} chunk(s) done")
 
         try:
-            result = run_sweep(exp.config, spec, out, progress=progress, plots=not no_plots)
+            result = run_sweep(exp.config, spec, out, progress=progress, plots=not no_plots,
+                               address=address, chunk_members=chunk)  # fmt: skip
         except ConfigError as err:
             console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
             raise typer.Exit(2) from None
     s = summary(result)
-    (out / "summary.json").write_text(json.dumps(s, indent=2))
-    console.print_json(json.dumps(s))
+    (out / "summary.json").write_text(dumps_strict(s, indent=2))
+    console.print_json(dumps_strict(s))
     console.print(f"{len(result)} members written to [bold]{out}/sweep.csv[/]")
 
 

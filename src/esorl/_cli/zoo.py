@@ -10,6 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from esorl._base.errors import ConfigError
+from esorl._cli import inputs
 
 console = Console()
 
@@ -49,6 +50,8 @@ def register(app: typer.Typer) -> None:
         law_list = [s.strip() for s in laws.split(",") if s.strip()]
         subs = [s.strip() for s in only.split(",") if s.strip()] if only else None
         try:
+            t_final = inputs.number("simulation.t_final", t_final, "--t-final")
+            inputs.out_dir(out)  # before the runs: a bad --out fails now, not after them
             paths = list(files) if files else default_files(Path.cwd())
 
             def progress(row: dict) -> None:

@@ -21,6 +21,7 @@ from esorl._base.errors import ConfigError
 from esorl._base.expressions import (
     CONSTANTS,
     FUNCTIONS,
+    MAX_CONSTANT,
     PlantFn,
     StateFn,
     TimeFn,
@@ -31,17 +32,23 @@ from esorl._base.expressions import (
 from esorl._base.options import (
     GAIN_KEYS,
     LOOP_KEYS,
+    MAX_SAVED,
+    RULES,
     SPEC_KEYS,
     LoopOptions,
     SolverOptions,
     SweepSpec,
     check,
+    check_count,
+    check_horizon,
+    check_memory,
 )
 from esorl._core.basis import Basis, check_points, grid
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import LAWS, LearningGains
 from esorl._core.observer import ESO, gains_from_poles
 from esorl._core.plant import Cost, NominalModel, Plant
+from esorl._core.points import point_set
 from esorl._core.reference import care, lqr_weights, weights_in_basis
 
 TABLES: dict[str, tuple[str, ...]] = {
@@ -175,13 +182,13 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
     sweep = SweepSpec.from_table(sweep_t) if sweep_t else None
 
     with V.context("[plant]"):
-        n = int(V.scalar("n", V.required("[plant]", P, "n"), low=1, low_open=False, integer=True))
+        n = int(check("plant.n", V.required("[plant]", P, "n"), "n"))
         zd = P.get("zero_dynamics", [])
         if isinstance(zd, str):
             zd = [zd]
         if not isinstance(zd, list):
             raise V.fail("zero_dynamics", zd, "a list of expressions, one per z_i")
-        p = len(zd)
+        p = int(check_count("plant.n", len(zd), "zero_dynamics (their number p)")) if zd else 0
         xs, zs = symbol_names("x", n), symbol_names("z", p)
         plant_syms = [*xs, *zs, "w", "t"]
         consts = _constants(cfg.get("constants", {}), plant_syms)
@@ -195,9 +202,9 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
             parse(e, plant_syms, name=f"zero_dynamics[{i}]", names=consts) for i, e in enumerate(zd)
         ]
         w_e = parse(P.get("disturbance", "0"), ["t"], name="disturbance", names=consts)
-        fg = to_jax([f_e, g_e], plant_syms)
-        fz = to_jax(zd_e, plant_syms) if p else None
-        wf = to_jax([w_e], ["t"])
+        fg = to_jax([f_e, g_e], plant_syms, ["f", "g"])
+        fz = to_jax(zd_e, plant_syms, [f"zero_dynamics[{i}]" for i in range(p)]) if p else None
+        wf = to_jax([w_e], ["t"], ["disturbance"])
         plant = Plant(
             n=n,
             f=PlantFn(fg, 0),
@@ -220,7 +227,7 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         eso = ESO(L, eps, O.get("M"), sat_eps)
 
     with V.context("[nominal]"):
-        nom_fn = to_jax([f0_e, g0_e], xs)
+        nom_fn = to_jax([f0_e, g0_e], xs, ["f0", "g0"])
         nominal = NominalModel(
             n,
             f0=StateFn(nom_fn, 0),
@@ -233,7 +240,7 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
     with V.context("[cost]"):
         Qv = V.required("[cost]", C, "Q")
         if isinstance(Qv, str):
-            q_fn = to_jax([parse(Qv, xs, name="Q", names=consts)], xs)
+            q_fn = to_jax([parse(Qv, xs, name="Q", names=consts)], xs, ["Q"])
             cost = Cost(StateFn(q_fn, 0), V.required("[cost]", C, "R"))
         else:
             cost = Cost(V.matrix("Q", Qv, (n, n)), V.required("[cost]", C, "R"), n=n)
@@ -242,10 +249,11 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         basis_src = V.required("[learning]", Lr, "basis")
         if not isinstance(basis_src, list) or not basis_src:
             raise V.fail("basis", basis_src, "a non-empty list of expressions in " + ", ".join(xs))
+        check_count("learning.basis_size", len(basis_src), "basis (its size l)")
         b_e = [parse(e, xs, name=f"basis[{i}]", names=consts) for i, e in enumerate(basis_src)]
         _distinct_functions(b_e, basis_src)
-        b_fn = to_jax(b_e, xs)
-        names = Lr.get("basis_names", [str(e) for e in basis_src])
+        b_fn = to_jax(b_e, xs, [f"basis[{i}]" for i in range(len(b_e))])
+        names = _labels("basis_names", Lr.get("basis_names", [str(e) for e in basis_src]))
         basis = Basis(StateFn(b_fn), n, names)
         points, box = _grid(V.required("[learning]", Lr, "grid"), n)
         gains = LearningGains(**{k: Lr[k] for k in GAIN_KEYS if k in Lr})
@@ -282,12 +290,18 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         z0 = V.vector("z", I0.get("z", [0.0] * p), p, what="one value per zero-dynamics state")
 
     with V.context("[simulation]"):
-        t_final = V.positive("t_final", S.get("t_final", 20.0))
+        t_final = check("simulation.t_final", S.get("t_final", 20.0), "t_final")
         opt_keys = {k: S[k] for k in S if k != "t_final"}
         try:
             options = SolverOptions(**opt_keys)
         except TypeError as err:
             raise ConfigError(f"{err}") from err
+        check_horizon(t_final, options)
+    with V.context("[loop]"):
+        if loop.sample_time is not None:
+            check_horizon(t_final, options, loop.sample_time)
+    saved = min(int(t_final / options.save_dt) + 1, MAX_SAVED)
+    check_memory(n, p, l, int(np.asarray(points).shape[0]), saved)
 
     with V.context("[reference]"):
         theta_ref = _reference(Rf, controller, box, l)
@@ -299,9 +313,9 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
             if zb is None
             else V.scalar("z_bound", zb, low=0, low_open=False)
         )
-    name = cfg.get("name") or (path.stem if path else "experiment")
+    name = V.label("name", cfg.get("name") or (path.stem if path else "experiment"))
     return Experiment(
-        name=str(name),
+        name=name,
         plant=plant,
         controller=controller,
         x0=x0,
@@ -334,7 +348,10 @@ def _constants(table: Any, symbols: list[str]) -> dict[str, Any]:
                 raise V.fail(
                     key, value, "a name that is not a state, w, t, f0, g0, a function or pi/e"
                 )
-            out[key] = sp.Float(V.scalar(key, value))
+            big = MAX_CONSTANT
+            out[key] = sp.Float(
+                V.scalar(key, value, low=-big, high=big, low_open=False, high_open=False)
+            )
     return out
 
 
@@ -345,7 +362,7 @@ def _distinct_functions(exprs: list[Any], source: list[Any]) -> None:
     for i, e in enumerate(exprs):
         if not e.free_symbols:
             raise V.fail(f"basis[{i}]", source[i], "a function of the state (a constant is not)")
-        key = sp.expand(e)
+        key = sp.expand(e) if _cheap_to_expand(e) else e
         if key in seen:
             raise V.fail(
                 f"basis[{i}]",
@@ -355,6 +372,34 @@ def _distinct_functions(exprs: list[Any], source: list[Any]) -> None:
         seen[key] = i
 
 
+def smolyak_size(n: int, level: int) -> int:
+    """The number of points of the Smolyak grid of ``level`` L in n dimensions, counted before it
+    is built: the nested Clenshaw-Curtis sets add Δ = 1, 2, 2, 4, 8, ... new nodes at the 1-D
+    levels 1, 2, 3, ..., so N = Σ_{s <= L} [x^s] (Σ_e Δ_{e+1} x^e)^n (2n² + 2n + 1 for L = 2)."""
+    delta = [1, 2] + [2 ** (e - 1) for e in range(2, level + 1)]
+    poly = [1] + [0] * level
+    for _ in range(n):
+        poly = [sum(poly[s - e] * delta[e] for e in range(s + 1)) for s in range(level + 1)]
+    return sum(poly)
+
+
+def _cheap_to_expand(e: Any) -> bool:
+    """Expanding ``e`` stays small: few operations and integer powers of at most 8 (a power of a
+    sum of many terms, ``(x1 + ... + x9)**40``, would expand into millions of terms)."""
+    if sp.count_ops(e) > 200:
+        return False
+    return all(
+        not (isinstance(q.exp, sp.Integer) and abs(int(q.exp)) > 8 and q.base.is_Add)
+        for q in e.atoms(sp.Pow)
+    )
+
+
+def _labels(key: str, value: Any) -> list[str]:
+    if not isinstance(value, list):
+        raise V.fail(key, value, "a list of strings, one per basis function")
+    return [V.label(f"{key}[{i}]", v) for i, v in enumerate(value)]
+
+
 def _grid(spec: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
     if not isinstance(spec, dict):
         raise V.fail(
@@ -362,13 +407,25 @@ def _grid(spec: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
             spec,
             "a table { box = [[lo, hi], ...], points = a } or { points = [[...], ...] }",
         )
-    V.keys("grid", spec, ("box", "points"))
+    if spec.get("kind", "grid") != "grid":  # Sobol, Halton, uniform, Smolyak (esorl._core.points)
+        if spec.get("kind") == "smolyak" and "level" in spec:
+            size = smolyak_size(n, int(check("learning.grid.level", spec["level"], "grid.level")))
+            check_count("learning.grid.total_points", size, "grid.level (points in all)")
+        return point_set(spec, n)
+    V.keys("grid", spec, ("kind", "box", "points"))
     pts = V.required("grid", spec, "points")
     if "box" in spec:
         box = np.asarray(spec["box"], dtype=float) if _is_box(spec["box"], n) else None
         if box is None:
             raise V.fail("grid.box", spec["box"], f"{n} intervals [low, high]")
+        counts = V.vector("grid.points", pts, n) if isinstance(pts, list) else [pts] * n
+        total = 1
+        for a in counts:
+            total *= int(check("learning.grid.points_per_axis", a, "grid.points"))
+        check_count("learning.grid.total_points", total, "grid.points (points in all, a^n)")
         return grid(box, pts), box
+    if isinstance(pts, list):
+        check_count("learning.grid.total_points", len(pts), "grid.points (points in all)")
     arr = check_points(pts, n)
     return arr, np.stack([arr.min(axis=0), arr.max(axis=0)], axis=1)
 
@@ -384,7 +441,7 @@ def _is_box(value: Any, n: int) -> bool:
 def _uniform_range(spec: Any) -> tuple[float, float] | None:
     if not isinstance(spec, dict):
         return None
-    lo, hi = spec["uniform"]
+    lo, hi = V.vector("theta0.uniform", spec["uniform"], 2)
     return float(lo), float(hi)
 
 
@@ -397,16 +454,21 @@ def _eps_linked(observer: dict[str, Any], nominal: dict[str, Any]) -> tuple[str,
 def _theta(spec: Any, l: int, name: str) -> np.ndarray:
     if isinstance(spec, dict):
         V.keys(name, spec, ("uniform", "seed"))
-        lo, hi = V.vector(f"{name}.uniform", V.required(name, spec, "uniform"), 2)
-        seed = int(V.scalar(f"{name}.seed", V.required(name, spec, "seed"), integer=True))
+        rng = V.vector(f"{name}.uniform", V.required(name, spec, "uniform"), 2)
+        lo, hi = (check("learning.theta0", v, f"{name}.uniform") for v in rng)
+        if not lo < hi:
+            raise V.fail(f"{name}.uniform", [lo, hi], "[lo, hi] with lo < hi")
+        seed = int(check("learning.seed", V.required(name, spec, "seed"), f"{name}.seed"))
         return np.random.default_rng(seed).uniform(lo, hi, size=l)
     if isinstance(spec, str):
         raise V.fail(
             name, spec, 'a number, a list of weights, { uniform = [lo, hi], seed = s } or "lqr"'
         )
-    if np.ndim(spec) == 0:
-        return np.full(l, V.scalar(name, spec))
-    return V.vector(name, spec, l, what="one weight per basis function")
+    if not isinstance(spec, list | tuple | np.ndarray):
+        return np.full(l, check("learning.theta0", spec, name))
+    arr = V.vector(name, spec, l, what="one weight per basis function")
+    RULES["learning.theta0"].check_rows(name, arr)
+    return arr
 
 
 def _reference(Rf: dict[str, Any], controller: ControlLaw, box: np.ndarray, l: int):

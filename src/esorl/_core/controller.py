@@ -21,14 +21,20 @@ from esorl._core.learning import Learner, LearningGains
 from esorl._core.observer import ESO
 from esorl._core.plant import Cost, NominalModel
 
+#: The discount state of the paper's law: none (a zero-size array, so that the flat state vector
+#: of eq. 15-17 is the paper's x̂, Θ_v, Θ_c, Γ exactly).
+NO_DISCOUNT = np.zeros(0)
+
 
 class ControllerState(NamedTuple):
-    """State of the controller: ESO estimate x̂ (n+1), critic Θ_v, actor Θ_c and gain Γ."""
+    """State of the controller: ESO estimate x̂ (n+1), critic Θ_v, actor Θ_c, gain Γ and the
+    discount α of the law ``"pi"`` (shape (1,); shape (0,), no state, for the paper's law)."""
 
     xhat: Array
     theta_v: Array
     theta_c: Array
     Gamma: Array
+    alpha: Array | np.ndarray = NO_DISCOUNT
 
 
 class ControlLaw(eqx.Module):
@@ -89,10 +95,13 @@ class ControlLaw(eqx.Module):
         theta_v: Array | np.ndarray | list[float] | float = 0.0,
         theta_c: Array | np.ndarray | list[float] | float | None = None,
         Gamma: Array | np.ndarray | float = 100.0,
+        alpha: float | None = None,
     ) -> ControllerState:
         """Initial state. Scalars broadcast (``Gamma=100`` means Γ(0) = 100 I).
 
-        ``theta_c`` defaults to ``theta_v`` (Θ_c(0) = Θ_v(0), as in the paper).
+        ``theta_c`` defaults to ``theta_v`` (Θ_c(0) = Θ_v(0), as in the paper). ``alpha``, the
+        discount α(0) of the law ``"pi"``, defaults to :meth:`~esorl.Learner.pi_alpha0` at x̄(0)
+        and Θ_c(0); the paper's law has no discount state.
         """
         l = self.learner.size
         m = self.n + 1
@@ -104,7 +113,16 @@ class ControlLaw(eqx.Module):
         else:
             G = V.positive_definite("Gamma0", V.matrix("Gamma0", Gamma, (l, l)))
         check_gamma0(np.linalg.eigvalsh(G)[-1], self.learner.gains.gamma_bound)
-        return ControllerState(jnp.asarray(xh), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G))
+        s = ControllerState(jnp.asarray(xh), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G))
+        if self.learner.law != "pi":
+            if alpha is not None:
+                raise V.fail("alpha", alpha, "no discount: only the law 'pi' has one")
+            return s
+        if alpha is None:
+            a = _pi_alpha0(self.learner, self.eso.output(s.xhat)[:-1], s.theta_c, s.Gamma)
+        else:
+            a = jnp.asarray(V.scalar("alpha", alpha, low=0.0, low_open=False))
+        return s._replace(alpha=jnp.reshape(a, (1,)))
 
     def xbar(self, state: ControllerState) -> Array:
         """Saturated ESO output x̄ (eq. 28), n+1 components."""
@@ -137,10 +155,21 @@ class ControlLaw(eqx.Module):
             state.xhat, y, nom.f0(state.xhat[:-1]), nom.g0(state.xhat[:-1]), u
         )
         xb = self.xbar(state)[:-1]
-        dv, dG, dc = self.learner.derivative(
-            xb, state.theta_v, state.theta_c, state.Gamma, gamma_active
-        )
-        return ControllerState(d_xhat, dv, dc, dG)
+        lr = self.learner
+        if lr.law == "pi":
+            alpha = jnp.asarray(state.alpha)
+            dv, dG, dc = lr.pi_derivative(
+                xb, state.theta_v, state.theta_c, state.Gamma, gamma_active, alpha
+            )
+            d_alpha = lr.discount_derivative(state.theta_c, state.Gamma, alpha)
+            return ControllerState(d_xhat, dv, dc, dG, d_alpha)
+        dv, dG, dc = lr.derivative(xb, state.theta_v, state.theta_c, state.Gamma, gamma_active)
+        return ControllerState(d_xhat, dv, dc, dG, jnp.zeros_like(state.alpha))
+
+
+@eqx.filter_jit
+def _pi_alpha0(learner: Learner, xbar: Array, theta_c: Array, Gamma: Array) -> Array:
+    return learner.pi_alpha0(xbar, theta_c, Gamma)
 
 
 def _weights(name: str, value: Any, l: int) -> np.ndarray:

@@ -72,6 +72,15 @@ class PointTerms(NamedTuple):
     u0: Array  # û0(x, Θ_c) (eq. 26)
 
 
+class PiParts(NamedTuple):
+    """The terms of eq. (15) at the actor for the law ``"pi"`` (trajectory point x̄, data points)."""
+
+    t: PointTerms
+    gi: PointTerms
+    phi_t: Array  # φ(x̄)
+    phi_i: Array  # φ(x^i), shape (N, l)
+
+
 class PointData(NamedTuple):
     """The parts of eq. (7) and (15)-(17) that depend on the point x only (not on Θ, Γ).
 
@@ -97,6 +106,8 @@ GRID_DOTS_FROM_L = 5
 LAWS = ("paper", "pi")
 #: The discounts α the law ``"pi"`` chooses from (:meth:`Learner.pi_discount`).
 PI_DISCOUNTS = (0.0, 0.25, 1.0, 4.0, 16.0, 64.0)
+#: ℓ0, the margin of the discounted Lyapunov test of the law ``"pi"`` (:meth:`Learner.pi_gate`).
+PI_LYAPUNOV_MARGIN = 0.5
 
 
 @eqx.filter_jit
@@ -130,6 +141,9 @@ class Learner(eqx.Module):
         in continuous time (:meth:`pi_derivative`).
     pi_rate : float
         k of the ``"pi"`` actor law dΘ_c/dt = -k (Θ_c - Θ_v*).
+    pi_discount_rate : float
+        κ of the ``"pi"`` discount law dα/dt = -κ s α (:meth:`discount_derivative`), < k so that
+        the actor tracks the discounted problem while α falls.
 
     Attributes
     ----------
@@ -148,6 +162,7 @@ class Learner(eqx.Module):
     products: Products
     law: str = eqx.field(static=True)
     pi_rate: Array
+    pi_discount_rate: Array
 
     def __init__(
         self,
@@ -158,6 +173,7 @@ class Learner(eqx.Module):
         gains: LearningGains,
         law: str = "paper",
         pi_rate: float = 5.0,
+        pi_discount_rate: float = 2.5,
     ):
         if basis.n != nominal.n:
             raise V.fail("Basis.n", basis.n, f"the nominal model's n = {nominal.n}")
@@ -185,6 +201,7 @@ class Learner(eqx.Module):
             raise V.fail("law", law, " or ".join(repr(k) for k in LAWS))
         self.law = law
         self.pi_rate = jnp.asarray(check("learning.pi_rate", pi_rate))
+        self.pi_discount_rate = jnp.asarray(V.positive("pi_discount_rate", pi_discount_rate))
 
     @property
     def size(self) -> int:
@@ -278,6 +295,7 @@ class Learner(eqx.Module):
         theta_c: Array,
         Gamma: Array,
         gamma_active: Array | bool | None = None,
+        alpha: Array | None = None,
     ) -> tuple[Array, Array, Array]:
         """``(dΘ_v/dt, dΓ/dt, dΘ_c/dt)`` of eq. (15), (16) and (17) at the ESO output x̄.
 
@@ -286,9 +304,11 @@ class Learner(eqx.Module):
         gamma_active : bool or array, optional
             The indicator 1{‖Γ‖ <= ς1} of eq. (16). ``None`` evaluates it from Γ literally; the
             closed-loop simulation passes it explicitly to treat the switch as an event.
+        alpha : array, optional
+            The discount state of the law ``"pi"`` (:meth:`pi_derivative`); unused by eq. 15-17.
         """
         if self.law == "pi":
-            return self.pi_derivative(xbar, theta_v, theta_c, Gamma, gamma_active)
+            return self.pi_derivative(xbar, theta_v, theta_c, Gamma, gamma_active, alpha)
         k = self.gains
         N = self.points.shape[0]
         t = self.terms(xbar, theta_v, theta_c, Gamma)
@@ -309,6 +329,28 @@ class Learner(eqx.Module):
         return d_theta_v, d_gamma, d_theta_c
 
     # --- law "pi": policy iteration in continuous time -----------------------------------
+    def _pi_parts(self, xbar: Array, theta_c: Array, Gamma: Array) -> PiParts:
+        """The terms of eq. (15) at the actor Θ_c (trajectory point and data points) and φ."""
+        zero = jnp.zeros(self.size)
+        return PiParts(
+            self.terms(xbar, zero, theta_c, Gamma),
+            self.grid_terms(zero, theta_c, Gamma),
+            self.basis.phi(xbar),
+            jax.vmap(self.basis.phi)(self.points),
+        )
+
+    def _pi_solve(self, p: PiParts, theta_c: Array, alpha: Array) -> Array:
+        k = self.gains
+        l, N = self.size, self.points.shape[0]
+        t, gi = p.t, p.gi
+        m_t = t.mu - alpha * p.phi_t
+        m_i = gi.mu - alpha * p.phi_i
+        w_i = (k.lambda_v2 / N) / gi.rho
+        H = (k.lambda_v1 / t.rho) * jnp.outer(m_t, m_t) + (m_i * w_i[:, None]).T @ m_i
+        h = (k.lambda_v1 / t.rho) * t.delta * m_t + (m_i * (w_i * gi.delta)[:, None]).sum(0)
+        ridge = 1e-10 * jnp.trace(H) / l
+        return jnp.linalg.solve(H + ridge * jnp.eye(l), ridge * theta_c - h)
+
     def pi_critic(self, xbar: Array, theta_c: Array, Gamma: Array, alpha: Array) -> Array:
         """Θ_v*: the policy evaluation of the actor Θ_c by least squares (law ``"pi"``).
 
@@ -320,32 +362,19 @@ class Learner(eqx.Module):
         h = λ_v1 m_t r_t/ρ + (λ_v2/N) Σ m_i r_i/ρ_i, ε = 1e-10 tr(H)/l (a ridge towards the actor
         for directions the data do not excite). One symmetric solve of size l.
         """
-        k = self.gains
-        l, N = self.size, self.points.shape[0]
-        zero = jnp.zeros(l)
-        t = self.terms(xbar, zero, theta_c, Gamma)
-        gi = self.grid_terms(zero, theta_c, Gamma)
-        m_t = t.mu - alpha * self.basis.phi(xbar)
-        m_i = gi.mu - alpha * jax.vmap(self.basis.phi)(self.points)
-        w_i = (k.lambda_v2 / N) / gi.rho
-        H = (k.lambda_v1 / t.rho) * jnp.outer(m_t, m_t) + (m_i * w_i[:, None]).T @ m_i
-        h = (k.lambda_v1 / t.rho) * t.delta * m_t + (m_i * (w_i * gi.delta)[:, None]).sum(0)
-        ridge = 1e-10 * jnp.trace(H) / l
-        return jnp.linalg.solve(H + ridge * jnp.eye(l), ridge * theta_c - h)
+        return self._pi_solve(self._pi_parts(xbar, theta_c, Gamma), theta_c, alpha)
 
     def pi_discount(self, xbar: Array, theta_c: Array, Gamma: Array) -> tuple[Array, Array]:
         """The smallest discount α whose critic is positive on the data points, and that critic.
 
         Positive means Θ_v*ᵀφ(x^i) > 0.01 ‖x^i‖² at every x^i ≠ 0; its margin m(α) is the smallest
-        Θ_v*ᵀφ(x^i) - 0.01 ‖x^i‖². A policy that does not stabilise the nominal model has no finite
-        value (V = ∞): its undiscounted evaluation is meaningless, and with a quadratic basis it is
-        an indefinite solution of a Lyapunov equation. With e^{-αt} in the cost the evaluation is
-        finite for α large enough, and α falls to 0 as the policy improves (α = 0 as soon as the
-        actor is admissible). m is evaluated at the discounts of :data:`PI_DISCOUNTS`; between the
-        last negative and the first positive one, α is where the straight line through the two
-        margins crosses zero, so α moves continuously with Θ_c (a jump from one listed value to the
-        next would make the right-hand side discontinuous and the solver chatter). If no listed α
-        gives a positive critic, the largest is used.
+        Θ_v*ᵀφ(x^i) - 0.01 ‖x^i‖². m is evaluated at the discounts of :data:`PI_DISCOUNTS`;
+        between the last negative and the first positive one, α is where the straight line
+        through the two margins crosses zero. If no listed α gives a positive critic, the largest
+        is used. A positive critic is necessary for a meaningful evaluation, not sufficient (the
+        least-squares evaluation of a policy that does not stabilise the nominal model can be
+        positive on the data points): :meth:`pi_alpha0` also asks the actor's own V̂ to be a
+        discounted Lyapunov function.
         """
         alphas = jnp.asarray(PI_DISCOUNTS)
         crit = jax.vmap(lambda a: self.pi_critic(xbar, theta_c, Gamma, a))(alphas)
@@ -363,6 +392,66 @@ class Learner(eqx.Module):
         )
         return alpha, self.pi_critic(xbar, theta_c, Gamma, alpha)
 
+    def _pi_margins(self, theta_c: Array, Gamma: Array) -> tuple[Array, Array, Array, Array]:
+        """V̂_c(x^i), dV̂_c/dt(x^i) along the nominal closed loop under û0(·, Θ_c), r_i and
+        ‖x^i‖² (0 at the origin) at the data points."""
+        gi = self.grid_terms(jnp.zeros(self.size), theta_c, Gamma)
+        V = jax.vmap(self.basis.phi)(self.points) @ theta_c
+        return V, gi.mu @ theta_c, jnp.maximum(gi.delta, 1e-300), jnp.sum(self.points**2, axis=1)
+
+    def pi_lyapunov(self, theta_c: Array, Gamma: Array, alpha: Array) -> tuple[Array, Array]:
+        """How far the actor's own V̂_c = Θ_cᵀφ is an α-discounted Lyapunov function of its policy.
+
+        Returns ``(ell, pos)``: ℓ = min_i (α V̂_c(x^i) - dV̂_c/dt(x^i)) / r_i over the data points
+        x^i ≠ 0, with dV̂_c/dt = Θ_cᵀμ_i along the nominal closed loop under û0(·, Θ_c) and
+        r_i = Q(x^i) + R û0(x^i, Θ_c)², and pos = min_i V̂_c(x^i) / (0.01 ‖x^i‖²). Where pos > 1
+        and ℓ > 0, dV̂_c/dt <= α V̂_c - ℓ r at the data points, so (where that holds along the
+        trajectories) the discounted cost of the actor is at most V̂_c/ℓ: its evaluation at α is
+        finite and of the size of V̂_c. At an exact fixed point of the discounted policy
+        iteration, dV̂/dt = αV̂ - r, so ℓ = 1.
+        """
+        V, Vdot, r, r2 = self._pi_margins(theta_c, Gamma)
+        nz = r2 > 0
+        ell = jnp.min(jnp.where(nz, (alpha * V - Vdot) / r, jnp.inf))
+        pos = jnp.min(jnp.where(nz, V / (0.01 * jnp.where(nz, r2, 1.0)), jnp.inf))
+        return ell, pos
+
+    def pi_gate(self, theta_c: Array, Gamma: Array, alpha: Array) -> Array:
+        """The gate s in [0, 1] of the discount law: s = clip(min(ℓ/ℓ0, pos - 1), 0, 1) with
+        ℓ, pos of :meth:`pi_lyapunov` and ℓ0 = :data:`PI_LYAPUNOV_MARGIN`. Fully open (1) once
+        V̂_c is a discounted Lyapunov function with margin ℓ0 and V̂_c >= 0.02 ‖x‖² at the data
+        points; shut (0) when either fails."""
+        ell, pos = self.pi_lyapunov(theta_c, Gamma, alpha)
+        return jnp.clip(jnp.minimum(ell / PI_LYAPUNOV_MARGIN, pos - 1.0), 0.0, 1.0)
+
+    def pi_alpha0(self, xbar: Array, theta_c: Array, Gamma: Array) -> Array:
+        """The discount α(0) the law ``"pi"`` starts from at the actor Θ_c(0).
+
+        The larger of the critic-positivity discount of :meth:`pi_discount` and, where V̂_c(0) is
+        positive on the data points (pos > 1 in :meth:`pi_lyapunov`), the smallest α at which
+        V̂_c(0) is an α-discounted Lyapunov function with margin ℓ0: α_L = max_i (Θ_cᵀμ_i + ℓ0 r_i)
+        / V̂_c(x^i) (ℓ(α_L) = ℓ0). At most the largest of :data:`PI_DISCOUNTS`; 0 for an actor
+        whose V̂_c decreases along its own nominal closed loop with margin ℓ0 (and whose critic is
+        positive).
+        """
+        a_pos, _ = self.pi_discount(xbar, theta_c, Gamma)
+        V, Vdot, r, r2 = self._pi_margins(theta_c, Gamma)
+        _, pos = self.pi_lyapunov(theta_c, Gamma, jnp.zeros(()))
+        nz = r2 > 0
+        safe_v = jnp.where(nz & (V > 0), V, 1.0)
+        a_l = jnp.max(jnp.where(nz, (Vdot + PI_LYAPUNOV_MARGIN * r) / safe_v, -jnp.inf))
+        a_l = jnp.where(pos > 1.0, jnp.maximum(a_l, 0.0), 0.0)
+        return jnp.minimum(jnp.maximum(a_pos, a_l), PI_DISCOUNTS[-1])
+
+    def discount_derivative(self, theta_c: Array, Gamma: Array, alpha: Array) -> Array:
+        """dα/dt = -κ s α of the law ``"pi"`` (κ = :attr:`pi_discount_rate`, s = :meth:`pi_gate`):
+        the discount only decreases, and only while the actor's V̂_c is a discounted Lyapunov
+        function of its policy at the current α (a homotopy from the discounted problem to the
+        paper's undiscounted one, eq. 24)."""
+        a = jnp.reshape(alpha, ())
+        d = -self.pi_discount_rate * self.pi_gate(theta_c, Gamma, a) * a
+        return jnp.reshape(d, jnp.shape(alpha))
+
     def pi_derivative(
         self,
         xbar: Array,
@@ -370,19 +459,26 @@ class Learner(eqx.Module):
         theta_c: Array,
         Gamma: Array,
         gamma_active: Array | bool | None = None,
+        alpha: Array | None = None,
     ) -> tuple[Array, Array, Array]:
         """``(dΘ_v/dt, dΓ/dt, dΘ_c/dt)`` of the law ``"pi"``: policy iteration in continuous time.
 
-        The critic is the policy evaluation Θ_v* of the current actor (:meth:`pi_critic`, with the
-        discount of :meth:`pi_discount`), the actor follows it, dΘ_c/dt = -k (Θ_c - Θ_v*), and the
-        stored Θ_v tracks it at the rate λ_c1 (it is what the monitors show). Γ follows eq. (16)
-        (it only weighs the data through ρ). With a linear nominal model and a quadratic basis,
-        Θ_v* - Θ_c is the Newton (Kleinman) step of the Riccati equation: from an admissible actor
-        the residual decays as e^{-kt} and the actor stays stabilising, so the weights cannot
-        settle on an indefinite Riccati solution, where eq. (15)-(17) may (docs/learning.md).
+        The critic is the policy evaluation Θ_v* of the current actor (:meth:`pi_critic`) at the
+        discount α, the controller state whose law is :meth:`discount_derivative` (``None``:
+        :meth:`pi_alpha0` at the current actor, a stateless choice for callers that carry no α);
+        the actor follows it, dΘ_c/dt = -k (Θ_c - Θ_v*), and the stored Θ_v tracks it at the
+        rate λ_c1 (it is what the monitors show). Γ follows eq. (16) (it only weighs the data
+        through ρ). With a linear nominal model and a quadratic basis, Θ_v* - Θ_c is the Newton
+        (Kleinman) step of the Riccati equation: from an admissible actor the residual decays as
+        e^{-kt} and the actor stays stabilising, so the weights cannot settle on an indefinite
+        Riccati solution, where eq. (15)-(17) may (docs/learning.md).
         """
         k = self.gains
-        _, target = self.pi_discount(xbar, theta_c, Gamma)
+        if alpha is None:
+            a = self.pi_alpha0(xbar, theta_c, Gamma)
+        else:
+            a = jnp.reshape(alpha, ())
+        target = self.pi_critic(xbar, theta_c, Gamma, a)
         d_theta_c = -self.pi_rate * (theta_c - target)
         d_theta_v = -k.lambda_c1 * (theta_v - target)
         t = self.terms(xbar, theta_v, theta_c, Gamma)

@@ -18,6 +18,7 @@ from esorl._experiments.admissibility import admissibility_check
 from esorl._experiments.gain_conditions import gain_condition_checks
 from esorl._experiments.gain_ratio import control_gain_ratio, disturbance_range
 from esorl._experiments.report import Check, sample_box
+from esorl._experiments.sample_time import sample_time_check
 from esorl._loops.baselines import is_linear_nominal
 
 __all__ = ["Check", "check_experiment", "control_gain_ratio", "disturbance_range", "sample_box"]
@@ -140,12 +141,19 @@ def check_experiment(exp: Experiment) -> list[Check]:
     M = np.asarray(ctrl.eso.M)
     sup_x = np.abs(box).max(axis=1)
     ok52 = bool(np.all(M[:-1] > sup_x))
+    # M_i = sup_X |x_i| (the paper's own Example 1: M = 2 on X = [-2, 2]²) only makes the smooth
+    # saturation act at the edge of X: a warning; M_i below it cuts states inside X: a failure.
+    edge = not ok52 and bool(np.all(M[:-1] >= sup_x))
     out.append(
         Check(
             "M_i > sup_X |x_i| (eq. 52)",
             f"M = {M[:-1].tolist()}, sup|x| = {sup_x.tolist()}",
             "M_i > sup|x_i|",
             ok52,
+            "M_i = sup_X |x_i|: the output saturation (eq. 28) acts at the edge of X only"
+            if edge
+            else "",
+            "warn" if edge else None,
         )
     )
     q = np.asarray(jax.vmap(lr.cost.Q)(Xs))
@@ -155,4 +163,7 @@ def check_experiment(exp: Experiment) -> list[Check]:
         out.append(ref)
     out += gain_condition_checks(exp)
     out.append(admissibility_check(exp))
+    st = sample_time_check(exp)  # [loop] sample_time vs the observer scheme (issue 14)
+    if st is not None:
+        out.append(st)
     return out

@@ -87,7 +87,8 @@ def ingredients(exp: Experiment) -> dict[str, Any]:
     s0 = l0 if growth <= 0 else l0 * float(np.exp(-growth * exp.t_final))
     gt = float(g_norm(lr, sample_box(exp.set_box, max_points=4000)).max())
     gi = float(g_norm(lr, np.asarray(lr.points)).max())
-    chi1 = (lv1 * gt + lv2 * gi) / (8 * np.sqrt(gam * s0))
+    root = float(np.sqrt(gam * s0))
+    chi1 = (lv1 * gt + lv2 * gi) / (8 * root) if root > 0 else float("inf")  # ς0 may underflow
     th, th_src = theta_norm(exp)
     c = float(_a4(lr, exp.state0.theta_c, exp.state0.Gamma))
     c_frozen = float(_a4(lr, exp.state0.theta_c, s1 * jnp.eye(lr.size)))
@@ -136,7 +137,8 @@ def gain_condition_checks(exp: Experiment) -> list[Check]:
         )
     ]
     beta_rhs = (s1 * chi1 * th, s1 * d["lambda_c1"])
-    v2_rhs = 5 * d["lambda_v1"] / (4 * c * d["gamma"] * s0) if c > 0 else float("inf")
+    den = 4 * c * d["gamma"] * s0  # 0 when ς0 underflows (β << λv1/(4γ) over a long t_final)
+    v2_rhs = 5 * d["lambda_v1"] / den if den > 0 else float("inf")
     rows = [
         (
             "eq. 47: β > ς1 χ1‖Θ‖ + ς1 λc1",

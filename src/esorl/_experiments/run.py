@@ -12,6 +12,15 @@ from pathlib import Path
 from typing import Any
 
 from esorl._base.errors import ConfigError
+from esorl._base.options import (
+    MAX_SAMPLES,
+    MAX_SAVED,
+    SolverOptions,
+    check,
+    check_horizon,
+    check_memory,
+    check_ratio,
+)
 from esorl._config.experiment import Experiment
 from esorl._loops.result import SimulationResult
 from esorl._loops.sampled_checkpoint import Checkpointing
@@ -25,11 +34,38 @@ def _in_original_basis(exp: Experiment, result: SimulationResult) -> SimulationR
     return result if exp.remedy is None else result.to_original_basis(exp.remedy["scale"])
 
 
+def check_run(
+    exp: Experiment,
+    *,
+    t_final: float | None = None,
+    sample_time: float | None = None,
+    options: SolverOptions | None = None,
+    names: tuple[str, str] = ("t_final", "sample_time"),
+) -> None:
+    """The horizon of a run of ``exp`` with these overrides, checked by the schema's rules before
+    any work: t_final and sample_time by their ``RULES``; t_final / save_dt, t_final / dt and
+    t_final / sample_time within the machine's limits (:func:`esorl._base.options.check_horizon`,
+    :func:`~esorl._base.options.check_ratio`); the memory of the saved series
+    (:func:`~esorl._base.options.check_memory`). ``names``: how errors name t_final and
+    sample_time (the command line's ``--t-final``, ``--sample-time``).
+    """
+    opts = exp.options if options is None else options
+    T = exp.t_final if t_final is None else check("simulation.t_final", t_final, names[0])
+    check_horizon(T, opts, None, names[0])
+    if sample_time is not None:
+        h = check("loop.sample_time", sample_time, names[1])
+        check_ratio(T, h, MAX_SAMPLES, names[1], "samples")
+    lr = exp.controller.learner
+    saved = min(int(T / opts.save_dt) + 1, MAX_SAVED)
+    check_memory(exp.plant.n, exp.plant.p, lr.size, int(lr.points.shape[0]), saved)
+
+
 def run(exp: Experiment, **overrides: Any) -> SimulationResult:
     """Simulate the experiment's closed loop (eq. 1 + eq. 27); ``overrides`` may set ``t_final``
-    or fields of :class:`~esorl.SolverOptions`."""
+    or fields of :class:`~esorl.SolverOptions` (checked like the file's: :func:`check_run`)."""
     t_final = overrides.pop("t_final", exp.t_final)
     opts = replace(exp.options, **overrides) if overrides else exp.options
+    check_run(exp, t_final=t_final, options=opts)
     result = simulate(
         exp.plant,
         exp.controller,
@@ -62,6 +98,7 @@ def run_sampled(
     h = sample_time if sample_time is not None else lo.sample_time
     if h is None:
         raise ConfigError("[loop] sample_time: missing; expected the sample time of the loop (s)")
+    check_run(exp, t_final=t_final, sample_time=h)
     result = simulate_sampled(
         exp.plant,
         exp.controller,

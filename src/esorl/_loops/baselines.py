@@ -91,6 +91,10 @@ class BaselineLoop(AbstractContinuousLoop):
         m = self.monitors(t, s, u)
         return jnp.stack([m["cost_rate"], m["cost_rate_nominal"], s.x @ s.x])
 
+    def cost_series(self, J: np.ndarray) -> dict[str, np.ndarray]:
+        """The three costs kept together: ``J`` (T, 3) = [applied u, u0_eq, |x|²]."""
+        return {"J": J}
+
     def observed_total(self, t: Array, s: LoopState, u: Array) -> Array:
         """What the observer's x̂_{n+1} estimates: x_{n+1} of eq. (8)."""
         return total_uncertainty(self.plant, self.controller.nominal, t, s.x, s.z, u)
@@ -149,8 +153,14 @@ class NoObserverLoop(BaselineLoop):
 
     def controller_derivative(self, t, s, u, active):
         c = s.ctrl
-        dv, dG, dc = self.controller.learner.derivative(s.x, c.theta_v, c.theta_c, c.Gamma, active)
-        return ControllerState(jnp.zeros_like(c.xhat), dv, dc, dG)
+        lr = self.controller.learner
+        dv, dG, dc = lr.derivative(s.x, c.theta_v, c.theta_c, c.Gamma, active, c.alpha)
+        da = (
+            lr.discount_derivative(c.theta_c, c.Gamma, c.alpha)
+            if lr.law == "pi"
+            else jnp.zeros_like(c.alpha)
+        )
+        return ControllerState(jnp.zeros_like(c.xhat), dv, dc, dG, da)
 
 
 class LqrEsoLoop(BaselineLoop):

@@ -23,6 +23,7 @@ from typing import Self
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from esorl._core.controller import ControlLaw, ControllerState
@@ -58,6 +59,11 @@ class AbstractLoop(eqx.Module):
         saved state (the sampled loop's actuator) passes the recorded one. Every value is a scalar
         or a vector; the result's series stack them over the save times.
         """
+
+    def cost_series(self, J: np.ndarray) -> dict[str, np.ndarray]:
+        """The saved running costs ``J`` (T, 2) as series: ``J`` = ∫ Q(x) + R u² dt with the
+        applied u and ``J_u0`` = ∫ Q(x) + R û0² dt with the nominal part û0 (eq. 24, 26)."""
+        return {"J": J[:, 0], "J_u0": J[:, 1]}
 
     def with_grid_cache(self) -> Self:
         """The loop with its learner's data-grid constants precomputed (what a solve integrates;
@@ -98,7 +104,7 @@ def law_monitors(
 
     x̄ (eq. 28), x_{n+1} (eq. 8, :func:`~esorl._loops.plants.total_uncertainty`), the applied u,
     û0 (eq. 26), ‖Γ‖, A4 (eq. 30), the grid Bellman RMS (eq. 49), δ_t (eq. 7), the ESO error
-    x_i - x̂_i and the running cost r(x, û0) (eq. 24).
+    x_i - x̂_i and the running costs r(x, u) of the applied u and r(x, û0) (eq. 24).
     """
     lr = law.learner
     cs = s.ctrl
@@ -115,5 +121,6 @@ def law_monitors(
         "bellman_rms": lr.grid_bellman_rms(cs.theta_v, cs.theta_c),
         "delta_t": lr.bellman_error(xb[:-1], cs.theta_v, cs.theta_c),
         "eso_error": jnp.concatenate([s.x, x_ext[None]]) - cs.xhat,
-        "cost_rate": lr.cost.r(s.x, u0),
+        "cost_rate": lr.cost.r(s.x, u),
+        "cost_rate_u0": lr.cost.r(s.x, u0),
     }

@@ -18,6 +18,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from esorl._base import validate as V  # noqa: E402
+
+
+def _safe(text: str) -> str:
+    """User text (an experiment's name, a basis name) as matplotlib draws it: as given when it is
+    plain text or valid math text, with every ``$`` escaped otherwise (no figure is lost to a
+    mathtext error)."""
+    return text if V.text_problem(text) is None else text.replace("$", r"\$")
+
 
 class RunLike(Protocol):
     """What the figures of a run read (:class:`esorl.SimulationResult` is one)."""
@@ -73,7 +82,7 @@ def states_figure(r: RunLike) -> Any:
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("t (s)")
-    fig.suptitle(f"{r.name}: states and ESO output (cf. Fig. 3)", fontsize=10)
+    fig.suptitle(f"{_safe(r.name)}: states and ESO output (cf. Fig. 3)", fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -88,7 +97,7 @@ def control_figure(r: RunLike) -> Any:
     ax.set_ylabel("u")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title(f"{r.name}: control (cf. Fig. 4)", fontsize=10)
+    ax.set_title(f"{_safe(r.name)}: control (cf. Fig. 4)", fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -105,7 +114,7 @@ def weights_figure(r: RunLike, others: Sequence[RunLike] | None = None) -> Any:
             s["theta_c"][:, j],
             color=c,
             lw=1.2,
-            label=rf"$\hat\Theta_{{c,{j + 1}}}$ ({name})",
+            label=rf"$\hat\Theta_{{c,{j + 1}}}$ ({_safe(name)})",
         )
         if r.theta_ref is not None:
             ax.axhline(r.theta_ref[j], color=c, ls="--", lw=0.8)
@@ -122,7 +131,7 @@ def weights_figure(r: RunLike, others: Sequence[RunLike] | None = None) -> Any:
     ax.set_ylabel(r"$\hat\Theta_c$")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
-    ax.set_title(f"{r.name}: actor weights (cf. Fig. 6; dashed: ideal)", fontsize=10)
+    ax.set_title(f"{_safe(r.name)}: actor weights (cf. Fig. 6; dashed: ideal)", fontsize=10)
     fig.tight_layout()
     return fig
 
@@ -140,7 +149,9 @@ def a4_figure(r: RunLike) -> Any:
     ax.set_xlabel("t (s)")
     ax.set_ylabel(r"$\frac{1}{N}\lambda_{\min}\sum \mu_i\mu_i^T/\rho_i$")
     ax.grid(alpha=0.3, which="both")
-    ax.set_title(f"{r.name}: A4 monitor (cf. Fig. 8); min = {s['a4'].min():.3g}", fontsize=10)
+    ax.set_title(
+        f"{_safe(r.name)}: A4 monitor (cf. Fig. 8); min = {s['a4'].min():.3g}", fontsize=10
+    )
     fig.tight_layout()
     return fig
 
@@ -152,7 +163,7 @@ def learning_figure(r: RunLike) -> Any:
     _positive_log(axes[0], s["t"], s["bellman_rms"], color="k", lw=1.2)
     axes[0].set_ylabel(r"RMS$_i\,\delta_i$")
     axes[0].grid(alpha=0.3, which="both")
-    axes[0].set_title(f"{r.name}: grid Bellman error (eq. 49) and ‖Γ‖ (eq. 16)", fontsize=10)
+    axes[0].set_title(f"{_safe(r.name)}: grid Bellman error (eq. 49) and ‖Γ‖ (eq. 16)", fontsize=10)
     axes[1].plot(s["t"], s["gamma_norm"], "k-", lw=1.2)
     axes[1].axhline(r.gamma_bound, color="r", ls="--", lw=0.8, label=r"$\varsigma_1$")
     axes[1].set_ylabel(r"$\|\Gamma\|$")
@@ -223,7 +234,7 @@ def comparison_figures(cmp: ComparisonLike, out: str | Path | None = None) -> di
                 r = cmp.get(c, var)
                 for i in range(rows):
                     draw(axes[i, j], r, i, colors[c])
-            axes[0, j].set_title(f"{cmp.name}: {var}", fontsize=10)
+            axes[0, j].set_title(f"{_safe(cmp.name)}: {var}", fontsize=10)
             axes[-1, j].set_xlabel("t (s)")
             for i in range(rows):
                 axes[i, j].grid(alpha=0.3)
@@ -253,7 +264,7 @@ def comparison_figures(cmp: ComparisonLike, out: str | Path | None = None) -> di
     for ax in figs["compare_u"].axes:
         ax.set_ylim(-1.3 * umax, 1.3 * umax)
     figs["compare_u"].axes[0].set_title(
-        f"{cmp.name}: disturbed (|u| clipped at 1.3 x the 99th percentile; see peak_u)",
+        f"{_safe(cmp.name)}: disturbed (|u| clipped at 1.3 x the 99th percentile; see peak_u)",
         fontsize=9,
     )
     panel("compare_norm", 1, norm_draw, lambda i: r"$\max_i |x_i|$ (band dotted)", height=2.8)

@@ -41,8 +41,10 @@ SERIES = {
     "bellman_rms": "RMS of the grid Bellman errors δ_i (T,), eq. 49",
     "delta_t": "instantaneous Bellman error δ_t (T,), eq. 7",
     "eso_error": "x_i - x̂_i, i = 1..n+1 (T, n+1)",
-    "cost_rate": "running cost r(x, û0) = Q(x) + R û0² (T,)",
-    "J": "accumulated cost ∫ r dt (T,)",
+    "cost_rate": "running cost r(x, u) = Q(x) + R u² of the applied u (T,), eq. 24",
+    "cost_rate_u0": "running cost r(x, û0) = Q(x) + R û0² of the nominal part (T,)",
+    "J": "accumulated cost ∫ Q(x) + R u² dt of the applied u (T,)",
+    "J_u0": "accumulated cost ∫ Q(x) + R û0² dt of the nominal part û0 (T,)",
 }
 
 #: The series that are weights of the basis φ: a run in the normalised basis φ̃_j = φ_j / s_j maps
@@ -88,8 +90,8 @@ def loop_series(
         "xhat": np.asarray(ys.ctrl.xhat)[:k],
         "theta_v": np.asarray(ys.ctrl.theta_v)[:k],
         "theta_c": np.asarray(ys.ctrl.theta_c)[:k],
-        "J": np.asarray(ys.J)[:k],
     }
+    series.update(loop.cost_series(np.asarray(ys.J)[:k]))
     series.update({key: np.asarray(v)[:k] for key, v in mon.items()})
     return series
 
@@ -130,7 +132,17 @@ def strict_json(value: Any) -> Any:
         return int(value)
     if isinstance(value, (float, np.floating)):
         return float(value) if math.isfinite(value) else None
+    if hasattr(value, "__array__") and not isinstance(value, (str, bytes)):  # a JAX array
+        return strict_json(np.asarray(value))
     return value
+
+
+def dumps_strict(value: Any, **kwargs: Any) -> str:
+    """``json.dumps`` of :func:`strict_json` ``(value)`` with ``allow_nan=False``: the text every
+    JSON file esorl writes (summary, comparison, sweep, zoo, reproduction report) goes through,
+    so none holds a bare ``Infinity``/``NaN`` token (non-finite numbers are ``null``).
+    ``kwargs``: those of ``json.dumps`` (``indent``, ``default`` for other objects)."""
+    return json.dumps(strict_json(value), allow_nan=False, **kwargs)
 
 
 @dataclass
@@ -195,7 +207,7 @@ class SimulationResult:
         box = None if set_box is None else np.asarray(set_box, dtype=float)
         verdict = assess(
             loop, status, series["t"], series["x"], box, series["theta_v"][-1],
-            series["theta_c"][-1],
+            series["theta_c"][-1], z=series["z"], xhat=series["xhat"], u=series.get("u"),
         )  # fmt: skip
         return cls(
             series=series,
@@ -318,6 +330,7 @@ class SimulationResult:
             if (t >= 1.0).any()
             else None,
             "J": float(s["J"][-1]),
+            "J_u0": float(s["J_u0"][-1]) if "J_u0" in s else None,
             "n_steps": self.n_steps,
             "wall_s": self.wall_s,
         }
@@ -341,7 +354,7 @@ class SimulationResult:
         d.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(d / "series.npz", **self.series)  # type: ignore[arg-type]
         tmp = d / "summary.json.tmp"
-        tmp.write_text(json.dumps(strict_json(self.summary()), indent=2, allow_nan=False))
+        tmp.write_text(dumps_strict(self.summary(), indent=2))
         tmp.replace(d / "summary.json")
         return d
 
@@ -402,6 +415,7 @@ class SimulationResult:
             "gamma_norm_final",
             "eso_error_absmax_after_1s",
             "J",
+            "J_u0",
         }
 
     def plot(self, directory: str | Path | None = None) -> dict[str, Any]:

@@ -17,8 +17,26 @@ bisection (60 halvings), Γ at τ is rescaled so that ‖Γ‖ = ς1 exactly, th
 taken with Γ frozen, and Γ stays frozen from then on — the same switch that
 :func:`esorl.simulate` locates as an event in continuous time.
 
-The step is a pure function compiled once per control law (``dt`` and ``t`` are traced, so any
-sample time reuses the same compiled code).
+Observer schemes (``observer=``, ``[loop] observer``)
+---------------------------------------------------
+``"held"`` (the default): step 2 above — the continuous ESO integrated with y_k held, so the
+estimate at t_{k+1} has seen y only up to y_k (one sample of lag; good while ω_o·h is small).
+``"discrete"``: the exact zero-order-hold discrete ESO of :mod:`esorl._core.discrete_observer` in
+current-estimator form. At t_k the prediction over the previous sample, ``x̂_k^- = Φ x̂_{k-1} +
+Γ (f0 + g0 u_{k-1})``, is corrected with y_k (``x̂_k = x̂_k^- + L_d (y_k - x̂^-_{k,1})``, no
+prediction and the gain L_d(dt) at the first step), u_k is computed from x̂_k, and the learning
+laws (15)-(17) are integrated over [t_k, t_k + dt] with x̄ = x̄_k held (RK4 sub-steps and the
+eq. 16 switch as above). The stored x̂ is then the a-posteriori estimate x̂_k.
+
+The applied input from outside (``Controller.step(y, dt, u_applied)``): ``u_applied`` is the u
+that was really applied over the previous sample (after an external saturation or safety layer).
+It replaces the controller's own u_{k-1} as the base of the rate limit and, for ``"discrete"``, in
+the prediction; for ``"held"`` the previous sample's integration is redone with it (same compiled
+function, one more call).
+
+The step is a pure function compiled once per control law and observer scheme (``dt``, ``t``,
+the sub-step count and the external input are traced, so any sample time reuses the same compiled
+code; the persistent compile cache of :mod:`esorl._base.runtime` keeps it across processes).
 """
 
 from __future__ import annotations
@@ -37,25 +55,31 @@ from jax import Array
 from esorl._base import checkpoint as ck
 from esorl._base import validate as V
 from esorl._base.errors import CheckpointError
+from esorl._base.options import LOOP_OBSERVERS as OBSERVERS
 from esorl._base.options import Actuator
 from esorl._config.load import load_experiment
+from esorl._core import discrete_observer as dso
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import gamma_norm
 
 BISECTIONS = 60
+#: Most RK4 sub-steps one sample may take (bounds the work of one ``step``, and so ``dt``).
+MAX_SUBSTEPS = 100_000
 
 
 class StepState(NamedTuple):
     """State of the sampled controller.
 
     ``ctrl`` (x̂, Θv, Θc, Γ), ``active`` (the eq. 16 indicator, False once Γ froze), ``u`` (the last
-    applied control, for the rate limit), ``t_gamma`` (time Γ froze, inf before).
+    applied control, for the rate limit), ``t_gamma`` (time Γ froze, inf before), ``h_prev`` (the
+    length of the previous sample, 0 before the first; used by the discrete ESO's prediction).
     """
 
     ctrl: ControllerState
     active: Array
     u: Array
     t_gamma: Array
+    h_prev: Array = jnp.zeros(())
 
 
 def _axpy(a: Any, x: ControllerState, y: ControllerState) -> ControllerState:
@@ -80,10 +104,19 @@ def apply_actuator(u_cmd: Array, u_prev: Array, dt: Array, act: Actuator) -> Arr
     return jnp.clip(u, -act.u_max, act.u_max) if math.isfinite(act.u_max) else u
 
 
-def _substep(law: ControlLaw, s: StepState, y: Array, u: Array, h: Array, t: Array) -> StepState:
+def _substep(
+    law: ControlLaw, s: StepState, y: Array, u: Array, h: Array, t: Array, hold_xhat: bool = False
+) -> StepState:
     gb = law.learner.gains.gamma_bound
 
     def f(active: bool):
+        if hold_xhat:  # discrete ESO: only the learning laws run inside the sample
+
+            def d(c):
+                dc = law.derivative(c, y, u, active)
+                return dc._replace(xhat=jnp.zeros_like(dc.xhat))
+
+            return d
         return lambda c: law.derivative(c, y, u, active)
 
     def frozen(_):
@@ -103,7 +136,7 @@ def _substep(law: ControlLaw, s: StepState, y: Array, u: Array, h: Array, t: Arr
             mid = rk4(f(True), s.ctrl, lo * h)
             mid = mid._replace(Gamma=mid.Gamma * (gb / gamma_norm(mid.Gamma)))
             rest = rk4(f(False), mid, (1.0 - lo) * h)
-            return StepState(rest, jnp.asarray(False), s.u, t + lo * h)
+            return s._replace(ctrl=rest, active=jnp.asarray(False), t_gamma=t + lo * h)
 
         over = gamma_norm(cand.Gamma) > gb
         return jax.lax.cond(over, cross, lambda _: s._replace(ctrl=cand), None)
@@ -112,21 +145,75 @@ def _substep(law: ControlLaw, s: StepState, y: Array, u: Array, h: Array, t: Arr
 
 
 def step(
-    law: ControlLaw, s: StepState, y: Array, t: Array, dt: Array, act: Actuator, substeps: int
-) -> tuple[StepState, Array, Array]:
-    """One sample (pure): returns ``(new state, applied u, commanded u)``; see the module notes."""
-    u_cmd = law.control(s.ctrl)
-    u = apply_actuator(u_cmd, s.u, dt, act)
+    law: ControlLaw, s: StepState, y: Array, t: Array, dt: Array, act: Actuator,
+    substeps: int | Array, observer: str = "held", u_last: Array | None = None,
+    u_hold: Array | None = None,
+) -> tuple[StepState, Array, Array]:  # fmt: skip
+    """One sample (pure): returns ``(new state, applied u, commanded u)``; see the module notes.
+
+    ``u_last``: the u applied over the previous sample (default the state's own); ``u_hold``: hold
+    this u over the coming sample instead of the actuator's output (the held scheme's redo). Both
+    may be ``(flag, value)`` pairs of arrays, the value used where the flag is true (so one
+    compiled function serves calls with and without them).
+    """
+    if observer not in OBSERVERS:
+        raise V.fail("observer", observer, "one of " + ", ".join(map(repr, OBSERVERS)))
+    up = s.u if u_last is None else _pick(u_last, s.u)
+    c = s.ctrl
+    if observer == "discrete":
+        nom, eso = law.nominal, law.eso
+        x = c.xhat
+        xpred = dso.predict(eso, x, nom.f0(x[:-1]), nom.g0(x[:-1]), up, s.h_prev)
+        hg = jnp.where(s.h_prev > 0, s.h_prev, dt)
+        c = c._replace(xhat=dso.correct(eso, xpred, y, hg))
+    u_cmd = law.control(c)
+    u = apply_actuator(u_cmd, up, dt, act)
+    if u_hold is not None:
+        u = _pick(u_hold, u)
     h = dt / substeps
+    hold = observer == "discrete"
 
     def body(i, st):
-        return _substep(law, st, y, u, h, t + i * h)
+        return _substep(law, st, y, u, h, t + i * h, hold)
 
-    s1 = jax.lax.fori_loop(0, substeps, body, s._replace(u=u))
+    s0 = s._replace(ctrl=c, u=u) if hold else s._replace(u=u)
+    s1 = jax.lax.fori_loop(0, substeps, body, s0)
+    if hold:
+        s1 = s1._replace(h_prev=jnp.asarray(dt, dtype=float))
     return s1, u, u_cmd
 
 
+def _pick(opt: Any, default: Array) -> Array:
+    if isinstance(opt, tuple):
+        flag, value = opt
+        return jnp.where(flag, value, default)
+    return jnp.asarray(opt, dtype=float)
+
+
 _step_jit = eqx.filter_jit(step)
+
+
+def _controller_step(law, s, y, t, dt, act, substeps, observer, last, hold):
+    """The Controller's step: the state's finiteness is returned too (checked on the host)."""
+    s1, u, u_cmd = step(law, s, y, t, dt, act, substeps, observer, last, hold)
+    leaves = jax.tree_util.tree_leaves((s1.ctrl, u))
+    ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in leaves]))
+    return s1, u, u_cmd, ok
+
+
+_controller_step_jit = eqx.filter_jit(_controller_step)
+
+
+def _f(x: float) -> Array:
+    """A float64 scalar array that is not weakly typed (so every call has one signature)."""
+    return jnp.asarray(np.float64(x))
+
+
+def _i(x: int) -> Array:
+    return jnp.asarray(np.int64(x))
+
+
+_T, _F = jnp.asarray(np.bool_(True)), jnp.asarray(np.bool_(False))
 
 
 def initial_step_state(state0: ControllerState, gamma_bound: float) -> StepState:
@@ -136,6 +223,7 @@ def initial_step_state(state0: ControllerState, gamma_bound: float) -> StepState
         jnp.asarray(bool(np.asarray(gamma_norm(c.Gamma)) < gamma_bound)),
         jnp.zeros(()),
         jnp.asarray(jnp.inf),
+        jnp.zeros(()),
     )
 
 
@@ -184,8 +272,13 @@ class Controller:
         Initial state (default ``law.init_state()``); :meth:`reset` returns to it.
     actuator : Actuator, optional
         Magnitude and rate limits; the saturated u is what the ESO sees.
-    substeps : int
-        RK4 sub-steps per sample (see the module notes).
+    substeps : int, optional
+        RK4 sub-steps per sample (see the module notes); ``None`` (default): chosen from each
+        call's ``dt``, enough for dt/substeps <= ε/5 and at least 4
+        (:meth:`~esorl.LoopOptions.substeps_for`).
+    observer : {"held", "discrete"}
+        The observer scheme (module notes): the continuous ESO with y held (default) or the exact
+        discrete ESO in current-estimator form.
     config : dict, optional
         The experiment's TOML dict (set by :meth:`from_toml`), stored in checkpoints.
     """
@@ -196,25 +289,39 @@ class Controller:
         state0: ControllerState | None = None,
         *,
         actuator: Actuator | None = None,
-        substeps: int = 4,
+        substeps: int | None = None,
+        observer: str = "held",
         config: dict[str, Any] | None = None,
     ):
         if not isinstance(law, ControlLaw):
             raise V.fail("law", type(law).__name__, "an esorl.ControlLaw")
+        if observer not in OBSERVERS:
+            raise V.fail("observer", observer, "one of " + ", ".join(map(repr, OBSERVERS)))
         self.law = law
         self.state0 = law.init_state() if state0 is None else state0
         self.actuator = actuator or Actuator()
-        self.substeps = int(V.scalar("substeps", substeps, low=1, low_open=False, integer=True))
+        self.substeps = (
+            None
+            if substeps is None
+            else int(
+                V.scalar("substeps", substeps, low=1, high=MAX_SUBSTEPS, low_open=False,
+                         high_open=False, integer=True)
+            )
+        )  # fmt: skip
+        self.observer = observer
         self.config = config
+        self._eps = float(law.eso.eps)
         self.reset()
 
     @classmethod
     def from_toml(cls, source: str | Path | dict[str, Any], **kw: Any) -> Controller:
-        """Build from an experiment file; ``[loop]`` sets ``u_max``, ``du_max``, ``substeps``."""
+        """Build from an experiment file; ``[loop]`` sets ``u_max``, ``du_max``, ``substeps``
+        (default: chosen from each call's dt) and ``observer``."""
         exp = load_experiment(source)
         lo = exp.loop
         kw.setdefault("actuator", lo.actuator)
-        kw.setdefault("substeps", lo.substeps_for(float(exp.controller.eso.eps), lo.sample_time))
+        kw.setdefault("substeps", lo.substeps)
+        kw.setdefault("observer", getattr(lo, "observer", "held"))
         return cls(exp.controller, exp.state0, config=exp.config, **kw)
 
     # --- running -------------------------------------------------------------------------------
@@ -222,23 +329,84 @@ class Controller:
         """Back to the initial state and t = 0."""
         self._s = initial_step_state(self.state0, float(self.law.learner.gains.gamma_bound))
         self.t = 0.0
+        self._prev: tuple[StepState, float, float, float] | None = None
 
-    def step(self, y: float, dt: float) -> float:
-        """Advance by one sample of length ``dt`` from the measured output ``y``; return u."""
-        dt = V.positive("dt", dt)
+    def substeps_for(self, dt: float) -> int:
+        """The RK4 sub-steps of a sample of length ``dt`` (as given, else max(4, ⌈5 dt/ε⌉))."""
+        if self.substeps is not None:
+            return self.substeps
+        return max(4, math.ceil(5.0 * dt / self._eps))
+
+    @property
+    def dt_max(self) -> float:
+        """The longest sample one call accepts (s): :data:`MAX_SUBSTEPS` sub-steps of ε/5."""
+        return MAX_SUBSTEPS * self._eps / 5.0
+
+    def step(self, y: float, dt: float, u_applied: float | None = None) -> float:
+        """Advance by one sample of length ``dt`` from the measured output ``y``; return u.
+
+        Parameters
+        ----------
+        y : float
+            The measured output y_k at t_k (a finite real number; no bool, no string).
+        dt : float
+            The length of the coming sample [t_k, t_k + dt] (s), in (0, :attr:`dt_max`].
+        u_applied : float, optional
+            The input really applied over the previous sample (after an external saturation or
+            safety layer), if it differs from the u this controller returned; see the module notes.
+
+        Returns
+        -------
+        float
+            The applied u_k (after the actuator model).
+
+        Raises
+        ------
+        ConfigError
+            For a bad y, dt or u_applied, or when the step would leave the state non-finite (the
+            state is then left as it was).
+        """
         yv = V.scalar("y", y)
-        s, u, _ = _step_jit(
-            self.law,
-            self._s,
-            jnp.asarray(yv),
-            jnp.asarray(self.t),
-            jnp.asarray(dt),
-            self.actuator,
-            self.substeps,
-        )
-        self._s = s
-        self.t = self.t + dt
+        dtv = V.scalar("dt", dt, low=0.0, high=self.dt_max, high_open=False)
+        ua = None if u_applied is None else V.scalar("u_applied", u_applied)
+        law, act, obs = self.law, self.actuator, self.observer
+        no = (_F, _f(0.0))
+        s = self._s
+        if ua is not None and obs == "held" and self._prev is not None:
+            ps, py, pt, pdt = self._prev  # redo the previous sample with the applied input
+            s, _, _, ok = _controller_step_jit(
+                law, ps, _f(py), _f(pt), _f(pdt), act,
+                _i(self.substeps_for(pdt)), obs, no, (_T, _f(ua)),
+            )  # fmt: skip
+            self._check(ok, "u_applied", ua)
+        last = no if ua is None else (_T, _f(ua))
+        s1, u, _, ok = _controller_step_jit(
+            law, s, _f(yv), _f(self.t), _f(dtv), act,
+            _i(self.substeps_for(dtv)), obs, last, no,
+        )  # fmt: skip
+        self._check(ok, "y, dt", (yv, dtv))
+        if obs == "held":
+            self._prev = (s, yv, self.t, dtv)
+        self._s = s1
+        self.t = self.t + dtv
         return float(u)
+
+    def _check(self, ok: Array, name: str, value: Any) -> None:
+        if not bool(ok):
+            raise V.fail(
+                name, value,
+                "inputs for which the controller state stays finite (the step was not taken)",
+            )  # fmt: skip
+
+    def warmup(self) -> None:
+        """Compile the step now (one compilation serves every y, dt, sub-step count and
+        ``u_applied``), so that the first real :meth:`step` is fast; the state is not changed."""
+        no = (_F, _f(0.0))
+        out = _controller_step_jit(
+            self.law, self._s, _f(0.0), _f(0.0), _f(self._eps), self.actuator, _i(4),
+            self.observer, no, no,
+        )  # fmt: skip
+        jax.block_until_ready(out)
 
     @property
     def state(self) -> ControllerView:
@@ -264,9 +432,11 @@ class Controller:
             "theta_v": np.asarray(c.theta_v),
             "theta_c": np.asarray(c.theta_c),
             "Gamma": np.asarray(c.Gamma),
+            "alpha": np.asarray(c.alpha),  # the discount of law "pi" (size 0 for the paper's)
             "active": np.asarray(self._s.active),
             "u_prev": np.asarray(self._s.u),
             "t_gamma": np.asarray(self._s.t_gamma),
+            "h_prev": np.asarray(self._s.h_prev),
             "t": np.asarray(self.t, dtype=float),
             **{f"state0.{k}": np.asarray(v) for k, v in self.state0._asdict().items()},
         }
@@ -277,6 +447,7 @@ class Controller:
             "law_fingerprint": ck.law_fingerprint(self.law),
             "actuator": {"u_max": self.actuator.u_max, "du_max": self.actuator.du_max},
             "substeps": self.substeps,
+            "observer": self.observer,
         }
 
     def save(self, path: str | Path) -> Path:
@@ -315,11 +486,11 @@ class Controller:
         def a(name, shape):
             return ck.need(arrays, path, prefix + name, shape)
 
+        shapes = [(m,), (l,), (l,), (l, l)]  # the law "pi" also stores its discount α
+        fields = ControllerState._fields[: 5 if law.learner.law == "pi" else 4]
+        shapes += [(1,)] if law.learner.law == "pi" else []
         state0 = ControllerState(
-            *(
-                jnp.asarray(a(f"state0.{k}", sh))
-                for k, sh in zip(ControllerState._fields, [(m,), (l,), (l,), (l, l)], strict=True)
-            )
+            *(jnp.asarray(a(f"state0.{k}", sh)) for k, sh in zip(fields, shapes, strict=True))
         )
         act = meta.get("actuator", {})
         ctrl = cls(
@@ -328,7 +499,8 @@ class Controller:
             actuator=Actuator(
                 float(act.get("u_max", math.inf)), float(act.get("du_max", math.inf))
             ),
-            substeps=int(meta.get("substeps", 4)),
+            substeps=None if meta.get("substeps", 4) is None else int(meta.get("substeps", 4)),
+            observer=str(meta.get("observer", "held")),
             config=config,
         )
         cs = ControllerState(
@@ -336,12 +508,20 @@ class Controller:
             jnp.asarray(a("theta_v", (l,))),
             jnp.asarray(a("theta_c", (l,))),
             jnp.asarray(a("Gamma", (l, l))),
+            *([jnp.asarray(a("alpha", (1,)))] if law.learner.law == "pi" else []),
         )
+        g0 = float(gamma_norm(state0.Gamma))
+        gb = float(law.learner.gains.gamma_bound)
+        live = {k: np.asarray(v) for k, v in cs._asdict().items()}
+        live.update(u_prev=a("u_prev", ()), t=a("t", ()))  # invariants, even with a valid digest
+        ck.check_controller_state(path, live, {k: np.shape(v) for k, v in live.items()}, gb, g0)
+        ck.check_controller_state(path, dict(state0._asdict()), {}, math.inf)
         ctrl._s = StepState(
             cs,
             jnp.asarray(bool(a("active", ()))),
             jnp.asarray(a("u_prev", ())),
             jnp.asarray(a("t_gamma", ())),
+            jnp.asarray(arrays[prefix + "h_prev"] if prefix + "h_prev" in arrays else 0.0),
         )
         ctrl.t = float(a("t", ()))
         return ctrl

@@ -2,9 +2,12 @@
 
 At each sample t_k = k h: y_k = x_1(t_k) + n_k (measurement noise, seeded), the controller takes one
 step (:mod:`esorl._loops.sampled`: u_k from its state at t_k, then the ESO and the learning laws
-over [t_k, t_k + h] with y_k and u_k held), and the plant (eq. 1) is integrated over
-[t_k, t_k + h] by diffrax (Tsit5, adaptive) with u = u_k held. The running cost J integrates
-Q(x) + R û0_k² (eq. 24).
+over [t_k, t_k + h] with y_k and u_k held; or, with ``[loop] observer = "discrete"``, the discrete
+ESO corrected with y_k first), and the plant (eq. 1) is integrated over
+[t_k, t_k + h] by diffrax (Tsit5, adaptive, at most ``[loop] plant_max_steps`` steps per sample)
+with u = u_k held. The running costs are
+``J`` = ∫ Q(x) + R u² dt of the applied (held) u_k and ``J_u0`` = ∫ Q(x) + R û0_k² dt of the
+nominal part (eq. 24, 26).
 
 Noise: white (n_k i.i.d. N(0, σ²)) or band-limited (first-order Gauss-Markov with corner frequency
 ω_b rad/s: n_k = a n_{k-1} + sqrt(1 - a²) σ ξ_k, a = exp(-ω_b h), stationary std σ); ξ_k is drawn
@@ -33,6 +36,7 @@ from esorl._base import checkpoint as ck
 from esorl._base import validate as V
 from esorl._base.options import Actuator, LoopOptions, SolverOptions
 from esorl._core.controller import ControlLaw, ControllerState
+from esorl._core.discrete_observer import sample_time_warning
 from esorl._loops.interface import AbstractLoop, law_monitors
 from esorl._loops.plants import PlantLike
 from esorl._loops.result import SimulationResult, loop_series
@@ -66,6 +70,12 @@ class Carry(NamedTuple):
     noise: Array
     alive: Array
     t_end: Array
+    cause: Array = jnp.zeros((), dtype=jnp.int32)
+
+
+#: Why a sampled run stopped (``Carry.cause``): the plant solver's step budget per sample was used
+#: up, the plant solver failed otherwise, a state left the divergence bound (or is not finite).
+CAUSE_BUDGET, CAUSE_SOLVER, CAUSE_BOUND = 1, 2, 3
 
 
 class Record(NamedTuple):
@@ -87,13 +97,27 @@ def hold_plant(
 ) -> tuple[Array, Array, Array, Array]:  # fmt: skip
     """Integrate the plant (eq. 1) over [t, t + h] with u held (zero-order hold), pure.
 
-    ``J`` accumulates ∫ r(x, u_cost) dt (eq. 24). Returns ``(x, z, J, solved)``; diffrax Tsit5 with
+    ``J`` accumulates ∫ Q(x) + R u_cost² dt (eq. 24), elementwise when ``u_cost`` is a vector of
+    held controls (``J`` of the same shape). Returns ``(x, z, J, solved)``; diffrax Tsit5 with
     an adaptive step inside the sample.
     """
 
+    x1, z1, J1, result = hold_plant_result(
+        plant, cost, x, z, J, u, u_cost, t, h, rtol, atol, max_steps
+    )
+    return x1, z1, J1, result == dfx.RESULTS.successful
+
+
+def hold_plant_result(
+    plant: PlantLike, cost: Any, x: Array, z: Array, J: Array, u: Array, u_cost: Array, t: Array,
+    h: Array, rtol: float, atol: float, max_steps: int,
+) -> tuple[Array, Array, Array, Any]:  # fmt: skip
+    """:func:`hold_plant` returning diffrax's result code instead of ``solved`` (so that a used-up
+    step budget, ``RESULTS.max_steps_reached``, can be told from other failures)."""
+
     def rhs(tt, s, args):
         dx, dz = plant.derivative(tt, s[0], s[1], u)
-        return dx, dz, cost.r(s[0], u_cost)
+        return dx, dz, cost.Q(s[0]) + cost.R * u_cost * u_cost
 
     sol = dfx.diffeqsolve(
         dfx.ODETerm(rhs), dfx.Tsit5(), t, t + h, h, (x, z, J), saveat=dfx.SaveAt(t1=True),
@@ -102,7 +126,7 @@ def hold_plant(
     )  # fmt: skip
     assert sol.ys is not None
     x1, z1, J1 = (a_[-1] for a_ in sol.ys)
-    return x1, z1, J1, sol.result == dfx.RESULTS.successful
+    return x1, z1, J1, sol.result
 
 
 class SampledLoop(AbstractLoop):
@@ -119,6 +143,8 @@ class SampledLoop(AbstractLoop):
     substeps: int = eqx.field(static=True)
     rtol: float = eqx.field(static=True)
     atol: float = eqx.field(static=True)
+    observer: str = eqx.field(static=True, default="held")
+    plant_max_steps: int = eqx.field(static=True, default=4096)
 
     def control(self, t: Array, s: LoopState) -> Array:
         """The commanded u of eq. (27) from the controller state (before the actuator)."""
@@ -139,18 +165,28 @@ class SampledLoop(AbstractLoop):
         a = self.noise_a
         nz = a * c.noise + jnp.sqrt(1.0 - a * a) * self.noise_std * xi
         y = self.plant.output(c.x) + nz
-        u0 = law.policy(c.cs.ctrl)
-        cs, u, u_cmd = step(law, c.cs, y, t, h, self.actuator, self.substeps)
-        x1, z1, J1, solved = hold_plant(
-            self.plant, law.learner.cost, c.x, c.z, c.J, u, u0, t, h, self.rtol, self.atol,
-            max_steps=256,
+        cs, u, u_cmd = step(law, c.cs, y, t, h, self.actuator, self.substeps, self.observer)
+        if self.observer == "discrete":  # û0 from x̂_k (corrected with y_k) and Θc(t_k)
+            u0 = law.policy(c.cs.ctrl._replace(xhat=cs.ctrl.xhat))
+        else:
+            u0 = law.policy(c.cs.ctrl)
+        x1, z1, J1, result = hold_plant_result(
+            self.plant, law.learner.cost, c.x, c.z, c.J, u, jnp.stack([u, u0]), t, h, self.rtol,
+            self.atol, self.plant_max_steps,
         )  # fmt: skip
+        solved = result == dfx.RESULTS.successful
         leaves = jax.tree_util.tree_leaves((x1, z1, cs.ctrl))
         big = jnp.any(jnp.stack([jnp.any(~(jnp.abs(v) < self.bound)) for v in leaves]))
         ok = c.alive & solved & ~big
-        new = Carry(x1, z1, J1, cs, nz, ok, t + h)
+        why = jnp.where(
+            result == dfx.RESULTS.max_steps_reached,
+            CAUSE_BUDGET,
+            jnp.where(~solved, CAUSE_SOLVER, CAUSE_BOUND),
+        ).astype(jnp.int32)
+        cause = jnp.where(c.alive & ~ok, why, c.cause).astype(jnp.int32)
+        new = Carry(x1, z1, J1, cs, nz, ok, t + h, cause)
         out = jax.tree_util.tree_map(lambda n_, o_: jnp.where(ok, n_, o_), new, c)
-        return out._replace(alive=ok), (u, u_cmd, y)
+        return out._replace(alive=ok, cause=cause), (u, u_cmd, y)
 
 
 def _empty_records(loop: SampledLoop, c: Carry, cap: int) -> Record:
@@ -161,8 +197,14 @@ def _empty_records(loop: SampledLoop, c: Carry, cap: int) -> Record:
         z(cap),
         z((cap, c.x.shape[0])),
         z((cap, c.z.shape[0])),
-        z(cap),
-        ControllerState(z((cap, nm)), z((cap, l)), z((cap, l)), z((cap, l, l))),
+        z((cap,) + c.J.shape),
+        ControllerState(
+            z((cap, nm)),
+            z((cap, l)),
+            z((cap, l)),
+            z((cap, l, l)),
+            z((cap,) + jnp.shape(c.cs.ctrl.alpha)),  # the discount of law "pi" (else size 0)
+        ),  # fmt: skip
         z(cap),
         z(cap),
         z(cap),
@@ -247,7 +289,10 @@ def simulate_sampled(
         Initial controller state of a law.
     loop : LoopOptions, optional
         Sub-steps (default: enough for h/substeps <= ε/5), measurement noise on y and actuator
-        limits (default none): the ``[loop]`` table.
+        limits (default none), the observer scheme (``"held"``, default, or ``"discrete"``: the
+        exact discrete ESO, :mod:`esorl._core.discrete_observer`) and the plant solver's step
+        budget per sample ``plant_max_steps`` (default 4096; a run that uses it up stops with a
+        status that names it): the ``[loop]`` table.
     options : SolverOptions
         ``save_dt``, the tolerances ``rtol``, ``atol`` of the plant's solve inside a sample and
         ``divergence_bound`` (default :data:`SAMPLED_OPTIONS`: rtol 1e-8, atol 1e-10); the other
@@ -273,12 +318,14 @@ def simulate_sampled(
     if isinstance(controller, Controller):
         law, s0 = controller.law, controller._s
         actuator = controller.actuator if actuator == Actuator() else actuator
-        nsub = lo.substeps or controller.substeps
+        nsub = lo.substeps or controller.substeps_for(h)
+        observer = controller.observer if lo.observer == "held" else lo.observer
     else:
         law = controller
         cs0 = law.init_state() if state0 is None else state0
         s0 = initial_step_state(cs0, float(law.learner.gains.gamma_bound))
         nsub = lo.substeps_for(float(law.eso.eps), h)
+        observer = lo.observer
     y0 = initial_loop_state(plant, law, x0, z0, s0.ctrl)
     K, m = _grid(T, h, options.save_dt)
     n_save = K // m
@@ -295,6 +342,8 @@ def simulate_sampled(
         int(nsub),
         float(options.rtol),
         float(options.atol),
+        observer,
+        int(lo.plant_max_steps),
     )
     settings = {
         "sample_time": h,
@@ -305,16 +354,22 @@ def simulate_sampled(
         "rtol": options.rtol,
         "atol": options.atol,
         "divergence_bound": float(options.divergence_bound),
+        "observer": observer,
+        "plant_max_steps": int(lo.plant_max_steps),
         "law_fingerprint": ck.law_fingerprint(law),
     }
     carry = Carry(y0.x, y0.z, y0.J, s0, jnp.zeros(()), jnp.asarray(True), jnp.zeros(()))
     done, recs = 0, []
     if ckp.resume is not None:
         like = _empty_records(sl, carry, 0)
-        carry, done, rec0 = load_loop(ckp.resume, carry, like, settings)
+        carry, done, rec0 = load_loop(
+            ckp.resume, carry, like, settings, t_final=T, config=ckp.config,
+            gamma_bound=float(law.learner.gains.gamma_bound),
+        )  # fmt: skip
         recs.append(rec0)
     every = ckp.every
-    cap = CHUNK if every is None else max(1, int(round(every / (m * h))))
+    # a checkpoint interval is at most the run (its buffer is sized to the run, not to `every`)
+    cap = CHUNK if every is None else max(1, min(n_save, int(round(min(every, T) / (m * h)))))
     t0 = time.perf_counter()
     while done < n_save:
         n = min(cap, n_save - done)
@@ -325,7 +380,7 @@ def simulate_sampled(
         done += n
         if every is not None:
             assert ckp.path is not None
-            save_loop(ckp.path, carry, done, _concat(recs), settings, ckp.config)
+            save_loop(ckp.path, carry, done, _concat(recs), settings, ckp.config, t_final=T)
     jax.block_until_ready(carry)
     wall = time.perf_counter() - t0
     last = _final_record(sl, carry, n_save * m * h)
@@ -337,6 +392,19 @@ def _final_record(loop: SampledLoop, c: Carry, t: float) -> Record:
     u_cmd = loop.controller.control(c.cs.ctrl)
     u = apply_actuator(u_cmd, c.cs.u, loop.h, loop.actuator)
     return Record(jnp.asarray(t), c.x, c.z, c.J, c.cs.ctrl, u, u_cmd, loop.plant.output(c.x))
+
+
+def _stopped(loop: SampledLoop, cause: int, t_end: float) -> str:
+    """The status of a sampled run that stopped at ``t_end``, naming the cause."""
+    if cause == CAUSE_BUDGET:
+        return (
+            f"plant solver stopped at t = {t_end:.4g} s (sampled loop): the step budget of "
+            f"{loop.plant_max_steps} steps per sample was used up in the sample starting there "
+            f"(a stiff plant or too long a sample: raise [loop] plant_max_steps)"
+        )
+    if cause == CAUSE_SOLVER:
+        return f"plant solver failed at t = {t_end:.4g} s (sampled loop)"
+    return f"diverged at t = {t_end:.4g} s (sampled loop)"
 
 
 def _result(
@@ -352,9 +420,12 @@ def _result(
     series = loop_series(loop, rec.t, ys, k, us=rec.u)
     series.update({"u_cmd": np.asarray(rec.u_cmd)[:k], "y_meas": np.asarray(rec.y)[:k]})
     res = SimulationResult.from_series(
-        loop, series, status="ok" if alive else f"diverged at t = {t_end:.4g} s (sampled loop)",
+        loop, series, status="ok" if alive else _stopped(loop, int(carry.cause), t_end),
         t_end=t_end, t_final=T, wall_s=wall, n_steps=K, t_gamma=float(carry.cs.t_gamma),
         theta_ref=theta_ref, set_box=set_box, name=name,
     )  # fmt: skip
     res.meta.update({k_: v for k_, v in settings.items() if k_ != "law_fingerprint"})
+    too_long = sample_time_warning(loop.controller.eso, float(loop.h), loop.observer)
+    if too_long is not None:
+        res.warnings.append(too_long)
     return res

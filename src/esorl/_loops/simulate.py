@@ -57,7 +57,9 @@ assert tuple(SOLVERS) == SOLVER_NAMES
 class ClosedLoop(AbstractContinuousLoop):
     """Plant + controller: ``u`` (eq. 27) drives the plant (eq. 1) and the ESO (eq. eso).
 
-    ``J`` integrates the paper's running cost r(x, û0) = Q(x) + R û0² (eq. 24).
+    ``J`` integrates two running costs (eq. 24): ``[∫ Q(x) + R u² dt, ∫ Q(x) + R û0² dt]``, the
+    first with the applied u of eq. (27) (the series and summary ``J``), the second with the
+    nominal part û0 of eq. (26) (``J_u0``).
     """
 
     plant: PlantLike
@@ -74,9 +76,10 @@ class ClosedLoop(AbstractContinuousLoop):
         return self.controller.derivative(s.ctrl, self.plant.output(s.x), u, gamma_active)
 
     def cost_rate(self, t: Array, s: LoopState, u: Array) -> Array:
-        """r(x, û0) = Q(x) + R û0² (eq. 24)."""
+        """``[r(x, u), r(x, û0)]``, r(x, v) = Q(x) + R v² (eq. 24): applied u and nominal û0."""
         c = self.controller
-        return c.learner.cost.r(s.x, c.policy(s.ctrl))
+        cost = c.learner.cost
+        return jnp.stack([cost.r(s.x, u), cost.r(s.x, c.policy(s.ctrl))])
 
     def monitors(self, t: Array, s: LoopState, u: Array | None = None) -> dict[str, Array]:
         """The law's monitors (:func:`~esorl._loops.interface.law_monitors`)."""
@@ -291,7 +294,7 @@ def initial_loop_state(
     z = np.zeros(0) if plant.p == 0 and z0 is None else V.vector("z0", z0, plant.p)
     if plant.n != controller.n:
         raise V.fail("Plant.n", plant.n, f"the controller's n = {controller.n}")
-    return LoopState(jnp.asarray(x), jnp.asarray(z), cstate, jnp.zeros(()))
+    return LoopState(jnp.asarray(x), jnp.asarray(z), cstate, jnp.zeros(2))  # [J, J_u0]
 
 
 def simulate(
@@ -339,7 +342,7 @@ def simulate(
 
     def ahead() -> None:  # while XLA compiles the solve: the monitors and the final checks
         compile_monitors(loop, ts, y0)
-        compile_checks(controller.learner)
+        compile_checks(controller.learner, loop, ts)
 
     solve_now = compile_while(lowered, ahead)
     raw = jax.block_until_ready(solve_now(*args))

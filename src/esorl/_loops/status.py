@@ -12,11 +12,26 @@ exits 1):
 - the state left X and did not come back (:func:`set_excursions`): it is outside X at some saved
   time of the last :data:`TAIL` (10 %) of the run, or at the end;
 - the learned policy does not stabilise the nominal model (:func:`policy_checks`): the nominal
-  closed loop under û0(·, Θc) (eq. 23, 26) linearised at x = 0 is not Hurwitz.
+  closed loop under û0(·, Θc) (eq. 23, 26) linearised at x = 0 is not Hurwitz;
+- no control authority (:func:`trajectory_checks`): at a saved time with x in X the plant's
+  g(x, z, ω(t), t) is zero or of the other sign than the nominal g0(x) (then |g - g0| >= |g0|
+  there and A3, eq. 29, fails: u acts not at all or the wrong way), or g0(x) = 0 (the nominal
+  model has none);
+- A4 (eq. 30) is zero (:func:`a4_failure`): Σ μ_i μ_iᵀ over the data points is singular to
+  rounding at the final weights (fewer data points than weights, or a basis whose gradients do
+  not span R^l there), so some direction of Θ is never excited and not learned.
+
+A stop of the solver is named with its cause (:func:`nonfinite_cause`): when ω(t), the plant's f
+or g, or the nominal f0, g0 is NaN or infinite at the state where the solve stopped, the status
+says which one and at what t.
 
 Warnings (``warnings``; the status stays ``"ok"``): an excursion out of X after which the state is
 back inside for the last 10 % of the run and at the end (the ESO's peaking, eq. 28, can push x out
-for a moment at the start); V̂ = Θcᵀφ not positive on the data points.
+for a moment at the start); the ESO's peaking not cut by an output bound M (observer M not
+given, and the estimation error x_i - x̂_i larger than X itself, with the peaks of |x| and |u|);
+f0 or g0 beyond its bound M_f, M_g (or not finite) at a state inside X, so the nominal model
+used is the saturated M_f s(f0/M_f) there (Remark 1, against Remark 8's M_f >= sup_X |f0|);
+V̂ = Θcᵀφ not positive on the data points.
 
 ``converged`` (:func:`converged`) needs both checks of the learned policy (V̂ > 0 on the data points
 but the origin, Hurwitz nominal closed loop) and, with a reference Θ*, max|Θc - Θ*| <= 1 % of
@@ -47,6 +62,9 @@ TAIL = 0.1
 
 #: Relative tolerance of ``converged``: on the weights (of max|Θ*|) or on the Bellman error.
 CONVERGED_REL_TOL = 0.01
+
+#: λmin(Σ μ_i μ_iᵀ) <= A4_REL_TOL · λmax counts as A4 = 0 (eq. 30): singular to rounding.
+A4_REL_TOL = 1e-12
 
 #: The keys :func:`assess` adds to a summary (besides ``status``, ``warnings``, ``converged``).
 CHECK_KEYS = (
@@ -108,6 +126,169 @@ def solver_status(
         name=name, event=event, max_steps=opts.max_steps, steps=int(raw.num_steps)
     )
     return f"solver stopped at t = {t_end:.4g} s before t_final = {t_final:g} s: {cause}"
+
+
+# --- non-finite values of the model ----------------------------------------------------------
+@eqx.filter_jit
+def _model_terms(
+    loop: AbstractLoop, t: Array | np.ndarray, x: Array | np.ndarray, z: Array | np.ndarray
+) -> tuple[Array, Array, Array, Array, Array]:
+    """ω(t), f, g (the plant's, at (x, z, ω(t), t)) and the unsaturated f0(x), g0(x) per sample."""
+    plant = loop.plant
+    nom = loop.controller.learner.nominal
+
+    def one(ti: Array, xi: Array, zi: Array) -> tuple[Array, ...]:
+        w = plant.disturbance(ti)
+        return w, plant.f(xi, zi, w, ti), plant.g(xi, zi, w, ti), nom.f0_raw(xi), nom.g0_raw(xi)
+
+    return jax.vmap(one)(jnp.asarray(t), jnp.asarray(x), jnp.asarray(z))  # type: ignore[return-value]
+
+
+_TERM_NAMES = ("the disturbance ω(t)", "the plant's f", "the plant's g", "the nominal f0",
+               "the nominal g0")  # fmt: skip
+
+
+def nonfinite_cause(loop: AbstractLoop, t_stop: float, x: Any, z: Any, window: float) -> str | None:
+    """Which of ω, f, g, f0, g0 is NaN or infinite where a solve stopped, and from what t.
+
+    The terms are evaluated at the state ``(x, z)`` of the stop, at t = ``t_stop`` and at times
+    after it up to ``t_stop + window`` (the step the solver could not take), the first
+    non-finite one named: ``"the disturbance ω(t) is not finite from t = 0.3 s (ω = nan)"``.
+    None when all are finite there.
+    """
+    x = np.asarray(x, dtype=float).reshape(-1)
+    z = np.asarray(z, dtype=float).reshape(-1)
+    if not (np.isfinite(x).all() and np.isfinite(z).all()):
+        return None  # the state itself is not finite: the divergence status says so
+    scale = max(abs(t_stop), 1.0)
+    offsets = np.concatenate([[0.0], scale * np.logspace(-15, -3, 13), np.linspace(0, 1, 65)[1:]])
+    ts = t_stop + np.unique(np.concatenate([offsets[:14], window * offsets[14:]]))
+    k = ts.size
+    terms = _model_terms(
+        loop, jnp.asarray(ts), jnp.asarray(np.tile(x, (k, 1))), jnp.asarray(np.tile(z, (k, 1)))
+    )
+    vals = np.stack([np.asarray(a, dtype=float).reshape(k) for a in terms])  # (5, k)
+    bad = ~np.isfinite(vals)
+    if not bad.any():
+        return None
+    first = int(np.argmax(bad.any(axis=0)))
+    which = int(np.argmax(bad[:, first]))
+    short = ("ω", "f", "g", "f0", "g0")[which]
+    at = "" if which == 0 else f" at x = [{', '.join(f'{a:.3g}' for a in x)}]"
+    return (
+        f"{_TERM_NAMES[which]} is not finite from t = {ts[first]:.6g} s{at} "
+        f"({short} = {vals[which, first]:g})"
+    )
+
+
+@dataclass(frozen=True)
+class TrajectoryChecks:
+    """The model along the saved trajectory: control authority and the bounds M_f, M_g."""
+
+    failures: list[str]
+    warnings: list[str]
+
+
+def _vec(a: np.ndarray) -> str:
+    return "[" + ", ".join(f"{v:.3g}" for v in np.asarray(a).reshape(-1)) + "]"
+
+
+def trajectory_checks(
+    loop: AbstractLoop,
+    t: np.ndarray,
+    x: np.ndarray,
+    z: np.ndarray | None,
+    box: np.ndarray,
+    *,
+    plant_g: bool = True,
+) -> TrajectoryChecks:
+    """Control authority and the saturation of f0, g0 at the saved states inside X.
+
+    Failure when, at a saved (t, x, z) with x in X, g(x, z, ω(t), t) · g0(x) <= 0 (the plant's
+    control gain is zero or of the other sign than the nominal one: |g - g0| >= |g0|, so A3,
+    eq. 29, fails there) or g0(x) = 0. Warning when |f0(x)| > M_f or |g0(x)| > M_g there, or
+    either is not finite: the model is then the saturated M s(f0/M) (Remark 1). Without ``z``
+    (``plant_g`` false) the plant's g is not judged, only g0.
+    """
+    if z is None:
+        z = np.zeros((t.size, loop.plant.p))
+    nom = loop.controller.learner.nominal
+    inside = (
+        np.isfinite(x).all(axis=1) & (x >= box[:, 0]).all(axis=1) & (x <= box[:, 1]).all(axis=1)
+    )
+    if not inside.any():
+        return TrajectoryChecks([], [])
+    # evaluated at every saved time (one compiled shape, see compile_checks), judged inside X
+    _, _, g_all, f0_all, g0_all = (
+        np.asarray(a, dtype=float).reshape(-1)
+        for a in _model_terms(loop, t, x, np.asarray(z, dtype=float))  # NumPy: no eager copy
+    )
+    ti, xi = t[inside], x[inside]
+    g, f0, g0 = g_all[inside], f0_all[inside], g0_all[inside]
+    failures, warnings = [], []
+    with np.errstate(invalid="ignore"):
+        zero_g0 = np.isfinite(g0) & (g0 == 0.0)
+        wrong = np.isfinite(g) & np.isfinite(g0) & (g * g0 <= 0.0) & ~zero_g0 & plant_g
+    if zero_g0.any():
+        k = int(np.argmax(zero_g0))
+        failures.append(
+            f"no control authority: the nominal g0 = 0 at t = {ti[k]:.4g} s, x = {_vec(xi[k])} "
+            "(x in X; u = û0 - x̄_{n+1}/g0 of eq. 27 divides by it)"
+        )
+    elif wrong.any():
+        k = int(np.argmax(wrong))
+        how = "zero" if g[k] == 0.0 else "of the other sign"
+        failures.append(
+            f"no control authority: the plant's g = {g[k]:.3g} ({how}) while g0 = {g0[k]:.3g} "
+            f"at t = {ti[k]:.4g} s, x = {_vec(xi[k])} (x in X): u acts "
+            f"{'not at all' if g[k] == 0.0 else 'the wrong way'}: |g - g0| >= |g0| there, so "
+            "A3 (eq. 29, k_g < 1) fails"
+        )
+    for name, val, bound in (("f0", f0, float(nom.Mf)), ("g0", g0, float(nom.Mg))):
+        with np.errstate(invalid="ignore"):
+            over = ~np.isfinite(val) | (np.abs(val) > bound)
+        if over.any():
+            k = int(np.argmax(np.where(np.isfinite(val), np.abs(val), np.inf)))
+            m = f"M_{name[0]} = {bound:g}"
+            warnings.append(
+                f"{name} beyond its bound inside X: |{name}| = {abs(val[k]):.3g} at t = "
+                f"{ti[k]:.4g} s, x = {_vec(xi[k])} > {m} ({int(over.sum())} of {over.size} "
+                f"saved states in X): the model used there is the saturated "
+                f"{m.split(' ')[0]} s({name}/{m.split(' ')[0]}) (Remark 1); Remark 8 asks "
+                f"{m.split(' ')[0]} >= sup_X |{name}|"
+            )
+    return TrajectoryChecks(failures, warnings)
+
+
+def peaking_warning(
+    loop: AbstractLoop, t: np.ndarray, x: np.ndarray, xhat: np.ndarray, u: np.ndarray | None,
+    box: np.ndarray,
+) -> str | None:  # fmt: skip
+    """The ESO's peaking reached the plant: no output bound M_i (eq. 28) on a component whose
+    estimation error max|x_i - x̂_i| exceeds sup_X |x_i|, while x left X. With the peaks."""
+    M = np.asarray(loop.controller.eso.M, dtype=float).reshape(-1)[: x.shape[1]]
+    sup = np.abs(box).max(axis=1)
+    err = np.abs(x - xhat[:, : x.shape[1]])
+    worst = np.where(np.isfinite(err), err, 0.0).max(axis=0)
+    peaked = ~np.isfinite(M) & (worst > sup)
+    if not peaked.any():
+        return None
+    i = int(np.argmax(np.where(peaked, worst / sup, -np.inf)))
+    k = int(np.argmax(err[:, i]))
+    ax = np.abs(x).max(axis=1)
+    kx = int(np.argmax(ax))
+    shown = (
+        f"max|x_{i + 1} - x̂_{i + 1}| = {worst[i]:.3g} at t = {t[k]:.4g} s (sup_X |x_{i + 1}| = "
+        f"{sup[i]:g}), max|x| = {ax[kx]:.3g} at t = {t[kx]:.4g} s"
+    )
+    if u is not None and np.size(u):
+        au = np.abs(np.asarray(u, dtype=float).reshape(-1))
+        ku = int(np.argmax(au))
+        shown += f", max|u| = {au[ku]:.3g} at t = {t[ku]:.4g} s"
+    return (
+        f"the ESO's peaking reaches the plant: {shown}; the observer output is not saturated "
+        f"(observer M not given for x_{i + 1}; eq. 28 bounds x̄ by M)"
+    )
 
 
 # --- the set X --------------------------------------------------------------------------------
@@ -231,11 +412,20 @@ def _policy_terms(
     return v, a_cl, learner.grid_bellman_rms(theta_v, theta_c), jnp.sqrt(jnp.mean(q * q))
 
 
-def compile_checks(learner: Learner) -> None:
-    """Compile :func:`policy_checks`'s function for ``learner`` ahead of its call (into JAX's
-    cache): :func:`esorl.simulate` does it while XLA compiles the solve on another thread."""
+def compile_checks(
+    learner: Learner, loop: AbstractLoop | None = None, ts: np.ndarray | None = None
+) -> None:
+    """Compile the functions of :func:`policy_checks` and :func:`a4_failure` for ``learner``
+    ahead of their call (into JAX's cache), and with ``loop`` and the save times ``ts`` that of
+    :func:`trajectory_checks`: :func:`esorl.simulate` does it while XLA compiles the solve on
+    another thread."""
     w = jnp.zeros(learner.size)
     _policy_terms.lower(learner, w, w).compile()  # type: ignore[attr-defined]
+    _mu_eigenvalues.lower(learner, w).compile()  # type: ignore[attr-defined]
+    if loop is not None and ts is not None:
+        k = len(ts)
+        x, z = jnp.zeros((k, loop.plant.n)), jnp.zeros((k, loop.plant.p))
+        _model_terms.lower(loop, jnp.asarray(ts, dtype=float), x, z).compile()  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
@@ -264,10 +454,16 @@ def policy_checks(learner: Learner, theta_v: Any, theta_c: Any) -> PolicyChecks:
     tc = np.asarray(theta_c, dtype=float)
     if not (np.isfinite(tv).all() and np.isfinite(tc).all()):
         return PolicyChecks(None, None, None, None)
-    v, a_cl, rms, q = (
-        np.asarray(a) for a in _policy_terms(learner, jnp.asarray(tv), jnp.asarray(tc))
-    )
-    pts = np.asarray(learner.points)
+    terms = _policy_terms(learner, jnp.asarray(tv), jnp.asarray(tc))
+    return policy_from_terms(np.asarray(learner.points), *(np.asarray(a) for a in terms))
+
+
+def policy_from_terms(
+    pts: np.ndarray, v: np.ndarray, a_cl: np.ndarray, rms: Any, q: Any
+) -> PolicyChecks:
+    """:class:`PolicyChecks` from the terms of :func:`policy_checks` (V̂ at the data points
+    ``pts``, A_cl, the grid Bellman RMS, rms Q), computed elsewhere (a batch computes them inside
+    its compiled solve, for finite weights)."""
     scale = max(float(np.abs(pts).max()), 1e-300)
     away = np.linalg.norm(pts, axis=1) > 1e-12 * scale
     v_min = v_arg = None
@@ -279,6 +475,44 @@ def policy_checks(learner: Learner, theta_v: Any, theta_c: Any) -> PolicyChecks:
         eig = float(np.linalg.eigvals(a_cl).real.max())
     rel = _float(rms / q) if q > 0 else _float(rms)
     return PolicyChecks(v_min, v_arg, eig, rel)
+
+
+@eqx.filter_jit
+def _mu_eigenvalues(learner: Learner, theta_c: Array | np.ndarray) -> Array:
+    """The eigenvalues of Σ μ_i μ_iᵀ over the data points at Θc (A4 of eq. 30 without the
+    ρ_i > 0, which do not change its rank)."""
+    l = learner.size
+    mu = learner.grid_terms(jnp.zeros(l), jnp.asarray(theta_c), jnp.zeros((l, l))).mu
+    S = mu.T @ mu
+    return jnp.linalg.eigvalsh(0.5 * (S + S.T))
+
+
+def a4_failure(learner: Learner, theta_c: Any) -> str | None:
+    """A4 (eq. 30) is zero at Θc: λmin(Σ μ_i μ_iᵀ) <= :data:`A4_REL_TOL` · λmax (or λmax = 0).
+
+    Then Σ μ_i μ_iᵀ/ρ_i is singular too: fewer data points than weights (rank <= N < l), or a
+    basis whose gradients along the nominal closed loop do not span R^l at the data points. Some
+    direction of Θ is never excited (eq. 15) and is not learned.
+    """
+    tc = np.asarray(theta_c, dtype=float)
+    if not np.isfinite(tc).all():
+        return None
+    eig = np.asarray(_mu_eigenvalues(learner, tc))
+    if not np.isfinite(eig).all():
+        return None
+    lo, hi = float(eig[0]), float(eig[-1])
+    if hi > 0.0 and lo > A4_REL_TOL * hi:
+        return None
+    n_pts, l = int(learner.points.shape[0]), int(learner.size)
+    why = (
+        f"N = {n_pts} data point{'s' if n_pts != 1 else ''} for l = {l} weights, rank <= N < l"
+        if n_pts < l
+        else f"N = {n_pts} data points, l = {l} weights"
+    )
+    return (
+        f"A4 fails (eq. 30): λmin(Σ μ_i μ_iᵀ) = {lo:.3g} <= {A4_REL_TOL:g} · λmax = {hi:.3g} at "
+        f"the final weights ({why}): some direction of Θ is not excited and not learned"
+    )
 
 
 # --- the verdict ----------------------------------------------------------------------------------
@@ -300,6 +534,11 @@ def assess(
     set_box: Any,
     theta_v: Any,
     theta_c: Any,
+    policy: PolicyChecks | None = None,
+    *,
+    z: Any = None,
+    xhat: Any = None,
+    u: Any = None,
 ) -> Assessment:
     """The status of a run (see the module docstring for the rules).
 
@@ -315,11 +554,29 @@ def assess(
         X as (n, 2) bounds; None: no check of the set.
     theta_v, theta_c : array
         The weights at the last saved time.
+    policy : PolicyChecks, optional
+        :func:`policy_checks` of these weights, when already computed (a batch's members).
+    z : array, optional
+        Saved zero-dynamics states (T, p): with them the plant's g is checked along the run
+        (control authority) and a stop of the solver is named with its non-finite cause. Without
+        them (p > 0) g0 alone is checked.
+    xhat, u : array, optional
+        Saved ESO states (T, n+1) and controls (T,): the peaking warning (``u`` for its peak).
     """
     failures = [] if solver == "ok" else [solver]
     warnings: list[str] = []
     checks: dict[str, Any] = dict.fromkeys(CHECK_KEYS)
     left = None
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    p = loop.plant.p
+    zz = np.asarray(z, dtype=float) if z is not None else np.zeros((t.size, 0)) if p == 0 else None
+    if solver != "ok" and t.size and zz is not None:
+        window = float(t[-1] - t[-2]) if t.size > 1 else 1e-3
+        cause = nonfinite_cause(loop, float(t[-1]), x[-1], zz[-1], window)
+        if cause is not None:
+            head, sep, tail = solver.partition(": ")
+            failures[0] = f"{head}: {cause}, so {tail}" if sep else f"{solver}: {cause}"
     if set_box is not None and np.size(t):
         ex = set_excursions(t, x, set_box)
         box = np.asarray(set_box, dtype=float)
@@ -330,7 +587,14 @@ def assess(
             failures.append(msg)
         if (msg := ex.warning()) is not None:
             warnings.append(msg)
-    pc = policy_checks(loop.controller.learner, theta_v, theta_c)
+        if ex.excursions and xhat is not None:
+            xh = np.asarray(xhat, dtype=float)
+            if (msg := peaking_warning(loop, t, x, xh, u, box)) is not None:
+                warnings.append(msg)
+        tc = trajectory_checks(loop, t, x, zz, box, plant_g=zz is not None)
+        failures += tc.failures
+        warnings += tc.warnings
+    pc = policy_checks(loop.controller.learner, theta_v, theta_c) if policy is None else policy
     checks.update(
         v_positive_on_grid=pc.v_positive,
         v_min_on_grid=pc.v_min,
@@ -343,6 +607,8 @@ def assess(
             f"learned policy not stabilising: max Re λ = {pc.max_real_eig:+.3g} "
             "(nominal closed loop at x = 0)"
         )
+    if (msg := a4_failure(loop.controller.learner, theta_c)) is not None:
+        failures.append(msg)
     if pc.v_positive is False:
         warnings.append(
             f"V̂ = Θcᵀφ not positive on the data points: min {pc.v_min:.3g} at x = "
@@ -372,6 +638,8 @@ def status_kind(status: str) -> str:
             "solver stopped",
             "left X",
             "learned policy not stabilising",
+            "no control authority",
+            "A4 fails",
         ):
             if part.startswith(kind):
                 kinds.append(kind)

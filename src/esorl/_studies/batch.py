@@ -9,6 +9,9 @@ own solver loop; or vmapped chunks) inside ``shard_map`` over the host devices. 
 its own adaptive step size, Γ-freeze event (eq. 16) and divergence event, so a member that diverges
 stops alone and is flagged in the ``status`` column without touching the others.
 
+:func:`simulate_summary` is the same batch for large studies: the members' series are reduced to
+their table row on the device, block by block, and only the rows and final states are kept.
+
 Settings that change array shapes (grid size, basis) cannot share a batch:
 :mod:`esorl._studies.sweep`
 groups members by shape and runs one batch per group.
@@ -49,7 +52,15 @@ from esorl._loops.simulate import (
     solve,
     step_budget,
 )
-from esorl._loops.status import Assessment, assess, converged, solver_status
+from esorl._loops.status import (
+    Assessment,
+    PolicyChecks,
+    _policy_terms,
+    assess,
+    converged,
+    policy_from_terms,
+    solver_status,
+)
 from esorl._loops.types import LoopState, RawSolution
 
 #: Member keys that can vary inside one batch (TOML-style names) -> short description.
@@ -126,6 +137,22 @@ def _one(loop, y0, vals, ts, t_final, opts, max_steps, vectorised):
     return raw, u_absmax
 
 
+def _map(member: Callable[[Any], Any], vs: dict[str, Array], chunk: int) -> Any:
+    """``jax.lax.map(member, vs, batch_size=chunk)``, written out: lax.map's own batching reshapes
+    with -1, which fails on the zero-size leaves of the state (the paper's law has no discount)."""
+    if chunk == 1:
+        return jax.lax.map(member, vs)
+    n = next(iter(vs.values())).shape[0]
+    q, r = divmod(n, chunk)
+    main = {k: v[: q * chunk].reshape((q, chunk) + v.shape[1:]) for k, v in vs.items()}
+    out = jax.lax.map(jax.vmap(member), main)
+    out = jax.tree_util.tree_map(lambda a: a.reshape((q * chunk,) + a.shape[2:]), out)
+    if r:
+        rest = jax.vmap(member)({k: v[q * chunk :] for k, v in vs.items()})
+        out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), out, rest)
+    return out
+
+
 def _batch_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk):
     """All members: ``chunk`` of them at a time vectorised by vmap, the chunks one after another
     (``jax.lax.map``; ``chunk = 1``: every member alone, with its own solver loop)."""
@@ -135,9 +162,9 @@ def _batch_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk):
 
     def fn(vs):
         per_device = next(iter(vs.values())).shape[0]
-        if chunk >= per_device:
+        if chunk > 1 and chunk >= per_device:  # chunk 1: one member loop for any member count
             return jax.vmap(member)(vs)
-        return jax.lax.map(member, vs, batch_size=None if chunk == 1 else chunk)
+        return _map(member, vs, chunk)
 
     if n_dev <= 1:
         return fn(vals)
@@ -221,7 +248,7 @@ class BatchResult:
         c = raw.ys.ctrl
         return assess(
             loop, solver, self.ts[: k + 1], raw.ys.x[: k + 1], self.set_box, c.theta_v[k],
-            c.theta_c[k],
+            c.theta_c[k], z=raw.ys.z[: k + 1], xhat=c.xhat[: k + 1],
         )  # fmt: skip
 
     def converged(self) -> list[bool]:
@@ -275,44 +302,22 @@ class BatchResult:
 
         Returns a pandas DataFrame if pandas is installed, else a dict of columns.
         """
-        cols: dict[str, Any] = {}
-        for key, v in self.members.items():
-            v = np.asarray(v)
-            if v.ndim == 1:
-                cols[key] = v
-            else:
-                for j in range(v.shape[1]):
-                    cols[f"{key}[{j}]"] = v[:, j]
-        verdicts = self.verdicts()
-        cols["status"] = [v.status for v in verdicts]
-        cols["converged"] = self.converged()
-        cols["x_left_set_at"] = [
-            np.nan if v.left_set_at is None else v.left_set_at for v in verdicts
-        ]
-        for key in ("x_returned_to_set", "policy_stabilising", "policy_max_real_eig",
-                    "v_positive_on_grid", "v_min_on_grid"):  # fmt: skip
-            cols[key] = [v.checks.get(key) for v in verdicts]
-        cols["warnings"] = ["; ".join(v.warnings) for v in verdicts]
-        cols["t_end"] = np.asarray(self.raw.t_end)
-        tc = self.theta_c()
-        for j in range(tc.shape[1]):
-            cols[f"theta_c[{j}]"] = tc[:, j]
-        err = self.theta_error_rel()
-        if err is not None:
-            cols["theta_err_rel"] = err
-            cols["t_converged_1pct"] = self.convergence_time(0.01)
-        cols["J"] = np.asarray(self.raw.y_end.J)
-        cols["u_absmax"] = self.u_absmax
-        x_end = np.asarray(self.raw.y_end.x)
-        cols["x_end_norm"] = np.linalg.norm(x_end, axis=1)
-        tg = np.asarray(self.raw.t_gamma)
-        cols["gamma_freeze_t"] = np.where(np.isfinite(tg), tg, np.nan)
-        cols["n_steps"] = np.asarray(self.raw.num_steps)
-        try:
-            import pandas as pd
-        except ImportError:  # pragma: no cover - pandas is a dependency in practice
-            return cols
-        return pd.DataFrame(cols)
+        return _frame(
+            _columns(
+                self.members,
+                self.verdicts(),
+                self.converged(),
+                np.asarray(self.raw.t_end),
+                self.theta_c(),
+                self.theta_error_rel(),
+                self.convergence_time(0.01),
+                np.asarray(self.raw.y_end.J),
+                self.u_absmax,
+                np.asarray(self.raw.y_end.x),
+                np.asarray(self.raw.t_gamma),
+                np.asarray(self.raw.num_steps),
+            )
+        )
 
     def result(self, i: int, name: str | None = None) -> SimulationResult:
         """Member ``i`` as a full :class:`~esorl.SimulationResult` (series, monitors, summary)."""
@@ -561,3 +566,363 @@ def memory_estimate(exp, members: int, save_dt: float, t_final: float | None = N
     n, p = exp.plant.n, exp.plant.p
     state = n + p + (n + 1) + 2 * l + l * l + 1
     return int(3 * members * (math.floor(T / save_dt) + 1) * state * 8)
+
+
+def _columns(
+    members: Mapping[str, np.ndarray],
+    verdicts: list[Assessment],
+    conv: list[bool],
+    t_end: np.ndarray,
+    theta_c: np.ndarray,
+    err: np.ndarray | None,
+    t_conv: np.ndarray | None,
+    J: np.ndarray,
+    u_absmax: np.ndarray,
+    x_end: np.ndarray,
+    t_gamma: np.ndarray,
+    n_steps: np.ndarray,
+) -> dict[str, Any]:
+    """The columns of a batch's table (:meth:`BatchResult.table`, :meth:`BatchSummary.table`)."""
+    cols: dict[str, Any] = {}
+    for key, v in members.items():
+        v = np.asarray(v)
+        if v.ndim == 1:
+            cols[key] = v
+        else:
+            for j in range(v.shape[1]):
+                cols[f"{key}[{j}]"] = v[:, j]
+    cols["status"] = [v.status for v in verdicts]
+    cols["converged"] = conv
+    cols["x_left_set_at"] = [np.nan if v.left_set_at is None else v.left_set_at for v in verdicts]
+    for key in ("x_returned_to_set", "policy_stabilising", "policy_max_real_eig",
+                "v_positive_on_grid", "v_min_on_grid"):  # fmt: skip
+        cols[key] = [v.checks.get(key) for v in verdicts]
+    cols["warnings"] = ["; ".join(v.warnings) for v in verdicts]
+    cols["t_end"] = t_end
+    for j in range(theta_c.shape[1]):
+        cols[f"theta_c[{j}]"] = theta_c[:, j]
+    if err is not None:
+        cols["theta_err_rel"] = err
+        cols["t_converged_1pct"] = t_conv
+    J = np.asarray(J)  # [∫ Q + R u², ∫ Q + R û0²] (applied u, nominal part)
+    if J.ndim == 2:
+        cols["J"], cols["J_u0"] = J[:, 0], J[:, 1]
+    else:
+        cols["J"] = J
+    cols["u_absmax"] = u_absmax
+    cols["x_end_norm"] = np.linalg.norm(x_end, axis=1)
+    cols["gamma_freeze_t"] = np.where(np.isfinite(t_gamma), t_gamma, np.nan)
+    cols["n_steps"] = n_steps
+    return cols
+
+
+def _frame(cols: dict[str, Any]):
+    try:
+        import pandas as pd
+    except ImportError:  # pragma: no cover - pandas is a dependency in practice
+        return cols
+    return pd.DataFrame(cols)
+
+
+# --- summary-only batches -------------------------------------------------------------------------
+class _Summary(eqx.Module):
+    """What the compiled solve of :func:`simulate_summary` returns per member: no saved series but
+    x(t) (kept per block, for the members that left X), only reductions of them."""
+
+    y_end: LoopState
+    t_end: Array
+    t_gamma: Array
+    diverged: Array
+    result_ok: Array
+    num_steps: Array
+    result: Array
+    u_absmax: Array
+    theta_v_last: Array  # the weights at the last saved time (what the status checks)
+    theta_c_last: Array
+    policy: tuple[Array, Array, Array, Array]  # the terms of status.policy_checks there
+    left_set: Array  # x outside X at some saved time up to the stop (status.set_excursions)
+    t_conv: Array  # convergence time (1 %) as BatchResult.convergence_time; NaN without Θ*
+    x: Array  # saved x(t), (T, n)
+
+
+def _one_summary(loop, y0, vals, ts, t_final, opts, max_steps, vectorised, box, ref, tol):
+    raw, u_absmax = _one(loop, y0, vals, ts, t_final, opts, max_steps, vectorised)
+    lp, _ = _member(loop, y0, vals)
+    valid = ts <= raw.t_end + 1e-12
+    k = jnp.maximum(jnp.sum(valid) - 1, 0)
+    c = raw.ys.ctrl
+    tv, tc = c.theta_v[k], c.theta_c[k]
+    finite = jnp.all(jnp.isfinite(tv)) & jnp.all(jnp.isfinite(tc))
+    policy = _policy_terms(
+        lp.controller.learner, jnp.where(finite, tv, 0.0), jnp.where(finite, tc, 0.0)
+    )
+    x = raw.ys.x
+    if box is None:
+        left = jnp.asarray(False)
+    else:
+        width = jnp.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
+        viol = jnp.maximum(box[:, 0] - x, x - box[:, 1]) / width
+        out = jnp.any(viol > 0, axis=1) | ~jnp.all(jnp.isfinite(x), axis=1)
+        left = jnp.any(out & valid)
+    if ref is None:
+        t_conv = jnp.asarray(jnp.nan)
+    else:
+        err = jnp.max(jnp.abs(c.theta_c - ref), axis=1)
+        bad = ~(err <= tol * jnp.max(jnp.abs(ref))) | ~valid
+        idx = jnp.arange(ts.shape[0])
+        last_bad = jnp.max(jnp.where(bad, idx, -1))
+        nxt = ts[jnp.minimum(last_bad + 1, ts.shape[0] - 1)]
+        t_conv = jnp.where(last_bad < 0, ts[0], jnp.where(last_bad < ts.shape[0] - 1, nxt, jnp.nan))
+    return _Summary(
+        raw.y_end, raw.t_end, raw.t_gamma, raw.diverged, raw.result_ok, raw.num_steps,
+        raw.result, u_absmax, tv, tc, policy, left, t_conv, x,
+    )  # fmt: skip
+
+
+def _summary_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol):
+    """:func:`_batch_impl` with :func:`_one_summary` per member."""
+
+    def member(v):
+        return _one_summary(loop, y0, v, ts, t_final, opts, max_steps, chunk > 1, box, ref, tol)
+
+    def fn(vs):
+        per_device = next(iter(vs.values())).shape[0]
+        if chunk > 1 and chunk >= per_device:  # chunk 1: one member loop for any member count
+            return jax.vmap(member)(vs)
+        return _map(member, vs, chunk)
+
+    if n_dev <= 1:
+        return fn(vals)
+    from jax.sharding import Mesh, PartitionSpec
+
+    mesh = Mesh(np.asarray(jax.devices()[:n_dev]), ("members",))
+    spec = PartitionSpec("members")
+    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,), out_specs=spec, check_vma=False)(vals)
+
+
+_summary_jit = eqx.filter_jit(_summary_impl)
+
+
+@dataclass
+class BatchSummary:
+    """Outcome of :func:`simulate_summary`: the per-member table and final states, no series.
+
+    Attributes
+    ----------
+    frame : pandas.DataFrame
+        One row per member, the columns of :meth:`BatchResult.table`.
+    y_end : LoopState
+        The final states (leading axis = member), as NumPy arrays.
+    wall_s : float
+        Wall time of all the blocks, the compile and the tables included.
+    blocks : int
+        Number of member blocks solved.
+    block_walls : list of float
+        Time from one block's result to the next (the first: from the call, compile included).
+    parquet : Path or None
+        Where the table was streamed, one row group per block.
+    """
+
+    frame: Any
+    y_end: LoopState
+    wall_s: float
+    blocks: int
+    block_walls: list[float]
+    parquet: Any = None
+
+    @property
+    def size(self) -> int:
+        return len(self.frame)
+
+    @property
+    def status(self) -> list[str]:
+        return list(self.frame["status"])
+
+    def table(self):
+        """The per-member table (a pandas DataFrame)."""
+        return self.frame
+
+    def theta_c(self) -> np.ndarray:
+        """Final actor weights Θc(t_end), shape (B, l)."""
+        return np.asarray(self.y_end.ctrl.theta_c)
+
+
+def _row(tree: Any, i: int) -> Any:
+    return jax.tree_util.tree_map(lambda a: a[i], tree)
+
+
+def _summary_rows(
+    s: Any, shown: Mapping[str, np.ndarray], n: int, base: BatchResult, ts: np.ndarray
+) -> tuple[dict[str, Any], list[Assessment]]:
+    """Verdicts and columns of one block's ``n`` members (the first ``n`` rows of ``s``)."""
+    s = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], s)
+    pts = np.asarray(base.loop.controller.learner.points)
+    verdicts: list[Assessment] = []
+    conv: list[bool] = []
+    ref = base.theta_ref
+    for i in range(n):
+        # solver_status reads the final state only to name the diverged components
+        y_i = _row(s.y_end, i) if bool(s.diverged[i]) else None
+        raw_i = RawSolution(
+            None, y_i, s.t_end[i], s.t_gamma[i], s.diverged[i], s.result_ok[i],  # type: ignore[arg-type]
+            s.num_steps[i], s.result[i],
+        )  # fmt: skip
+        t_end = float(s.t_end[i])
+        solver = solver_status(base.loop, raw_i, t_end, base.t_final, base.options)
+        tv, tc = s.theta_v_last[i], s.theta_c_last[i]
+        if np.isfinite(tv).all() and np.isfinite(tc).all():
+            pc = policy_from_terms(pts, *(a[i] for a in s.policy))
+        else:
+            pc = PolicyChecks(None, None, None, None)  # as status.policy_checks
+        if base.set_box is not None and bool(s.left_set[i]):
+            k = int((ts <= t_end + 1e-12).sum()) - 1
+            t_i, x_i = ts[: k + 1], s.x[i, : k + 1]
+        else:  # inside X at every saved time: the first sample says as much as all of them
+            t_i, x_i = ts[:1], s.x[i, :1]
+        v = assess(base.loop, solver, t_i, x_i, base.set_box, tv, tc, policy=pc)
+        verdicts.append(v)
+        err = None
+        if ref is not None:
+            err = float(np.abs(tc - ref).max() / np.abs(ref).max())
+        conv.append(converged(v.checks, err))
+    tc_end = np.asarray(s.y_end.ctrl.theta_c)
+    err_end = t_conv = None
+    if ref is not None:
+        err_end = np.abs(tc_end - ref).max(axis=1) / np.abs(ref).max()
+        t_conv = np.asarray(s.t_conv, dtype=float)
+    cols = _columns(
+        {k: np.asarray(v)[:n] for k, v in shown.items()}, verdicts, conv, s.t_end, tc_end,
+        err_end, t_conv, np.asarray(s.y_end.J), s.u_absmax, np.asarray(s.y_end.x), s.t_gamma,
+        s.num_steps,
+    )  # fmt: skip
+    return cols, verdicts
+
+
+def simulate_summary(
+    source: Any,
+    members: Mapping[str, Any],
+    *,
+    t_final: float | None = None,
+    options: SolverOptions | None = None,
+    save_dt: float | None = None,
+    devices: int | None = None,
+    chunk: int = 1,
+    block: int = 1024,
+    set_box: Any = None,
+    parquet: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> BatchSummary:
+    """:func:`simulate_batch` for large studies: the members' table and final states only.
+
+    The members are solved ``block`` at a time (one compiled program, every block padded to the
+    same size); each block's solve reduces its saved series on the device to the columns of
+    :meth:`BatchResult.table` (status by the rules of a single run, :func:`esorl._loops.status.
+    assess`; final Θc error, 1 % convergence time, J, max |u|, ...), so memory is bounded by the
+    block, not by the number of members. The next block is dispatched before the previous one's
+    rows are built and written.
+
+    Parameters
+    ----------
+    source, members, t_final, options, save_dt, devices, chunk, set_box
+        As :func:`simulate_batch`.
+    block : int
+        Members per compiled call (memory: about ``block`` × saved x(t) + the summaries).
+    parquet : path, optional
+        Stream the table to this Parquet file, one row group per block, as blocks finish (needs
+        pyarrow: ``pip install esorl[table]``).
+    progress : callable, optional
+        ``progress(members_done, members_total)`` after each block.
+
+    Returns
+    -------
+    BatchSummary
+    """
+    exp = _as_experiment(source)
+    shown, vals = _prepare(exp, members)
+    B = next(iter(shown.values())).shape[0]
+    block = int(V.scalar("block", block, low=1, low_open=False, integer=True))
+    opts = options or exp.options
+    if save_dt is not None:
+        opts = replace(opts, save_dt=V.positive("save_dt", save_dt))
+    T = V.positive("t_final", exp.t_final if t_final is None else t_final)
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise V.fail("chunk", chunk, "an integer >= 1 (members per vmapped solve)")
+    writer = None
+    if parquet is not None:
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise ConfigError(
+                f"parquet: got {str(parquet)!r}; expected pyarrow to be installed "
+                "(pip install esorl[table])"
+            ) from None
+    plant = exp.plant
+    if "plant.disturbance_scale" in vals:
+        plant = PlantVariant.scaled(plant, 1.0)
+    loop = ClosedLoop(plant, exp.controller)
+    y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
+    ts = save_times(T, opts.save_dt)
+    size = min(block, B)
+    n_dev = _devices(devices, size)
+    size += (-size) % n_dev
+    box = _box(exp, set_box)
+    base = BatchResult(
+        members={}, ts=ts, raw=None, u_absmax=np.zeros(0), t_final=T, options=opts,  # type: ignore[arg-type]
+        theta_ref=exp.theta_ref, wall_s=0.0, loop=loop, y0=y0, n_devices=n_dev, set_box=box,
+    )  # fmt: skip
+    ref = None if exp.theta_ref is None else jnp.asarray(exp.theta_ref)
+    jbox = None if box is None else jnp.asarray(box)
+    budget = step_budget(opts, T)
+
+    def dispatch(lo: int) -> Any:
+        hi = min(lo + size, B)
+        feed = {}
+        for k, v in vals.items():
+            part = v[lo:hi]
+            pad = size - part.shape[0]
+            feed[k] = jnp.asarray(np.concatenate([part, np.repeat(part[-1:], pad, axis=0)]))
+        return _summary_jit(
+            loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, budget, n_dev, int(chunk),
+            jbox, ref, 0.01,
+        )  # fmt: skip
+
+    import pandas as pd
+
+    frames, ends, walls = [], [], []
+    t0 = last = time.perf_counter()
+    starts = list(range(0, B, size))
+    nxt = dispatch(starts[0])
+    done = 0
+    try:
+        for j, lo in enumerate(starts):
+            cur = nxt
+            jax.block_until_ready(cur)
+            now = time.perf_counter()
+            walls.append(now - last)
+            last = now
+            if j + 1 < len(starts):
+                nxt = dispatch(starts[j + 1])  # the device works while this block is written
+            n = min(size, B - lo)
+            part = {k: np.asarray(v)[lo : lo + n] for k, v in shown.items()}
+            cols, _ = _summary_rows(cur, part, n, base, ts)
+            cols = {"member": np.arange(lo, lo + n), **cols}
+            frame = pd.DataFrame(cols)
+            if parquet is not None:
+                tab = pa.Table.from_pandas(frame, preserve_index=False)
+                if writer is None:
+                    writer = pq.ParquetWriter(str(parquet), tab.schema)
+                writer.write_table(tab.cast(writer.schema))
+            frames.append(frame)
+            ends.append(jax.tree_util.tree_map(lambda a, n=n: np.asarray(a)[:n], cur.y_end))
+            del cur
+            done += n
+            if progress is not None:
+                progress(done, B)
+    finally:
+        if writer is not None:
+            writer.close()
+    wall = time.perf_counter() - t0
+    frame = pd.concat(frames, ignore_index=True).drop(columns="member")
+    y_end = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *ends)
+    return BatchSummary(frame, y_end, wall, len(starts), walls, parquet)

@@ -12,6 +12,14 @@ its nominal model: Δf = Δg = 0, ω = 0). Both variants of one controller share
 * ``peak_u`` = max |u|; ``ultimate_bound`` = max_i |x_i| over the last 10 % of the horizon;
 * ``weight_err`` = max_j |Θc_j(T) - Θ*_j| for the learners (when Θ* is known).
 
+``J`` is the cost of the applied u everywhere in esorl (``summary.json``, sweeps, sampled runs);
+the paper loop's ``J_u0`` (∫ Q + R û0² with the nominal part û0 of eq. 26) is not a column here:
+``J_nom`` is its counterpart defined for every controller.
+
+Peers (``peers=("mpc",)``, ``esorl compare --peers mpc``): nonlinear MPC on the nominal model with
+do-mpc (:mod:`esorl._studies.peers_mpc`), sampled at its own h, with the same metrics and its wall
+time per step in ``meta["peers"]``.
+
 This module runs and measures; the files are written by :mod:`esorl._studies.compare_report`
 (Markdown, CSV, JSON, ``series.npz``) and the figures drawn by
 :func:`esorl._loops.plots.comparison_figures`, both called from :class:`Comparison`.
@@ -45,6 +53,8 @@ from esorl._loops.result import WEIGHT_SERIES, loop_series
 from esorl._loops.simulate import SolverOptions, save_times, solve, step_budget
 from esorl._loops.types import LoopState
 from esorl._studies import compare_report
+from esorl._studies.peers_mpc import LABEL as MPC_LABEL
+from esorl._studies.peers_mpc import MpcOptions
 
 VARIANTS = {"disturbed": 1.0, "nominal": 0.0}
 LABELS = {
@@ -55,6 +65,8 @@ LABELS = {
     "rl_no_eso": "RL without observer",
 }
 OBSERVERS = ("esorl", "lqr_eso", "adrc")
+#: Optional peers (rows of libraries other than esorl): name -> label.
+PEERS = {"mpc": MPC_LABEL}
 REMEDY_LABEL = "esorl + remedy (precondition = true)"
 
 
@@ -230,6 +242,8 @@ def compare(
     u0_star: Any = None,
     controllers: tuple[str, ...] = tuple(LABELS),
     remedy: Experiment | None = None,
+    peers: tuple[str, ...] = (),
+    mpc_options: MpcOptions | None = None,
     **solver_overrides: Any,
 ) -> Comparison:
     """Run every controller on the experiment's plant and on its disturbance-free variant.
@@ -255,11 +269,19 @@ def compare(
         The same experiment built with ``[learning] precondition = true``
         (:mod:`esorl._config.remedy`); adds the rows ``esorl + remedy`` (Θv and Θc mapped back
         to the original basis).
+    peers : tuple of str
+        Optional rows of other libraries: ``"mpc"`` (nonlinear MPC on the nominal model with
+        do-mpc, extra ``esorl[mpc]``; :func:`esorl._studies.peers_mpc.run_mpc`).
+    mpc_options : MpcOptions, optional
+        The NMPC's settings (default: h = 50 ms, 1 s horizon, CARE terminal cost).
     """
     T = float(exp.t_final if t_final is None else V.positive("t_final", t_final))
     for c in controllers:
         if c not in LABELS:
             raise V.fail("controllers", c, "one of " + ", ".join(LABELS))
+    for pname in peers:
+        if pname not in PEERS:
+            raise V.fail("peers", pname, "one of " + ", ".join(PEERS))
     opts = replace(exp.options, **solver_overrides) if solver_overrides else exp.options
     x0 = np.asarray(exp.x0, dtype=float)
     b = float(0.02 * np.abs(x0).max() if band is None else V.positive("band", band))
@@ -312,7 +334,41 @@ def compare(
         first = next(r for r in runs if r.controller == "esorl" and r.variant == "disturbed")
         study.insert(0, Run("esorl", "disturbed", first.status, {}, dict(first.metrics), "1"))
     meta = _meta(exp, T, b, oracle, oracle_src, adrc, lqr, omega_c, theta_ref)
+    if "mpc" in peers:
+        mpc_runs, meta_mpc = _mpc_runs(exp, mpc_options or MpcOptions(), T, b)
+        runs.extend(mpc_runs)
+        meta.setdefault("peers", {})["mpc"] = meta_mpc
     return Comparison(exp.name, runs, study, observer, meta)
+
+
+def _mpc_runs(
+    exp: Experiment, o: MpcOptions, T: float, band: float
+) -> tuple[list[Run], dict[str, Any]]:
+    """The NMPC peer on both variants (one do-mpc controller, reset between the runs)."""
+    from esorl._studies import peers_mpc
+
+    mpc = peers_mpc.make_mpc(exp, o)
+    runs, walls, fails = [], [], 0
+    label = f"{MPC_LABEL}, h = {o.sample_time * 1e3:g} ms, horizon {o.horizon:g} s"
+    for variant, kappa in VARIANTS.items():
+        r = peers_mpc.run_mpc(exp, o, t_final=T, kappa=kappa, mpc=mpc)
+        runs.append(Run("nmpc", variant, r.status, r.series, metrics(r.series, band, None, False),
+                        label))  # fmt: skip
+        walls.append(r.step_wall_s)
+        fails += r.solver_failures
+    w = np.concatenate(walls) * 1e3
+    meta = {
+        "label": label,
+        "sample_time": o.sample_time,
+        "horizon": o.horizon,
+        "steps": o.steps,
+        "terminal": o.terminal,
+        "u_max": o.u_max,
+        "ms_per_step_median": float(np.median(w)) if w.size else None,
+        "ms_per_step_max": float(w.max()) if w.size else None,
+        "solver_failures": fails,
+    }
+    return runs, meta
 
 
 def _remedy_runs(

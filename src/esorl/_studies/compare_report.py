@@ -9,12 +9,13 @@ runs the controllers, computes the metrics and calls down into these writers. Th
 from __future__ import annotations
 
 import csv
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from esorl._loops.result import dumps_strict
 
 #: Columns of the comparison table (``comparison.csv``, ``observer_init.csv``).
 COLUMNS = (
@@ -44,7 +45,8 @@ def to_markdown(
         The experiment's name (the heading).
     meta : dict
         The comparison's settings: ``t_final``, ``x0``, ``oracle_source``, ``adrc_b0``,
-        ``omega_c``, ``omega_c_source``, ``omega_o``, ``K``, ``band``, ``V0`` (V*(x0) or None).
+        ``omega_c``, ``omega_c_source``, ``omega_o``, ``K``, ``band``, ``V0`` (V*(x0) or None),
+        and optionally ``peers`` (name -> settings and wall time per step of a peer's rows).
     rows, observer : list of dict
         Rows with the keys :data:`COLUMNS` (the main table; esorl, LQR + ESO and ADRC with
         x̂(0) = (x(0), x_{n+1}(0))); ``observer`` may be empty.
@@ -65,6 +67,13 @@ def to_markdown(
         f"- V*(x0) = {m['V0']:.6g} (floor of J_nom up to V*(x(T)))" if m["V0"] is not None
         else "- V*(x0): unknown (no Θ* and no linear nominal model)",
     ]  # fmt: skip
+    for peer in (m.get("peers") or {}).values():
+        lines.append(
+            f"- {peer['label']}: N = {peer['steps']} steps, terminal cost "
+            f"{'x_NᵀPx_N (CARE)' if peer['terminal'] == 'care' else 'none'}, "
+            f"wall time per MPC step {_fmt(peer['ms_per_step_median'])} ms (median), "
+            f"{_fmt(peer['ms_per_step_max'])} ms (max), IPOPT failures {peer['solver_failures']}"
+        )
     if observer:
         lines += [
             "",
@@ -107,7 +116,7 @@ def write(
     if study:
         _csv(d / "initial_weights_study.csv", study, list(study[0]))
     blob = {"name": name, "meta": meta, "rows": rows, "observer_init": observer, "study": study}
-    (d / "comparison.json").write_text(json.dumps(blob, indent=2, default=_json))
+    (d / "comparison.json").write_text(dumps_strict(blob, indent=2, default=_json))
     np.savez_compressed(d / "series.npz", **arrays)  # type: ignore[arg-type]
     return d
 

@@ -6,9 +6,10 @@ variant, ``paper`` or ``remedy``); this module formats them and depends on no ot
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
+
+from esorl._loops.result import dumps_strict
 
 
 def fmt(v: Any, digits: int = 4) -> str:
@@ -26,7 +27,7 @@ def fmt(v: Any, digits: int = 4) -> str:
 
 def write_report(out: Path, rows: list[dict[str, Any]], extra: dict[str, Any]) -> None:
     """``report.json`` (everything) and ``report.md`` (the table and the findings)."""
-    (out / "report.json").write_text(json.dumps({"rows": rows, **extra}, indent=2, default=float))
+    (out / "report.json").write_text(dumps_strict({"rows": rows, **extra}, indent=2, default=str))
     cols = [
         ("experiment", "experiment"),
         ("variant", "variant"),
@@ -54,7 +55,7 @@ def write_report(out: Path, rows: list[dict[str, Any]], extra: dict[str, Any]) -
         lines.append("| " + " | ".join(fmt(r.get(k)) for _, k in cols) + " |")
     lines += ["", "## Findings", ""]
     lines += [f"- {f}" for f in extra.get("findings", [])]
-    lines += ["", "```json", json.dumps(extra.get("evidence", {}), indent=1, default=float), "```"]
+    lines += ["", "```json", dumps_strict(extra.get("evidence", {}), indent=1, default=str), "```"]
     lines += ["", f"Runtime: {extra.get('runtime_s', 0):.0f} s.", ""]
     (out / "report.md").write_text("\n".join(lines))
 

@@ -5,8 +5,12 @@ A sweep spec names keys of the experiment's TOML (``learning.lambda_v2``, ``init
 taken) or a distribution (``uniform(lo, hi)``, ``normal(mean, std)``) drawn ``samples`` times for
 every combination. Keys that only change array values (:data:`esorl._studies.batch.KEYS`) vary
 inside one
-vmapped batch; keys that change shapes or expressions (the grid size, the basis, the solver) define
-groups, one compiled batch per group. Each group can run locally or as a Ray task.
+compiled batch; keys that change shapes or expressions (the grid size, the basis, the solver) define
+groups, one compiled program per group. Groups are split into member chunks; locally the chunks of
+a group run one after another, with Ray every chunk is a task on the cluster's workers (a chunk
+whose worker dies runs again; its rows are counted once). Only the per-member summary is kept
+(:func:`esorl._studies.batch.simulate_summary`) and streamed to ``sweep.parquet`` as chunks
+finish.
 """
 
 from __future__ import annotations
@@ -27,9 +31,10 @@ from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._base.options import Dist, SweepSpec
 from esorl._config.load import load_experiment
+from esorl._loops.result import dumps_strict
 from esorl._loops.status import status_kind
 from esorl._studies.batch import KEYS as BATCH_KEYS
-from esorl._studies.batch import member_sizes, simulate_batch
+from esorl._studies.batch import member_sizes, simulate_summary
 
 
 @dataclass
@@ -97,12 +102,54 @@ def plan(base: Mapping[str, Any], spec: SweepSpec) -> list[Group]:
     return groups
 
 
-def run_group(group: Group, spec: SweepSpec) -> Any:
-    """Run one group as one batch; returns its table (pandas DataFrame) with the group columns."""
+def _group_size(group: Group) -> int:
+    return len(next(iter(group.members.values())))
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """Members ``lo..hi-1`` of group ``group`` (one task); ``first``: their first global index."""
+
+    group: int
+    lo: int
+    hi: int
+    first: int
+
+    @property
+    def size(self) -> int:
+        return self.hi - self.lo
+
+
+def chunks(groups: list[Group], size: int) -> list[Chunk]:
+    """Split every group into chunks of at most ``size`` members (the last ones padded by the
+    batch to the same shape, so one compiled program serves every chunk of a group)."""
+    size = int(V.scalar("chunk_members", size, low=1, low_open=False, integer=True))
+    out, first = [], 0
+    for gi, g in enumerate(groups):
+        B = _group_size(g)
+        for lo in range(0, B, size):
+            out.append(Chunk(gi, lo, min(lo + size, B), first + lo))
+        first += B
+    return out
+
+
+def run_group(
+    group: Group,
+    spec: SweepSpec,
+    lo: int = 0,
+    hi: int | None = None,
+    block: int = 1024,
+    progress: Callable[[int, int], None] | None = None,
+) -> Any:
+    """Run members ``lo..hi-1`` of one group (summary only, :func:`~esorl._studies.batch.
+    simulate_summary`); returns their table (pandas DataFrame) with the group columns."""
     exp = load_experiment(group.config)
-    b = simulate_batch(
-        exp, group.members, t_final=spec.t_final, save_dt=spec.save_dt, devices=spec.devices
-    )
+    hi = _group_size(group) if hi is None else hi
+    members = {k: np.asarray(v)[lo:hi] for k, v in group.members.items()}
+    b = simulate_summary(
+        exp, members, t_final=spec.t_final, save_dt=spec.save_dt, devices=spec.devices,
+        block=block, progress=progress,
+    )  # fmt: skip
     tab = b.table()
     for i, (k, v) in enumerate(group.values.items()):
         tab.insert(i, k, [v if np.ndim(v) == 0 else json.dumps(v)] * len(tab))
@@ -110,23 +157,89 @@ def run_group(group: Group, spec: SweepSpec) -> Any:
     return tab
 
 
-def _ray_run(groups: list[Group], spec: SweepSpec, on_done: Callable[[int, Any], None]) -> None:
+def _run_chunk(group: Group, spec: SweepSpec, chunk: Chunk, cache: str | None) -> Any:
+    """One Ray task: a chunk's table, with the node that ran it (``node`` column)."""
+    if cache:
+        from esorl._base.runtime import enable_compile_cache
+
+        enable_compile_cache(cache)
+    tab = run_group(group, spec, chunk.lo, chunk.hi, block=chunk.size)
+    try:
+        import ray
+
+        tab["node"] = ray.get_runtime_context().get_node_id()
+    except Exception:  # pragma: no cover - outside a Ray worker
+        tab["node"] = ""
+    return tab
+
+
+def _lost(group: Group, chunk: Chunk, err: BaseException) -> Any:
+    """Rows for a chunk whose every attempt failed: nothing is dropped silently."""
+    import pandas as pd
+
+    cols: dict[str, Any] = {k: [v if np.ndim(v) == 0 else json.dumps(v)] * chunk.size
+                            for k, v in group.values.items()}  # fmt: skip
+    for key, v in group.members.items():
+        v = np.asarray(v)[chunk.lo : chunk.hi]
+        if v.ndim == 1:
+            cols[key] = v
+        else:
+            for j in range(v.shape[1]):
+                cols[f"{key}[{j}]"] = v[:, j]
+    msg = f"not run: {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+    cols["status"] = [msg] * chunk.size
+    cols["converged"] = [False] * chunk.size
+    return pd.DataFrame(cols)
+
+
+def _ray_run(
+    groups: list[Group],
+    spec: SweepSpec,
+    parts: list[Chunk],
+    on_done: Callable[[int, Any], None],
+    address: str | None = None,
+    retries: int = 3,
+) -> dict[str, Any]:
+    """Every chunk as a Ray task on the cluster at ``address`` (default: ``$RAY_ADDRESS``, else
+    the cluster last started on this machine, else a new local one); a chunk whose worker died is
+    run again (Ray's ``max_retries``, then up to ``retries`` resubmissions by this driver)."""
     try:
         import ray
     except ImportError:
         raise ConfigError(
-            "backend: got 'ray'; expected ray to be installed (pip install ray)"
+            "backend: got 'ray'; expected ray to be installed (pip install esorl[ray])"
         ) from None
+    import os
+
+    import jax
+
     if not ray.is_initialized():
-        # ray.init's own resolution of a missing address: the cluster at $RAY_ADDRESS, else the
-        # one last started on this machine, else a new local one with all of its cores
-        ray.init(include_dashboard=False, log_to_driver=False)
-    task = ray.remote(run_group)
-    pending = {task.remote(g, spec): i for i, g in enumerate(groups)}
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    cache = getattr(jax.config, "jax_compilation_cache_dir", None) or None
+    env = {"EQX_ON_ERROR": os.environ.get("EQX_ON_ERROR", "nan")}
+    task = ray.remote(_run_chunk).options(
+        max_retries=retries, retry_exceptions=False, runtime_env={"env_vars": env}
+    )
+    gref = [ray.put(g) for g in groups]
+    pending = {task.remote(gref[c.group], spec, c, cache): (i, 0) for i, c in enumerate(parts)}
+    stats: dict[str, Any] = {"resubmitted": 0, "lost_chunks": 0}
+    stats["cluster_cpus"] = ray.cluster_resources().get("CPU")
     while pending:
         done, _ = ray.wait(list(pending), num_returns=1)
         for ref in done:
-            on_done(pending.pop(ref), ray.get(ref))
+            i, attempt = pending.pop(ref)
+            try:
+                tab = ray.get(ref)
+            except (ray.exceptions.RayError, OSError) as err:
+                if attempt < retries and not isinstance(err, ray.exceptions.RayTaskError):
+                    stats["resubmitted"] += 1
+                    c = parts[i]
+                    pending[task.remote(gref[c.group], spec, c, cache)] = (i, attempt + 1)
+                    continue
+                stats["lost_chunks"] += 1
+                tab = _lost(groups[parts[i].group], parts[i], err)
+            on_done(i, tab)
+    return stats
 
 
 def run_sweep(
@@ -135,8 +248,11 @@ def run_sweep(
     out: str | Path | None = None,
     progress: Callable[[int, int, int], None] | None = None,
     plots: bool = True,
+    address: str | None = None,
+    chunk_members: int | None = None,
 ):
-    """Run a sweep; write ``sweep.csv`` (and ``sweep.parquet``) and plots into ``out``.
+    """Run a sweep; write ``sweep.csv`` and ``sweep.parquet`` (streamed, one row group per member
+    chunk as it finishes) and plots into ``out``.
 
     Parameters
     ----------
@@ -147,57 +263,138 @@ def run_sweep(
     out : path, optional
         Output directory.
     progress : callable, optional
-        ``progress(groups_done, members_done, members_total)``, called after each group.
+        ``progress(chunks_done, members_done, members_total)``, called after each member chunk.
+    address : str, optional
+        Ray cluster to join (``backend = "ray"``; default ``$RAY_ADDRESS``, else the cluster last
+        started on this machine, else a new local one).
+    chunk_members : int, optional
+        Members per task / per compiled call (default: local 1024; Ray: every group split into
+        about 4 chunks per CPU of the cluster, at most 1024 members each).
 
     Returns
     -------
     pandas.DataFrame
-        One row per member: the varied values, status, final Θc error, convergence time (1 %),
-        cost J, max |u|, ...
+        One row per member (``member``: its index in the plan): the varied values, status, final
+        Θc error, convergence time (1 %), cost J, max |u|, ...
     """
     import pandas as pd
 
     t0 = time.perf_counter()
     groups = plan(base, spec)
-    total = sum(len(next(iter(g.members.values()))) for g in groups)
-    tables: list[Any] = [None] * len(groups)
+    total = sum(_group_size(g) for g in groups)
+    d = None if out is None else Path(out)
+    if d is not None:
+        d.mkdir(parents=True, exist_ok=True)
+    stream = _Stream(None if d is None else d / "sweep.parquet")
+    tables: dict[int, Any] = {}
     count = [0, 0]
 
-    def done(i: int, tab: Any) -> None:
+    def done(i: int, tab: Any, first: int, blocks: int = 1, report: bool = True) -> None:
+        tab.insert(0, "member", np.arange(first, first + len(tab)))
         tables[i] = tab
-        count[0] += 1
+        stream.write(tab)
+        count[0] += blocks
         count[1] += len(tab)
-        if progress is not None:
+        if report and progress is not None:
             progress(count[0], count[1], total)
 
-    if spec.backend == "ray":
-        _ray_run(groups, spec, done)
-    else:
-        for i, g in enumerate(groups):
-            done(i, run_group(g, spec))
-    table = pd.concat(tables, ignore_index=True)
-    table.insert(0, "member", np.arange(len(table)))
-    if out is not None:
-        d = Path(out)
-        d.mkdir(parents=True, exist_ok=True)
+    stats: dict[str, Any] = {}
+    try:
+        if spec.backend == "ray":
+            if chunk_members is None:
+                cpus = _ray_cpus(address)
+                largest = max(_group_size(g) for g in groups)
+                chunk_members = max(1, min(1024, -(-largest // (4 * cpus))))
+            parts = chunks(groups, chunk_members)
+            stats = _ray_run(groups, spec, parts, lambda i, t: done(i, t, parts[i].first),
+                             address=address)  # fmt: skip
+        else:
+            parts = chunks(groups, 1 << 62)  # one per group: its blocks report progress
+            block = 1024 if chunk_members is None else int(chunk_members)
+            for i, c in enumerate(parts):
+                g = groups[c.group]
+                blocks: list[int] = []
+
+                def part(n: int, _B: int, c: Chunk = c, blocks: list[int] = blocks) -> None:
+                    if progress is not None:
+                        progress(count[0] + len(blocks) + 1, count[1] + n, total)
+                    blocks.append(n)
+
+                tab = run_group(g, spec, block=block, progress=part)
+                done(i, tab, c.first, blocks=len(blocks), report=False)
+    finally:
+        stream.close()
+    table = pd.concat([tables[i] for i in sorted(tables)], ignore_index=True)
+    table = table.sort_values("member", kind="stable", ignore_index=True)
+    if d is not None:
         table.to_csv(d / "sweep.csv", index=False)
-        try:
-            table.to_parquet(d / "sweep.parquet", index=False)
-        except ImportError:
-            pass
+        if not stream.ok:  # the chunks' columns differed: written whole instead
+            try:
+                table.to_parquet(d / "sweep.parquet", index=False)
+            except ImportError:
+                pass
         meta = {
             "vary": {k: (str(v) if isinstance(v, Dist) else v) for k, v in spec.vary.items()},
             "samples": spec.samples,
             "seed": spec.seed,
             "backend": spec.backend,
             "groups": len(groups),
+            "chunks": len(parts),
             "members": total,
             "wall_s": time.perf_counter() - t0,
+            **stats,
         }
-        (d / "sweep.json").write_text(json.dumps(meta, indent=2))
+        (d / "sweep.json").write_text(dumps_strict(meta, indent=2))
         if plots:
             sweep_plots(table, list(spec.vary), d)
     return table
+
+
+def _ray_cpus(address: str | None) -> int:
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError(
+            "backend: got 'ray'; expected ray to be installed (pip install esorl[ray])"
+        ) from None
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+
+class _Stream:
+    """``sweep.parquet`` written one row group per finished chunk (pyarrow), so that the rows of
+    a long sweep are on disk as they come; ``ok`` False when pyarrow is missing or a chunk's
+    columns do not fit the first chunk's (the file is then written whole at the end)."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.path, self.ok = path, path is not None
+        self.writer: Any = None
+        if path is not None:
+            try:
+                import pyarrow  # noqa: F401
+            except ImportError:
+                self.ok = False
+
+    def write(self, tab: Any) -> None:
+        if not self.ok:
+            return
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        try:
+            t = pa.Table.from_pandas(tab, preserve_index=False)
+            if self.writer is None:
+                self.writer = pq.ParquetWriter(str(self.path), t.schema)
+            self.writer.write_table(t.select(self.writer.schema.names).cast(self.writer.schema))
+        except (pa.ArrowInvalid, pa.ArrowTypeError, KeyError, ValueError):
+            self.close()
+            self.ok = False
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
 
 
 def _scalar_columns(table: Any, keys: Iterable[str]) -> list[str]:

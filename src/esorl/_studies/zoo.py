@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import copy
 import csv
-import json
 import math
 import time
 import tomllib
@@ -26,6 +25,7 @@ from typing import Any
 from esorl._base.errors import ConfigError
 from esorl._config.load import load_experiment
 from esorl._experiments.run import run
+from esorl._loops.result import dumps_strict
 
 #: Learning laws of ``[learning] law`` the zoo runs by default.
 LAWS = ("paper", "pi")
@@ -99,7 +99,14 @@ def describe_start(theta0: Any) -> str:
 
 def variants(cfg: dict[str, Any], laws: Sequence[str]) -> list[tuple[str, str, dict[str, Any]]]:
     """(law, start label, configuration) of each row of one plant: every law from the file's
-    ``theta0``, and the paper's law also from ``theta0 = "lqr"`` (when the file's is not)."""
+    ``theta0``, and the paper's law also from ``theta0 = "lqr"`` (when the file's is not).
+
+    Where the file starts the ESO elsewhere than at the true state, x̂(0) = [x(0), 0] (Example 2
+    and the 7-term Example 1 keep the paper's x̂(0) = 0, whose observer peaking can push x out of X
+    for a moment under any law), every law other than the paper's gets one more row with the ESO
+    started there, as every zoo file does ("x̂(0) = [x(0), 0]" in the start label): the learning
+    law is then judged without the observer's transient, and the file's own row stays beside it.
+    """
     learning = cfg.get("learning", {})
     own = learning.get("theta0", 0.0)
     out = []
@@ -112,7 +119,31 @@ def variants(cfg: dict[str, Any], laws: Sequence[str]) -> list[tuple[str, str, d
             if start == "lqr":
                 c["learning"].pop("theta_c0", None)
             out.append((law, describe_start(start), c))
+        true_start = eso_at_true_state(cfg)
+        if law != "paper" and true_start is not None:
+            c = copy.deepcopy(out[-1][2])
+            c["initial"]["xhat"] = true_start
+            out.append((law, f"{describe_start(own)}; {ESO_TRUE_LABEL}", c))
     return out
+
+
+#: The start label's suffix of a row whose ESO starts at the true state (:func:`variants`).
+ESO_TRUE_LABEL = "x̂(0) = [x(0), 0]"
+
+
+def eso_at_true_state(cfg: dict[str, Any]) -> list[float] | None:
+    """[x(0), 0] when the file's x̂(0) (default 0) is not already that, else None."""
+    init = cfg.get("initial", {})
+    x0 = init.get("x")
+    if not isinstance(x0, list) or not all(isinstance(v, int | float) for v in x0):
+        return None
+    true = [float(v) for v in x0] + [0.0]
+    xh = init.get("xhat", [0.0] * len(true))
+    try:
+        same = [float(v) for v in xh] == true
+    except (TypeError, ValueError):
+        return None
+    return None if same else true
 
 
 def _plant_info(cfg: dict[str, Any]) -> tuple[int | None, int, int | None]:
@@ -236,14 +267,14 @@ class Zoo:
             for r in self.rows:
                 w.writerow({**r, "warnings": "; ".join(map(str, r["warnings"]))})
         doc = {"meta": self.meta, "columns": list(COLUMNS), "rows": self.rows}
-        (d / "zoo.json").write_text(json.dumps(doc, indent=2, allow_nan=True, default=str))
+        (d / "zoo.json").write_text(dumps_strict(doc, indent=2, default=str))
         runs = d / "runs"
         for r, s in zip(self.rows, self.summaries, strict=True):
             if s is not None:
                 runs.mkdir(exist_ok=True)
                 label = "".join(c if c.isalnum() or c in "-_." else "_" for c in r["start"])
                 name = f"{r['plant']}__{r['law']}__{label}.json"
-                (runs / name).write_text(json.dumps(s, indent=2, allow_nan=True, default=str))
+                (runs / name).write_text(dumps_strict(s, indent=2, default=str))
         return d
 
 
