@@ -16,11 +16,9 @@ executed; the failures (if any) with their input and traceback.
 from __future__ import annotations
 
 import argparse
-import copy
 import sys
 import tempfile
 import time
-import tomllib
 from pathlib import Path
 
 from hypothesis import HealthCheck, Phase, given, seed, settings
@@ -58,15 +56,9 @@ def main() -> None:
 
     case()
     n_mut = w.counts_total()
-    base = tomllib.loads((fh.ROOT / "examples" / "example1.toml").read_text())
     for key in ("f", "g0", "basis"):
-        for expr in fh.SPECIAL:
-            cfg = copy.deepcopy(base)
-            if key == "basis":
-                cfg["learning"]["basis"][0] = expr
-            else:
-                cfg["plant" if key == "f" else "nominal"][key] = expr
-            w.run(cfg, f"example1: {key} = {expr[:80]!r}", check=False)
+        for cfg, label in fh.hostile_cases(key):
+            w.run(cfg, label, check=False)
     w.stop()
     c = w.counts
     print(f"fuzz study: seed {args.seed}, {time.perf_counter() - t0:.0f} s")

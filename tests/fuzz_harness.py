@@ -95,6 +95,21 @@ SPECIAL = [
 ]  # fmt: skip
 
 
+def hostile_cases(key: str) -> list[tuple[dict[str, Any], str]]:
+    """Example 1 with each :data:`SPECIAL` expression put in ``key`` (the plant's ``f``, the
+    nominal ``g0`` or the first ``basis`` function), with a label for the report."""
+    base = tomllib.loads((ROOT / "examples" / "example1.toml").read_text())
+    out = []
+    for expr in SPECIAL:
+        cfg = copy.deepcopy(base)
+        if key == "basis":
+            cfg["learning"]["basis"][0] = expr
+        else:
+            cfg["plant" if key == "f" else "nominal"][key] = expr
+        out.append((cfg, f"example1: {key} = {expr[:80]!r}"))
+    return out
+
+
 def _leaves(cfg: Any, path: tuple = ()) -> list[tuple]:
     """Every path (a tuple of keys and list indices) of a parsed TOML, tables included."""
     out = []

@@ -12,7 +12,6 @@ CI sees the same cases every time; ``benchmarks/fuzz_study.py`` runs a larger st
 
 from __future__ import annotations
 
-import copy
 import os
 import subprocess
 import sys
@@ -76,15 +75,9 @@ def test_fuzz_mutated_examples(worker):
 def test_fuzz_hostile_expressions(worker, key):
     """Every fixed hostile expression (the issue's cases and 20-odd injection attempts) in the
     plant's f, the nominal g0 and the first basis function of Example 1."""
-    base = tomllib.loads((fh.ROOT / "examples" / "example1.toml").read_text())
     before = dict(worker.counts)
-    for expr in fh.SPECIAL:
-        cfg = copy.deepcopy(base)
-        if key == "basis":
-            cfg["learning"]["basis"][0] = expr
-        else:
-            cfg["plant" if key == "f" else "nominal"][key] = expr
-        worker.run(cfg, f"example1: {key} = {expr[:80]!r}")
+    for cfg, label in fh.hostile_cases(key):
+        worker.run(cfg, label)
     assert sum(worker.counts.values()) - sum(before.values()) == len(fh.SPECIAL)
     assert not worker.failures, _report(worker)
 

@@ -183,13 +183,9 @@ def run(
 
     t_start = time.perf_counter()
     try:
-        t_final = inputs.number("simulation.t_final", t_final, "--t-final")
-        sample_time = inputs.number("loop.sample_time", sample_time, "--sample-time")
-        checkpoint_every = inputs.number(
-            "loop.checkpoint_every", checkpoint_every, "--checkpoint-every"
+        t_final, sample_time, checkpoint_every = inputs.run_options(
+            file, t_final, sample_time, checkpoint_every, resume
         )
-        inputs.read_file(file, "FILE")
-        inputs.read_file(resume, "--resume")
     except ConfigError as err:
         console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
         raise typer.Exit(2) from None

@@ -74,3 +74,18 @@ def read_file(path: Path | None, option: str) -> Path | None:
     if path.is_dir():
         raise V.fail(option, str(path), "a file (it names a directory)")
     return path
+
+
+def run_options(
+    file: Path, t_final: Any, sample_time: Any, checkpoint_every: Any, resume: Path | None
+) -> tuple[float | None, float | None, float | None]:
+    """The options `esorl run` and `esorl loop` share, checked before any work: the experiment
+    file and ``--resume`` exist; ``(t_final, sample_time, checkpoint_every)`` by their rules."""
+    out = (
+        number("simulation.t_final", t_final, "--t-final"),
+        number("loop.sample_time", sample_time, "--sample-time"),
+        number("loop.checkpoint_every", checkpoint_every, "--checkpoint-every"),
+    )
+    read_file(file, "FILE")
+    read_file(resume, "--resume")
+    return out

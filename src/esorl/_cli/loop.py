@@ -38,13 +38,9 @@ def run_loop(
     from esorl._experiments.run import check_run, run_sampled
 
     t_start = time.perf_counter()
-    t_final = inputs.number("simulation.t_final", t_final, "--t-final")
-    sample_time = inputs.number("loop.sample_time", sample_time, "--sample-time")
-    checkpoint_every = inputs.number(
-        "loop.checkpoint_every", checkpoint_every, "--checkpoint-every"
+    t_final, sample_time, checkpoint_every = inputs.run_options(
+        file, t_final, sample_time, checkpoint_every, resume
     )
-    inputs.read_file(file, "FILE")
-    inputs.read_file(resume, "--resume")
     inputs.write_file(checkpoint, "--checkpoint")
     exp = load_experiment(file)
     h = sample_time if sample_time is not None else exp.loop.sample_time

@@ -160,6 +160,14 @@ def _batch_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk):
     def member(v):
         return _one(loop, y0, v, ts, t_final, opts, max_steps, chunk > 1)
 
+    return _over_members(member, vals, n_dev, chunk)
+
+
+def _over_members(member, vals, n_dev, chunk):
+    """The batch axis, added in this one place: ``member`` over every row of ``vals``, ``chunk``
+    members at a time vectorised by vmap, the chunks one after another, sharded over ``n_dev``
+    host devices."""
+
     def fn(vs):
         per_device = next(iter(vs.values())).shape[0]
         if chunk > 1 and chunk >= per_device:  # chunk 1: one member loop for any member count
@@ -685,19 +693,7 @@ def _summary_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk, bo
     def member(v):
         return _one_summary(loop, y0, v, ts, t_final, opts, max_steps, chunk > 1, box, ref, tol)
 
-    def fn(vs):
-        per_device = next(iter(vs.values())).shape[0]
-        if chunk > 1 and chunk >= per_device:  # chunk 1: one member loop for any member count
-            return jax.vmap(member)(vs)
-        return _map(member, vs, chunk)
-
-    if n_dev <= 1:
-        return fn(vals)
-    from jax.sharding import Mesh, PartitionSpec
-
-    mesh = Mesh(np.asarray(jax.devices()[:n_dev]), ("members",))
-    spec = PartitionSpec("members")
-    return jax.shard_map(fn, mesh=mesh, in_specs=(spec,), out_specs=spec, check_vma=False)(vals)
+    return _over_members(member, vals, n_dev, chunk)
 
 
 _summary_jit = eqx.filter_jit(_summary_impl)

@@ -203,18 +203,11 @@ def _ray_run(
     """Every chunk as a Ray task on the cluster at ``address`` (default: ``$RAY_ADDRESS``, else
     the cluster last started on this machine, else a new local one); a chunk whose worker died is
     run again (Ray's ``max_retries``, then up to ``retries`` resubmissions by this driver)."""
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError(
-            "backend: got 'ray'; expected ray to be installed (pip install esorl[ray])"
-        ) from None
     import os
 
     import jax
 
-    if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    ray = _ray_connect(address)
     cache = getattr(jax.config, "jax_compilation_cache_dir", None) or None
     env = {"EQX_ON_ERROR": os.environ.get("EQX_ON_ERROR", "nan")}
     task = ray.remote(_run_chunk).options(
@@ -350,7 +343,9 @@ def run_sweep(
     return table
 
 
-def _ray_cpus(address: str | None) -> int:
+def _ray_connect(address: str | None) -> Any:
+    """The ``ray`` module, joined to the cluster at ``address`` (else Ray's own resolution:
+    ``$RAY_ADDRESS``, then a new local cluster) unless this process already is."""
     try:
         import ray
     except ImportError:
@@ -359,6 +354,11 @@ def _ray_cpus(address: str | None) -> int:
         ) from None
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    return ray
+
+
+def _ray_cpus(address: str | None) -> int:
+    ray = _ray_connect(address)
     return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
 
