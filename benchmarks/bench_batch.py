@@ -9,12 +9,12 @@ summary-only (:func:`esorl._studies.batch.simulate_summary`: no saved series kep
 streamed to Parquet block by block) in a fresh process on 2 host devices, and prints the wall
 time, the peak RSS, and the arithmetic floor: XLA's flop count of one right-hand side (cost
 analysis) × 6 evaluations per Tsit5 step × the members' steps / the flop rate measured in the same
-process on all the devices at once (two rates: independent FMAs on a 32-vector, the best case for
-the small arrays of this loop, and one dependent scalar FMA chain, the worst). ``--full 1000``
-adds the full-series batch + its table on that many members for comparison; ``--ray`` adds the
-same study as ``esorl sweep --backend ray`` on a 2-node cluster started here (``ray start``, one
-CPU each), against the local backend, in the same script. Target: 10 000 members in <= 15 s and
-within 2x of the floor.
+process on all the devices at once (three rates: independent FMAs on a 2048-vector, the machine's
+peak vector rate; on a 32-vector, the size of this loop's arrays; one dependent scalar FMA
+chain). ``--full 1000`` adds the full-series batch + its table on that many members for
+comparison; ``--ray`` adds the same study as ``esorl sweep --backend ray`` on a 2-node cluster
+started here (``ray start``, one CPU each), against the local backend, in the same script.
+Target: 10 000 members in <= 15 s and within 2x of the floor.
 """
 
 from __future__ import annotations
@@ -85,7 +85,10 @@ def rss():
 def rate(kind, iters=200_000):
     # flop rate of all the devices at once: one loop per device (shard_map), timed compiled
     from jax.sharding import Mesh, PartitionSpec as P
-    w = 32 if kind == "vector" else 1
+    # peak: independent FMAs on a 2048-vector (the loop's overhead amortised: the machine's
+    # vector FMA rate); vector: a 32-vector (as small as this loop's arrays); scalar: one chain
+    w = {"peak": 2048, "vector": 32, "scalar": 1}[kind]
+    iters = iters // 32 if kind == "peak" else iters
     def body(i, y):
         return y * 0.999999 + 1e-7
     def per_dev(y):
@@ -112,7 +115,7 @@ def rhs_flops():
 
 x0 = np.random.default_rng(0).uniform(-2.0, 2.0, size=(B, 2))
 out = {"B": B, "devices": devices, "block": block, "n_jax_devices": n_dev}
-r_vec0, r_sc0 = rate("vector"), rate("scalar")
+r_pk0, r_vec0, r_sc0 = rate("peak"), rate("vector"), rate("scalar")
 fl = rhs_flops()
 t0 = time.perf_counter()
 simulate_summary(exp, {"initial.x": x0[:min(block, B)]}, devices=devices, block=block)
@@ -124,15 +127,17 @@ with tempfile.TemporaryDirectory() as d:
     out["parquet_mb"] = os.path.getsize(os.path.join(d, "members.parquet")) / 2**20
 out["wall_s"] = s.wall_s
 out["rss_mb"] = rss()
-r_vec1, r_sc1 = rate("vector"), rate("scalar")
+r_pk1, r_vec1, r_sc1 = rate("peak"), rate("vector"), rate("scalar")
 tab = s.table()
 steps = int(tab["n_steps"].sum())
 out.update(steps=steps, steps_min=int(tab["n_steps"].min()), steps_max=int(tab["n_steps"].max()),
            ok=int((tab["status"] == "ok").sum()), converged=int(tab["converged"].sum()),
            rel_max=float(tab["theta_err_rel"].max()), flops_rhs=fl,
-           rate_vector=(r_vec0 + r_vec1) / 2, rate_scalar=(r_sc0 + r_sc1) / 2,
+           rate_peak=(r_pk0 + r_pk1) / 2, rate_vector=(r_vec0 + r_vec1) / 2,
+           rate_scalar=(r_sc0 + r_sc1) / 2,
            series_mb_full=memory_estimate(exp, B, exp.options.save_dt) / 2**20)
 flops = fl * 6 * steps
+out["floor_peak_s"] = flops / out["rate_peak"]
 out["floor_vector_s"] = flops / out["rate_vector"]
 out["floor_scalar_s"] = flops / out["rate_scalar"]
 if full:
@@ -287,7 +292,9 @@ def large_lines(a) -> list[str]:
         f"{r['converged']} converged, max rel. Θc error {100 * r['rel_max']:.3f} %; steps "
         f"{r['steps_min']}-{r['steps_max']}, {r['steps']} in all;",
         f"- arithmetic floor: {r['flops_rhs']:.0f} flops per RHS (XLA) × 6 × {r['steps']} steps = "
-        f"{r['flops_rhs'] * 6 * r['steps'] / 1e9:.1f} Gflop; at the measured vector rate "
+        f"{r['flops_rhs'] * 6 * r['steps'] / 1e9:.1f} Gflop; at the machine's peak vector FMA "
+        f"rate {r['rate_peak'] / 1e9:.2f} Gflop/s (2048-vectors) {r['floor_peak_s']:.2f} s → "
+        f"wall/floor {r['wall_s'] / r['floor_peak_s']:.2f}; at the measured 32-vector rate "
         f"{r['rate_vector'] / 1e9:.2f} Gflop/s ({r['devices']} devices together) "
         f"{r['floor_vector_s']:.2f} s → wall/floor {r['wall_s'] / r['floor_vector_s']:.2f}; at "
         f"the scalar-chain rate {r['rate_scalar'] / 1e9:.2f} Gflop/s {r['floor_scalar_s']:.2f} s → "

@@ -10,8 +10,11 @@ Each row is a fresh Python process (``python benchmarks/bench_cold.py``, about 2
 * settings: XLA's defaults (``ESORL_XLA_TUNING=0``) against esorl's XLA CPU flags
   (:mod:`esorl._base.runtime`), each without a persistent compile cache, then with a warm cache;
 * ``esorl run examples/example1.toml --no-figures`` end to end (wall clock of the command): no
-  cache, an empty cache (first run ever: compiles and writes it), a warm cache; and no cache with
-  the interpreter's usual teardown (``ESORL_FAST_EXIT=0``) instead of ``os._exit``.
+  cache, an empty cache (first run ever: traces, compiles and writes both caches), the compile
+  cache alone (``ESORL_EXPORT_CACHE=0``: traces, loads the executables), both caches warm (loads
+  the traces of :mod:`esorl._base.export_cache` and the executables); and no cache with the
+  interpreter's usual teardown (``ESORL_FAST_EXIT=0``) instead of ``os._exit``. Each group of
+  three is interleaved (one of each in turn, each with its own cache directory).
 
 Ratios are against the XLA-defaults row / the no-cache command, run in the same script.
 """
@@ -55,7 +58,7 @@ def child(cache: str, overlap: bool) -> None:
     ts_np = S.save_times(T, opts.save_dt)
     ts = jnp.asarray(ts_np)
     args = (loop, y0, ts, jnp.asarray(T), opts, S.step_budget(opts, T))
-    lowered = S._solve_jit.lower(*args)
+    lowered = S._solve_cached.lower(*args)  # what esorl.simulate does (export cache if on)
     t_trace = time.perf_counter()
     if overlap:  # what esorl.simulate does
         compiled = compile_while(lowered, lambda: compile_monitors(loop, ts_np, y0))
@@ -86,16 +89,18 @@ def child(cache: str, overlap: bool) -> None:
     )))  # fmt: skip
 
 
-def run_child(cache: str, tuning: bool, overlap: bool = True) -> dict:
-    env = {**os.environ, "ESORL_XLA_TUNING": "1" if tuning else "0"}
+def run_child(cache: str, tuning: bool, overlap: bool = True, export: bool = True) -> dict:
+    env = {**os.environ, "ESORL_XLA_TUNING": "1" if tuning else "0", "EQX_ON_ERROR": "nan",
+           "ESORL_EXPORT_CACHE": "1" if export else "0"}  # fmt: skip
     out = subprocess.run([sys.executable, __file__, cache, "overlap" if overlap else "seq"],
                          capture_output=True, text=True, check=True, env=env)  # fmt: skip
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def command(cache: str | None, fast_exit: bool = True) -> float:
+def command(cache: str | None, fast_exit: bool = True, export: bool = True) -> float:
     env = {**os.environ, "ESORL_CACHE_DIR": cache or "off",
-           "ESORL_FAST_EXIT": "1" if fast_exit else "0"}  # fmt: skip
+           "ESORL_FAST_EXIT": "1" if fast_exit else "0",
+           "ESORL_EXPORT_CACHE": "1" if export else "0"}  # fmt: skip
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "esorl_cli", "run", str(TOML), "--out", d,
@@ -140,9 +145,64 @@ def import_rows(tot: dict[str, float]) -> list[str]:
     return [f"| {k} | {v:.2f} | {100 * v / tot['total']:.0f} % |" for v, k in rows if v >= 0.01]
 
 
+def command_table(repeats: int = 3) -> tuple[list[str], str]:
+    """The command's wall clock in each cache setting, interleaved: table rows and a summary."""
+    cmd: dict[str, list[float]] = {}
+    no_cache, slow_exit = "no cache (`--no-cache`)", "no cache, usual interpreter teardown"
+    first_c, warm_c_name = (
+        "empty cache, no export cache (`ESORL_EXPORT_CACHE=0`): first run",
+        "warm compile cache, no export cache (`ESORL_EXPORT_CACHE=0`)",
+    )
+    first, warm_name = "empty cache (first run ever)", "warm cache (compile + export)"
+    for k in range(repeats):  # interleaved: the VM's speed drifts; each pair has its own directory
+        cmd.setdefault(no_cache, []).append(command(None))
+        if k == 0:
+            cmd.setdefault(slow_exit, []).append(command(None, fast_exit=False))
+        with tempfile.TemporaryDirectory() as cache:
+            cmd.setdefault(first_c, []).append(command(cache, export=False))
+            cmd.setdefault(warm_c_name, []).append(command(cache, export=False))
+        with tempfile.TemporaryDirectory() as cache:
+            cmd.setdefault(first, []).append(command(cache))
+            cmd.setdefault(warm_name, []).append(command(cache))
+    cmd_rows = [f"| {k} | {', '.join(f'{v:.2f}' for v in vs)} | {min(vs):.2f} | "
+                f"{sorted(vs)[len(vs) // 2]:.2f} |" for k, vs in cmd.items()]  # fmt: skip
+    nc, warm, slow = min(cmd[no_cache]), min(cmd[warm_name]), min(cmd[slow_exit])
+    warm_c, first_t, first_ct = min(cmd[warm_c_name]), min(cmd[first]), min(cmd[first_c])
+    ratios = [c / w for c, w in zip(cmd[warm_c_name], cmd[warm_name], strict=True)]
+    summary = "".join([
+        f"Ending with `os._exit` after the command instead of the interpreter's teardown of JAX "
+        f"and XLA: {slow:.2f} → {nc:.2f} s (one run each). Warm caches against no cache: "
+        f"{nc:.2f} → {warm:.2f} s ({nc / warm:.2f}x, best of 3). The export cache "
+        f"(:mod:`esorl._base.export_cache`: the traces kept too) against the compile cache "
+        f"alone: warm {warm_c:.2f} → {warm:.2f} s (best of 3; per interleaved pair "
+        f"{', '.join(f'{r:.2f}x' for r in ratios)}), first run {first_ct:.2f} → {first_t:.2f} s. "
+        "Targets (issue 15 item 5): warm <= 2.5 s, first run <= 4 s.",
+    ])  # fmt: skip
+    return cmd_rows, summary
+
+
 def main() -> None:
     sys.path.insert(0, str(HERE))
     from _report import machine, write_section
+
+    if "--commands" in sys.argv:  # only the command's wall clock (interleaved, 3 of each)
+        cmd_rows, cmd_summary = command_table()
+        text = "\n".join([
+            f"Machine: {machine()}",
+            "",
+            "`esorl run examples/example1.toml --no-figures`, wall clock of the command "
+            "(`python benchmarks/bench_cold.py --commands`; Python start-up, CLI, summary table "
+            "and the process's exit included):",
+            "",
+            "| persistent compile cache | runs [s] | best [s] | median [s] |",
+            "|---|---|---|---|",
+            *cmd_rows,
+            "",
+            cmd_summary,
+        ])  # fmt: skip
+        print(text)
+        write_section("bench_cold_commands", "## Start of `esorl run` (issue 15 item 5)\n\n" + text)
+        return
 
     if "--imports" in sys.argv:  # only the import breakdown (seconds)
         tot = imports()
@@ -155,11 +215,13 @@ def main() -> None:
     tuned = ("esorl XLA flags, no cache, monitors during the compile", "off", True, True)
     with tempfile.TemporaryDirectory() as cache:
         plan = [default, tuned_seq, tuned, default, tuned_seq, tuned,
-                ("esorl XLA flags, cache written", cache, True, True),
-                ("esorl XLA flags, warm cache", cache, True, True),
-                ("esorl XLA flags, warm cache", cache, True, True)]  # fmt: skip
-        for name, c, tuning, overlap in plan:
-            r = run_child(c, tuning, overlap)
+                ("esorl XLA flags, cache written", cache, True, True, True),
+                ("esorl XLA flags, warm compile cache only", cache, True, True, False),
+                ("esorl XLA flags, warm cache", cache, True, True, True),
+                ("esorl XLA flags, warm compile cache only", cache, True, True, False),
+                ("esorl XLA flags, warm cache", cache, True, True, True)]  # fmt: skip
+        for name, c, tuning, overlap, *export in plan:
+            r = run_child(c, tuning, overlap, export=bool(export and export[0]))
             total = sum(r[k] for k in ("imp", "load", "trace", "compile_and_monitors", "run1",
                                        "write"))  # fmt: skip
             stages.setdefault(name, []).append((total, r))
@@ -183,17 +245,7 @@ def main() -> None:
         best(tuned[0], "compile_and_monitors"),
     )
 
-    cmd: dict[str, list[float]] = {}
-    no_cache, slow_exit = "no cache (`--no-cache`)", "no cache, usual interpreter teardown"
-    with tempfile.TemporaryDirectory() as cache:
-        for _ in range(3):  # interleaved: the VM's speed drifts
-            cmd.setdefault(no_cache, []).append(command(None))
-            cmd.setdefault(slow_exit, []).append(command(None, fast_exit=False))
-        cmd["empty cache (first run ever)"] = [command(cache)]
-        cmd["warm cache"] = [command(cache), command(cache), command(cache)]
-    cmd_rows = [f"| {k} | {', '.join(f'{v:.2f}' for v in vs)} | {min(vs):.2f} | "
-                f"{sorted(vs)[len(vs) // 2]:.2f} |" for k, vs in cmd.items()]  # fmt: skip
-    nc, warm, slow = min(cmd[no_cache]), min(cmd["warm cache"]), min(cmd[slow_exit])
+    cmd_rows, cmd_summary = command_table()
     text = "\n".join([
         f"Machine: {machine()}",
         "",
@@ -224,9 +276,7 @@ def main() -> None:
         "|---|---|---|---|",
         *cmd_rows,
         "",
-        f"Ending with `os._exit` after the command instead of the interpreter's teardown of JAX "
-        f"and XLA: {slow:.2f} → {nc:.2f} s (best of 3). Warm cache against no cache: {nc:.2f} → "
-        f"{warm:.2f} s ({nc / warm:.2f}x). Target (issue 4): under 5 s.",
+        cmd_summary,
     ])  # fmt: skip
     tot = imports()
     text += "\n".join([
@@ -245,7 +295,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] != "--imports":
+    if len(sys.argv) > 1 and not sys.argv[1].startswith("--"):
         child(sys.argv[1], overlap=sys.argv[2] == "overlap")
     else:
         main()

@@ -1,14 +1,18 @@
-"""The first ``Controller.step`` in a fresh process: cold (compiling) vs from the persistent
-compile cache (issue 14 asks for <= 1 s), and a later step.
+"""The first ``Controller.step`` and the first ``PlantEnv.step`` in a fresh process (issue 14: the
+first step <= 1 s): cold (traces and compiles), from the persistent compile cache alone (traces,
+loads the executable: ``ESORL_EXPORT_CACHE=0``), and from both caches (loads the trace kept by
+:mod:`esorl._base.export_cache` and the executable).
 
-Run ``python benchmarks/bench_controller_start.py [observer]``: two fresh processes share a new
-cache directory (``esorl.enable_compile_cache``); the first compiles and stores the step, the
-second loads it. Also prints the wall time of ``Controller.warmup()`` and of a second step.
+Run ``python benchmarks/bench_controller_start.py [observer] [--repeats K]``. Each repeat uses two
+new cache directories, one per setting, each written by a cold process and then read by a warm
+one; the settings take turns (the VM's speed drifts). Also prints the wall time of a second step
+and CPU times (user + system of the process so far: less sensitive to other jobs on the VM).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -17,35 +21,62 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
-import json, sys, time
+import json, os, sys, time
 t0 = time.perf_counter()
 import esorl
 esorl.enable_compile_cache(sys.argv[1])
-ctrl = esorl.Controller.from_toml(sys.argv[2], observer=sys.argv[3])
-t1 = time.perf_counter()
-ctrl.step(1.5, 1e-3)
-t2 = time.perf_counter()
-ctrl.step(1.49, 2e-3)   # another dt and sub-step count: no recompilation
+if sys.argv[3] == "gym":
+    from esorl.gym import PlantEnv
+    env = PlantEnv.from_toml(sys.argv[2])
+    env.reset(seed=0)
+    step = lambda k: env.step([0.1 * k])
+else:
+    ctrl = esorl.Controller.from_toml(sys.argv[2], observer=sys.argv[3])
+    step = lambda k: ctrl.step(1.5 - 0.01 * k, 1e-3 * (1 + k))
+t1, c1 = time.perf_counter(), time.process_time()
+step(0)
+t2, c2 = time.perf_counter(), time.process_time()
+step(1)
 t3 = time.perf_counter()
-ctrl.step(1.48, 1e-3, u_applied=0.0)
-t4 = time.perf_counter()
-print(json.dumps(dict(build=t1 - t0, first=t2 - t1, second=t3 - t2, with_u_applied=t4 - t3)))
+print(json.dumps(dict(build=t1 - t0, first=t2 - t1, first_cpu=c2 - c1, second=t3 - t2)))
 """
 
 
+def child(cache: str, what: str, export: bool) -> dict:
+    env = {**os.environ, "ESORL_EXPORT_CACHE": "1" if export else "0"}
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, cache, str(ROOT / "examples" / "example1.toml"), what],
+        capture_output=True, text=True, check=True, env=env,
+    )  # fmt: skip
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def main() -> int:
-    obs = sys.argv[1] if len(sys.argv) > 1 else "held"
-    with tempfile.TemporaryDirectory() as d:
-        for label in ("cold (compiles)", "warm (persistent cache)"):
-            out = subprocess.run(
-                [sys.executable, "-c", CHILD, d, str(ROOT / "examples" / "example1.toml"), obs],
-                capture_output=True, text=True, check=True,
-            )  # fmt: skip
-            r = json.loads(out.stdout.strip().splitlines()[-1])
-            print(
-                f"{obs:8s} {label:24s} first step {r['first']:.3f} s, next {r['second']:.4f} s, "
-                f"with u_applied {r['with_u_applied']:.4f} s (import+build {r['build']:.2f} s)"
-            )
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    repeats = int(sys.argv[sys.argv.index("--repeats") + 1]) if "--repeats" in sys.argv else 1
+    if "--repeats" in sys.argv:
+        args = [a for a in args if a != str(repeats)]
+    whats = args or ["held", "gym"]
+    rows: dict[tuple[str, str], list[dict]] = {}
+    for _ in range(repeats):
+        for what in whats:
+            for export in (False, True):
+                with tempfile.TemporaryDirectory() as d:
+                    for label in ("cold", "warm"):
+                        r = child(d, what, export)
+                        kind = "compile + export cache" if export else "compile cache only"
+                        name = f"{label}, {kind}"
+                        rows.setdefault((what, name), []).append(r)
+                        print(
+                            f"{what:8s} {name:32s} first step {r['first']:.3f} s (CPU "
+                            f"{r['first_cpu']:.3f} s), next {r['second']:.4f} s, import+build "
+                            f"{r['build']:.2f} s",
+                            flush=True,
+                        )
+    print("\nsummary (first step, wall [s]: runs; CPU [s] best):")
+    for (what, name), rs in rows.items():
+        walls = ", ".join(f"{r['first']:.2f}" for r in rs)
+        print(f"{what:8s} {name:32s} {walls}; CPU {min(r['first_cpu'] for r in rs):.2f}")
     return 0
 
 

@@ -93,10 +93,13 @@ def test_a_second_esorl_run_loads_the_compiled_solve_from_the_cache(tmp_path):
         if k == 1:
             stored = sorted(p.name for p in cache.iterdir())
             assert any("solve" in name for name in stored), stored
+            traces = sorted(p.name for p in (cache / "export").iterdir())
+            assert len([n for n in traces if n.endswith(".esx")]) >= 2, traces  # solve, monitors
     s1 = json.loads((tmp_path / "out1/summary.json").read_text())
     s2 = json.loads((tmp_path / "out2/summary.json").read_text())
     assert s1["theta_c"] == s2["theta_c"] and s1["n_steps"] == s2["n_steps"]
     assert sorted(p.name for p in cache.iterdir()) == stored  # nothing recompiled
+    assert sorted(p.name for p in (cache / "export").iterdir()) == traces  # nothing traced anew
 
 
 def test_the_command_skips_the_teardown_but_keeps_its_exit_code_output_and_exit_handlers(

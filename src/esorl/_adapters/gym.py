@@ -31,22 +31,22 @@ importing it first, ``gymnasium.make("esorl.gym:esorl/Plant-v0", experiment=...)
 
 from __future__ import annotations
 
-import itertools
 from pathlib import Path
 from typing import Any
 
-import equinox as eqx
 import gymnasium as gym
-import jax
 import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
 from esorl._base import validate as V
+from esorl._base.export_cache import cached_jit
 from esorl._config.load import load_experiment
-from esorl._core.plant import Cost, NominalModel, Plant
-from esorl._core.reference import care
+from esorl._core.plant import Cost, Plant
 from esorl._loops.sampled_loop import hold_plant
+from esorl._studies.env_defaults import default_u_max as default_u_max
+from esorl._studies.env_defaults import env_defaults
+from esorl._studies.env_defaults import max_state_cost as max_state_cost
 
 #: The Gymnasium id :func:`register` uses.
 ENV_ID = "esorl/Plant-v0"
@@ -54,7 +54,7 @@ ENV_ID = "esorl/Plant-v0"
 OBSERVE_PARTS = ("y", "x", "z", "t")
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache where it is on
 def _advance(plant: Plant, cost: Cost, x, z, u, t, dt):
     """One step of the environment: the plant over [t, t + dt] with u held, and ∫ r(x, u) dt."""
     return hold_plant(plant, cost, x, z, jnp.zeros(()), u, u, t, dt, 1e-8, 1e-10, max_steps=4096)
@@ -68,29 +68,6 @@ def _parts(observe: Any) -> tuple[str, ...]:
             "observe", observe, "parts of 'y', 'x', 'z', 't' (e.g. 'y', 'x', 'x,z,t'), no repeat"
         )
     return tuple(p for p in OBSERVE_PARTS if p in parts)
-
-
-def _grid(box: np.ndarray, points: int = 9) -> np.ndarray:
-    axes = [np.linspace(lo, hi, points) for lo, hi in box]
-    return np.array(list(itertools.product(*axes)), dtype=float)
-
-
-def max_state_cost(cost: Cost, box: np.ndarray) -> float:
-    """max Q(x) over a 9-point-per-axis grid of the box (its corners included)."""
-    pts = jnp.asarray(_grid(box))
-    return float(jnp.max(jax.vmap(cost.Q)(pts)))
-
-
-def default_u_max(nominal: NominalModel, cost: Cost, box: np.ndarray) -> float:
-    """2 max_X |(-f0(x) - K x)/g0(x)| over a grid of X (K: CARE of the linearised nominal model)."""
-    _, K = care(nominal, cost)
-    k = jnp.asarray(np.asarray(K).reshape(-1))
-    pts = jnp.asarray(_grid(box))
-
-    def u(x):
-        return (-nominal.f0_raw(x) - k @ x) / nominal.g0_raw(x)
-
-    return float(2.0 * jnp.max(jnp.abs(jax.vmap(u)(pts))))
 
 
 class PlantEnv(gym.Env):
@@ -218,26 +195,13 @@ class PlantEnv(gym.Env):
     def from_toml(cls, source: str | Path | dict[str, Any], **kw: Any) -> PlantEnv:
         """The plant, cost and initial state of an experiment file; ``dt`` from ``[loop]``.
 
-        Defaults from the experiment: ``box`` = the set X (``[learning] grid.box``), ``z_bound``
+        Defaults from the experiment (:func:`esorl._studies.env_defaults.env_defaults`, shared
+        with the gymnax environment): ``box`` = the set X (``[learning] grid.box``), ``z_bound``
         its bound on z, ``u_max`` from X (:func:`default_u_max`), ``max_steps`` =
         t_final / dt. Any keyword of :class:`PlantEnv` overrides them.
         """
         exp = load_experiment(source)
-        h = exp.loop.sample_time
-        kw.setdefault("dt", h if h is not None else 0.01)
-        kw.setdefault("x0", exp.x0)
-        kw.setdefault("z0", exp.z0)
-        cost = exp.controller.learner.cost
-        if "bound" not in kw:
-            kw.setdefault("box", exp.set_box)
-            if np.isfinite(exp.z_bound):
-                kw.setdefault("z_bound", float(exp.z_bound))
-        if "u_max" not in kw:
-            box = np.asarray(kw.get("box", exp.set_box), dtype=float)
-            kw["u_max"] = default_u_max(exp.controller.nominal, cost, box)
-        if "max_steps" not in kw:
-            kw["max_steps"] = max(1, int(round(float(exp.t_final) / float(kw["dt"]))))
-        return cls(exp.plant, cost, **kw)
+        return cls(exp.plant, exp.controller.learner.cost, **env_defaults(exp, kw))
 
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray]:

@@ -88,6 +88,9 @@ MAX_SAVED = 1_000_000
 #: t_final / sample_time of a sampled loop.
 MAX_STEPS = 100_000_000
 MAX_SAMPLES = 10_000_000
+#: The most segments t_final / T_d (or t_final / T_r) of a run whose data points change
+#: (``[learning] grid = { kind = "random" | "history" }``): one solve per segment.
+MAX_SEGMENTS = 10_000
 #: The longest horizon (s).
 MAX_T_FINAL = 1e6
 #: The largest sweep: samples per combination, and members in all.
@@ -145,6 +148,9 @@ RULES: dict[str, Rule] = {
     "learning.grid.points": _count(MAX_POINTS),
     "learning.grid.seed": _SEED,
     "learning.grid.level": Rule(low=0, high=30, low_open=False, high_open=False, integer=True),
+    # T_d of grid = { kind = "random", redraw = ... }, T_r of { kind = "history", record = ... }
+    "learning.grid.redraw": _TIME,
+    "learning.grid.record": _TIME,
     "simulation.t_final": _TIME,
     "simulation.rtol": _TOL,
     "simulation.atol": _TOL,

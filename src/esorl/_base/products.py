@@ -16,6 +16,16 @@ it. A vmapped solve (``esorl._loops.simulate.solve(..., batched=True)``) traces 
 :data:`DOTS` (:meth:`~esorl.Learner.with_dots`), and the data-grid terms use dots from a basis of
 5 functions on (``esorl._core.learning.GRID_DOTS_FROM_L``: Example 2, l = 6, 126 → 45 ms per
 run).
+
+The quadratic form xᵀAx (ρ = 1 + γ μᵀΓμ of eq. 15-17 at every data point) is the one product
+whose multiply-and-sum has an l×l intermediate per point: under ``vmap`` over N points, N×l×l.
+XLA fuses it into the reduction up to l = 28, but at l = 36 (n = 8, quadratic basis) it writes
+the N×l×l array out (N = 10⁴: 107 MB of temporaries, 71 ms per right-hand side at load 4). From
+:data:`QUAD_DOT_FROM_L` functions on, :meth:`Products.quad` is computed as (xᵀA) x — one XLA dot
+for xᵀA (under ``vmap`` a matrix product N×l · l×l) and a multiply-and-sum of length l — with
+2 N l² flops and O(N l) memory (n = 8, N = 10⁴: 8.6 ms, 6 MB; ``benchmarks/bench_scaling.py
+--quad``). Below it the multiply-and-sum is kept: every shipped example and zoo plant has l <= 10
+and keeps its last bits.
 """
 
 from __future__ import annotations
@@ -23,6 +33,14 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 from jax import Array
+
+#: From this vector length l on, :meth:`Products.quad` (multiply-and-sum form) is (xᵀA) x, one
+#: dot and a sum of l products, instead of the sum of the l×l products x_i A_ij x_j. Chains, one
+#: right-hand side of the paper's law, N = 1000, A/B in one process (load 4): l = 3, 6 equal
+#: (0.96-1.24x), l = 10 1.9x faster, l = 15-28 1.7-3.5x, l = 36 6.3x (N = 10⁴: 8x, temporaries
+#: 107 -> 6 MB; ``bench_scaling.py --quad`` reruns l = 36). 11 keeps the bits of every shipped
+#: example (l <= 10).
+QUAD_DOT_FROM_L = 11
 
 
 class Products(eqx.Module):
@@ -43,9 +61,11 @@ class Products(eqx.Module):
         return jnp.sum(A * x, axis=-1)
 
     def quad(self, x: Array, A: Array) -> Array:
-        """xᵀ A x."""
+        """xᵀ A x (from :data:`QUAD_DOT_FROM_L` elements on, as (xᵀA) x: no l×l intermediate)."""
         if self.dots:
             return x @ A @ x
+        if x.shape[-1] >= QUAD_DOT_FROM_L:
+            return jnp.sum(jnp.einsum("...i,...ij->...j", x, A) * x, axis=-1)
         return jnp.sum(x[..., :, None] * A * x[..., None, :], axis=(-2, -1))
 
 

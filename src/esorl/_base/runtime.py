@@ -27,7 +27,10 @@ uses only public APIs of JAX and equinox, and each part has its switch:
   Set ``EQX_ON_ERROR=nan`` before importing esorl to cache them from Python too.
 * :func:`enable_compile_cache` turns on JAX's persistent compilation cache (the CLI does it by
   default, ``--no-cache`` or ``ESORL_CACHE_DIR=off`` to skip), so a second ``esorl run`` in a
-  fresh process loads the compiled solve from disk.
+  fresh process loads the compiled solve from disk; and, in its folder ``export``, the cache of
+  traced and lowered functions (:mod:`esorl._base.export_cache`, ``jax.export``; the solve, its
+  monitors and checks, the sampled controller's step), so that process does not trace them
+  either (``ESORL_EXPORT_CACHE=0`` to skip only this one).
 * :func:`compile_while` runs XLA's compile of a lowered function on a second thread while Python
   work (tracing the next function) goes on: XLA does not hold the GIL while it compiles.
 """
@@ -140,12 +143,16 @@ def enable_compile_cache(path: str | Path | None = None) -> Path | None:
     """
     import jax
 
+    from esorl._base import export_cache
+
     d = default_cache_dir() if path is None else Path(path)
     if d is None:
+        export_cache.set_directory(None)
         return None
     try:
         d.mkdir(parents=True, exist_ok=True)
     except OSError:  # read-only home: run without the cache rather than fail
+        export_cache.set_directory(None)
         return None
     jax.config.update("jax_compilation_cache_dir", str(d))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
@@ -156,6 +163,9 @@ def enable_compile_cache(path: str | Path | None = None) -> Path | None:
 
     if importlib.util.find_spec("filelock") is not None:
         jax.config.update("jax_compilation_cache_max_size", 512 * 2**20)
+    # the traced and lowered functions next to it (esorl._base.export_cache; ESORL_EXPORT_CACHE=0
+    # keeps this one off): a fresh process then skips tracing as well as compiling
+    export_cache.set_directory(d / "export")
     if checks_mode() not in _NO_CALLBACK_MODES:
         warnings.warn(
             f"equinox runs its checks with EQX_ON_ERROR={checks_mode()}: the compiled solves hold "

@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._cli import inputs
 
@@ -39,10 +40,37 @@ def register(app: typer.Typer) -> None:
         ),
         no_figures: bool = typer.Option(False, "--no-figures", help="Skip the PNG figures."),
         peers: list[str] = typer.Option(
-            [], "--peers", help="Add rows of other libraries: 'mpc' (do-mpc NMPC, esorl[mpc])."
+            [],
+            "--peers",
+            help="Add rows of other libraries: 'mpc' (do-mpc NMPC, esorl[mpc]); "
+            "'history' (concurrent learning with a recorded history stack instead of the grid); "
+            "'rl' (model-free deep RL: rejax's TD3 trained on the plant, esorl[rl]).",
+        ),
+        rl_samples: int = typer.Option(
+            100_000, help="Deep-RL peer: training budget (plant transitions)."
+        ),
+        rl_seed: int = typer.Option(0, help="Deep-RL peer: seed of the training."),
+        rl_sample_time: float = typer.Option(0.02, help="Deep-RL peer: control period h (s)."),
+        history_record: float = typer.Option(
+            0.1, help="History-stack peer: record a state every T_r seconds."
+        ),
+        history_rule: str = typer.Option(
+            "svd", help="History-stack peer: stack rule, 'svd' (Chowdhary) or 'fifo'."
         ),
         mpc_horizon: float = typer.Option(1.0, help="NMPC prediction horizon (s)."),
         mpc_sample_time: float = typer.Option(0.05, help="NMPC sample time h (s)."),
+        sample_time: float | None = typer.Option(
+            None,
+            "--sample-time",
+            help="Sampled mode: every controller row steps at this h (s) against the same "
+            "continuous plant (default: continuous loops).",
+        ),
+        observer: str | None = typer.Option(
+            None,
+            "--observer",
+            help="Observer scheme of the sampled mode's ESO rows: 'held' or 'discrete' "
+            "(default the experiment's [loop] observer).",
+        ),
     ) -> None:
         """Run esorl, the oracle, classic ADRC, RL without the observer and LQR + ESO on the
         same plant (and on the disturbance-free nominal plant); write comparison.md/.csv/.json,
@@ -53,7 +81,9 @@ def register(app: typer.Typer) -> None:
         from esorl._config.load import load_experiment
         from esorl._experiments.run import check_run
         from esorl._studies.compare import compare as run_compare
+        from esorl._studies.peers_history import HistoryOptions
         from esorl._studies.peers_mpc import MpcOptions
+        from esorl._studies.peers_rl import RlOptions
 
         try:
             t_final = inputs.number("simulation.t_final", t_final, "--t-final")
@@ -63,7 +93,12 @@ def register(app: typer.Typer) -> None:
             inputs.positive(mpc_sample_time, "--mpc-sample-time")
             inputs.read_file(file, "FILE")
             exp = load_experiment(file)
-            check_run(exp, t_final=t_final, names=("--t-final", "sample_time"))
+            sample_time = inputs.number("loop.sample_time", sample_time, "--sample-time")
+            if observer is not None and sample_time is None:
+                raise V.fail("--observer", observer, "--sample-time too (the sampled mode)")
+            check_run(
+                exp, t_final=t_final, sample_time=sample_time, names=("--t-final", "--sample-time")
+            )
             inputs.out_dir(out)  # before the work: a bad --out fails now, not after the runs
             remedy = None
             if not no_remedy and exp.remedy is None:
@@ -82,6 +117,16 @@ def register(app: typer.Typer) -> None:
                     mpc_options=MpcOptions(sample_time=mpc_sample_time, horizon=mpc_horizon)
                     if "mpc" in peers
                     else None,
+                    history_options=HistoryOptions(record=history_record, rule=history_rule)
+                    if "history" in peers
+                    else None,
+                    rl_options=RlOptions(
+                        samples=rl_samples, seed=rl_seed, sample_time=rl_sample_time
+                    )
+                    if "rl" in peers
+                    else None,
+                    sample_time=sample_time,
+                    observer=observer,
                 )
         except ConfigError as err:
             console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
@@ -89,7 +134,12 @@ def register(app: typer.Typer) -> None:
         cmp.save(out, figures=not no_figures)
         if exp.source is not None:
             shutil.copyfile(exp.source, out / "experiment.toml")
-        t = Table(title=f"{exp.name}: comparison (T = {cmp.meta['t_final']:g} s)")
+        mode = (
+            f", sampled at h = {cmp.meta['sample_time']:g} s, {cmp.meta['observer']} ESO"
+            if cmp.meta.get("mode") == "sampled"
+            else ""
+        )
+        t = Table(title=f"{exp.name}: comparison (T = {cmp.meta['t_final']:g} s{mode})")
         cols = ("J", "J_nom", "ISE", "t_settle", "peak_u", "ultimate_bound", "weight_err")
         for c in ("controller", "variant", "status", *cols):
             t.add_column(c)
@@ -97,6 +147,8 @@ def register(app: typer.Typer) -> None:
             status = escape(r.status) if r.status == "ok" else "[red]" + escape(r.status) + "[/]"
             t.add_row(r.controller, r.variant, status, *(_cell(r.metrics[c]) for c in cols))
         Console(width=max(console.width, 150)).print(t)
+        for w in cmp.meta.get("warnings") or []:
+            console.print(f"[yellow]warning[/]: {escape(w)}")
         console.print(f"results written to [bold]{out}[/]")
         if any(r.status != "ok" for r in cmp.runs if r.controller == "esorl"):
             raise typer.Exit(1)

@@ -45,10 +45,18 @@ from esorl._base.options import (
 )
 from esorl._core.basis import Basis, check_points, grid
 from esorl._core.controller import ControlLaw, ControllerState
-from esorl._core.learning import LAWS, LearningGains
+from esorl._core.learning import LAWS, PI_DISCOUNTS, LearningGains
 from esorl._core.observer import ESO, gains_from_poles
 from esorl._core.plant import Cost, NominalModel, Plant
-from esorl._core.points import point_set
+from esorl._core.points import (
+    MOVING_KINDS,
+    HistoryStack,
+    PointSchedule,
+    check_segments,
+    initial_points,
+    point_set,
+    schedule,
+)
 from esorl._core.reference import care, lqr_weights, weights_in_basis
 
 TABLES: dict[str, tuple[str, ...]] = {
@@ -116,6 +124,9 @@ class Experiment:
         The parsed TOML this record was built from (stored in checkpoints, varied by sweeps).
     remedy : dict or None
         What ``[learning] precondition`` did (:mod:`esorl._config.remedy`).
+    points_schedule : RandomPoints or HistoryStack or None
+        ``[learning] grid = { kind = "random" | "history", ... }``: data points that change during
+        the run (:mod:`esorl._loops.segmented`); ``controller`` holds the points at t = 0.
     theta0_uniform : (float, float) or None
         The range of ``theta0 = { uniform = [lo, hi], seed = s }`` (batches redraw it per seed).
     theta0_lqr_fit : float or None
@@ -145,6 +156,7 @@ class Experiment:
     config: dict[str, Any] = field(default_factory=dict)
     source: Path | None = None
     remedy: dict[str, Any] | None = None
+    points_schedule: PointSchedule | None = None
 
 
 def _table(cfg: dict[str, Any], name: str) -> dict[str, Any]:
@@ -256,6 +268,7 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         names = _labels("basis_names", Lr.get("basis_names", [str(e) for e in basis_src]))
         basis = Basis(StateFn(b_fn), n, names)
         points, box = _grid(V.required("[learning]", Lr, "grid"), n)
+        sched = schedule(Lr["grid"], n) if _moving(Lr["grid"]) else None
         gains = LearningGains(**{k: Lr[k] for k in GAIN_KEYS if k in Lr})
 
         law = Lr.get("law", "paper")
@@ -283,7 +296,10 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         if xhat0 is not None:
             with V.context("[initial]"):
                 xhat0 = V.vector("xhat", xhat0, n + 1, what="x̂_1..x̂_{n+1}")
-        state0 = controller.init_state(xhat0, theta0, theta_c0, Lr.get("Gamma0", 100.0))
+        # law "pi" on a history stack: the empty stack certifies nothing, so α(0) is the largest
+        # discount (the gate lowers it as the stored states allow, esorl._loops.segmented)
+        alpha0 = PI_DISCOUNTS[-1] if law == "pi" and isinstance(sched, HistoryStack) else None
+        state0 = controller.init_state(xhat0, theta0, theta_c0, Lr.get("Gamma0", 100.0), alpha0)
 
     with V.context("[initial]"):
         x0 = V.vector("x", V.required("[initial]", I0, "x"), n, what="x_1..x_n")
@@ -297,6 +313,9 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         except TypeError as err:
             raise ConfigError(f"{err}") from err
         check_horizon(t_final, options)
+    if sched is not None:
+        with V.context("[learning]"):
+            check_segments(t_final, sched)
     with V.context("[loop]"):
         if loop.sample_time is not None:
             check_horizon(t_final, options, loop.sample_time)
@@ -333,6 +352,7 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         sweep=sweep,
         config=cfg,
         source=path,
+        points_schedule=sched,
     )
 
 
@@ -407,6 +427,9 @@ def _grid(spec: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
             spec,
             "a table { box = [[lo, hi], ...], points = a } or { points = [[...], ...] }",
         )
+    if _moving(spec):  # random points redrawn, a history stack: the points at t = 0
+        sched = schedule(spec, n)
+        return initial_points(sched), sched.box
     if spec.get("kind", "grid") != "grid":  # Sobol, Halton, uniform, Smolyak (esorl._core.points)
         if spec.get("kind") == "smolyak" and "level" in spec:
             size = smolyak_size(n, int(check("learning.grid.level", spec["level"], "grid.level")))
@@ -428,6 +451,10 @@ def _grid(spec: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
         check_count("learning.grid.total_points", len(pts), "grid.points (points in all)")
     arr = check_points(pts, n)
     return arr, np.stack([arr.min(axis=0), arr.max(axis=0)], axis=1)
+
+
+def _moving(spec: Any) -> bool:
+    return isinstance(spec, dict) and spec.get("kind") in MOVING_KINDS
 
 
 def _is_box(value: Any, n: int) -> bool:

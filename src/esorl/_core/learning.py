@@ -151,6 +151,11 @@ class Learner(eqx.Module):
         How the small products are traced: ``SUMS`` (default) multiply-and-sum, fastest for one
         trajectory; ``DOTS`` XLA dots, fastest under ``vmap`` (:meth:`with_dots`, which a
         batched solve uses; see :mod:`esorl._base.products`). Same arithmetic up to rounding.
+    weights : array, shape (N,), or None
+        Weights w_i >= 0 of the data points in the sums of eq. (15)-(17), (30) and (49):
+        ``None`` (the paper) weighs each point 1/N; given weights (a history stack that is not
+        yet full: 1 for a stored point, 0 for an empty slot; :mod:`esorl._loops.segmented`)
+        replace 1/N by w_i / Σ w (:meth:`with_weights`; the same law when all w_i are equal).
     """
 
     nominal: NominalModel
@@ -160,6 +165,7 @@ class Learner(eqx.Module):
     gains: LearningGains
     grid_cache: PointData | None
     products: Products
+    weights: Array | None
     law: str = eqx.field(static=True)
     pi_rate: Array
     pi_discount_rate: Array
@@ -197,6 +203,7 @@ class Learner(eqx.Module):
         self.gains = gains
         self.grid_cache = None
         self.products = SUMS
+        self.weights = None
         if law not in LAWS:
             raise V.fail("law", law, " or ".join(repr(k) for k in LAWS))
         self.law = law
@@ -264,6 +271,30 @@ class Learner(eqx.Module):
             lambda m: (m.products, m.cost.products), self, (form, form), is_leaf=is_products
         )
 
+    def with_weights(self, weights: Array | np.ndarray | None) -> Learner:
+        """This learner with the data points weighted by ``weights`` (shape (N,), >= 0, not all
+        zero) in the sums of eq. (15)-(17), A4 and the grid Bellman RMS (see :attr:`weights`);
+        ``None``: the paper's 1/N."""
+        w = None if weights is None else jnp.asarray(weights, dtype=float)
+        if w is not None and w.shape != (self.points.shape[0],):
+            N = self.points.shape[0]
+            raise V.fail("weights", w.shape, f"one weight per data point, shape ({N},)")
+        return eqx.tree_at(lambda m: m.weights, self, w, is_leaf=lambda v: v is None)
+
+    def point_weights(self) -> Array:
+        """ω_i, the weight of each data point in the sums of eq. (15)-(17): 1/N (the paper) or
+        w_i / Σ w (:attr:`weights`). Sums to 1."""
+        N = self.points.shape[0]
+        if self.weights is None:
+            return jnp.full((N,), 1.0 / N)
+        return self.weights / jnp.maximum(jnp.sum(self.weights), 1e-300)
+
+    def _point_r2(self) -> Array:
+        """‖x^i‖² at the data points, 0 at the zero-weight ones (which the discount law of the
+        law ``"pi"`` then skips, as it skips the origin)."""
+        r2 = jnp.sum(self.points**2, axis=1)
+        return r2 if self.weights is None else jnp.where(self.weights > 0, r2, 0.0)
+
     def bellman_error(self, x: Array, theta_v: Array, theta_c: Array) -> Array:
         """δ(x, Θ_v, Θ_c) of eq. (7)."""
         return self.terms(x, theta_v, theta_c, jnp.zeros((self.size, self.size))).delta
@@ -313,13 +344,17 @@ class Learner(eqx.Module):
         N = self.points.shape[0]
         t = self.terms(xbar, theta_v, theta_c, Gamma)
         gi = self.grid_terms(theta_v, theta_c, Gamma)
-        grid_sum = jnp.sum(gi.mu * (gi.delta / gi.rho)[:, None], axis=0)
+        # w: N ω_i (a weighted point set, :attr:`weights`); the paper's 1/N without weights
+        w = None if self.weights is None else N * self.point_weights()
+        ratio = gi.delta / gi.rho if w is None else w * gi.delta / gi.rho
+        grid_sum = jnp.sum(gi.mu * ratio[:, None], axis=0)
         d_theta_v = self.products.matvec(
             Gamma, -k.lambda_v1 * t.mu * (t.delta / t.rho) - (k.lambda_v2 / N) * grid_sum
         )
         d_gamma = self.gamma_law(t, Gamma, gamma_active)
         grid_v = self.products.dot(gi.mu, theta_v)
-        actor_grid = jnp.sum(gi.g_theta * (grid_v / gi.rho)[:, None], axis=0)
+        ratio_v = grid_v / gi.rho if w is None else w * grid_v / gi.rho
+        actor_grid = jnp.sum(gi.g_theta * ratio_v[:, None], axis=0)
         d_theta_c = (
             -k.lambda_c1 * (theta_c - theta_v)
             - k.lambda_c2 * theta_c
@@ -345,10 +380,16 @@ class Learner(eqx.Module):
         t, gi = p.t, p.gi
         m_t = t.mu - alpha * p.phi_t
         m_i = gi.mu - alpha * p.phi_i
-        w_i = (k.lambda_v2 / N) / gi.rho
+        w_i = (
+            (k.lambda_v2 / N) / gi.rho
+            if self.weights is None
+            else k.lambda_v2 * self.point_weights() / gi.rho
+        )
         H = (k.lambda_v1 / t.rho) * jnp.outer(m_t, m_t) + (m_i * w_i[:, None]).T @ m_i
         h = (k.lambda_v1 / t.rho) * t.delta * m_t + (m_i * (w_i * gi.delta)[:, None]).sum(0)
         ridge = 1e-10 * jnp.trace(H) / l
+        if self.weights is not None:  # a stack with no informative state yet (H = 0 at x̄ = 0
+            ridge = jnp.maximum(ridge, 1e-30)  # and stored states at 0): Θ_v* = Θ_c, no change
         return jnp.linalg.solve(H + ridge * jnp.eye(l), ridge * theta_c - h)
 
     def pi_critic(self, xbar: Array, theta_c: Array, Gamma: Array, alpha: Array) -> Array:
@@ -379,7 +420,7 @@ class Learner(eqx.Module):
         alphas = jnp.asarray(PI_DISCOUNTS)
         crit = jax.vmap(lambda a: self.pi_critic(xbar, theta_c, Gamma, a))(alphas)
         phi = jax.vmap(self.basis.phi)(self.points)
-        r2 = jnp.sum(self.points**2, axis=1)
+        r2 = self._point_r2()
         margin = jnp.min(jnp.where(r2 > 0, crit @ phi.T - 0.01 * r2, jnp.inf), axis=1)
         ok = margin > 0
         k = jnp.argmax(ok)  # the first positive one
@@ -397,7 +438,7 @@ class Learner(eqx.Module):
         ‖x^i‖² (0 at the origin) at the data points."""
         gi = self.grid_terms(jnp.zeros(self.size), theta_c, Gamma)
         V = jax.vmap(self.basis.phi)(self.points) @ theta_c
-        return V, gi.mu @ theta_c, jnp.maximum(gi.delta, 1e-300), jnp.sum(self.points**2, axis=1)
+        return V, gi.mu @ theta_c, jnp.maximum(gi.delta, 1e-300), self._point_r2()
 
     def pi_lyapunov(self, theta_c: Array, Gamma: Array, alpha: Array) -> tuple[Array, Array]:
         """How far the actor's own V̂_c = Θ_cᵀφ is an α-discounted Lyapunov function of its policy.
@@ -490,6 +531,9 @@ class Learner(eqx.Module):
         """The A4 quantity (1/N) λmin(Σ μ_i μ_iᵀ / ρ_i) of eq. (30) at the current Θ_c, Γ."""
         l = self.size
         gi = self.grid_terms(jnp.zeros(l), theta_c, Gamma)
+        if self.weights is not None:  # Σ ω_i μ_i μ_iᵀ/ρ_i (ω_i = 1/N: the paper's)
+            S = jnp.einsum("ni,nj->ij", gi.mu * (self.point_weights() / gi.rho)[:, None], gi.mu)
+            return jnp.linalg.eigvalsh(0.5 * (S + S.T))[0]
         S = jnp.einsum("ni,nj->ij", gi.mu / gi.rho[:, None], gi.mu)
         return jnp.linalg.eigvalsh(0.5 * (S + S.T))[0] / self.points.shape[0]
 
@@ -497,4 +541,6 @@ class Learner(eqx.Module):
         """RMS of δ_i over the data grid: the learning's loss curve."""
         l = self.size
         gi = self.grid_terms(theta_v, theta_c, jnp.zeros((l, l)))
+        if self.weights is not None:
+            return jnp.sqrt(jnp.sum(self.point_weights() * gi.delta**2))
         return jnp.sqrt(jnp.mean(gi.delta**2))

@@ -12,24 +12,39 @@ module builds point sets of a size chosen independently of n:
 * :func:`smolyak`: the sparse grid of nested Clenshaw-Curtis nodes of a level L, whose size grows
   polynomially in n (1, 1 + 2n, 2n² + 2n + 1, ... points for L = 0, 1, 2, ...).
 
-:func:`point_set` is what the TOML's ``[learning] grid = { kind = ..., ... }`` calls. The points
-are fixed during a run (redrawing them every T_d seconds is not implemented).
+Point sets that change during a run (issue 15 item 1, issue 14 item 3c), integrated segment by
+segment by :mod:`esorl._loops.segmented`:
+
+* :class:`RandomPoints` (``kind = "random"``): N uniform points over the box, redrawn every T_d
+  seconds; draw k is :func:`uniform` with the seed sequence (seed, k), so the same seed gives
+  the same numbers whatever the horizon;
+* :class:`HistoryStack` (``kind = "history"``): concurrent learning with a recorded history
+  stack (Remark 6, Fig. 2a): N states x̄ recorded along the trajectory every T_r seconds,
+  managed by Chowdhary's rule (``"svd"``) or first-in first-out (``"fifo"``).
+
+:func:`point_set` is what the TOML's ``[learning] grid = { kind = ..., ... }`` calls;
+:func:`schedule` builds the moving kinds.
 """
 
 from __future__ import annotations
 
 import itertools
 import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from esorl._base import validate as V
-from esorl._base.options import check
+from esorl._base.options import MAX_SEGMENTS, check, check_ratio
 
 #: The ``kind`` values of ``[learning] grid`` (``"grid"``: the aⁿ grid of Remark 8).
 KINDS = ("grid", "sobol", "halton", "uniform", "smolyak")
+#: The kinds whose points change during a run (:func:`schedule`, :mod:`esorl._loops.segmented`).
+MOVING_KINDS = ("random", "history")
+#: The stack management rules of ``kind = "history"`` (:class:`HistoryStack`).
+STACK_RULES = ("svd", "fifo")
 
 
 def check_box(box: ArrayLike, n: int | None = None) -> np.ndarray:
@@ -162,7 +177,7 @@ def point_set(spec: dict[str, Any], n: int) -> tuple[np.ndarray, np.ndarray]:
     """
     kind = spec.get("kind", "grid")
     if kind not in KINDS or kind == "grid":
-        raise V.fail("grid.kind", kind, " or ".join(repr(k) for k in KINDS[1:]))
+        raise V.fail("grid.kind", kind, " or ".join(repr(k) for k in KINDS[1:] + MOVING_KINDS))
     allowed = ("kind", "box", "level") if kind == "smolyak" else ("kind", "box", "points", "seed")
     V.keys("grid", spec, allowed)
     box = check_box(V.required("grid", spec, "box"), n)
@@ -172,3 +187,108 @@ def point_set(spec: dict[str, Any], n: int) -> tuple[np.ndarray, np.ndarray]:
     seed = spec.get("seed", 0)
     make = {"sobol": sobol, "halton": halton, "uniform": uniform}[kind]
     return make(box, N, seed), box
+
+
+@dataclass(frozen=True)
+class RandomPoints:
+    """N uniform random points over the box, redrawn every ``redraw`` = T_d seconds (seeded).
+
+    Draw k (in force on [k T_d, (k + 1) T_d)) is :func:`uniform` with NumPy's
+    ``default_rng([seed, k])``: deterministic, and the draws of a longer horizon extend those of
+    a shorter one.
+    """
+
+    box: np.ndarray
+    points: int
+    seed: int
+    redraw: float
+
+    @property
+    def period(self) -> float:
+        """T_d, the time between two draws (s)."""
+        return self.redraw
+
+    def draw(self, k: int) -> np.ndarray:
+        """The points of draw k, shape (N, n)."""
+        rng = np.random.default_rng([self.seed, int(k)])
+        return _scale(rng.random((self.points, self.box.shape[0])), self.box)
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "random", "points": self.points, "seed": self.seed, "redraw": self.redraw}
+
+
+@dataclass(frozen=True)
+class HistoryStack:
+    """Concurrent learning with a recorded history stack instead of the grid (Remark 6, Fig. 2a).
+
+    Every ``record`` = T_r seconds the ESO output x̄ (eq. 28, its first n components) is offered
+    to a stack of N slots; the Bellman error is extrapolated with the nominal model (eq. 49) at
+    the stored states, exactly as at the grid points. While the stack is not full the state is
+    appended and the sums of eq. (15)-(17) run over the stored points only (each weighed 1/p for
+    p stored points, :attr:`esorl.Learner.weights`). Once full, ``rule``:
+
+    * ``"svd"`` (Chowdhary and Johnson's singular-value-maximising rule): the new state replaces
+      the stored one whose replacement gives the largest λmin(Σ μ_i μ_iᵀ/ρ_i) (the A4 matrix of
+      eq. 30 at the current Θ_c, Γ: the squared smallest singular value of the stack's
+      regressors μ_i/√ρ_i), and only if that exceeds the stack's current value;
+    * ``"fifo"``: the new state replaces the oldest.
+    """
+
+    box: np.ndarray
+    points: int
+    record: float
+    rule: str = "svd"
+
+    @property
+    def period(self) -> float:
+        """T_r, the time between two recordings (s)."""
+        return self.record
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "history", "points": self.points, "record": self.record, "rule": self.rule}
+
+
+PointSchedule = RandomPoints | HistoryStack
+
+
+def schedule(spec: dict[str, Any], n: int) -> PointSchedule:
+    """The moving point set of ``[learning] grid = { kind = "random" | "history", ... }``.
+
+    ``kind = "random"``: ``box``, ``points = N``, ``redraw = T_d`` (s), ``seed`` (default 0).
+    ``kind = "history"``: ``box`` (the set X), ``points = N`` (the stack size), ``record = T_r``
+    (s), ``rule = "svd" | "fifo"`` (default ``"svd"``).
+    """
+    kind = spec.get("kind")
+    if kind not in MOVING_KINDS:
+        raise V.fail("grid.kind", kind, " or ".join(repr(k) for k in MOVING_KINDS))
+    if kind == "random":
+        V.keys("grid", spec, ("kind", "box", "points", "seed", "redraw"))
+        box = check_box(V.required("grid", spec, "box"), n)
+        N = _count(V.required("grid", spec, "points"))
+        T = check("learning.grid.redraw", V.required("grid", spec, "redraw"), "grid.redraw")
+        return RandomPoints(box, N, _seed(spec.get("seed", 0)), float(T))
+    V.keys("grid", spec, ("kind", "box", "points", "record", "rule"))
+    box = check_box(V.required("grid", spec, "box"), n)
+    N = _count(V.required("grid", spec, "points"))
+    T = check("learning.grid.record", V.required("grid", spec, "record"), "grid.record")
+    rule = spec.get("rule", "svd")
+    if rule not in STACK_RULES:
+        raise V.fail("grid.rule", rule, " or ".join(repr(r) for r in STACK_RULES))
+    return HistoryStack(box, N, float(T), rule)
+
+
+def initial_points(sched: PointSchedule) -> np.ndarray:
+    """The points the learner holds at t = 0: the first draw, or (a stack, empty before its
+    first recording) N copies of the centre of the box."""
+    if isinstance(sched, RandomPoints):
+        return sched.draw(0)
+    centre = sched.box.mean(axis=1)
+    return np.tile(centre, (sched.points, 1))
+
+
+def check_segments(t_final: float, sched: PointSchedule, name: str | None = None) -> int:
+    """The number of segments t_final / T of a run with this schedule, at most
+    :data:`esorl._base.options.MAX_SEGMENTS` (a ConfigError naming the period otherwise)."""
+    key = name or ("grid.redraw" if isinstance(sched, RandomPoints) else "grid.record")
+    check_ratio(t_final, sched.period, MAX_SEGMENTS, key, "segments")
+    return max(1, int(np.ceil(t_final / sched.period - 1e-9)))

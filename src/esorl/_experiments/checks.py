@@ -14,12 +14,14 @@ import numpy as np
 
 from esorl._config.experiment import Experiment
 from esorl._core.observer import observer_matrix
+from esorl._core.points import HistoryStack, RandomPoints, check_segments
 from esorl._experiments.admissibility import admissibility_check
 from esorl._experiments.gain_conditions import gain_condition_checks
 from esorl._experiments.gain_ratio import control_gain_ratio, disturbance_range
 from esorl._experiments.report import Check, sample_box
 from esorl._experiments.sample_time import sample_time_check
 from esorl._loops.baselines import is_linear_nominal
+from esorl._loops.segmented import a4_of_draws
 
 __all__ = ["Check", "check_experiment", "control_gain_ratio", "disturbance_range", "sample_box"]
 
@@ -97,15 +99,46 @@ def check_experiment(exp: Experiment) -> list[Check]:
     S = np.einsum("ni,nj->ij", np.asarray(gi.mu / gi.rho[:, None]), np.asarray(gi.mu))
     top = float(np.linalg.eigvalsh(0.5 * (S + S.T))[-1]) / lr.points.shape[0]
     ok4 = a4 > 1e-9 * max(top, 1e-300)
-    out.append(
-        Check(
-            "A4 at Θc(0), Γ(0) (eq. 30)",
-            f"{a4:.4g}",
-            "> 0 (not zero to rounding)",
-            ok4,
-            f"largest eigenvalue/N = {top:.4g}",
+    sched = exp.points_schedule
+    if isinstance(sched, HistoryStack):  # no points before the run: the stack fills along it
+        out.append(
+            Check(
+                "A4 of the history stack (eq. 30)",
+                "not known before the run",
+                "> 0 once the stack holds states that excite the basis",
+                True,
+                f"N = {sched.points} states x̄ recorded every T_r = {sched.record:g} s (full after "
+                f"{(sched.points - 1) * sched.record:g} s), rule {sched.rule!r}; the run's a4 "
+                "series gives A4 over time",
+                level="info",
+            )
         )
-    )
+    else:
+        out.append(
+            Check(
+                "A4 at Θc(0), Γ(0) (eq. 30)"
+                + (", first draw" if isinstance(sched, RandomPoints) else ""),
+                f"{a4:.4g}",
+                "> 0 (not zero to rounding)",
+                ok4,
+                f"largest eigenvalue/N = {top:.4g}",
+            )
+        )
+    if isinstance(sched, RandomPoints):
+        first, low, k_low = a4_of_draws(
+            lr, sched, exp.t_final, exp.state0.theta_c, exp.state0.Gamma
+        )
+        out.append(
+            Check(
+                "A4 at Θc(0), Γ(0) over the redrawn points (eq. 30)",
+                f"smallest {low:.4g} (draw {k_low}, t = {k_low * sched.redraw:g} s); first "
+                f"{first:.4g}",
+                "> 0 for every draw in the horizon",
+                low > 1e-9 * max(top, 1e-300),
+                f"{check_segments(exp.t_final, sched)} draws of N = {sched.points} uniform points, "
+                f"every T_d = {sched.redraw:g} s, seed {sched.seed}",
+            )
+        )
     N, l = lr.points.shape[0], lr.size
     out.append(
         Check("data points N vs basis size l", f"N = {N}, l = {l}", "N >> l (Remark 4)", N >= 2 * l)

@@ -22,9 +22,11 @@ from esorl._base.options import (
     check_ratio,
 )
 from esorl._config.experiment import Experiment
+from esorl._core.points import check_segments
 from esorl._loops.result import SimulationResult
 from esorl._loops.sampled_checkpoint import Checkpointing
 from esorl._loops.sampled_loop import SAMPLED_OPTIONS, simulate_sampled
+from esorl._loops.segmented import simulate_segmented
 from esorl._loops.simulate import simulate
 
 
@@ -55,6 +57,8 @@ def check_run(
     if sample_time is not None:
         h = check("loop.sample_time", sample_time, names[1])
         check_ratio(T, h, MAX_SAMPLES, names[1], "samples")
+    if exp.points_schedule is not None:  # one solve per segment: t_final / T bounded
+        check_segments(T, exp.points_schedule)
     lr = exp.controller.learner
     saved = min(int(T / opts.save_dt) + 1, MAX_SAVED)
     check_memory(exp.plant.n, exp.plant.p, lr.size, int(lr.points.shape[0]), saved)
@@ -66,6 +70,12 @@ def run(exp: Experiment, **overrides: Any) -> SimulationResult:
     t_final = overrides.pop("t_final", exp.t_final)
     opts = replace(exp.options, **overrides) if overrides else exp.options
     check_run(exp, t_final=t_final, options=opts)
+    if exp.points_schedule is not None:  # data points that change during the run
+        moving = simulate_segmented(
+            exp.plant, exp.controller, exp.points_schedule, exp.x0, exp.z0, exp.state0,
+            t_final, opts, theta_ref=exp.theta_ref, set_box=exp.set_box, name=exp.name,
+        )  # fmt: skip
+        return _in_original_basis(exp, moving)
     result = simulate(
         exp.plant,
         exp.controller,
@@ -98,6 +108,11 @@ def run_sampled(
     h = sample_time if sample_time is not None else lo.sample_time
     if h is None:
         raise ConfigError("[loop] sample_time: missing; expected the sample time of the loop (s)")
+    if exp.points_schedule is not None:
+        raise ConfigError(
+            f"[learning] grid.kind: got {exp.points_schedule.describe()['kind']!r}; expected fixed "
+            "data points for a sampled loop (moving points run with the continuous loop only)"
+        )
     check_run(exp, t_final=t_final, sample_time=h)
     result = simulate_sampled(
         exp.plant,

@@ -30,7 +30,7 @@ Controllers (each reuses the core's blocks; none re-implements a learning law):
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import equinox as eqx
 import jax
@@ -57,7 +57,11 @@ class BaselineLoop(AbstractContinuousLoop):
 
     ``controller`` is the experiment's :class:`~esorl.ControlLaw`: it supplies the nominal model,
     the cost, the ESO, the learner and ς1 (used by the Γ-freeze event of ``solve``). Subclasses
-    give the applied :meth:`control` and, if the controller has a state, its derivative.
+    give the control and, if the controller has a state, its derivative, as functions of what the
+    controller *measures* (:attr:`measures`, :meth:`measurement`): :meth:`law_control` and
+    :meth:`law_derivative`. The continuous loop (:meth:`control`, :meth:`controller_derivative`)
+    and the sampled controllers of :mod:`esorl._loops.sampled_baselines` both call them, so each
+    baseline is defined once.
     """
 
     plant: PlantVariant
@@ -66,11 +70,43 @@ class BaselineLoop(AbstractContinuousLoop):
     name: str = eqx.field(static=True, default="baseline", kw_only=True)
     learns: bool = eqx.field(static=True, default=False, kw_only=True)
 
+    #: What the controller measures: ``"y"`` the output y = x_1, ``"x"`` the plant state x,
+    #: ``"xz"`` the plant state x and the zero-dynamics state z (stacked, n + p numbers).
+    measures: ClassVar[str] = "y"
+    #: True when the controller state holds an ESO estimate x̂ driven by y (:meth:`observer_model`).
+    has_observer: ClassVar[bool] = False
+
+    def measurement(self, s: LoopState) -> Array:
+        """What the controller measures in the loop state ``s`` (see :attr:`measures`)."""
+        if self.measures == "y":
+            return self.plant.output(s.x)
+        if self.measures == "x":
+            return s.x
+        return jnp.concatenate([s.x, s.z])
+
+    def law_control(self, t: Array, m: Array, c: ControllerState) -> Array:
+        """The control from the measurement ``m`` and the controller state ``c`` at time ``t``."""
+        raise NotImplementedError(f"{type(self).__name__} defines control() directly")
+
+    def law_derivative(
+        self, t: Array, m: Array, c: ControllerState, u: Array, gamma_active: Array | bool | None
+    ) -> ControllerState:
+        """Derivative of the controller state under ``m`` and the applied ``u`` (default: 0)."""
+        return _zeros(c)
+
+    def observer_model(self, xhat: Array) -> tuple[Array, Array]:
+        """The model term (f0, g0) of the controller's ESO at x̂ (``dx̂_n`` adds f0 + g0 u)."""
+        raise NotImplementedError(f"{type(self).__name__} has no observer")
+
+    def control(self, t: Array, s: LoopState) -> Array:
+        """:meth:`law_control` of the loop state's measurement."""
+        return self.law_control(t, self.measurement(s), s.ctrl)
+
     def controller_derivative(
         self, t: Array, s: LoopState, u: Array, gamma_active: Array | bool | None
     ) -> ControllerState:
-        """Derivative of the controller state (default: constant)."""
-        return _zeros(s.ctrl)
+        """:meth:`law_derivative` of the loop state's measurement."""
+        return self.law_derivative(t, self.measurement(s), s.ctrl, u, gamma_active)
 
     def monitors(self, t: Array, s: LoopState, u: Array | None = None) -> dict[str, Array]:
         """u, the equivalent nominal control u0_eq, x_{n+1} (eq. 8) and the running costs."""
@@ -123,6 +159,8 @@ class EsorlLoop(BaselineLoop):
     same plant variant; only the costs are the comparison's.
     """
 
+    has_observer: ClassVar[bool] = True
+
     def _paper(self) -> ClosedLoop:
         return ClosedLoop(self.plant, self.controller)
 
@@ -146,15 +184,17 @@ def no_observer_loop(plant: PlantVariant, controller: ControlLaw) -> NoObserverL
 
 
 class NoObserverLoop(BaselineLoop):
-    """RL without the observer: ``u = û0(x, Θc)`` (eq. 26) and laws (15)-(17) at the true x."""
+    """RL without the observer: ``u = û0(x, Θc)`` (eq. 26) and laws (15)-(17) at the true x
+    (it measures the plant state x)."""
 
-    def control(self, t: Array, s: LoopState) -> Array:
-        return self.controller.learner.policy(s.x, s.ctrl.theta_c)
+    measures: ClassVar[str] = "x"
 
-    def controller_derivative(self, t, s, u, active):
-        c = s.ctrl
+    def law_control(self, t: Array, m: Array, c: ControllerState) -> Array:
+        return self.controller.learner.policy(m, c.theta_c)
+
+    def law_derivative(self, t, m, c, u, active):
         lr = self.controller.learner
-        dv, dG, dc = lr.derivative(s.x, c.theta_v, c.theta_c, c.Gamma, active, c.alpha)
+        dv, dG, dc = lr.derivative(m, c.theta_v, c.theta_c, c.Gamma, active, c.alpha)
         da = (
             lr.discount_derivative(c.theta_c, c.Gamma, c.alpha)
             if lr.law == "pi"
@@ -168,25 +208,33 @@ class LqrEsoLoop(BaselineLoop):
 
     K: Array
 
-    def control(self, t: Array, s: LoopState) -> Array:
-        c = self.controller
-        xb = c.xbar(s.ctrl)
-        return -self.K @ xb[:-1] - xb[-1] / c.nominal.g0(xb[:-1])
+    has_observer: ClassVar[bool] = True
 
-    def controller_derivative(self, t, s, u, active):
-        c = self.controller
-        xh = s.ctrl.xhat
-        nom = c.nominal
-        d = c.eso.derivative(xh, self.plant.output(s.x), nom.f0(xh[:-1]), nom.g0(xh[:-1]), u)
-        return ControllerState(d, *_zeros(tuple(s.ctrl)[1:]))
+    def law_control(self, t: Array, m: Array, c: ControllerState) -> Array:
+        law = self.controller
+        xb = law.xbar(c)
+        return -self.K @ xb[:-1] - xb[-1] / law.nominal.g0(xb[:-1])
+
+    def observer_model(self, xhat: Array) -> tuple[Array, Array]:
+        """The paper's ESO model term: the saturated f0(x̂), g0(x̂) (eq. ``eso``)."""
+        nom = self.controller.nominal
+        return nom.f0(xhat[:-1]), nom.g0(xhat[:-1])
+
+    def law_derivative(self, t, m, c, u, active):
+        xh = c.xhat
+        d = self.controller.eso.derivative(xh, m, *self.observer_model(xh), u)
+        return ControllerState(d, *_zeros(tuple(c)[1:]))
 
 
 class OracleLoop(BaselineLoop):
     """Oracle: u0*(x) of the nominal problem, true state, exact cancellation of x_{n+1}.
 
     ``mode`` is ``"linear"`` (``u0* = -K x``, CARE), ``"theta"`` (eq. 26 with Θ* and the
-    unsaturated g0) or ``"callable"`` (``fn(x)``).
+    unsaturated g0) or ``"callable"`` (``fn(x)``). It measures x and z (:attr:`measures` ``"xz"``)
+    and knows the plant's f, g and the disturbance ω(t).
     """
+
+    measures: ClassVar[str] = "xz"
 
     mode: str = eqx.field(static=True, kw_only=True)
     K: Array | None = eqx.field(default=None, kw_only=True)
@@ -206,11 +254,12 @@ class OracleLoop(BaselineLoop):
         assert self.fn is not None
         return jnp.asarray(self.fn(x), dtype=jnp.float64).reshape(())
 
-    def control(self, t: Array, s: LoopState) -> Array:
+    def law_control(self, t: Array, m: Array, c: ControllerState) -> Array:
         p, nom = self.plant, self.controller.nominal
+        x, z = m[: p.n], m[p.n :]
         w = p.disturbance(t)
-        target = nom.f0_raw(s.x) + nom.g0_raw(s.x) * self.u0_star(s.x)
-        return (target - p.f(s.x, s.z, w, t)) / p.g(s.x, s.z, w, t)
+        target = nom.f0_raw(x) + nom.g0_raw(x) * self.u0_star(x)
+        return (target - p.f(x, z, w, t)) / p.g(x, z, w, t)
 
 
 class AdrcLoop(BaselineLoop):
@@ -226,6 +275,8 @@ class AdrcLoop(BaselineLoop):
     k: Array
     omega_c: Array
 
+    has_observer: ClassVar[bool] = True
+
     def gains(self) -> Array:
         """Observer gains l_i/ε^i."""
         eso = self.controller.eso
@@ -239,9 +290,13 @@ class AdrcLoop(BaselineLoop):
         A[:, 0] -= Le
         return A
 
-    def control(self, t: Array, s: LoopState) -> Array:
-        xh = s.ctrl.xhat
+    def law_control(self, t: Array, m: Array, c: ControllerState) -> Array:
+        xh = c.xhat
         return (-self.k @ xh[:-1] - xh[-1]) / self.b0
+
+    def observer_model(self, xhat: Array) -> tuple[Array, Array]:
+        """The linear ESO's model term: f0 = 0, g0 = b0 (a chain of integrators)."""
+        return jnp.zeros(()), self.b0
 
     def observed_total(self, t: Array, s: LoopState, u: Array) -> Array:
         """The ADRC total disturbance ``f + (g - b0) u`` (f0 included: no model in the ESO)."""
@@ -249,13 +304,10 @@ class AdrcLoop(BaselineLoop):
         w = p.disturbance(t)
         return p.f(s.x, s.z, w, t) + (p.g(s.x, s.z, w, t) - self.b0) * u
 
-    def controller_derivative(self, t, s, u, active):
-        xh = s.ctrl.xhat
-        m = xh.shape[0]
-        e = self.plant.output(s.x) - xh[0]
-        d = jnp.concatenate([xh[1:], jnp.zeros(1)]) + self.gains() * e
-        d = d.at[m - 2].add(self.b0 * u)
-        return ControllerState(d, *_zeros(tuple(s.ctrl)[1:]))
+    def law_derivative(self, t, m, c, u, active):
+        xh = c.xhat
+        d = self.controller.eso.derivative(xh, m, *self.observer_model(xh), u)
+        return ControllerState(d, *_zeros(tuple(c)[1:]))
 
 
 # --- construction ------------------------------------------------------------------------------

@@ -13,12 +13,12 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from esorl._base.export_cache import cached_jit
 from esorl._base.options import SolverOptions
 from esorl._loops.interface import AbstractLoop
 from esorl._loops.status import CHECK_KEYS, assess, converged, set_excursions, solver_status
@@ -52,7 +52,7 @@ SERIES = {
 WEIGHT_SERIES = ("theta_v", "theta_c")
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache
 def monitor_series(
     loop: AbstractLoop, ts: Array, ys: LoopState, us: Array | None = None
 ) -> dict[str, Array]:

@@ -55,6 +55,7 @@ from jax import Array
 from esorl._base import checkpoint as ck
 from esorl._base import validate as V
 from esorl._base.errors import CheckpointError
+from esorl._base.export_cache import cached_jit
 from esorl._base.options import LOOP_OBSERVERS as OBSERVERS
 from esorl._base.options import Actuator
 from esorl._config.load import load_experiment
@@ -118,6 +119,14 @@ def _substep(
 
             return d
         return lambda c: law.derivative(c, y, u, active)
+
+    return switched_rk4(f, s, h, t, gb)
+
+
+def switched_rk4(f: Any, s: StepState, h: Array, t: Array, gb: Any) -> StepState:
+    """One RK4 sub-step of ``s.ctrl`` with the eq. (16) switch (module notes): ``f(active)`` is
+    the derivative ``ControllerState -> ControllerState`` with the Γ law on or frozen, ``gb`` ς1.
+    Shared by the ESO-RL step and the sampled baselines (:mod:`esorl._loops.sampled_baselines`)."""
 
     def frozen(_):
         return s._replace(ctrl=rk4(f(False), s.ctrl, h))
@@ -201,7 +210,9 @@ def _controller_step(law, s, y, t, dt, act, substeps, observer, last, hold):
     return s1, u, u_cmd, ok
 
 
-_controller_step_jit = eqx.filter_jit(_controller_step)
+#: filter_jit through the export cache (:mod:`esorl._base.export_cache`): with the cache on, a fresh
+#: process loads the step's trace (keyed by the law, the observer scheme, ...) instead of tracing.
+_controller_step_jit = cached_jit(_controller_step)
 
 
 def _f(x: float) -> Array:
@@ -222,7 +233,7 @@ def initial_step_state(state0: ControllerState, gamma_bound: float) -> StepState
         c,
         jnp.asarray(bool(np.asarray(gamma_norm(c.Gamma)) < gamma_bound)),
         jnp.zeros(()),
-        jnp.asarray(jnp.inf),
+        _f(np.inf),  # not weakly typed: the step's output is not, so every step has one signature
         jnp.zeros(()),
     )
 

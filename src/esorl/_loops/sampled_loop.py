@@ -110,13 +110,19 @@ def hold_plant(
 
 def hold_plant_result(
     plant: PlantLike, cost: Any, x: Array, z: Array, J: Array, u: Array, u_cost: Array, t: Array,
-    h: Array, rtol: float, atol: float, max_steps: int,
+    h: Array, rtol: float, atol: float, max_steps: int, rate: Any = None,
 ) -> tuple[Array, Array, Array, Any]:  # fmt: skip
     """:func:`hold_plant` returning diffrax's result code instead of ``solved`` (so that a used-up
-    step budget, ``RESULTS.max_steps_reached``, can be told from other failures)."""
+    step budget, ``RESULTS.max_steps_reached``, can be told from other failures).
+
+    ``rate``: optional ``rate(t, x, z) -> dJ/dt`` replacing the running cost Q(x) + R u_cost²
+    (``esorl compare``'s sampled mode integrates its three costs so; ``cost``, ``u_cost`` unused).
+    """
 
     def rhs(tt, s, args):
         dx, dz = plant.derivative(tt, s[0], s[1], u)
+        if rate is not None:
+            return dx, dz, rate(tt, s[0], s[1])
         return dx, dz, cost.Q(s[0]) + cost.R * u_cost * u_cost
 
     sol = dfx.diffeqsolve(
@@ -156,24 +162,18 @@ class SampledLoop(AbstractLoop):
         u = self.control(t, s) if u is None else u
         return law_monitors(self.plant, self.controller, t, s, u)
 
-    def sample(self, c: Carry, k: Array) -> tuple[Carry, tuple[Array, Array, Array]]:
-        """One sample period starting at t_k = k h (pure)."""
-        h = self.h
-        t = k * h
-        law = self.controller
+    def noise_at(self, c: Carry, k: Array) -> Array:
+        """The measurement noise n_k of sample k (module notes), from n_{k-1} = ``c.noise``."""
         xi = jax.random.normal(jax.random.fold_in(self.key, k), ())
         a = self.noise_a
-        nz = a * c.noise + jnp.sqrt(1.0 - a * a) * self.noise_std * xi
-        y = self.plant.output(c.x) + nz
-        cs, u, u_cmd = step(law, c.cs, y, t, h, self.actuator, self.substeps, self.observer)
-        if self.observer == "discrete":  # û0 from x̂_k (corrected with y_k) and Θc(t_k)
-            u0 = law.policy(c.cs.ctrl._replace(xhat=cs.ctrl.xhat))
-        else:
-            u0 = law.policy(c.cs.ctrl)
-        x1, z1, J1, result = hold_plant_result(
-            self.plant, law.learner.cost, c.x, c.z, c.J, u, jnp.stack([u, u0]), t, h, self.rtol,
-            self.atol, self.plant_max_steps,
-        )  # fmt: skip
+        return a * c.noise + jnp.sqrt(1.0 - a * a) * self.noise_std * xi
+
+    def advance(
+        self, c: Carry, cs: StepState, x1: Array, z1: Array, J1: Array, result: Any, nz: Array,
+        t_next: Array,
+    ) -> Carry:  # fmt: skip
+        """The carry after one sample: the new state where the sample went well (solver
+        successful, every state inside the divergence bound), else the old one with the cause."""
         solved = result == dfx.RESULTS.successful
         leaves = jax.tree_util.tree_leaves((x1, z1, cs.ctrl))
         big = jnp.any(jnp.stack([jnp.any(~(jnp.abs(v) < self.bound)) for v in leaves]))
@@ -184,9 +184,27 @@ class SampledLoop(AbstractLoop):
             jnp.where(~solved, CAUSE_SOLVER, CAUSE_BOUND),
         ).astype(jnp.int32)
         cause = jnp.where(c.alive & ~ok, why, c.cause).astype(jnp.int32)
-        new = Carry(x1, z1, J1, cs, nz, ok, t + h, cause)
+        new = Carry(x1, z1, J1, cs, nz, ok, t_next, cause)
         out = jax.tree_util.tree_map(lambda n_, o_: jnp.where(ok, n_, o_), new, c)
-        return out._replace(alive=ok, cause=cause), (u, u_cmd, y)
+        return out._replace(alive=ok, cause=cause)
+
+    def sample(self, c: Carry, k: Array) -> tuple[Carry, tuple[Array, Array, Array]]:
+        """One sample period starting at t_k = k h (pure)."""
+        h = self.h
+        t = k * h
+        law = self.controller
+        nz = self.noise_at(c, k)
+        y = self.plant.output(c.x) + nz
+        cs, u, u_cmd = step(law, c.cs, y, t, h, self.actuator, self.substeps, self.observer)
+        if self.observer == "discrete":  # û0 from x̂_k (corrected with y_k) and Θc(t_k)
+            u0 = law.policy(c.cs.ctrl._replace(xhat=cs.ctrl.xhat))
+        else:
+            u0 = law.policy(c.cs.ctrl)
+        x1, z1, J1, result = hold_plant_result(
+            self.plant, law.learner.cost, c.x, c.z, c.J, u, jnp.stack([u, u0]), t, h, self.rtol,
+            self.atol, self.plant_max_steps,
+        )  # fmt: skip
+        return self.advance(c, cs, x1, z1, J1, result, nz, t + h), (u, u_cmd, y)
 
 
 def _empty_records(loop: SampledLoop, c: Carry, cap: int) -> Record:
@@ -389,7 +407,7 @@ def simulate_sampled(
 
 
 def _final_record(loop: SampledLoop, c: Carry, t: float) -> Record:
-    u_cmd = loop.controller.control(c.cs.ctrl)
+    u_cmd = loop.control(jnp.asarray(t), LoopState(c.x, c.z, c.cs.ctrl, c.J))
     u = apply_actuator(u_cmd, c.cs.u, loop.h, loop.actuator)
     return Record(jnp.asarray(t), c.x, c.z, c.J, c.cs.ctrl, u, u_cmd, loop.plant.output(c.x))
 

@@ -24,6 +24,7 @@ from jax import Array
 from jax.flatten_util import ravel_pytree
 
 from esorl._base import validate as V
+from esorl._base.export_cache import cached_jit
 from esorl._base.options import SOLVER_NAMES, SolverOptions
 from esorl._base.runtime import compile_while
 from esorl._core.controller import ControlLaw, ControllerState
@@ -157,14 +158,25 @@ def solve(
     opts: SolverOptions,
     max_steps: int,
     batched: bool = False,
+    t_start: Array | float = 0.0,
+    gamma_active0: Array | bool = True,
+    split_phases: bool = False,
 ) -> RawSolution:
-    """Solve the closed loop on ``[0, t_final]`` saving at ``ts`` (pure; jit and vmap it).
+    """Solve the closed loop on ``[t_start, t_final]`` saving at ``ts`` (pure; jit and vmap it).
 
     Any :class:`~esorl._loops.interface.AbstractContinuousLoop` (the paper's :class:`ClosedLoop`,
     a comparison baseline): the Γ-freeze event of eq. (16) uses the ς1 of ``loop.controller``.
     ``batched``: the solve is traced under ``vmap`` over members, so the small products of the
     vector field are traced as XLA dots (faster there; :meth:`~esorl.Learner.with_dots`, see
     :mod:`esorl._base.products`).
+    ``t_start``, ``gamma_active0``: a solve that goes on from ``y0`` at ``t_start`` (a segment of
+    :mod:`esorl._loops.segmented`), with the indicator of eq. (16) still on (``True``) or already
+    off (Γ frozen before ``t_start``: the first phase then runs frozen, the second is empty).
+    ``split_phases``: the two phases of eq. (16) as two solver loops instead of two iterations of
+    one scan: the same numbers bit for bit, about a third more compile time, and the frozen phase's
+    loop has no eigenvalue solve (a LAPACK call keeps XLA from compiling a loop body whole even on
+    a branch that does not run): Example 1's steps about a quarter cheaper. For batches, where the
+    compile is paid once for many members.
     """
     solver = SOLVERS[opts.solver]()
     ctrl, dt0 = _step_control(opts)
@@ -216,7 +228,7 @@ def solve(
         )  # fmt: skip
 
     if opts.gamma_switch == "indicator":
-        sol = run(None, 0.0, t_final, flat0, ts, diverge_cond)
+        sol = run(None, t_start, t_final, flat0, ts, diverge_cond)
         t_end, y_end = last(sol)
         y_end_s = unravel(y_end)
         return RawSolution(
@@ -235,12 +247,14 @@ def solve(
     # are bitwise the same). Phase 1: the indicator is 1 until ‖Γ‖ first reaches ς1 (located
     # exactly by the event); phase 2: from then on ‖Γ‖ > ς1 would switch the law off, so Γ stays
     # frozen at ς1. In phase 2 the event function min(inf, margin) is the divergence margin.
-    def phase(carry: Any, active: Array) -> tuple[Any, Any]:
+    def phase(carry: Any, active: Array | bool) -> tuple[Any, Any]:
         t_start, t_stop, y, times = carry
 
         def cond(t, y, args, **kw):
             s = unravel(y)
             margin = divergence_margin(s, bound)
+            if active is False:  # the frozen phase of a split solve: no eigvalsh in its loop
+                return margin
             g = jax.lax.cond(  # ‖Γ‖ (an eigvalsh) only in phase 1
                 active,
                 lambda: (gb - gamma_norm(s.ctrl.Gamma)).astype(margin.dtype),
@@ -258,10 +272,20 @@ def solve(
         out = (sol.ys[0], t1, y1, ok, froze, sol.stats["num_steps"], result_code(sol.result))
         return nxt, out
 
-    init = (jnp.asarray(0.0), jnp.asarray(t_final, dtype=float), flat0, ts)
-    _, (ys2, t_ends, y_ends, oks, froze, steps, codes) = jax.lax.scan(
-        phase, init, jnp.array([True, False])
+    init = (jnp.asarray(t_start, dtype=float), jnp.asarray(t_final, dtype=float), flat0, ts)
+    phases = (
+        jnp.array([True, False])
+        if gamma_active0 is True
+        else jnp.stack([jnp.asarray(gamma_active0, dtype=bool), jnp.asarray(False)])
     )
+    if split_phases:  # the scan's two iterations written out (phase 2 traced with active=False)
+        a0 = gamma_active0 if gamma_active0 is True else jnp.asarray(gamma_active0, dtype=bool)
+        c1, o1 = phase(init, a0)
+        _, o2 = phase(c1, False)
+        outs = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), o1, o2)
+    else:
+        _, outs = jax.lax.scan(phase, init, phases)
+    ys2, t_ends, y_ends, oks, froze, steps, codes = outs
     t1 = t_ends[0]
     ys = jnp.where((ts <= t1)[:, None], ys2[0], ys2[1])
     y_end = unravel(y_ends[1])
@@ -284,6 +308,9 @@ def save_times(t_final: float, save_dt: float) -> np.ndarray:
 
 
 _solve_jit = eqx.filter_jit(solve)
+#: The solve of :func:`simulate` through the export cache (:mod:`esorl._base.export_cache`): a
+#: fresh process with the cache on loads its trace instead of tracing; otherwise ``_solve_jit``.
+_solve_cached = cached_jit(solve)
 
 
 def initial_loop_state(
@@ -338,7 +365,7 @@ def simulate(
     loop = ClosedLoop(plant, controller)
     t0 = time.perf_counter()
     args = (loop, y0, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T))
-    lowered = _solve_jit.lower(*args)  # type: ignore[attr-defined]  # equinox types it as solve
+    lowered = _solve_cached.lower(*args)
 
     def ahead() -> None:  # while XLA compiles the solve: the monitors and the final checks
         compile_monitors(loop, ts, y0)

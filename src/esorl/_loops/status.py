@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from esorl._base.export_cache import cached_jit
 from esorl._base.options import SolverOptions
 from esorl._core.learning import Learner
 from esorl._loops.interface import AbstractLoop
@@ -129,7 +130,7 @@ def solver_status(
 
 
 # --- non-finite values of the model ----------------------------------------------------------
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache
 def _model_terms(
     loop: AbstractLoop, t: Array | np.ndarray, x: Array | np.ndarray, z: Array | np.ndarray
 ) -> tuple[Array, Array, Array, Array, Array]:
@@ -201,6 +202,7 @@ def trajectory_checks(
     box: np.ndarray,
     *,
     plant_g: bool = True,
+    terms: tuple[Any, ...] | None = None,
 ) -> TrajectoryChecks:
     """Control authority and the saturation of f0, g0 at the saved states inside X.
 
@@ -208,7 +210,8 @@ def trajectory_checks(
     control gain is zero or of the other sign than the nominal one: |g - g0| >= |g0|, so A3,
     eq. 29, fails there) or g0(x) = 0. Warning when |f0(x)| > M_f or |g0(x)| > M_g there, or
     either is not finite: the model is then the saturated M s(f0/M) (Remark 1). Without ``z``
-    (``plant_g`` false) the plant's g is not judged, only g0.
+    (``plant_g`` false) the plant's g is not judged, only g0. ``terms``: ω, f, g, f0, g0 at these
+    samples (:func:`block_terms`), when a batch computed them for all its members at once.
     """
     if z is None:
         z = np.zeros((t.size, loop.plant.p))
@@ -219,10 +222,9 @@ def trajectory_checks(
     if not inside.any():
         return TrajectoryChecks([], [])
     # evaluated at every saved time (one compiled shape, see compile_checks), judged inside X
-    _, _, g_all, f0_all, g0_all = (
-        np.asarray(a, dtype=float).reshape(-1)
-        for a in _model_terms(loop, t, x, np.asarray(z, dtype=float))  # NumPy: no eager copy
-    )
+    if terms is None:
+        terms = _model_terms(loop, t, x, np.asarray(z, dtype=float))  # NumPy: no eager copy
+    _, _, g_all, f0_all, g0_all = (np.asarray(a, dtype=float).reshape(-1) for a in terms)
     ti, xi = t[inside], x[inside]
     g, f0, g0 = g_all[inside], f0_all[inside], g0_all[inside]
     failures, warnings = [], []
@@ -400,7 +402,7 @@ def _closed_loop_field(learner: Learner, x: Array, theta_c: Array) -> Array:
     return jnp.concatenate([x[1:], jnp.reshape(last, (1,))])
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache
 def _policy_terms(
     learner: Learner, theta_v: Array, theta_c: Array
 ) -> tuple[Array, Array, Array, Array]:
@@ -477,7 +479,7 @@ def policy_from_terms(
     return PolicyChecks(v_min, v_arg, eig, rel)
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache
 def _mu_eigenvalues(learner: Learner, theta_c: Array | np.ndarray) -> Array:
     """The eigenvalues of Σ μ_i μ_iᵀ over the data points at Θc (A4 of eq. 30 without the
     ρ_i > 0, which do not change its rank)."""
@@ -487,17 +489,31 @@ def _mu_eigenvalues(learner: Learner, theta_c: Array | np.ndarray) -> Array:
     return jnp.linalg.eigvalsh(0.5 * (S + S.T))
 
 
-def a4_failure(learner: Learner, theta_c: Any) -> str | None:
+@eqx.filter_jit
+def block_terms(loop: AbstractLoop, t: Array, x: Array, theta_c: Array) -> tuple[Any, Array]:
+    """For B members at once: :func:`_model_terms` at one saved sample each (``t`` (B,), ``x``
+    (B, n), z = 0) and the A4 eigenvalues of :func:`_mu_eigenvalues` at each one's Θc (B, l)
+    (non-finite weights replaced by 0: :func:`a4_failure` does not judge them). One call per block
+    of a batch instead of two compiled calls per member."""
+    z = jnp.zeros((t.shape[0], loop.plant.p))
+    ok = jnp.all(jnp.isfinite(theta_c), axis=1, keepdims=True)
+    tc = jnp.where(ok, theta_c, 0.0)
+    eig = jax.vmap(lambda c: _mu_eigenvalues(loop.controller.learner, c))(tc)
+    return _model_terms(loop, t, x, z), eig
+
+
+def a4_failure(learner: Learner, theta_c: Any, eig: Any = None) -> str | None:
     """A4 (eq. 30) is zero at Θc: λmin(Σ μ_i μ_iᵀ) <= :data:`A4_REL_TOL` · λmax (or λmax = 0).
 
     Then Σ μ_i μ_iᵀ/ρ_i is singular too: fewer data points than weights (rank <= N < l), or a
     basis whose gradients along the nominal closed loop do not span R^l at the data points. Some
-    direction of Θ is never excited (eq. 15) and is not learned.
+    direction of Θ is never excited (eq. 15) and is not learned. ``eig``: those eigenvalues, when
+    already computed (:func:`block_terms`).
     """
     tc = np.asarray(theta_c, dtype=float)
     if not np.isfinite(tc).all():
         return None
-    eig = np.asarray(_mu_eigenvalues(learner, tc))
+    eig = np.asarray(_mu_eigenvalues(learner, tc) if eig is None else eig)
     if not np.isfinite(eig).all():
         return None
     lo, hi = float(eig[0]), float(eig[-1])
@@ -539,6 +555,8 @@ def assess(
     z: Any = None,
     xhat: Any = None,
     u: Any = None,
+    terms: tuple[Any, ...] | None = None,
+    a4_eig: Any = None,
 ) -> Assessment:
     """The status of a run (see the module docstring for the rules).
 
@@ -562,6 +580,9 @@ def assess(
         them (p > 0) g0 alone is checked.
     xhat, u : array, optional
         Saved ESO states (T, n+1) and controls (T,): the peaking warning (``u`` for its peak).
+    terms, a4_eig : optional
+        The model terms at ``t, x`` and the A4 eigenvalues at ``theta_c``, when a batch computed
+        them for all its members (:func:`block_terms`); the same verdict either way.
     """
     failures = [] if solver == "ok" else [solver]
     warnings: list[str] = []
@@ -591,7 +612,7 @@ def assess(
             xh = np.asarray(xhat, dtype=float)
             if (msg := peaking_warning(loop, t, x, xh, u, box)) is not None:
                 warnings.append(msg)
-        tc = trajectory_checks(loop, t, x, zz, box, plant_g=zz is not None)
+        tc = trajectory_checks(loop, t, x, zz, box, plant_g=zz is not None, terms=terms)
         failures += tc.failures
         warnings += tc.warnings
     pc = policy_checks(loop.controller.learner, theta_v, theta_c) if policy is None else policy
@@ -607,7 +628,7 @@ def assess(
             f"learned policy not stabilising: max Re λ = {pc.max_real_eig:+.3g} "
             "(nominal closed loop at x = 0)"
         )
-    if (msg := a4_failure(loop.controller.learner, theta_c)) is not None:
+    if (msg := a4_failure(loop.controller.learner, theta_c, a4_eig)) is not None:
         failures.append(msg)
     if pc.v_positive is False:
         warnings.append(

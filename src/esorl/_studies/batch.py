@@ -57,6 +57,7 @@ from esorl._loops.status import (
     PolicyChecks,
     _policy_terms,
     assess,
+    block_terms,
     converged,
     policy_from_terms,
     solver_status,
@@ -127,7 +128,9 @@ def _member(
 
 def _one(loop, y0, vals, ts, t_final, opts, max_steps, vectorised):
     lp, y = _member(loop, y0, vals)
-    raw = solve(lp, y, ts, t_final, opts, max_steps, batched=vectorised)
+    # split_phases: the frozen phase's loop without the eigenvalue solve (bit for bit the same on
+    # Example 1; steps a third cheaper, for a third more compile: paid once per batch)
+    raw = solve(lp, y, ts, t_final, opts, max_steps, batched=vectorised, split_phases=True)
     valid = ts <= raw.t_end + 1e-12
     ctrl = jax.tree_util.tree_map(
         lambda a: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0), raw.ys.ctrl
@@ -374,6 +377,9 @@ def _prepare(
     if not members:
         raise V.fail("members", dict(members), "at least one key of esorl._studies.batch.KEYS")
     V.keys("members", dict(members), list(KEYS))
+    if getattr(exp, "points_schedule", None) is not None:  # one segmented solve per run (H4)
+        kind = exp.points_schedule.describe()["kind"]
+        raise V.fail("[learning] grid.kind", kind, "fixed data points in a batch or sweep")
     ctrl = exp.controller
     l = ctrl.learner.size
     sizes = member_sizes(exp)
@@ -751,6 +757,14 @@ def _summary_rows(
     s: Any, shown: Mapping[str, np.ndarray], n: int, base: BatchResult, ts: np.ndarray
 ) -> tuple[dict[str, Any], list[Assessment]]:
     """Verdicts and columns of one block's ``n`` members (the first ``n`` rows of ``s``)."""
+    # the model terms at each member's first saved state and the A4 eigenvalues at its final Θc,
+    # for the whole (padded) block in one call: per member they were two compiled calls (1.3 ms)
+    terms_b, eigs_b = block_terms(
+        base.loop, jnp.full(s.x.shape[0], ts[0]), jnp.asarray(s.x)[:, 0, :],
+        jnp.asarray(s.theta_c_last),
+    )  # fmt: skip
+    terms = tuple(np.asarray(a) for a in terms_b)
+    eigs = np.asarray(eigs_b)
     s = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], s)
     pts = np.asarray(base.loop.controller.learner.points)
     verdicts: list[Assessment] = []
@@ -773,9 +787,12 @@ def _summary_rows(
         if base.set_box is not None and bool(s.left_set[i]):
             k = int((ts <= t_end + 1e-12).sum()) - 1
             t_i, x_i = ts[: k + 1], s.x[i, : k + 1]
+            terms_i = None
         else:  # inside X at every saved time: the first sample says as much as all of them
             t_i, x_i = ts[:1], s.x[i, :1]
-        v = assess(base.loop, solver, t_i, x_i, base.set_box, tv, tc, policy=pc)
+            terms_i = tuple(a[i : i + 1] for a in terms)
+        v = assess(base.loop, solver, t_i, x_i, base.set_box, tv, tc, policy=pc, terms=terms_i,
+                   a4_eig=eigs[i])  # fmt: skip
         verdicts.append(v)
         err = None
         if ref is not None:

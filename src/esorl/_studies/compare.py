@@ -18,7 +18,8 @@ the paper loop's ``J_u0`` (∫ Q + R û0² with the nominal part û0 of eq. 26) 
 
 Peers (``peers=("mpc",)``, ``esorl compare --peers mpc``): nonlinear MPC on the nominal model with
 do-mpc (:mod:`esorl._studies.peers_mpc`), sampled at its own h, with the same metrics and its wall
-time per step in ``meta["peers"]``.
+time per step in ``meta["peers"]``; ``"rl"`` (``--peers rl``): model-free deep RL, rejax's TD3
+trained on the plant compiled (:mod:`esorl._studies.peers_rl`), with its samples and training time.
 
 This module runs and measures; the files are written by :mod:`esorl._studies.compare_report`
 (Markdown, CSV, JSON, ``series.npz``) and the figures drawn by
@@ -50,11 +51,21 @@ from esorl._loops.baselines import (
 )
 from esorl._loops.plants import PlantVariant
 from esorl._loops.result import WEIGHT_SERIES, loop_series
+from esorl._loops.sampled_baselines import (
+    check_sampled,
+    compare_loop,
+    sampled_runs,
+    sampled_warnings,
+)
 from esorl._loops.simulate import SolverOptions, save_times, solve, step_budget
 from esorl._loops.types import LoopState
-from esorl._studies import compare_report
+from esorl._studies import compare_report, peers_history
+from esorl._studies.peers_history import LABEL as HISTORY_LABEL
+from esorl._studies.peers_history import HistoryOptions
 from esorl._studies.peers_mpc import LABEL as MPC_LABEL
 from esorl._studies.peers_mpc import MpcOptions
+from esorl._studies.peers_rl import LABEL as RL_LABEL
+from esorl._studies.peers_rl import RlOptions
 
 VARIANTS = {"disturbed": 1.0, "nominal": 0.0}
 LABELS = {
@@ -66,7 +77,7 @@ LABELS = {
 }
 OBSERVERS = ("esorl", "lqr_eso", "adrc")
 #: Optional peers (rows of libraries other than esorl): name -> label.
-PEERS = {"mpc": MPC_LABEL}
+PEERS = {"mpc": MPC_LABEL, "history": HISTORY_LABEL, "rl": RL_LABEL}
 REMEDY_LABEL = "esorl + remedy (precondition = true)"
 
 
@@ -244,6 +255,10 @@ def compare(
     remedy: Experiment | None = None,
     peers: tuple[str, ...] = (),
     mpc_options: MpcOptions | None = None,
+    history_options: HistoryOptions | None = None,
+    rl_options: RlOptions | None = None,
+    sample_time: float | None = None,
+    observer: str | None = None,
     **solver_overrides: Any,
 ) -> Comparison:
     """Run every controller on the experiment's plant and on its disturbance-free variant.
@@ -274,6 +289,22 @@ def compare(
         do-mpc, extra ``esorl[mpc]``; :func:`esorl._studies.peers_mpc.run_mpc`).
     mpc_options : MpcOptions, optional
         The NMPC's settings (default: h = 50 ms, 1 s horizon, CARE terminal cost).
+    history_options : HistoryOptions, optional
+        The history-stack peer's settings (``peers=("history",)``, concurrent learning with N
+        recorded states instead of the grid, :mod:`esorl._studies.peers_history`; default: N of
+        the grid, T_r = 0.1 s, Chowdhary's rule). Continuous loops only.
+    rl_options : RlOptions, optional
+        The deep-RL peer's settings (``peers=("rl",)``: rejax's TD3 trained on the plant,
+        extra ``esorl[rl]``, :mod:`esorl._studies.peers_rl`; default 10^5 samples, h = 20 ms).
+    sample_time : float, optional
+        The sampled mode: every controller row (esorl, the baselines, the remedy) runs sampled at
+        this h (s) against the same continuous plant (:func:`esorl._loops.sampled_baselines.
+        sampled_runs`: u held over each sample, the experiment's ``[loop]`` actuator and noise),
+        with the same columns; ``None`` (default): the continuous loops. ``t_final`` must be a
+        whole multiple of h.
+    observer : {"held", "discrete"}, optional
+        The observer scheme of the sampled mode's ESO rows (default the experiment's ``[loop]
+        observer``); only with ``sample_time``.
     """
     T = float(exp.t_final if t_final is None else V.positive("t_final", t_final))
     for c in controllers:
@@ -283,6 +314,12 @@ def compare(
         if pname not in PEERS:
             raise V.fail("peers", pname, "one of " + ", ".join(PEERS))
     opts = replace(exp.options, **solver_overrides) if solver_overrides else exp.options
+    h = None if sample_time is None else V.positive("sample_time", sample_time)
+    if observer is not None and h is None:
+        raise V.fail("observer", observer, "no observer scheme without sample_time (continuous)")
+    lo = exp.loop if observer is None else replace(exp.loop, observer=observer)  # checked there
+    if h is not None:
+        check_sampled(T, h)  # t_final a whole multiple of h, before any work
     x0 = np.asarray(exp.x0, dtype=float)
     b = float(0.02 * np.abs(x0).max() if band is None else V.positive("band", band))
     ctrl = exp.controller
@@ -304,7 +341,7 @@ def compare(
     theta_ref = None if exp.theta_ref is None else np.asarray(exp.theta_ref, dtype=float)
     runs: list[Run] = []
     study: list[Run] = []
-    observer: list[Run] = []
+    observer_runs: list[Run] = []
     for c in controllers:
         loop = loops[c]
         # (kappa, initial state, table, label)
@@ -319,26 +356,67 @@ def compare(
             ys = _shift_weights(y0, theta_ref, 0.0)
             jobs.append((1.0, loop.exact_observer_init(ys), "study", "0, x̂(0) exact"))
         o = opts if loop.learns else replace(opts, gamma_switch="indicator")  # Γ is constant
-        results = _run_batch(loop, np.array([j[0] for j in jobs]), [j[1] for j in jobs], ts, T, o)
+        kap = np.array([j[0] for j in jobs])
+        if h is None:
+            results = _run_batch(loop, kap, [j[1] for j in jobs], ts, T, o)
+        else:
+            sl = compare_loop(loop, "esorl" if c == "esorl" else c, h, lo, o)
+            results = sampled_runs(sl, kap, [j[1] for j in jobs], T)
         for (_, _, table, label), (status, series) in zip(jobs, results, strict=True):
             m = metrics(series, b, theta_ref, loop.learns)
             if table == "main":
                 runs.append(Run(c, label, status, series, m, LABELS[c]))
             elif table == "observer":
-                observer.append(Run(c, "disturbed, x̂(0) exact", status, series, m, LABELS[c]))
+                observer_runs.append(Run(c, "disturbed, x̂(0) exact", status, series, m, LABELS[c]))
             else:
                 study.append(Run(c, "disturbed", status, series, m, label))
     if remedy is not None:
-        runs.extend(_remedy_runs(remedy, x0, ts, T, opts, b, theta_ref))
+        runs.extend(_remedy_runs(remedy, x0, ts, T, opts, b, theta_ref, h, lo))
     if study:
         first = next(r for r in runs if r.controller == "esorl" and r.variant == "disturbed")
         study.insert(0, Run("esorl", "disturbed", first.status, {}, dict(first.metrics), "1"))
     meta = _meta(exp, T, b, oracle, oracle_src, adrc, lqr, omega_c, theta_ref)
+    meta.update(_mode(loops, controllers, h, lo))
     if "mpc" in peers:
         mpc_runs, meta_mpc = _mpc_runs(exp, mpc_options or MpcOptions(), T, b)
         runs.extend(mpc_runs)
         meta.setdefault("peers", {})["mpc"] = meta_mpc
-    return Comparison(exp.name, runs, study, observer, meta)
+    if "history" in peers:
+        if h is not None:
+            raise V.fail("peers", "history", "the continuous mode (no sample_time)")
+        ho = history_options or HistoryOptions()
+        hist_runs, meta_hist = _history_runs(exp, ho, T, b, ts, opts, theta_ref, runs)
+        runs.extend(hist_runs)
+        meta.setdefault("peers", {})["history"] = meta_hist
+    if "rl" in peers:
+        rl_runs, meta_rl = _rl_runs(exp, rl_options or RlOptions(), T, b)
+        runs.extend(rl_runs)
+        meta.setdefault("peers", {})["rl"] = meta_rl
+    return Comparison(exp.name, runs, study, observer_runs, meta)
+
+
+def _history_runs(
+    exp: Experiment, o: HistoryOptions, T: float, band: float, ts: np.ndarray,
+    opts: SolverOptions, theta_ref: np.ndarray | None, runs: list[Run],
+) -> tuple[list[Run], dict[str, Any]]:  # fmt: skip
+    """The history-stack peer on both variants, and its time to 1 % of Θ* and A4 next to the
+    grid's (esorl's rows in ``runs``)."""
+    sched = o.stack(exp)
+    label = f"{HISTORY_LABEL}, N = {sched.points}, T_r = {sched.record:g} s, rule {sched.rule}"
+    out: list[Run] = []
+    meta: dict[str, Any] = {"label": label, **sched.describe()}
+    t_full = peers_history.fill_time(sched)
+    for variant, kappa in VARIANTS.items():
+        r = peers_history.run_history(exp, o, t_final=T, ts=ts, opts=opts, kappa=kappa)
+        s = r.series
+        out.append(Run("history", variant, r.status, s, metrics(s, band, theta_ref, True), label))
+        stats = peers_history.summary(s["t"], s["theta_c"], s["a4"], theta_ref, t_full)
+        meta[variant] = {**stats, **{k: v for k, v in r.meta.items() if k.startswith("stack")}}
+        grid = [g for g in runs if g.controller == "esorl" and g.variant == variant]
+        if grid:
+            g = grid[0].series
+            meta[variant]["grid"] = peers_history.summary(g["t"], g["theta_c"], None, theta_ref)
+    return out, meta
 
 
 def _mpc_runs(
@@ -371,9 +449,38 @@ def _mpc_runs(
     return runs, meta
 
 
+def _rl_runs(
+    exp: Experiment, o: RlOptions, T: float, band: float
+) -> tuple[list[Run], dict[str, Any]]:
+    """The deep-RL peer: one agent trained on the plant, its policy run on both variants."""
+    from esorl._studies import peers_rl
+
+    agent = peers_rl.train(exp, o)
+    h_ms = o.sample_time * 1e3
+    label = f"{RL_LABEL}: {o.algorithm.upper()}, {agent.samples} samples, h = {h_ms:g} ms"
+    runs = []
+    for variant, kappa in VARIANTS.items():
+        r = peers_rl.run_policy(exp, agent, t_final=T, kappa=kappa)
+        runs.append(Run("rl", variant, r.status, r.series, metrics(r.series, band, None, False),
+                        label))  # fmt: skip
+    meta = {
+        "label": label,
+        "algorithm": o.algorithm,
+        "samples": agent.samples,
+        "train_s": agent.train_s,
+        "compile_s": agent.compile_s,
+        "sample_time": o.sample_time,
+        "observe": o.observe,
+        "x0": o.x0,
+        "seed": o.seed,
+        "u_max": float(agent.params.u_max),
+    }
+    return runs, meta
+
+
 def _remedy_runs(
     remedy: Experiment, x0: np.ndarray, ts: np.ndarray, T: float, opts: SolverOptions,
-    band: float, theta_ref: np.ndarray | None,
+    band: float, theta_ref: np.ndarray | None, h: float | None = None, lo: Any = None,
 ) -> list[Run]:  # fmt: skip
     """esorl with the remedy on both variants, mapped back to the original basis.
 
@@ -387,7 +494,11 @@ def _remedy_runs(
                    jnp.zeros(3))  # fmt: skip
     scale = np.asarray(remedy.remedy["scale"]) if remedy.remedy else np.ones(rc.learner.size)
     kappas = np.array(list(VARIANTS.values()), dtype=float)
-    results = _run_batch(loop, kappas, [y0] * len(kappas), ts, T, opts)
+    if h is None:
+        results = _run_batch(loop, kappas, [y0] * len(kappas), ts, T, opts)
+    else:  # the sampled mode: the remedy's law under the same sampled loop as esorl's
+        results = sampled_runs(compare_loop(loop, "esorl", h, lo, opts), kappas,
+                               [y0] * len(kappas), T)  # fmt: skip
     runs = []
     for variant, (status, series) in zip(VARIANTS, results, strict=True):
         for key in WEIGHT_SERIES:
@@ -402,6 +513,24 @@ def _shift_weights(y0: LoopState, theta_ref: np.ndarray, alpha: float) -> LoopSt
     tv = theta_ref + alpha * (np.asarray(c.theta_v) - theta_ref)
     tc = theta_ref + alpha * (np.asarray(c.theta_c) - theta_ref)
     return y0._replace(ctrl=c._replace(theta_v=jnp.asarray(tv), theta_c=jnp.asarray(tc)))
+
+
+def _mode(loops: dict[str, BaselineLoop], controllers: tuple[str, ...], h: float | None,
+          lo: Any) -> dict[str, Any]:  # fmt: skip
+    """The comparison's mode: continuous, or sampled at h with its observer scheme, sub-steps,
+    actuator and the sample-time warnings of the rows with an ESO."""
+    if h is None:
+        return {"mode": "continuous"}
+    warn = {c: sampled_warnings(loops[c], h, lo.observer) for c in controllers}
+    return {
+        "mode": "sampled",
+        "sample_time": h,
+        "observer": lo.observer,
+        "substeps": int(lo.substeps_for(float(next(iter(loops.values())).controller.eso.eps), h)),
+        "actuator": [lo.actuator.u_max, lo.actuator.du_max],
+        "noise_std": float(lo.noise.std),
+        "warnings": [f"{c}: {w}" for c, w in warn.items() if w is not None],
+    }
 
 
 def _meta(exp, T, band, oracle, oracle_src, adrc, lqr, omega_c, theta_ref) -> dict[str, Any]:

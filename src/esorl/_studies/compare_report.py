@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from esorl._loops.result import dumps_strict
+from esorl._studies import peers_history
 
 #: Columns of the comparison table (``comparison.csv``, ``observer_init.csv``).
 COLUMNS = (
@@ -46,7 +47,9 @@ def to_markdown(
     meta : dict
         The comparison's settings: ``t_final``, ``x0``, ``oracle_source``, ``adrc_b0``,
         ``omega_c``, ``omega_c_source``, ``omega_o``, ``K``, ``band``, ``V0`` (V*(x0) or None),
-        and optionally ``peers`` (name -> settings and wall time per step of a peer's rows).
+        and optionally ``peers`` (name -> settings and wall time per step of a peer's rows) and
+        ``mode`` (``"continuous"``, or ``"sampled"`` with ``sample_time``, ``observer``,
+        ``substeps``, ``actuator``, ``noise_std`` and ``warnings``).
     rows, observer : list of dict
         Rows with the keys :data:`COLUMNS` (the main table; esorl, LQR + ESO and ADRC with
         x̂(0) = (x(0), x_{n+1}(0))); ``observer`` may be empty.
@@ -55,10 +58,12 @@ def to_markdown(
     """
     m = meta
     lines = [
-        f"### {name}: comparison on the same plant (T = {m['t_final']:g} s, x0 = {m['x0']})",
+        f"### {name}: comparison on the same plant (T = {m['t_final']:g} s, x0 = {m['x0']}"
+        f"{_mode_title(m)})",
         "",
         _md_table(rows),
         "",
+        *_mode_lines(m),
         f"- oracle u0*: {m['oracle_source']}; ADRC: b0 = g0(0) = {m['adrc_b0']:.6g}, "
         f"ω_c = {m['omega_c']:.6g} ({m['omega_c_source']}), ω_o = 1/ε = {m['omega_o']:.6g}",
         f"- LQR gain K = {m['K']}; settling band: max_i |x_i| < {m['band']:g}",
@@ -67,7 +72,17 @@ def to_markdown(
         f"- V*(x0) = {m['V0']:.6g} (floor of J_nom up to V*(x(T)))" if m["V0"] is not None
         else "- V*(x0): unknown (no Θ* and no linear nominal model)",
     ]  # fmt: skip
-    for peer in (m.get("peers") or {}).values():
+    for pname, peer in (m.get("peers") or {}).items():
+        if pname == "history":  # concurrent learning with a history stack (peers_history)
+            lines.append(peers_history.markdown_line(peer))
+            continue
+        if pname == "rl":  # model-free deep RL trained on the plant (peers_rl)
+            lines.append(
+                f"- {peer['label']}: trained on {peer['samples']} plant samples in "
+                f"{_fmt(peer['train_s'])} s (+ {_fmt(peer['compile_s'])} s compile), observes "
+                f"{peer['observe']}, |u| <= {_fmt(peer['u_max'])}, seed {peer['seed']}"
+            )
+            continue
         lines.append(
             f"- {peer['label']}: N = {peer['steps']} steps, terminal cost "
             f"{'x_NᵀPx_N (CARE)' if peer['terminal'] == 'care' else 'none'}, "
@@ -119,6 +134,28 @@ def write(
     (d / "comparison.json").write_text(dumps_strict(blob, indent=2, default=_json))
     np.savez_compressed(d / "series.npz", **arrays)  # type: ignore[arg-type]
     return d
+
+
+def _mode_title(m: dict[str, Any]) -> str:
+    if m.get("mode") != "sampled":
+        return ", continuous"
+    return f", sampled at h = {m['sample_time'] * 1e3:g} ms, {m['observer']} ESO"
+
+
+def _mode_lines(m: dict[str, Any]) -> list[str]:
+    """The mode line(s) under the table."""
+    if m.get("mode") != "sampled":
+        return ["- mode: continuous (every controller integrated with the plant as one ODE)"]
+    u_max, du_max = m["actuator"]
+    lines = [
+        f"- mode: sampled, h = {m['sample_time']:g} s: every row's controller steps at t_k = k h "
+        f"(u held over each sample, {m['substeps']} RK4 sub-steps for its state) against the "
+        f"same continuous plant (diffrax Tsit5 over each sample); observer scheme "
+        f"'{m['observer']}' for the rows with an ESO; actuator u_max = {u_max:g}, du_max = "
+        f"{du_max:g}; measurement noise std {m['noise_std']:g}",
+    ]
+    lines += [f"- warning: {w}" for w in m.get("warnings") or []]
+    return lines
 
 
 def _csv(path: Path, rows: list[Row], fields: list[str]) -> None:

@@ -1,0 +1,572 @@
+"""A disk cache of traced and lowered functions (``jax.export``), so a fresh process skips tracing.
+
+JAX's persistent compile cache (:func:`esorl._base.runtime.enable_compile_cache`) stores XLA's
+executables, but a fresh process still traces and lowers every function before it can look one up:
+for Example 1 that is most of a warm ``esorl run`` (the solve, its monitors and its checks), and
+all but a few milliseconds of the first :meth:`esorl.Controller.step`. :func:`cached_jit` is
+``equinox.filter_jit`` plus a second cache level: the function's lowered StableHLO, serialised
+with the public ``jax.export`` API (``export``, ``Exported.serialize``, ``jax.export.deserialize``,
+``Exported.call``), stored under a key of everything the trace depends on. A later process with
+the same key deserialises it (milliseconds), lowers the call of it and compiles it (XLA's
+compile, or the executable from the persistent compile cache).
+
+The key (:func:`entry_key`) is a SHA-256 digest of
+
+* the function (module and qualified name) and esorl's source code (every ``.py`` file of the
+  package: a changed esorl misses);
+* the versions of Python, jax, jaxlib, equinox, diffrax, optimistix, lineax, numpy and sympy,
+  JAX's backend, its devices, ``XLA_FLAGS``, equinox's check mode and the JAX settings that
+  change a trace (x64, matmul precision, ...);
+* the arguments: the shape, dtype and weak type of each array (the traced inputs, as
+  ``filter_jit`` traces them) and a fingerprint of everything else, which ``filter_jit`` bakes into
+  the trace as constants: the pytree structure (node types and their static data), Python
+  numbers and strings, NumPy values, and functions by their code: bytecode, constants, names,
+  defaults and closure cells, recursively (so two experiments whose expressions differ only in a
+  number get different keys). An object it cannot fingerprint makes the call uncacheable: it is
+  traced as by ``filter_jit``, never guessed.
+
+Both paths, the one that writes an entry and the one that reads it, run the very same compiled
+program (the deserialised export), so a cache hit gives bitwise the results of the run that wrote
+it; ``tests/test_export_cache.py`` also checks them against ``filter_jit`` itself.
+
+Safety. An entry is one file ``<key>.esx``: a header with the key and the SHA-256 of the payload,
+then the payload (the serialised export and the output's pytree structure). A file whose header,
+key or digest does not match (truncated, corrupt, another format) is ignored (one warning per
+process) and the function traced as if there were no entry, then the file is replaced. Files are
+written to a temporary file in the same directory and renamed (atomic on POSIX), so concurrent
+writers leave one complete entry. A function that ``jax.export`` cannot express (a host callback,
+e.g. equinox's checks under ``EQX_ON_ERROR=raise``; a custom call JAX does not guarantee stable)
+is traced as by ``filter_jit`` (the one process that finds out traces it twice), and a marker
+``<key>.none`` keeps later processes from trying again. equinox's check mode is part of the key: in
+its default mode (``raise``) a function with a check holds a host callback and is not exportable
+(the solves; the ``esorl`` command runs them with ``EQX_ON_ERROR=nan``, :mod:`esorl_cli`), one
+without any (the sampled controller's step) is exported in every mode.
+
+Switches: the cache is on where the persistent compile cache is (:func:`enable_compile_cache`
+calls :func:`set_directory` with ``<compile cache>/export``; the ``esorl`` command does it by
+default), so ``--no-cache`` and ``ESORL_CACHE_DIR=off`` switch both off; ``ESORL_EXPORT_CACHE=0``
+switches off only this one. At most :data:`MAX_BYTES` are kept (the oldest entries go first).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+import hashlib
+import importlib.metadata
+import json
+import os
+import pickle
+import sys
+import tempfile
+import threading
+import types
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: The format of an entry file; part of every key.
+FORMAT = b"ESORL-EXPORT-1\n"
+#: The entries kept in the cache directory (bytes); beyond it the least recently written go.
+MAX_BYTES = 256 * 2**20
+#: Packages whose versions are part of the key.
+_PACKAGES = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax", "numpy", "sympy")
+
+_state: dict[str, Any] = {"dir": None, "warned": False}
+_lock = threading.Lock()
+
+
+def set_directory(path: str | Path | None) -> Path | None:
+    """Use ``path`` for the export cache (``None``: off). Returns the directory in use.
+
+    Called by :func:`esorl._base.runtime.enable_compile_cache` with ``<compile cache>/export``.
+    ``ESORL_EXPORT_CACHE=0`` keeps it off whatever the path.
+    """
+    if path is None or os.environ.get("ESORL_EXPORT_CACHE", "1") == "0":
+        _state["dir"] = None
+        return None
+    d = Path(path)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError:  # read-only: run without the cache rather than fail
+        _state["dir"] = None
+        return None
+    _state["dir"] = d
+    return d
+
+
+def directory() -> Path | None:
+    """The export cache's directory, ``None`` when it is off (now, for this process)."""
+    d = _state["dir"]
+    if d is None or os.environ.get("ESORL_EXPORT_CACHE", "1") == "0":
+        return None
+    return d
+
+
+# ---------------------------------------------------------------------------------------------
+# the key
+
+
+@functools.lru_cache(maxsize=1)
+def source_digest() -> str:
+    """SHA-256 of esorl's source: every ``.py`` file of the package, by relative path."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*.py")):
+        h.update(str(p.relative_to(root)).encode())
+        h.update(b"\0")
+        h.update(p.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def _versions() -> str:
+    out = [sys.version]
+    for name in _PACKAGES:
+        try:
+            out.append(f"{name}={importlib.metadata.version(name)}")
+        except importlib.metadata.PackageNotFoundError:
+            out.append(f"{name}=?")
+    return ";".join(out)
+
+
+def _environment() -> str:
+    """The process's settings that change a trace or its compile: backend, devices, flags."""
+    import jax
+
+    devs = jax.devices()
+    cfg = [
+        f"{name}={getattr(jax.config, name, None)!r}"
+        for name in (
+            "jax_enable_x64",
+            "jax_default_matmul_precision",
+            "jax_numpy_rank_promotion",
+            "jax_numpy_dtype_promotion",
+            "jax_default_prng_impl",
+            "jax_threefry_partitionable",
+            "jax_enable_checks",
+            "jax_debug_nans",
+            "jax_disable_jit",
+        )
+    ]
+    return ";".join(
+        [
+            _versions(),
+            jax.default_backend(),
+            f"{len(devs)}x{devs[0].device_kind}",
+            os.environ.get("XLA_FLAGS", ""),
+            os.environ.get("EQX_ON_ERROR", "raise"),
+            *cfg,
+        ]
+    )
+
+
+class Unkeyable(Exception):
+    """An object whose effect on a trace :func:`fingerprint` cannot capture."""
+
+
+_SIMPLE = (type(None), bool, int, float, complex, str, bytes, type(Ellipsis))
+
+
+def fingerprint(obj: Any) -> str:
+    """A digest of ``obj`` as far as it can change a trace (raises :class:`Unkeyable`)."""
+    h = hashlib.sha256()
+    _fp(obj, h, {})
+    return h.hexdigest()
+
+
+def _name(obj: Any) -> str:
+    return f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', repr(type(obj)))}"
+
+
+def _fp(obj: Any, h: Any, seen: dict[int, int]) -> None:  # noqa: C901 (one case per kind)
+    t = type(obj)
+    if t in _SIMPLE:
+        h.update(f"{t.__name__}:{obj!r};".encode())
+        return
+    if id(obj) in seen:  # a cycle or a shared object: its first position
+        h.update(f"ref{seen[id(obj)]};".encode())
+        return
+    seen[id(obj)] = len(seen)
+    if isinstance(obj, enum.Enum):
+        h.update(f"enum:{_name(t)}.{obj.name};".encode())
+    elif t in (tuple, list, set, frozenset) or (isinstance(obj, tuple) and hasattr(t, "_fields")):
+        h.update(f"{_name(t)}[{len(obj)}".encode())
+        items = sorted(obj, key=repr) if isinstance(obj, (set, frozenset)) else obj
+        for v in items:
+            _fp(v, h, seen)
+        h.update(b"]")
+    elif t is dict or isinstance(obj, dict):
+        h.update(f"{_name(t)}{{{len(obj)}".encode())
+        for k in sorted(obj, key=repr):
+            _fp(k, h, seen)
+            _fp(obj[k], h, seen)
+        h.update(b"}")
+    elif isinstance(obj, (np.ndarray, np.generic)):
+        a = np.asarray(obj)
+        h.update(f"np:{a.dtype.str}:{a.shape};".encode())
+        h.update(np.ascontiguousarray(a).tobytes() if a.dtype != object else b"object")
+        if a.dtype == object:
+            raise Unkeyable("an object array")
+    elif isinstance(obj, np.dtype):
+        h.update(f"dtype:{obj.str};".encode())
+    elif isinstance(obj, types.FunctionType):
+        h.update(f"fn:{_name(obj)};".encode())
+        _fp_code(obj.__code__, h, seen)
+        _fp(obj.__defaults__, h, seen)
+        _fp(obj.__kwdefaults__, h, seen)
+        for cell in obj.__closure__ or ():
+            try:
+                value = cell.cell_contents
+            except ValueError:  # an empty cell
+                h.update(b"empty;")
+                continue
+            _fp(value, h, seen)
+        g = obj.__globals__
+        for name in obj.__code__.co_names:  # the globals it reads: by name, simple ones by value
+            if name in g:
+                v = g[name]
+                h.update(f"g:{name}=".encode())
+                if type(v) in _SIMPLE:
+                    _fp(v, h, seen)
+                else:
+                    h.update(f"{_name(v) if callable(v) else _name(type(v))};".encode())
+    elif isinstance(obj, functools.partial):
+        h.update(b"partial;")
+        _fp(obj.func, h, seen)
+        _fp(obj.args, h, seen)
+        _fp(obj.keywords, h, seen)
+    elif isinstance(obj, types.MethodType):
+        h.update(b"method;")
+        _fp(obj.__func__, h, seen)
+        _fp(obj.__self__, h, seen)
+    elif isinstance(obj, (type, types.ModuleType, types.BuiltinFunctionType, np.ufunc)):
+        h.update(f"named:{_name(obj) if not isinstance(obj, np.ufunc) else obj.__name__};".encode())
+    elif dataclasses.is_dataclass(obj):  # equinox modules and esorl's records
+        h.update(f"dc:{_name(t)};".encode())
+        for f in dataclasses.fields(obj):
+            h.update(f"{f.name}=".encode())
+            _fp(getattr(obj, f.name, None), h, seen)
+    elif hasattr(obj, "__wrapped__") and callable(obj):  # jitted functions and other wrappers
+        h.update(f"wrapped:{_name(t)};".encode())
+        _fp(obj.__wrapped__, h, seen)
+    elif hasattr(obj, "shape") and hasattr(obj, "dtype"):  # a JAX array held as a constant
+        a = np.asarray(obj)
+        h.update(f"arr:{a.dtype.str}:{a.shape};".encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    elif not getattr(obj, "__dict__", None) and not getattr(t, "__slots__", None):
+        h.update(f"stateless:{_name(t)};".encode())  # a sentinel (equinox's MISSING, ...)
+    elif hasattr(obj, "__dict__") and not callable(obj):
+        h.update(f"obj:{_name(t)};".encode())
+        _fp(vars(obj), h, seen)
+    else:
+        raise Unkeyable(f"{_name(t)}")
+
+
+def _fp_code(code: types.CodeType, h: Any, seen: dict[int, int]) -> None:
+    h.update(code.co_code)
+    h.update(repr((code.co_names, code.co_varnames, code.co_freevars, code.co_cellvars)).encode())
+    for c in code.co_consts:
+        if isinstance(c, types.CodeType):
+            _fp_code(c, h, seen)
+        else:
+            _fp(c, h, seen)
+
+
+def _fp_tree(treedef: Any, h: Any, seen: dict[int, int]) -> None:
+    """The pytree structure: node types and their static data, by :func:`_fp`."""
+    if treedef.num_nodes == 1 and treedef.num_leaves == 1:
+        h.update(b"*")
+        return
+    node = treedef.node_data()
+    if node is None:  # a leaf
+        h.update(b"*")
+        return
+    kind, aux = node
+    h.update(f"({_name(kind)}:".encode())
+    _fp(aux, h, seen)
+    for child in treedef.children():
+        _fp_tree(child, h, seen)
+    h.update(b")")
+
+
+def _aval(x: Any) -> tuple[tuple[int, ...], str, bool]:
+    weak = bool(getattr(getattr(x, "aval", None), "weak_type", False))
+    return tuple(np.shape(x)), np.dtype(x.dtype).str, weak
+
+
+def entry_key(fn: Callable[..., Any], treedef: Any, leaves: list[Any], dyn: list[bool]) -> str:
+    """The digest an entry of ``fn`` on these arguments is stored under (see the module notes).
+
+    Raises :class:`Unkeyable` for arguments it cannot fingerprint."""
+    h = hashlib.sha256(FORMAT)
+    h.update(f"{_name(fn)};{source_digest()};{_environment()};".encode())
+    seen: dict[int, int] = {}
+    _fp(fn, h, seen)  # its code too (a function outside esorl's source)
+    _fp_tree(treedef, h, seen)
+    for leaf, is_dyn in zip(leaves, dyn, strict=True):
+        if is_dyn:
+            h.update(repr(_aval(leaf)).encode())
+        else:
+            h.update(b"static:")
+            _fp(leaf, h, seen)
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# entries on disk
+
+
+def _warn_once(message: str) -> None:
+    if not _state["warned"]:
+        _state["warned"] = True
+        warnings.warn(message, stacklevel=3)
+
+
+def _read(d: Path, key: str) -> tuple[bytes, bytes] | str | None:
+    """The entry ``key``: ``(serialised export, pickled output structure)``, ``"none"`` for a
+    function marked not exportable, ``None`` when there is no valid entry."""
+    if (d / f"{key}.none").exists():
+        return "none"
+    path = d / f"{key}.esx"
+    try:
+        blob = path.read_bytes()
+    except OSError:
+        return None
+    try:
+        if not blob.startswith(FORMAT):
+            raise ValueError("not an esorl export entry")
+        rest = blob[len(FORMAT) :]
+        line, _, payload = rest.partition(b"\n")
+        head = json.loads(line)
+        if head["key"] != key or head["sha256"] != hashlib.sha256(payload).hexdigest():
+            raise ValueError("key or digest mismatch (truncated or corrupt)")
+        n = int(head["n_export"])
+        if len(payload) != n + int(head["n_tree"]):
+            raise ValueError("wrong length")
+        return payload[:n], payload[n:]
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as err:
+        _warn_once(f"esorl's export cache: ignoring the unreadable entry {path} ({err}); tracing")
+        return None
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _write(d: Path, key: str, exported: bytes, tree: bytes, name: str) -> None:
+    payload = exported + tree
+    head = {
+        "key": key,
+        "function": name,
+        "sha256": hashlib.sha256(payload).hexdigest(),
+        "n_export": len(exported),
+        "n_tree": len(tree),
+    }
+    try:
+        _write_atomic(d / f"{key}.esx", FORMAT + json.dumps(head).encode() + b"\n" + payload)
+        _evict(d)
+    except OSError:  # a full or read-only disk: the run goes on without storing
+        pass
+
+
+def _mark_not_exportable(d: Path, key: str, reason: str) -> None:
+    try:
+        _write_atomic(d / f"{key}.none", reason.encode("utf-8", "replace")[:2000])
+    except OSError:
+        pass
+
+
+def _evict(d: Path) -> None:
+    files = []
+    for p in d.glob("*.esx"):
+        try:
+            st = p.stat()
+        except OSError:
+            continue
+        files.append((st.st_mtime, st.st_size, p))
+    total = sum(f[1] for f in files)
+    for _, size, p in sorted(files):
+        if total <= MAX_BYTES:
+            break
+        try:
+            p.unlink()
+            total -= size
+        except OSError:
+            pass
+
+
+# ---------------------------------------------------------------------------------------------
+# the wrapper
+
+
+class _Compiled:
+    """A compiled export, called on the full arguments of the wrapped function."""
+
+    def __init__(self, run: Callable[..., Any], dyn: list[bool], out_tree: Any) -> None:
+        self._run, self._dyn, self._out_tree = run, dyn, out_tree
+
+    def __call__(self, *args: Any) -> Any:
+        import jax
+
+        leaves = jax.tree_util.tree_leaves(args)
+        out = self._run(*[x for x, d in zip(leaves, self._dyn, strict=True) if d])
+        return jax.tree_util.tree_unflatten(self._out_tree, out)
+
+
+class _Lowered:
+    """What :meth:`CachedJit.lower` returns: ``compile()`` gives the callable."""
+
+    def __init__(self, compile_fn: Callable[[], Any]) -> None:
+        self._compile = compile_fn
+
+    def compile(self) -> Any:
+        return self._compile()
+
+
+class CachedJit:
+    """``equinox.filter_jit(fn)`` whose trace is kept on disk by ``jax.export`` (module notes).
+
+    Called (or lowered and compiled) as the ``filter_jit`` function. While the cache is off
+    (:func:`directory` is ``None``), or for arguments it cannot key or export, it is exactly
+    ``filter_jit(fn)``.
+    """
+
+    def __init__(self, fn: Callable[..., Any]) -> None:
+        import equinox as eqx
+
+        self.fn = fn
+        self.jitted = eqx.filter_jit(fn)
+        self._memo: dict[Any, Any] = {}
+        functools.update_wrapper(self, fn)
+
+    def __call__(self, *args: Any) -> Any:
+        compiled = self._resolve(args, compile_now=True)
+        if compiled is None:
+            return self.jitted(*args)
+        return compiled(*args)
+
+    def lower(self, *args: Any) -> Any:
+        """Like ``filter_jit``'s ``lower``: an object whose ``compile()`` gives the callable."""
+        got = self._resolve(args, compile_now=False)
+        if got is None:
+            return self.jitted.lower(*args)  # type: ignore[attr-defined]
+        return got
+
+    def _resolve(self, args: tuple[Any, ...], compile_now: bool) -> Any:
+        """The compiled function for ``args`` (memo, disk or a new export); ``None``: not cached.
+        With ``compile_now=False`` the export is prepared and a :class:`_Lowered` returned."""
+        d = directory()
+        if d is None:
+            return None
+        import equinox as eqx
+        import jax
+
+        leaves, treedef = jax.tree_util.tree_flatten(args)
+        dyn = [bool(eqx.is_array(x)) for x in leaves]
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+            return None  # called inside another trace (vmap, jit): filter_jit nests there
+        try:
+            memo_key = (
+                treedef,
+                tuple(_aval(x) if is_d else x for x, is_d in zip(leaves, dyn, strict=True)),
+            )
+            hash(memo_key)
+        except TypeError:  # unhashable static data: filter_jit would refuse it too
+            return None
+        got = self._memo.get(memo_key)
+        if got is not None:
+            return got if compile_now else _Lowered(lambda: got)
+        try:
+            key = entry_key(self.fn, treedef, leaves, dyn)
+        except Unkeyable:
+            return None
+        prepared = self._prepare(d, key, treedef, leaves, dyn)
+        if prepared is None:
+            return None
+        exported, out_tree = prepared
+
+        def build() -> _Compiled:
+            dyn_args = [x for x, is_d in zip(leaves, dyn, strict=True) if is_d]
+
+            def call(*a: Any) -> Any:
+                return exported.call(*a)
+
+            call.__name__ = call.__qualname__ = f"cached_{getattr(self.fn, '__name__', 'fn')}"
+            run = jax.jit(call).lower(*dyn_args).compile()  # named in JAX's compile cache
+            compiled = _Compiled(run, dyn, out_tree)
+            with _lock:
+                self._memo[memo_key] = compiled
+            return compiled
+
+        return build() if compile_now else _Lowered(build)
+
+    def _prepare(
+        self, d: Path, key: str, treedef: Any, leaves: list[Any], dyn: list[bool]
+    ) -> tuple[Any, Any] | None:
+        """The deserialised export and the output structure: read, or traced and written."""
+        import jax
+        from jax import export as jex
+
+        entry = _read(d, key)
+        if entry == "none":
+            return None
+        if isinstance(entry, tuple):
+            try:
+                return jex.deserialize(bytearray(entry[0])), pickle.loads(entry[1])
+            except Exception as err:  # a payload that passed the digest but does not load
+                _warn_once(f"esorl's export cache: ignoring the entry {key} ({err}); tracing")
+        out_box: list[Any] = []
+
+        def flat(*dyn_args: Any) -> list[Any]:
+            it = iter(dyn_args)
+            full = [next(it) if is_d else x for x, is_d in zip(leaves, dyn, strict=True)]
+            out = self.jitted(*jax.tree_util.tree_unflatten(treedef, full))
+            out_leaves, out_tree = jax.tree_util.tree_flatten(out)
+            out_box.append(out_tree)
+            return out_leaves
+
+        specs = [
+            jax.ShapeDtypeStruct(np.shape(x), x.dtype, weak_type=_aval(x)[2])
+            for x, is_d in zip(leaves, dyn, strict=True)
+            if is_d
+        ]
+        try:
+            exported = jex.export(jax.jit(flat))(*specs)
+            blob = bytes(exported.serialize())
+            out_tree = out_box[-1]
+            tree_blob = pickle.dumps(out_tree)
+            if pickle.loads(tree_blob) != out_tree:
+                raise Unkeyable("an output structure that does not survive pickling")
+            exported = jex.deserialize(bytearray(blob))  # what a later process will run
+        except ImportError as err:  # jax.export's serialisation needs flatbuffers: not marked
+            _warn_once(f"esorl's export cache is off in this process ({err}); tracing")
+            _state["dir"] = None
+            return None
+        except Exception as err:  # host callbacks, unstable custom calls, non-array outputs
+            _mark_not_exportable(d, key, f"{type(err).__name__}: {err}")
+            return None
+        _write(d, key, blob, tree_blob, _name(self.fn))
+        return exported, out_tree
+
+
+def cached_jit(fn: Callable[..., Any]) -> Any:
+    """Decorator: :class:`CachedJit` ``(fn)`` (typed as ``fn`` for the callers)."""
+    return CachedJit(fn)

@@ -1,0 +1,228 @@
+"""The export cache (esorl._base.export_cache): a hit gives bitwise the numbers of a fresh trace,
+anything the trace depends on changes the key, a bad file is ignored, writers are atomic, and the
+cache can be switched off."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import threading
+import warnings
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import esorl
+from esorl._base import export_cache as ec
+from esorl._config.load import load_experiment, read_config
+from esorl._loops import simulate as S
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """An export cache in a temporary directory, switched off again afterwards."""
+    monkeypatch.delenv("ESORL_EXPORT_CACHE", raising=False)
+    monkeypatch.setitem(ec._state, "warned", False)
+    d = ec.set_directory(tmp_path / "export")
+    yield d
+    ec.set_directory(None)
+
+
+class Model(eqx.Module):
+    w: jax.Array
+    gain: float  # a Python number: static for filter_jit, baked into the trace
+    fn: object = eqx.field(static=True)
+
+
+TRACES: list[int] = []
+
+
+def _f(m: Model, x: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
+    TRACES.append(1)  # runs only while JAX traces
+    y = jnp.sin(m.w * x) * m.gain + m.fn(x)
+    return y, {"sum": jnp.sum(y), "max": jnp.max(y)}
+
+
+def _entries(d) -> list[str]:
+    return sorted(p.name for p in d.iterdir())
+
+
+def _model(k: float = 3.0, gain: float = 2.0) -> Model:
+    return Model(jnp.linspace(0.1, 1.0, 5), gain, lambda x: k * x**3)
+
+
+def test_a_hit_gives_bitwise_the_numbers_of_filter_jit_and_of_the_run_that_wrote_it(cache):
+    m, x = _model(), jnp.linspace(-1.0, 2.0, 5)
+    want = eqx.filter_jit(_f)(m, x)
+    first = ec.CachedJit(_f)(m, x)  # traces, exports, writes
+    assert len(_entries(cache)) == 1 and _entries(cache)[0].endswith(".esx")
+    hit = ec.CachedJit(_f)  # a new wrapper: nothing in memory, so it reads the entry
+    TRACES.clear()
+    got = hit(_model(), x)  # built again alike (another lambda object, same code)
+    assert TRACES == []  # not traced: the entry was used
+    for a, b, c in zip(
+        jax.tree.leaves(want), jax.tree.leaves(first), jax.tree.leaves(got), strict=True
+    ):
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes() == np.asarray(c).tobytes()
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+
+
+def test_what_the_trace_depends_on_changes_the_key(cache, monkeypatch):
+    def key(*args):
+        leaves, treedef = jax.tree_util.tree_flatten(args)
+        return ec.entry_key(_f, treedef, leaves, [eqx.is_array(a) for a in leaves])
+
+    x = jnp.ones(5)
+    base = key(_model(), x)
+    assert key(_model(), x) == base  # rebuilt alike: same key
+    assert key(_model(k=3.0000001), x) != base  # a constant in a closure
+    assert key(_model(gain=2.5), x) != base  # a static number
+    assert key(_model(), jnp.ones(6)) != base  # a shape
+    assert key(_model(), jnp.ones(5, dtype=jnp.float32)) != base  # a dtype
+    assert key(_model(), jnp.asarray(np.float64(1.0))) != key(_model(), jnp.asarray(1.0))  # weak
+    monkeypatch.setattr(ec, "source_digest", lambda: "another esorl")
+    assert key(_model(), x) != base  # changed esorl source
+    monkeypatch.undo()
+    monkeypatch.setattr(ec, "_versions", lambda: "jax=0.0.1")
+    assert key(_model(), x) != base  # another jax version
+    monkeypatch.undo()
+    monkeypatch.setenv("EQX_ON_ERROR", "off")
+    assert key(_model(), x) != base  # another equinox check mode
+
+
+def test_two_experiments_that_differ_in_one_number_get_two_keys(cache):
+    cfg, _ = read_config(EXAMPLES / "example1.toml")
+
+    def key(c):
+        exp = load_experiment(c)
+        loop = S.ClosedLoop(exp.plant, exp.controller)
+        y0 = S.initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
+        args = (loop, y0, jnp.zeros(3), jnp.asarray(1.0), exp.options, 100)
+        leaves, treedef = jax.tree_util.tree_flatten(args)
+        return ec.entry_key(S.solve, treedef, leaves, [eqx.is_array(a) for a in leaves])
+
+    k1 = key(cfg)
+    assert key(read_config(EXAMPLES / "example1.toml")[0]) == k1  # built again: the same key
+    changes = (
+        ("plant", "f", cfg["plant"]["f"].replace("2.5*x2", "2.5000001*x2")),  # an expression
+        ("nominal", "g0", "cos(2*x1) + 2.0000001"),
+        ("learning", "basis", ["x1**2", "x1*x2", "1.0000001*x2**2"]),
+        ("learning", "grid", {"box": [[-2, 2], [-2, 2]], "points": 4}),  # shapes
+    )  # numbers held in arrays (gains, eps, ...) are inputs of the trace: the same key serves
+    for table, name, value in changes:
+        changed = copy.deepcopy(cfg)
+        assert changed[table][name] != value
+        changed[table][name] = value
+        assert key(changed) != k1, (table, name)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "empty"])
+def test_a_corrupt_or_truncated_entry_is_ignored_and_replaced(cache, damage):
+    m, x = _model(), jnp.linspace(-1.0, 2.0, 5)
+    want = eqx.filter_jit(_f)(m, x)
+    ec.CachedJit(_f)(m, x)
+    (path,) = cache.iterdir()
+    good = path.read_bytes()
+    bad = {
+        "truncate": good[: len(good) // 2],
+        "flip": good[:-10] + bytes([good[-10] ^ 0xFF]) + good[-9:],
+        "garbage": b"\x00not an entry" * 50,
+        "empty": b"",
+    }[damage]
+    path.write_bytes(bad)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        got = ec.CachedJit(_f)(m, x)
+    assert any("ignoring the unreadable entry" in str(w.message) for w in caught) or not bad
+    for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True):
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+    assert isinstance(ec._read(cache, path.stem), tuple)  # traced again and rewritten, complete
+    assert _entries(cache) == [path.name]
+
+
+def test_concurrent_writers_leave_one_complete_entry(cache):
+    key = "k" * 64
+    payloads = [bytes([i]) * 300_000 for i in range(8)]
+    threads = [
+        threading.Thread(target=ec._write, args=(cache, key, p, b"tree", "f")) for p in payloads
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    got = ec._read(cache, key)
+    assert isinstance(got, tuple) and got[1] == b"tree" and got[0] in payloads
+    assert _entries(cache) == [f"{key}.esx"]  # no temporary file left behind
+
+
+def test_the_cache_can_be_switched_off(tmp_path, monkeypatch):
+    monkeypatch.setenv("ESORL_EXPORT_CACHE", "0")
+    assert ec.set_directory(tmp_path / "e") is None and ec.directory() is None
+    monkeypatch.delenv("ESORL_EXPORT_CACHE")
+    try:
+        esorl.enable_compile_cache(tmp_path / "jax")
+        assert ec.directory() == tmp_path / "jax" / "export"
+        monkeypatch.setenv("ESORL_EXPORT_CACHE", "0")
+        assert ec.directory() is None  # read at every call
+        cj = ec.CachedJit(_f)
+        cj(_model(), jnp.ones(5))
+        assert not (tmp_path / "jax" / "export").exists() or not _entries(
+            tmp_path / "jax" / "export"
+        )
+        monkeypatch.setenv("ESORL_CACHE_DIR", "off")
+        monkeypatch.delenv("ESORL_EXPORT_CACHE")
+        assert esorl.enable_compile_cache() is None and ec.directory() is None  # --no-cache
+    finally:
+        ec.set_directory(None)
+        jax.config.update("jax_compilation_cache_dir", None)
+
+
+def _with_callback(x):
+    def host(v):
+        return np.asarray(v) * 2.0
+
+    return jax.pure_callback(host, jax.ShapeDtypeStruct(x.shape, x.dtype), x) + 1.0
+
+
+def test_a_function_export_cannot_express_falls_back_and_is_marked(cache):
+    x = jnp.arange(3.0)
+    cj = ec.CachedJit(_with_callback)
+    np.testing.assert_array_equal(cj(x), np.arange(3.0) * 2 + 1)
+    names = _entries(cache)
+    assert len(names) == 1 and names[0].endswith(".none")  # host callback: not exportable
+    assert (cache / names[0]).read_text()  # why it is not exportable
+    np.testing.assert_array_equal(ec.CachedJit(_with_callback)(x), np.arange(3.0) * 2 + 1)
+    assert _entries(cache) == names
+
+
+def test_the_solve_and_the_controller_step_from_the_cache_match_a_fresh_trace(cache, example1):
+    """Example 1 (short horizon): simulate with the cache off, writing it, reading it; and
+    Controller.step: bitwise the same series and controls."""
+    exp = dataclasses.replace(example1, t_final=0.5)
+    runs = []
+    for mode in ("off", "write", "read"):
+        ec.set_directory(None if mode == "off" else cache)
+        S._solve_cached._memo.clear()
+        runs.append(esorl.run(exp))
+    for key in ("x", "xhat", "theta_c", "theta_v", "J", "a4"):
+        a, b, c = (np.asarray(r.series[key]) for r in runs)
+        assert a.tobytes() == b.tobytes() == c.tobytes(), key
+    assert runs[0].summary()["n_steps"] == runs[2].summary()["n_steps"]
+
+    from esorl._loops import sampled as SM
+
+    us = []
+    for mode in ("off", "write", "read"):
+        ec.set_directory(None if mode == "off" else cache)
+        SM._controller_step_jit._memo.clear()
+        ctrl = esorl.Controller.from_toml(EXAMPLES / "example1.toml")
+        us.append([ctrl.step(1.5 - 0.01 * k, 1e-3 * (1 + k % 2)) for k in range(6)])
+        us[-1].append(np.asarray(ctrl.state.theta_c).tobytes())
+    assert us[0] == us[1] == us[2]
+    assert any(p.name.endswith(".esx") for p in cache.iterdir())
