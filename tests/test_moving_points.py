@@ -23,6 +23,7 @@ import esorl
 from esorl import ConfigError, load_experiment
 from esorl._core import points as P
 from esorl._core.learning import Learner
+from esorl._experiments.diagnostics import learning_checks
 from esorl._loops.segmented import Stack, simulate_segmented
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -328,6 +329,9 @@ def test_the_example_files_build_their_moving_points_and_check_says_what_a4_is(n
         row = rows["A4 of the history stack (eq. 30)"]
         assert row.level == "info" and "full after 2.4 s" in row.note
         assert "A4 at Θc(0), Γ(0) (eq. 30)" not in rows  # the empty stack has no A4 to report
+        # nor learning rates (`esorl check` adds them): 0/s for the empty stack, they would FAIL
+        rates = learning_checks(exp)
+        assert [c.level for c in rates] == ["info"] and "starts empty" in rates[0].note
     else:
         assert rows["A4 at Θc(0), Γ(0) over the redrawn points (eq. 30)"].ok
 

@@ -20,6 +20,7 @@ import numpy as np
 from jax import Array
 
 from esorl._config.experiment import Experiment
+from esorl._core.points import HistoryStack
 from esorl._core.rates import rates
 from esorl._experiments.equilibria import equilibrium_checks
 from esorl._experiments.report import Check, Level
@@ -102,7 +103,23 @@ def rate_checks(exp: Experiment) -> list[Check]:
 
 def learning_checks(exp: Experiment) -> list[Check]:
     """:func:`rate_checks` and the other equilibria (:func:`equilibrium_checks`); for the law
-    ``"pi"``, what tells whether it can start instead (:func:`pi_start_check`)."""
+    ``"pi"``, what tells whether it can start instead (:func:`pi_start_check`). With a history
+    stack the data points do not exist before the run (the stack starts empty), so the rates and
+    equilibria of the grid terms are not known: one info line says so."""
+    sched = exp.points_schedule
+    if isinstance(sched, HistoryStack):
+        return [
+            Check(
+                "learning rates and equilibria (linearised eq. 15-17)",
+                "not known before the run",
+                "the history stack's states excite the basis",
+                True,
+                f"the stack starts empty and records x̄ every T_r = {sched.record:g} s into "
+                f"{sched.points} slots: the grid terms of eq. 15-17 that the rates and the "
+                "equilibria are computed from exist only along the run (its a4 series)",
+                level="info",
+            )
+        ]
     if exp.controller.learner.law == "pi":
         return [pi_start_check(exp)]
     return rate_checks(exp) + equilibrium_checks(exp)

@@ -178,6 +178,9 @@ def markdown_line(meta: dict[str, Any]) -> str:
     def f(v: Any) -> str:
         return "never" if v is None else f"{v:.4g}" if isinstance(v, float) else str(v)
 
+    def secs(v: Any) -> str:  # a time: "never" carries no unit
+        return "never" if v is None else f"{f(v)} s"
+
     parts = []
     for variant in ("disturbed", "nominal"):
         d = meta.get(variant)
@@ -186,8 +189,8 @@ def markdown_line(meta: dict[str, Any]) -> str:
         grid = d.get("grid") or {}
         a4 = ", ".join(f"{k} {f(v)}" for k, v in (d.get("a4") or {}).items())
         parts.append(
-            f"{variant}: time to 1 % of Θ* {f(d.get('t_1pct'))} s (grid {f(grid.get('t_1pct'))} s)"
-            f", A4 {a4}; {d.get('stack_replaced')} of {d.get('stack_offered')} states offered "
-            "replaced a stored one"
+            f"{variant}: time to 1 % of Θ* {secs(d.get('t_1pct'))} "
+            f"(grid {secs(grid.get('t_1pct'))}), A4 {a4}; {d.get('stack_replaced')} of "
+            f"{d.get('stack_offered')} states offered replaced a stored one"
         )
     return f"- {meta['label']} (Remark 6, Fig. 2a; no probing signal): " + "; ".join(parts)
