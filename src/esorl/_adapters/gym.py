@@ -45,29 +45,17 @@ from esorl._config.load import load_experiment
 from esorl._core.plant import Cost, Plant
 from esorl._loops.sampled_loop import hold_plant
 from esorl._studies.env_defaults import default_u_max as default_u_max
-from esorl._studies.env_defaults import env_defaults
+from esorl._studies.env_defaults import env_defaults, observe_parts
 from esorl._studies.env_defaults import max_state_cost as max_state_cost
 
 #: The Gymnasium id :func:`register` uses.
 ENV_ID = "esorl/Plant-v0"
-#: Parts an observation may have, in the order they are joined.
-OBSERVE_PARTS = ("y", "x", "z", "t")
 
 
 @cached_jit  # filter_jit, its trace kept by the export cache where it is on
 def _advance(plant: Plant, cost: Cost, x, z, u, t, dt):
     """One step of the environment: the plant over [t, t + dt] with u held, and ∫ r(x, u) dt."""
     return hold_plant(plant, cost, x, z, jnp.zeros(()), u, u, t, dt, 1e-8, 1e-10, max_steps=4096)
-
-
-def _parts(observe: Any) -> tuple[str, ...]:
-    raw = observe.split(",") if isinstance(observe, str) else list(observe)
-    parts = tuple(str(p).strip() for p in raw)
-    if not parts or any(p not in OBSERVE_PARTS for p in parts) or len(set(parts)) < len(parts):
-        raise V.fail(
-            "observe", observe, "parts of 'y', 'x', 'z', 't' (e.g. 'y', 'x', 'x,z,t'), no repeat"
-        )
-    return tuple(p for p in OBSERVE_PARTS if p in parts)
 
 
 class PlantEnv(gym.Env):
@@ -135,7 +123,7 @@ class PlantEnv(gym.Env):
         self.x0 = np.zeros(n) if x0 is None else V.vector("x0", x0, n)
         self.z0 = np.zeros(p) if z0 is None else V.vector("z0", z0, p)
         self.x0_box = None if x0_box is None else V.matrix("x0_box", x0_box, (n, 2))
-        self.parts = _parts(observe)
+        self.parts = observe_parts(observe)
         self.observe = ",".join(self.parts)
         self.u_max = V.positive("u_max", u_max)
         self.bound = V.positive("bound", bound)

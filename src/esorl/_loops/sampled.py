@@ -272,7 +272,80 @@ class ControllerView:
         return float(lr.grid_bellman_rms(jnp.asarray(self.theta_v), jnp.asarray(self.theta_c)))
 
 
-class Controller:
+class SampledShell:
+    """The host side that :class:`Controller` and the sampled baselines
+    (:class:`esorl.BaselineController`) share: the sub-step count and the longest sample, input
+    checks, and one sample with the previous one redone for an external ``u_applied``.
+
+    A subclass sets ``actuator``, ``substeps``, ``observer`` and ``_eps``, calls :meth:`reset`
+    with its initial :class:`StepState`, and gives :meth:`_call`, its compiled step.
+    """
+
+    actuator: Actuator
+    substeps: int | None
+    observer: str
+    t: float
+    _eps: float
+    _s: StepState
+    _prev: tuple[StepState, Array, float, float] | None
+    #: whether ``u_applied`` redoes the previous sample with the held scheme (an ESO to correct)
+    _redo_held = True
+
+    def _reset_to(self, s0: StepState) -> None:
+        self._s = s0
+        self.t = 0.0
+        self._prev = None
+
+    def substeps_for(self, dt: float) -> int:
+        """The RK4 sub-steps of a sample of length ``dt`` (as given, else max(4, ⌈5 dt/ε⌉))."""
+        if self.substeps is not None:
+            return self.substeps
+        return max(4, math.ceil(5.0 * dt / self._eps))
+
+    @property
+    def dt_max(self) -> float:
+        """The longest sample one call accepts (s): :data:`MAX_SUBSTEPS` sub-steps of ε/5."""
+        return MAX_SUBSTEPS * self._eps / 5.0
+
+    def _call(self, s: StepState, m: Array, t: Array, dt: Array, k: Array, last, hold):  # type: ignore[no-untyped-def]
+        """The compiled step from ``s`` with measurement ``m``: ``(s1, u, u_cmd, ok)``."""
+        raise NotImplementedError
+
+    def _advance(self, m: Array, shown: Any, dt: float, u_applied: float | None) -> float:
+        """One sample of length ``dt`` from the (checked) measurement ``m``; ``shown`` is what
+        an error names. See :meth:`Controller.step`."""
+        dtv = V.scalar("dt", dt, low=0.0, high=self.dt_max, high_open=False)
+        ua = None if u_applied is None else V.scalar("u_applied", u_applied)
+        no = (_F, _f(0.0))
+        s = self._s
+        if ua is not None and self.observer == "held" and self._redo_held and self._prev:
+            ps, pm, pt, pdt = self._prev  # redo the previous sample with the applied input
+            s, _, _, ok = self._call(
+                ps, pm, _f(pt), _f(pdt), _i(self.substeps_for(pdt)), no, (_T, _f(ua))
+            )
+            self._check(ok, "u_applied", ua)
+        last = no if ua is None else (_T, _f(ua))
+        s1, u, _, ok = self._call(s, m, _f(self.t), _f(dtv), _i(self.substeps_for(dtv)), last, no)
+        self._check(ok, "y, dt", (shown, dtv))
+        self._prev = (s, m, self.t, dtv)
+        self._s = s1
+        self.t = self.t + dtv
+        return float(u)
+
+    def _check(self, ok: Array, name: str, value: Any) -> None:
+        if not bool(ok):
+            raise V.fail(
+                name, value,
+                "inputs for which the controller state stays finite (the step was not taken)",
+            )  # fmt: skip
+
+    def _warm(self, m: Array) -> None:
+        """Compile the step with a measurement shaped like ``m``; the state is not changed."""
+        no = (_F, _f(0.0))
+        jax.block_until_ready(self._call(self._s, m, _f(0.0), _f(self._eps), _i(4), no, no))
+
+
+class Controller(SampledShell):
     """The ESO-based RL controller as it runs on hardware: ``u = ctrl.step(y, dt)``.
 
     Parameters
@@ -338,20 +411,11 @@ class Controller:
     # --- running -------------------------------------------------------------------------------
     def reset(self) -> None:
         """Back to the initial state and t = 0."""
-        self._s = initial_step_state(self.state0, float(self.law.learner.gains.gamma_bound))
-        self.t = 0.0
-        self._prev: tuple[StepState, float, float, float] | None = None
+        self._reset_to(initial_step_state(self.state0, float(self.law.learner.gains.gamma_bound)))
 
-    def substeps_for(self, dt: float) -> int:
-        """The RK4 sub-steps of a sample of length ``dt`` (as given, else max(4, ⌈5 dt/ε⌉))."""
-        if self.substeps is not None:
-            return self.substeps
-        return max(4, math.ceil(5.0 * dt / self._eps))
-
-    @property
-    def dt_max(self) -> float:
-        """The longest sample one call accepts (s): :data:`MAX_SUBSTEPS` sub-steps of ε/5."""
-        return MAX_SUBSTEPS * self._eps / 5.0
+    def _call(self, s, m, t, dt, k, last, hold):  # type: ignore[no-untyped-def]
+        return _controller_step_jit(self.law, s, m, t, dt, self.actuator, k, self.observer, last,
+                                    hold)  # fmt: skip
 
     def step(self, y: float, dt: float, u_applied: float | None = None) -> float:
         """Advance by one sample of length ``dt`` from the measured output ``y``; return u.
@@ -378,46 +442,12 @@ class Controller:
             state is then left as it was).
         """
         yv = V.scalar("y", y)
-        dtv = V.scalar("dt", dt, low=0.0, high=self.dt_max, high_open=False)
-        ua = None if u_applied is None else V.scalar("u_applied", u_applied)
-        law, act, obs = self.law, self.actuator, self.observer
-        no = (_F, _f(0.0))
-        s = self._s
-        if ua is not None and obs == "held" and self._prev is not None:
-            ps, py, pt, pdt = self._prev  # redo the previous sample with the applied input
-            s, _, _, ok = _controller_step_jit(
-                law, ps, _f(py), _f(pt), _f(pdt), act,
-                _i(self.substeps_for(pdt)), obs, no, (_T, _f(ua)),
-            )  # fmt: skip
-            self._check(ok, "u_applied", ua)
-        last = no if ua is None else (_T, _f(ua))
-        s1, u, _, ok = _controller_step_jit(
-            law, s, _f(yv), _f(self.t), _f(dtv), act,
-            _i(self.substeps_for(dtv)), obs, last, no,
-        )  # fmt: skip
-        self._check(ok, "y, dt", (yv, dtv))
-        if obs == "held":
-            self._prev = (s, yv, self.t, dtv)
-        self._s = s1
-        self.t = self.t + dtv
-        return float(u)
-
-    def _check(self, ok: Array, name: str, value: Any) -> None:
-        if not bool(ok):
-            raise V.fail(
-                name, value,
-                "inputs for which the controller state stays finite (the step was not taken)",
-            )  # fmt: skip
+        return self._advance(_f(yv), yv, dt, u_applied)
 
     def warmup(self) -> None:
         """Compile the step now (one compilation serves every y, dt, sub-step count and
         ``u_applied``), so that the first real :meth:`step` is fast; the state is not changed."""
-        no = (_F, _f(0.0))
-        out = _controller_step_jit(
-            self.law, self._s, _f(0.0), _f(0.0), _f(self._eps), self.actuator, _i(4),
-            self.observer, no, no,
-        )  # fmt: skip
-        jax.block_until_ready(out)
+        self._warm(_f(0.0))
 
     @property
     def state(self) -> ControllerView:

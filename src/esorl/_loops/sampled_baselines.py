@@ -65,12 +65,10 @@ from esorl._loops.baselines import (
 from esorl._loops.plants import PlantVariant
 from esorl._loops.result import loop_series
 from esorl._loops.sampled import (
-    _F,
-    _T,
     MAX_SUBSTEPS,
+    SampledShell,
     StepState,
     _f,
-    _i,
     _pick,
     apply_actuator,
     initial_step_state,
@@ -220,7 +218,7 @@ class BaselineView:
     t_gamma: float | None
 
 
-class BaselineController:
+class BaselineController(SampledShell):
     """A baseline of ``esorl compare`` as it would run on hardware: ``u = ctrl.step(y, dt)``.
 
     The same API as :class:`esorl.Controller` (``step(y, dt, u_applied=None)``, :meth:`reset`,
@@ -274,6 +272,7 @@ class BaselineController:
         )  # fmt: skip
         self.observer = observer
         self._eps = float(loop.controller.eso.eps)
+        self._redo_held = loop.has_observer  # u_applied redoes a held sample only with an ESO
         self.reset()
 
     @property
@@ -284,22 +283,13 @@ class BaselineController:
 
     def reset(self) -> None:
         """Back to the initial state and t = 0."""
-        self._s = initial_step_state(
-            self.state0, float(self.loop.controller.learner.gains.gamma_bound)
+        self._reset_to(
+            initial_step_state(self.state0, float(self.loop.controller.learner.gains.gamma_bound))
         )
-        self.t = 0.0
-        self._prev: tuple[StepState, Array, float, float] | None = None
 
-    def substeps_for(self, dt: float) -> int:
-        """The RK4 sub-steps of a sample of length ``dt`` (as given, else max(4, ⌈5 dt/ε⌉))."""
-        if self.substeps is not None:
-            return self.substeps
-        return max(4, math.ceil(5.0 * dt / self._eps))
-
-    @property
-    def dt_max(self) -> float:
-        """The longest sample one call accepts (s), as for :class:`esorl.Controller`."""
-        return MAX_SUBSTEPS * self._eps / 5.0
+    def _call(self, s, m, t, dt, k, last, hold):  # type: ignore[no-untyped-def]
+        return _checked_step_jit(self.loop, s, m, t, dt, self.actuator, k, self.observer, last,
+                                 hold)  # fmt: skip
 
     def _measurement(self, y: Any) -> Array:
         p = self.loop.plant
@@ -336,50 +326,14 @@ class BaselineController:
             For a bad y, dt or u_applied, or when the step would leave the state non-finite (the
             state is then left as it was).
         """
-        mv = self._measurement(y)
-        dtv = V.scalar("dt", dt, low=0.0, high=self.dt_max, high_open=False)
-        ua = None if u_applied is None else V.scalar("u_applied", u_applied)
-        loop, act, obs = self.loop, self.actuator, self.observer
-        no = (_F, _f(0.0))
-        s = self._s
-        redo = ua is not None and obs == "held" and loop.has_observer and self._prev is not None
-        if redo:
-            assert self._prev is not None and ua is not None
-            ps, pm, pt, pdt = self._prev  # redo the previous sample with the applied input
-            s, _, _, ok = _checked_step_jit(
-                loop, ps, pm, _f(pt), _f(pdt), act, _i(self.substeps_for(pdt)), obs, no,
-                (_T, _f(ua)),
-            )  # fmt: skip
-            self._check(ok, "u_applied", ua)
-        last = no if ua is None else (_T, _f(ua))
-        s1, u, _, ok = _checked_step_jit(
-            loop, s, mv, _f(self.t), _f(dtv), act, _i(self.substeps_for(dtv)), obs, last, no
-        )
-        self._check(ok, "y, dt", (y, dtv))
-        self._prev = (s, mv, self.t, dtv)
-        self._s = s1
-        self.t = self.t + dtv
-        return float(u)
-
-    def _check(self, ok: Array, name: str, value: Any) -> None:
-        if not bool(ok):
-            raise V.fail(
-                name, value,
-                "inputs for which the controller state stays finite (the step was not taken)",
-            )  # fmt: skip
+        return self._advance(self._measurement(y), y, dt, u_applied)
 
     def warmup(self) -> None:
         """Compile the step now (one compilation serves every y, dt, sub-step count and
         ``u_applied``); the state is not changed."""
         p = self.loop.plant
         size = {"y": None, "x": p.n, "xz": p.n + p.p}[self.measures]
-        m = _f(0.0) if size is None else jnp.zeros(size, dtype=jnp.float64)
-        no = (_F, _f(0.0))
-        out = _checked_step_jit(
-            self.loop, self._s, m, _f(0.0), _f(self._eps), self.actuator, _i(4), self.observer,
-            no, no,
-        )  # fmt: skip
-        jax.block_until_ready(out)
+        self._warm(_f(0.0) if size is None else jnp.zeros(size, dtype=jnp.float64))
 
     @property
     def state(self) -> BaselineView:

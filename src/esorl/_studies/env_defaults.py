@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from esorl._base import validate as V
 from esorl._config.experiment import Experiment
 from esorl._core.plant import Cost, NominalModel
 from esorl._core.reference import care
@@ -78,3 +79,19 @@ def env_defaults(exp: Experiment, kw: dict[str, Any]) -> dict[str, Any]:
     if "max_steps" not in kw:
         kw["max_steps"] = max(1, int(round(float(exp.t_final) / float(kw["dt"]))))
     return kw
+
+
+#: What an environment can observe, in the order of its observation vector.
+OBSERVE_PARTS = ("y", "x", "z", "t")
+
+
+def observe_parts(observe: Any) -> tuple[str, ...]:
+    """``observe`` of :class:`esorl.gym.PlantEnv` and :class:`esorl.gymnax.PlantGymnaxEnv`
+    ("y", "x,z,t" or a list) as parts of :data:`OBSERVE_PARTS`, in that order."""
+    raw = observe.split(",") if isinstance(observe, str) else list(observe)
+    parts = tuple(str(p).strip() for p in raw)
+    if not parts or any(p not in OBSERVE_PARTS for p in parts) or len(set(parts)) < len(parts):
+        raise V.fail(
+            "observe", observe, "parts of 'y', 'x', 'z', 't' (e.g. 'y', 'x', 'x,z,t'), no repeat"
+        )
+    return tuple(p for p in OBSERVE_PARTS if p in parts)

@@ -45,10 +45,7 @@ from jax import Array
 from esorl._base import validate as V
 from esorl._config.experiment import Experiment
 from esorl._core.plant import Cost, Plant
-from esorl._studies.env_defaults import env_defaults, max_state_cost
-
-#: Parts an observation may have, in the order they are joined (as :class:`esorl.gym.PlantEnv`).
-OBSERVE_PARTS = ("y", "x", "z", "t")
+from esorl._studies.env_defaults import env_defaults, max_state_cost, observe_parts
 
 
 @struct.dataclass
@@ -83,16 +80,6 @@ class EnvParams(environment.EnvParams):
     penalty_rate: Array = None  # type: ignore[assignment]
 
 
-def _parts(observe: Any) -> tuple[str, ...]:
-    raw = observe.split(",") if isinstance(observe, str) else list(observe)
-    parts = tuple(str(p).strip() for p in raw)
-    if not parts or any(p not in OBSERVE_PARTS for p in parts) or len(set(parts)) < len(parts):
-        raise V.fail(
-            "observe", observe, "parts of 'y', 'x', 'z', 't' (e.g. 'y', 'x', 'x,z,t'), no repeat"
-        )
-    return tuple(p for p in OBSERVE_PARTS if p in parts)
-
-
 class PlantGymnaxEnv(environment.Environment):
     """The plant of eq. (1) as a gymnax environment (see the module notes).
 
@@ -124,7 +111,7 @@ class PlantGymnaxEnv(environment.Environment):
         super().__init__()
         self.plant = plant
         self.cost = cost
-        self.parts = _parts(observe)
+        self.parts = observe_parts(observe)
         self.observe = ",".join(self.parts)
         self.substeps = int(V.scalar("substeps", substeps, low=1, low_open=False, integer=True))
         self.dtype = np.dtype(dtype)
