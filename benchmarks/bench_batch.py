@@ -14,6 +14,10 @@ peak vector rate; on a 32-vector, the size of this loop's arrays; one dependent 
 chain). ``--full 1000`` adds the full-series batch + its table on that many members for
 comparison; ``--ray`` adds the same study as ``esorl sweep --backend ray`` on a 2-node cluster
 started here (``ray start``, one CPU each), against the local backend, in the same script.
+It also prints the process's CPU time over the study and the CPU time of building the rows
+(status, columns: :func:`esorl._studies.batch._summary_rows`, on its worker thread while the next
+block solves), so the solve's share shows on a shared machine too. The compile is done first on
+one block of the size the study's blocks have (:func:`esorl._studies.batch.summary_block_size`).
 Target: 10 000 members in <= 15 s and within 2x of the floor.
 """
 
@@ -71,7 +75,9 @@ import numpy as np
 import jax, jax.numpy as jnp
 import esorl
 from esorl import load_experiment
-from esorl._studies.batch import memory_estimate, simulate_batch, simulate_summary
+from esorl._studies import batch as batch_mod
+from esorl._studies.batch import (memory_estimate, simulate_batch, simulate_summary,
+                                  summary_block_size)
 from esorl._loops.simulate import ClosedLoop, initial_loop_state
 B, devices, block, full = (int(a) for a in sys.argv[1:5])
 exp = load_experiment(sys.argv[5])
@@ -117,15 +123,35 @@ x0 = np.random.default_rng(0).uniform(-2.0, 2.0, size=(B, 2))
 out = {"B": B, "devices": devices, "block": block, "n_jax_devices": n_dev}
 r_pk0, r_vec0, r_sc0 = rate("peak"), rate("vector"), rate("scalar")
 fl = rhs_flops()
+# the compile, on one block of the size the study's blocks will have (summary_block_size)
+size = summary_block_size(B, block, max(1, min(devices, block, B)))
 t0 = time.perf_counter()
-simulate_summary(exp, {"initial.x": x0[:min(block, B)]}, devices=devices, block=block)
+simulate_summary(exp, {"initial.x": x0[:size]}, devices=devices, block=size)
 out["compile_s"] = time.perf_counter() - t0
 out["rss_after_compile_mb"] = rss()
+# the rows' own CPU time (status, columns; on the worker thread, beside the next block's solve)
+rows_cpu = [0.0]
+_rows = batch_mod._summary_rows
+def timed_rows(*a, **k):
+    c0 = time.thread_time()
+    try:
+        return _rows(*a, **k)
+    finally:
+        rows_cpu[0] += time.thread_time() - c0
+batch_mod._summary_rows = timed_rows
 with tempfile.TemporaryDirectory() as d:
+    c0 = os.times()
     s = simulate_summary(exp, {"initial.x": x0}, devices=devices, block=block,
                          parquet=os.path.join(d, "members.parquet"))
+    c1 = os.times()
     out["parquet_mb"] = os.path.getsize(os.path.join(d, "members.parquet")) / 2**20
+batch_mod._summary_rows = _rows
 out["wall_s"] = s.wall_s
+out["cpu_s"] = (c1.user - c0.user) + (c1.system - c0.system)
+out["rows_cpu_s"] = rows_cpu[0]
+out["blocks"] = s.blocks
+out["block_size"] = size
+out["load"] = os.getloadavg()
 out["rss_mb"] = rss()
 r_pk1, r_vec1, r_sc1 = rate("peak"), rate("vector"), rate("scalar")
 tab = s.table()
@@ -285,12 +311,20 @@ def large_lines(a) -> list[str]:
     lines = [
         f"Example 1 (5x5 grid, 20 s, Tsit5 rtol 1e-6 atol 1e-8, Γ event), {r['B']} members, x(0) ~ "
         f"U([-2,2]²) (seed 0), {r['devices']} host devices, summary only "
-        f"(`simulate_summary`, blocks of {r['block']}, table streamed to Parquet), fresh process:",
+        f"(`simulate_summary`, blocks of at most {r['block']}: {r['blocks']} of {r['block_size']}, "
+        "table streamed to Parquet), fresh process:",
         "",
         f"- wall {r['wall_s']:.2f} s ({r['wall_s'] / r['B'] * 1e3:.2f} ms per member; the compile, "
         f"{r['compile_s']:.1f} s, done before on one block); {r['ok']}/{r['B']} ok, "
         f"{r['converged']} converged, max rel. Θc error {100 * r['rel_max']:.3f} %; steps "
         f"{r['steps_min']}-{r['steps_max']}, {r['steps']} in all;",
+        f"- CPU {r['cpu_s']:.2f} s ({r['cpu_s'] / r['wall_s']:.2f} cores busy on average; load "
+        f"average at the end {r['load'][0]:.1f}): {r['blocks']} blocks; the rows (status, columns) "
+        f"{r['rows_cpu_s']:.2f} s of their thread's CPU ({r['rows_cpu_s'] / r['B'] * 1e3:.3f} ms "
+        f"per member, beside the next block's solve), the rest "
+        f"{r['cpu_s'] - r['rows_cpu_s']:.2f} s "
+        f"({(r['cpu_s'] - r['rows_cpu_s']) / r['steps'] * 1e6:.2f} µs of CPU per step) the solve, "
+        f"the Parquet file and the dispatch;",
         f"- arithmetic floor: {r['flops_rhs']:.0f} flops per RHS (XLA) × 6 × {r['steps']} steps = "
         f"{r['flops_rhs'] * 6 * r['steps'] / 1e9:.1f} Gflop; at the machine's peak vector FMA "
         f"rate {r['rate_peak'] / 1e9:.2f} Gflop/s (2048-vectors) {r['floor_peak_s']:.2f} s → "

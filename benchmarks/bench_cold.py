@@ -17,17 +17,27 @@ Each row is a fresh Python process (``python benchmarks/bench_cold.py``, about 2
   three is interleaved (one of each in turn, each with its own cache directory).
 
 Ratios are against the XLA-defaults row / the no-cache command, run in the same script.
+
+``--split``: where the seconds of the command go (issue 15 item 5), each phase's wall clock and
+CPU time measured inside the command's process (:func:`split_child` wraps the functions the
+command calls; its numbers are the command's own), for the first run (empty caches) and warm runs
+(both caches hold the solve), ``--repeats K`` of each (default 3). ``--against SRC`` runs another
+copy of esorl's source (a folder holding the package ``esorl``, e.g. the last commit's:
+``git archive HEAD | tar -x -C /tmp/old``, then ``--against /tmp/old/src``) interleaved with
+this one, each with its own caches: the before/after of a change on a noisy machine.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -181,9 +191,195 @@ def command_table(repeats: int = 3) -> tuple[list[str], str]:
     return cmd_rows, summary
 
 
+#: The phases of ``--split``: (label, the mark that ends it); each starts where the previous ends.
+PHASES = (
+    ("interpreter start", "start"),
+    ("import the CLI (jax, equinox, typer, rich, esorl)", "import cli"),
+    ("import esorl.run (loops; before: diffrax, sympy)", "import run"),
+    ("CLI: options, cache settings, progress", "before load"),
+    ("load the TOML (expressions, modules)", "load"),
+    ("initial state, save times", "before lower"),
+    ("lower the solve (export cache: read the trace)", "lower"),
+    ("compile (executables from the cache) + monitors, checks", "compile"),
+    ("solve", "solve"),
+    ("series, monitors, status", "result"),
+    ("write series.npz, summary.json", "save"),
+    ("summary table", "print"),
+    ("exit", "end"),
+)
+
+
+def split_child(out_json: str, argv: list[str]) -> None:
+    """Run ``esorl`` with ``argv`` in this process, marking the time (wall, CPU) at which each
+    phase of :data:`PHASES` ends; write the marks to ``out_json`` at exit (before the command's
+    own ``os._exit``)."""
+    t_wall0 = time.time()
+    p0, c0 = time.perf_counter(), time.process_time()
+    marks: dict[str, list[float]] = {}
+
+    def mark(name: str) -> None:
+        marks.setdefault(name, [time.perf_counter() - p0, time.process_time() - c0])
+
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    import esorl._cli.app as app
+
+    mark("import cli")
+    import importlib
+
+    import esorl._config.load as load
+    import esorl._loops.simulate as sim
+
+    importlib.import_module("esorl._experiments.run")  # what the command imports next
+
+    mark("import run")
+
+    def wrap(mod: Any, name: str, before: str | None, after: str) -> None:
+        fn = getattr(mod, name)
+
+        def wrapped(*a: Any, **k: Any) -> Any:
+            if before:
+                mark(before)
+            try:
+                return fn(*a, **k)
+            finally:
+                mark(after)
+
+        setattr(mod, name, wrapped)
+
+    wrap(load, "load_experiment", "before load", "load")
+    wrap(sim, "compile_while", None, "compile")
+    solve = sim._solve_cached
+
+    class Lower:
+        def lower(self, *a: Any) -> Any:
+            mark("before lower")
+            try:
+                return solve.lower(*a)
+            finally:
+                mark("lower")
+
+    sim._solve_cached = Lower()
+    from_raw = sim.SimulationResult.from_raw.__func__  # type: ignore[attr-defined]
+
+    def result(cls: Any, *a: Any, **k: Any) -> Any:
+        mark("solve")
+        try:
+            return from_raw(cls, *a, **k)
+        finally:
+            mark("result")
+
+    sim.SimulationResult.from_raw = classmethod(result)  # type: ignore[method-assign,assignment]
+    wrap(sim.SimulationResult, "save", None, "save")
+    wrap(app, "_print_summary", None, "print")
+
+    def report() -> None:
+        mark("end")
+        Path(out_json).write_text(json.dumps({
+            "t0": t_wall0, "marks": marks, "esorl": str(Path(app.__file__).parents[1]),
+            "modules": sorted({m.split(".")[0] for m in sys.modules}),
+        }))  # fmt: skip
+
+    import atexit
+
+    atexit.register(report)  # registered after the command's exit handler: runs before it
+    sys.argv = ["esorl", *argv]
+    app.main()
+
+
+def split_run(src: str | None, cache: str) -> dict[str, Any]:
+    """One ``esorl run examples/example1.toml --no-figures`` under :func:`split_child` (esorl from
+    ``src``, else from this benchmark's tree): phase -> (wall, CPU) seconds, and the totals."""
+    env = {**os.environ, "ESORL_CACHE_DIR": cache, "PYTHONPATH": src or str(ROOT / "src")}
+    env.pop("ESORL_EXPORT_CACHE", None)
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "marks.json"
+        cmd = [sys.executable, __file__, "--split-child", str(out), "run", str(TOML), "--out",
+               str(Path(d) / "out"), "--no-figures"]  # fmt: skip
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.time()
+        subprocess.run(cmd, check=True, capture_output=True, env=env)
+        wall = time.time() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        got = json.loads(out.read_text())
+    marks = got["marks"]
+    phases: dict[str, tuple[float, float]] = {"interpreter start": (got["t0"] - t0, float("nan"))}
+    prev = (0.0, 0.0)
+    for label, key in PHASES[1:-1]:
+        now = marks.get(key, prev)
+        phases[label] = (now[0] - prev[0], now[1] - prev[1])
+        prev = now
+    end = marks["end"]
+    cpu = (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
+    phases["exit"] = (wall - (got["t0"] - t0) - end[0], float("nan"))
+    return {"phases": phases, "wall": wall, "cpu": cpu, "esorl": got["esorl"],
+            "sympy": "sympy" in got["modules"], "diffrax": "diffrax" in got["modules"]}  # fmt: skip
+
+
+def split_table(repeats: int = 3, against: str | None = None) -> str:
+    """``--split``: the phases of the first and the warm runs, this source (and ``against``)
+    interleaved, as a Markdown table of ranges (wall; CPU in brackets)."""
+    trees = [("this tree", None)] + ([(f"`{against}`", against)] if against else [])
+    runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    with tempfile.TemporaryDirectory() as base:
+        for k in range(repeats):  # each repeat: a fresh cache per tree; first runs, then warm
+            caches = [str(Path(base) / f"{k}-{i}") for i in range(len(trees))]
+            for kind in ("first run", "warm"):
+                for (name, src), cache in zip(trees, caches, strict=True):
+                    runs.setdefault((name, kind), []).append(split_run(src, cache))
+    cols = [(name, kind) for kind in ("warm", "first run") for name, _ in trees]
+
+    def rng(vals: list[float]) -> str:
+        vals = [v for v in vals if v == v]
+        if not vals:
+            return "—"
+        lo, hi = min(vals), max(vals)
+        return f"{lo:.2f}" if abs(hi - lo) < 0.005 else f"{lo:.2f}-{hi:.2f}"
+
+    head = "| phase | " + " | ".join(f"{n}, {k} [s]" for n, k in cols) + " |"
+    rows = [head, "|" + "---|" * (len(cols) + 1)]
+    for label, _ in PHASES:
+        cells = []
+        for c in cols:
+            w = [r["phases"][label][0] for r in runs[c]]
+            u = [r["phases"][label][1] for r in runs[c]]
+            cells.append(rng(w) + (f" ({rng(u)})" if any(v == v for v in u) else ""))
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    rows.append("| **command (wall; CPU of the process)** | " + " | ".join(
+        f"**{rng([r['wall'] for r in runs[c]])}** ({rng([r['cpu'] for r in runs[c]])})"
+        for c in cols) + " |")  # fmt: skip
+
+    def used(c: tuple[str, str], package: str) -> str:
+        return "yes" if any(r[package] for r in runs[c]) else "no"
+
+    packages = " | ".join(f"{used(c, 'sympy')} / {used(c, 'diffrax')}" for c in cols)
+    rows.append(f"| imports sympy / diffrax | {packages} |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     sys.path.insert(0, str(HERE))
     from _report import machine, write_section
+
+    if "--split" in sys.argv:  # the phases of the command, this tree (and --against SRC)
+        argv = sys.argv
+        repeats = int(argv[argv.index("--repeats") + 1]) if "--repeats" in argv else 3
+        against = argv[argv.index("--against") + 1] if "--against" in argv else None
+        table = split_table(repeats, against)
+        text = "\n".join([
+            f"Machine: {machine()}",
+            "",
+            "`esorl run examples/example1.toml --no-figures`, phase by phase (`python "
+            "benchmarks/bench_cold.py --split"
+            + (f" --against {against}`" if against else "`")
+            + f", {repeats} of each, interleaved): range of the wall clock [s], in brackets the "
+            "CPU time of the process over the phase; 'first run' with empty caches, 'warm' the "
+            "next run with the same caches. Interpreter start and exit: wall clock only.",
+            "",
+            table,
+        ])  # fmt: skip
+        print(text)
+        write_section("bench_cold_split", "## Phases of `esorl run` (issue 15 item 5)\n\n" + text)
+        return
 
     if "--commands" in sys.argv:  # only the command's wall clock (interleaved, 3 of each)
         cmd_rows, cmd_summary = command_table()
@@ -295,7 +491,9 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and not sys.argv[1].startswith("--"):
+    if len(sys.argv) > 2 and sys.argv[1] == "--split-child":
+        split_child(sys.argv[2], sys.argv[3:])
+    elif len(sys.argv) > 1 and not sys.argv[1].startswith("--"):
         child(sys.argv[1], overlap=sys.argv[2] == "overlap")
     else:
         main()

@@ -3,7 +3,10 @@ first step <= 1 s): cold (traces and compiles), from the persistent compile cach
 loads the executable: ``ESORL_EXPORT_CACHE=0``), and from both caches (loads the trace kept by
 :mod:`esorl._base.export_cache` and the executable).
 
-Run ``python benchmarks/bench_controller_start.py [observer] [--repeats K]``. Each repeat uses two
+Run ``python benchmarks/bench_controller_start.py [held|discrete|gym|gym-nan ...] [--repeats K]``
+(``gym-nan``: the PlantEnv with ``EQX_ON_ERROR=nan``; in equinox's default mode, ``raise``, the
+plant's diffrax solve holds a host callback, so neither cache can keep it and its first step
+traces and compiles). Each repeat uses two
 new cache directories, one per setting, each written by a cold process and then read by a warm
 one; the settings take turns (the VM's speed drifts). Also prints the wall time of a second step
 and CPU times (user + system of the process so far: less sensitive to other jobs on the VM).
@@ -44,6 +47,8 @@ print(json.dumps(dict(build=t1 - t0, first=t2 - t1, first_cpu=c2 - c1, second=t3
 
 def child(cache: str, what: str, export: bool) -> dict:
     env = {**os.environ, "ESORL_EXPORT_CACHE": "1" if export else "0"}
+    if what.endswith("-nan"):  # equinox's checks as NaN: no host callback, so the step is cached
+        env["EQX_ON_ERROR"], what = "nan", what.removesuffix("-nan")
     out = subprocess.run(
         [sys.executable, "-c", CHILD, cache, str(ROOT / "examples" / "example1.toml"), what],
         capture_output=True, text=True, check=True, env=env,
@@ -56,7 +61,7 @@ def main() -> int:
     repeats = int(sys.argv[sys.argv.index("--repeats") + 1]) if "--repeats" in sys.argv else 1
     if "--repeats" in sys.argv:
         args = [a for a in args if a != str(repeats)]
-    whats = args or ["held", "gym"]
+    whats = args or ["held", "discrete", "gym", "gym-nan"]
     rows: dict[tuple[str, str], list[dict]] = {}
     for _ in range(repeats):
         for what in whats:

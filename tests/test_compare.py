@@ -279,3 +279,24 @@ def test_sampled_run_J_is_the_cost_of_the_held_u(example1):
     assert s["J"][-1] == pytest.approx(q + np.sum(s["u"][:-1] ** 2) * h, rel=1e-4)
     assert s["J_u0"][-1] == pytest.approx(q + np.sum(s["u0"][:-1] ** 2) * h, rel=1e-4)
     assert r.summary()["J"] == pytest.approx(s["J"][-1])
+
+
+def test_a_row_whose_state_left_x_and_stayed_out_does_not_say_ok():
+    """A compare row is "ok" only if x stayed in X or came back (as ``esorl run`` judges it): a
+    state that leaves X = [-2, 2]² at t = 4.1 s and is still out at the end gets the time and the
+    value; one that came back, and a row that already stopped, keep their status."""
+    from esorl._studies.compare import judged_on_set
+
+    box = np.array([[-2.0, 2.0], [-2.0, 2.0]])
+    t = np.linspace(0.0, 10.0, 101)
+    x = np.zeros((101, 2))
+    x[41:, 0] = -3.0  # out from t = 4.1 s on
+    x[-1, 0] = -2.2e4
+    status = judged_on_set("ok", {"t": t, "x": x}, box)
+    assert status.startswith("left X at t = 4.1 s: x1 = -3")
+    assert "still outside at t = 10 s: x1 = -2.2e+04" in status
+    back = x.copy()
+    back[60:, 0] = 0.5  # back in X at 6 s, before the last 10 % of the run
+    assert judged_on_set("ok", {"t": t, "x": back}, box) == "ok"
+    assert judged_on_set("diverged at t = 3 s", {"t": t, "x": x}, box) == "diverged at t = 3 s"
+    assert judged_on_set("ok", {"t": t, "x": x}, None) == "ok"

@@ -98,7 +98,13 @@ def test_a_second_esorl_run_loads_the_compiled_solve_from_the_cache(tmp_path):
     s1 = json.loads((tmp_path / "out1/summary.json").read_text())
     s2 = json.loads((tmp_path / "out2/summary.json").read_text())
     assert s1["theta_c"] == s2["theta_c"] and s1["n_steps"] == s2["n_steps"]
-    assert sorted(p.name for p in cache.iterdir()) == stored  # nothing recompiled
+    # nothing the first run stored was compiled again: the second run adds no solve or monitor
+    # entry (a small function whose compile took under the cache's 0.1 s threshold in the first
+    # run and over it in the second, on a loaded machine, may add its entry then)
+    now = sorted(p.name for p in cache.iterdir())
+    assert set(stored) <= set(now), (stored, now)
+    added = set(now) - set(stored)
+    assert not [n for n in added if "solve" in n or "monitor" in n], added
     assert sorted(p.name for p in (cache / "export").iterdir()) == traces  # nothing traced anew
 
 

@@ -190,3 +190,56 @@ def test_cli_sampled_compare_writes_its_table_and_the_oracle_is_best_on_the_nomi
     adrc = sampled_baseline(example1, "adrc", observer="discrete")
     mine = [adrc.step(float(y), 0.01) for y in ys[:200]]
     assert np.allclose(mine, us[:200], rtol=1e-9, atol=1e-9)
+
+
+def _feed(ctrl, k: int) -> float:
+    """One step with a made-up measurement of what the baseline measures (k-th sample)."""
+    y = 1.5 - 0.01 * k
+    m = {"y": y, "x": [y, 0.2], "xz": [y, 0.2, 0.1]}[ctrl.measures]
+    return ctrl.step(m, 0.01 * (1 + k % 2))
+
+
+@pytest.mark.parametrize("kind", ["adrc", "no_observer"])
+def test_a_saved_baseline_continues_bit_for_bit_where_it_stopped(example1, tmp_path, kind):
+    """Save after 12 samples, load in a new object (rebuilt from the stored TOML), run 8 more: the
+    same u's and the same state as the run that never stopped (ADRC's x̂; the learner's Θ, Γ)."""
+    from esorl import BaselineController
+
+    whole = sampled_baseline(example1, kind, observer="discrete")
+    ref = [_feed(whole, k) for k in range(20)]
+    first = sampled_baseline(example1, kind, observer="discrete")
+    got = [_feed(first, k) for k in range(12)]
+    path = first.save(tmp_path / "b.npz")
+    again = BaselineController.load(path)
+    assert (again.kind, again.observer, again.t) == (kind, "discrete", first.t)
+    got += [_feed(again, k) for k in range(12, 20)]
+    assert got == ref
+    a, b = again.state, whole.state
+    for name in ("xhat", "theta_c", "Gamma"):
+        if getattr(b, name) is not None:
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_a_baseline_checkpoint_of_another_baseline_or_a_custom_oracle_is_refused(
+    example1, tmp_path
+):
+    from esorl import BaselineController, CheckpointError
+    from esorl._loops.sampled_baselines import make_baseline
+
+    adrc = sampled_baseline(example1, "adrc", omega_c=4.0)
+    _feed(adrc, 0)
+    path = adrc.save(tmp_path / "a.npz")
+    assert BaselineController.load(path).omega_c == 4.0
+    other, _ = make_baseline(example1, "adrc")
+    with pytest.raises(CheckpointError, match="different adrc baseline"):
+        BaselineController.load(path, loop=other)  # ω_c of the LQR, not 4
+    custom = sampled_baseline(example1, "oracle", u0_star=lambda x: -3.0 * (x[0] + x[1]))
+    _feed(custom, 0)
+    p2 = custom.save(tmp_path / "o.npz")
+    with pytest.raises(CheckpointError, match="pass loop="):
+        BaselineController.load(p2)
+    with pytest.raises(CheckpointError, match="expected a 'baseline_controller' checkpoint"):
+        from esorl import Controller
+
+        Controller.from_toml(EXAMPLE1).save(tmp_path / "c.npz")
+        BaselineController.load(tmp_path / "c.npz")

@@ -4,21 +4,37 @@ An expression string is parsed with Python's :mod:`ast` (never evaluated), every
 against a whitelist (numbers, the allowed symbols, + - * / **, and the functions in
 :data:`FUNCTIONS`), and the tree is rebuilt as a :mod:`sympy` expression. The sympy expression is
 then turned into a JAX function with :func:`sympy.lambdify`.
+
+sympy is imported when an expression is first parsed, not with this module: a warm ``esorl run``
+takes its functions from the expression cache (:func:`portable`, :func:`rebuild`,
+:func:`cache_key`; :mod:`esorl._config.experiment` keeps the entries next to the export cache) and
+never loads sympy (0.4 s of imports, 0.2 s of parsing).
 """
 
 from __future__ import annotations
 
 import ast
 import functools
+import hashlib
+import importlib
+import importlib.metadata
+import itertools
+import json
+import linecache
 import math
+import sys
+import types
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
-import sympy as sp
 
 from esorl._base.errors import ExpressionError
+
+if TYPE_CHECKING:
+    import sympy as sp
 
 #: At most this many characters in one expression.
 MAX_LENGTH = 10_000
@@ -31,29 +47,54 @@ MAX_CONSTANT = 1e300
 #: A constant exponent of a non-constant base is at most this in magnitude (``x1**100``).
 MAX_EXPONENT = 100
 
-#: Functions an expression may call, with their sympy counterparts.
-FUNCTIONS: dict[str, Callable[..., sp.Expr]] = {
-    "sin": sp.sin,
-    "cos": sp.cos,
-    "tan": sp.tan,
-    "asin": sp.asin,
-    "acos": sp.acos,
-    "atan": sp.atan,
-    "atan2": sp.atan2,
-    "sinh": sp.sinh,
-    "cosh": sp.cosh,
-    "tanh": sp.tanh,
-    "exp": sp.exp,
-    "log": sp.log,
-    "sqrt": sp.sqrt,
-    "abs": sp.Abs,
-    "sign": sp.sign,
-    "min": sp.Min,
-    "max": sp.Max,
-}
+#: The functions an expression may call (:data:`FUNCTIONS` maps them to sympy's).
+FUNCTION_NAMES = (
+    "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "exp", "log",
+    "sqrt", "abs", "sign", "min", "max",
+)  # fmt: skip
+#: The named constants an expression may use (:data:`CONSTANTS` maps them to sympy's).
+CONSTANT_NAMES = ("pi", "e")
 
-#: Named constants an expression may use.
-CONSTANTS: dict[str, sp.Expr] = {"pi": sp.pi, "e": sp.E}
+
+@functools.lru_cache(maxsize=1)
+def _sympy_tables() -> tuple[dict[str, Callable[..., sp.Expr]], dict[str, sp.Expr]]:
+    """``FUNCTIONS`` and ``CONSTANTS``: each name with its sympy counterpart (imports sympy)."""
+    import sympy as sp
+
+    functions: dict[str, Callable[..., sp.Expr]] = {
+        "sin": sp.sin,
+        "cos": sp.cos,
+        "tan": sp.tan,
+        "asin": sp.asin,
+        "acos": sp.acos,
+        "atan": sp.atan,
+        "atan2": sp.atan2,
+        "sinh": sp.sinh,
+        "cosh": sp.cosh,
+        "tanh": sp.tanh,
+        "exp": sp.exp,
+        "log": sp.log,
+        "sqrt": sp.sqrt,
+        "abs": sp.Abs,
+        "sign": sp.sign,
+        "min": sp.Min,
+        "max": sp.Max,
+    }
+    assert tuple(functions) == FUNCTION_NAMES
+    constants: dict[str, sp.Expr] = {"pi": sp.pi, "e": sp.E}
+    assert tuple(constants) == CONSTANT_NAMES
+    return functions, constants
+
+
+def __getattr__(name: str) -> Any:
+    """``FUNCTIONS`` (name -> sympy function) and ``CONSTANTS`` (name -> sympy constant), built
+    when first used (they import sympy)."""
+    if name == "FUNCTIONS":
+        return _sympy_tables()[0]
+    if name == "CONSTANTS":
+        return _sympy_tables()[1]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 #: The float counterparts of :data:`FUNCTIONS`, used to fold constant subexpressions safely.
 _FLOAT_FUNCTIONS: dict[str, Callable[..., float]] = {
@@ -86,7 +127,7 @@ _FLOAT_BINOPS: dict[type, Callable[[float, float], float | complex]] = {
 #: Operators that chain without adding depth: ``+ -`` (1) and ``* /`` (2).
 _CHAIN = {ast.Add: 1, ast.Sub: 1, ast.Mult: 2, ast.Div: 2}
 
-_BINOPS: dict[type, Callable[[sp.Expr, sp.Expr], sp.Expr]] = {
+_BINOPS: dict[type, Callable[[Any, Any], Any]] = {
     ast.Add: lambda a, b: a + b,
     ast.Sub: lambda a, b: a - b,
     ast.Mult: lambda a, b: a * b,
@@ -126,6 +167,9 @@ def parse(
         For a syntax error, an unknown symbol or function, any non-arithmetic construct, an
         expression over the bounds, or a constant that is not a finite real number.
     """
+    import sympy as sp
+
+    FUNCTIONS, CONSTANTS = _sympy_tables()
     if isinstance(text, int | float) and not isinstance(text, bool):
         if abs(text) > MAX_CONSTANT or not math.isfinite(text):  # no float() of a huge int
             raise ExpressionError(
@@ -339,6 +383,8 @@ def _check_size(tree: ast.AST, name: str, text: str) -> None:
 
 def _check_values(expr: sp.Expr, name: str, text: str) -> None:
     """What sympy made of the expression: no ∞, no undefined or complex value, no huge number."""
+    import sympy as sp
+
     problem = None
     if expr.has(sp.zoo, sp.oo, -sp.oo):
         problem = "is infinite (a division by zero)"
@@ -366,7 +412,7 @@ def _help(symbols: Sequence[str]) -> str:
     syms = ", ".join(symbols) if symbols else "(none)"
     return (
         f"expected arithmetic (+ - * / **) on numbers, the symbols {syms}, the constants pi, e, "
-        f"and the functions {', '.join(FUNCTIONS)}"
+        f"and the functions {', '.join(FUNCTION_NAMES)}"
     )
 
 
@@ -400,6 +446,8 @@ class _CompileError(Exception):
 
 @functools.lru_cache(maxsize=512)
 def _to_jax(exprs: tuple[sp.Expr, ...], symbols: tuple[str, ...]) -> Callable[..., jnp.ndarray]:
+    import sympy as sp
+
     syms = [sp.Symbol(s, real=True) for s in symbols]
     fns = []
     spec = jax.ShapeDtypeStruct((), jnp.float64)
@@ -412,13 +460,186 @@ def _to_jax(exprs: tuple[sp.Expr, ...], symbols: tuple[str, ...]) -> Callable[..
         if out.shape != () or jnp.issubdtype(out.dtype, jnp.complexfloating):
             raise _CompileError(i, f"it gives {out.dtype} of shape {out.shape}")
         fns.append(f)
+    entries = [portable_function(f) for f in fns]
+    if any(e is None for e in entries):
+        return _vector_function(tuple(fns), None)
+    return rebuild(entries)  # type: ignore[arg-type]  # (identical entries: the same object)
+
+
+def _vector_function(
+    fns: tuple[Callable[..., Any], ...], entries: tuple[dict[str, Any], ...] | None
+) -> Callable[..., jnp.ndarray]:
+    """The vector function of :func:`to_jax` over the scalar functions ``fns`` (eq. 1's f, g,
+    the basis φ, ...); ``entries``: their :func:`portable_function` records (``None``: not
+    portable), kept as ``fn.portable`` for the expression cache."""
 
     def fn(*args: jnp.ndarray) -> jnp.ndarray:
         ref = jnp.asarray(args[0]) if args else jnp.asarray(0.0)
         vals = [jnp.asarray(f(*args), dtype=jnp.float64) for f in fns]
         return jnp.stack([jnp.broadcast_to(v, ref.shape) for v in vals])
 
+    fn.portable = entries  # type: ignore[attr-defined]
     return fn
+
+
+# ---------------------------------------------------------------------------------------------
+# the expression cache: lambdify's functions without sympy
+#
+# A function of sympy.lambdify is Python source that sympy compiles and executes in a namespace
+# of the printer's module ("jax": jax.numpy's names); the function reads from that namespace only
+# the global names of its code. :func:`portable_function` records the source and, for each of
+# those names, where the object comes from (a module and an attribute, checked to be the very
+# object); :func:`rebuild` compiles the same source in a namespace of the same objects. The
+# function it gives has the same code, constants and globals (checked, also by the export
+# cache's fingerprint), so it traces to the same program: the same numbers bit for bit.
+
+_counter = itertools.count()
+
+
+def _reference(name: str, value: Any) -> list[Any] | None:
+    """Where the global ``name`` of a lambdified function comes from, ``None`` if unknown."""
+    if type(value) in (int, float):
+        return ["value", type(value).__name__, value]
+    if isinstance(value, types.ModuleType):
+        return ["module", value.__name__] if sys.modules.get(value.__name__) is value else None
+    module_of = getattr(value, "__module__", None)
+    candidates: list[tuple[Any, Any]] = [("jax.numpy", name), (module_of, name)]
+    candidates.append((module_of, getattr(value, "__qualname__", None)))
+    for module, attr in candidates:
+        if not isinstance(module, str) or not isinstance(attr, str) or "." in attr:
+            continue
+        try:
+            found = getattr(importlib.import_module(module), attr, None)
+        except ImportError:
+            continue
+        if found is value:
+            return ["attr", module, attr]
+    return None
+
+
+def _resolve(ref: list[Any]) -> Any:
+    kind = ref[0]
+    if kind == "value":
+        if ref[1] == "int" and type(ref[2]) is int:
+            return ref[2]
+        if ref[1] == "float" and type(ref[2]) in (int, float):
+            return float(ref[2])
+        raise ValueError(f"a constant of the wrong type: {ref!r}")
+    if kind == "module":
+        return importlib.import_module(ref[1])
+    if kind == "attr":
+        module = importlib.import_module(ref[1])
+        if not hasattr(module, ref[2]):
+            raise ValueError(f"{ref[1]} has no {ref[2]}")
+        return getattr(module, ref[2])
+    raise ValueError(f"unknown reference {ref!r}")
+
+
+def _global_names(code: types.CodeType) -> set[str]:
+    names = set(code.co_names)
+    for c in code.co_consts:
+        if isinstance(c, types.CodeType):
+            names |= _global_names(c)
+    return names
+
+
+def _compile_source(entry: Mapping[str, Any]) -> Callable[..., Any]:
+    """The function of a :func:`portable_function` record, compiled and executed afresh."""
+    if set(entry) != {"name", "source", "globals"}:
+        raise ValueError("not an expression record")
+    name, src, refs = entry["name"], entry["source"], entry["globals"]
+    if not isinstance(name, str) or not isinstance(src, str) or not isinstance(refs, dict):
+        raise ValueError("not an expression record")
+    namespace = {key: _resolve(ref) for key, ref in refs.items()}
+    filename = f"<esorl-expression-{next(_counter)}>"
+    local: dict[str, Any] = {}
+    exec(compile(src, filename, "exec"), namespace, local)  # noqa: S102 (our own cache entry)
+    linecache.cache[filename] = (len(src), None, src.splitlines(True), filename)
+    fn = local[name]
+    if not isinstance(fn, types.FunctionType):
+        raise ValueError("the record does not define a function")
+    return fn
+
+
+def _same_function(a: Callable[..., Any], b: Callable[..., Any]) -> bool:
+    """Same code, constants, names and globals read (by the export cache's fingerprint too)."""
+    from esorl._base.export_cache import Unkeyable, fingerprint
+
+    ca, cb = a.__code__, b.__code__  # type: ignore[attr-defined]
+    same = (ca.co_code, ca.co_consts, ca.co_names, ca.co_varnames) == (
+        cb.co_code, cb.co_consts, cb.co_names, cb.co_varnames,
+    )  # fmt: skip
+    if not same:
+        return False
+    try:
+        return fingerprint(a) == fingerprint(b)
+    except Unkeyable:
+        return False
+
+
+def portable_function(f: Callable[..., Any]) -> dict[str, Any] | None:
+    """A record of a function of :func:`sympy.lambdify` that :func:`rebuild` turns into the same
+    function without sympy (``None`` where that cannot be shown: then it is not cached)."""
+    code = getattr(f, "__code__", None)
+    if code is None or f.__closure__ or f.__defaults__ or f.__kwdefaults__:  # type: ignore[attr-defined]
+        return None
+    src = "".join(linecache.getlines(code.co_filename))  # lambdify registers its source there
+    if not src:
+        return None
+    g = f.__globals__  # type: ignore[attr-defined]
+    refs = {}
+    for name in sorted(_global_names(code)):
+        if name in g:
+            ref = _reference(name, g[name])
+            if ref is None:
+                return None
+            refs[name] = ref
+    entry = {"name": f.__name__, "source": src, "globals": refs}
+    try:
+        again = _compile_source(entry)
+    except Exception:  # noqa: BLE001 (anything: not portable)
+        return None
+    if "__name__" in g or not _same_function(f, again):
+        return None
+    return entry
+
+
+def rebuild(entries: Sequence[Mapping[str, Any]]) -> Callable[..., jnp.ndarray]:
+    """The vector function of :func:`to_jax` from the :func:`portable_function` records of its
+    scalar functions, without sympy. Identical records give the identical function object (as
+    :func:`to_jax` does for identical expressions; the last 512 kept), in this process.
+
+    Raises ``ValueError`` (or another exception) for a record that does not rebuild.
+    """
+    return _rebuild(json.dumps(list(entries), sort_keys=True))
+
+
+@functools.lru_cache(maxsize=512)
+def _rebuild(records: str) -> Callable[..., jnp.ndarray]:
+    entries = tuple(json.loads(records))
+    return _vector_function(tuple(_compile_source(e) for e in entries), entries)
+
+
+def cache_key(payload: Any) -> str | None:
+    """The expression cache's key of ``payload`` (the expression fields of an experiment file):
+    a SHA-256 digest of it (as JSON), esorl's source and the versions of Python, jax, jaxlib,
+    sympy and numpy. ``None`` when ``payload`` is not JSON (a TOML date): not cached."""
+    from esorl._base.export_cache import source_digest
+
+    try:
+        text = json.dumps(payload, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError):
+        return None
+    versions = [sys.version]
+    for package in ("jax", "jaxlib", "sympy", "numpy"):
+        try:
+            versions.append(f"{package}={importlib.metadata.version(package)}")
+        except importlib.metadata.PackageNotFoundError:
+            versions.append(f"{package}=?")
+    h = hashlib.sha256(b"ESORL-EXPRESSIONS-1\n")
+    h.update(f"{source_digest()};{';'.join(versions)};".encode())
+    h.update(text.encode())
+    return h.hexdigest()
 
 
 def symbol_names(prefix: str, count: int) -> list[str]:

@@ -136,8 +136,10 @@ def default_cache_dir() -> Path | None:
 def enable_compile_cache(path: str | Path | None = None) -> Path | None:
     """Turn on JAX's persistent compilation cache in ``path`` (default :func:`default_cache_dir`).
 
-    Executables that took at least 0.1 s to compile are stored (at most 512 MiB, least recently
-    used entries go first); later processes load them instead of compiling. Returns the directory
+    Every executable is stored (at most 512 MiB, least recently used entries go first), the small
+    ones of eager operations too (a ``jnp.asarray`` of a new shape compiles one: 5-25 ms each, a
+    dozen in a run of Example 1, where loading one takes 2-8 ms); later processes load them
+    instead of compiling. Returns the directory
     (``None``: disabled). Warns when equinox's check mode (:func:`checks_mode`) keeps the solves
     out of the cache.
     """
@@ -155,7 +157,7 @@ def enable_compile_cache(path: str | Path | None = None) -> Path | None:
         export_cache.set_directory(None)
         return None
     jax.config.update("jax_compilation_cache_dir", str(d))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     # least recently used entries go beyond 512 MiB (one Example-1 solve is about 0.2 MB); JAX
     # needs filelock for that (a dependency of esorl), and without it fails every cache read

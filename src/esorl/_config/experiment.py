@@ -5,27 +5,44 @@ initial state, solver, sampled loop and sweep.
 the one validator and the rules of :mod:`esorl._base.options`); :func:`esorl.load_experiment`
 reads the file. The record runs nothing: :func:`esorl.run`, :func:`esorl.run_sampled` and
 :func:`esorl.check_experiment` (one floor up, :mod:`esorl._experiments`) do.
+
+The expression cache: where the export cache is on (:func:`esorl._base.export_cache.directory`),
+the JAX functions built from a file's expressions (f, g, the zero dynamics, w, f0, g0, Q, the
+basis) are kept in ``<export cache>/expressions/<key>.json``, keyed by those fields of the file,
+esorl's source and the versions (:func:`esorl._base.expressions.cache_key`). A later
+:func:`build` of a file with the same fields takes them from there and neither imports sympy nor
+parses (they are the very same functions: :func:`esorl._base.expressions.rebuild`); every other
+table is validated as always. An entry is written only after a build succeeded, so a file with a
+bad expression always goes the full way and gets its error; a damaged entry is ignored and
+rewritten.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import sympy as sp
 
+from esorl._base import export_cache
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._base.expressions import (
-    CONSTANTS,
-    FUNCTIONS,
+    CONSTANT_NAMES,
+    FUNCTION_NAMES,
     MAX_CONSTANT,
     PlantFn,
     StateFn,
     TimeFn,
+    cache_key,
     parse,
+    rebuild,
     symbol_names,
     to_jax,
 )
@@ -192,6 +209,8 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
     loop = LoopOptions.from_table(_table(cfg, "loop"))
     sweep_t = _table(cfg, "sweep")
     sweep = SweepSpec.from_table(sweep_t) if sweep_t else None
+    expr_key, cached = _cached_functions(cfg)
+    built: dict[str, Callable[..., Any] | None] = {}  # the functions, for the expression cache
 
     with V.context("[plant]"):
         n = int(check("plant.n", V.required("[plant]", P, "n"), "n"))
@@ -203,20 +222,25 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         p = int(check_count("plant.n", len(zd), "zero_dynamics (their number p)")) if zd else 0
         xs, zs = symbol_names("x", n), symbol_names("z", p)
         plant_syms = [*xs, *zs, "w", "t"]
-        consts = _constants(cfg.get("constants", {}), plant_syms)
-        with V.context("[nominal]"):
-            f0_e = parse(V.required("[nominal]", Nm, "f0"), xs, name="f0", names=consts)
-            g0_e = parse(V.required("[nominal]", Nm, "g0"), xs, name="g0", names=consts)
-        with_nominal = {**consts, "f0": f0_e, "g0": g0_e}  # f and g may be written through them
-        f_e = parse(V.required("[plant]", P, "f"), plant_syms, name="f", names=with_nominal)
-        g_e = parse(V.required("[plant]", P, "g"), plant_syms, name="g", names=with_nominal)
-        zd_e = [
-            parse(e, plant_syms, name=f"zero_dynamics[{i}]", names=consts) for i, e in enumerate(zd)
-        ]
-        w_e = parse(P.get("disturbance", "0"), ["t"], name="disturbance", names=consts)
-        fg = to_jax([f_e, g_e], plant_syms, ["f", "g"])
-        fz = to_jax(zd_e, plant_syms, [f"zero_dynamics[{i}]" for i in range(p)]) if p else None
-        wf = to_jax([w_e], ["t"], ["disturbance"])
+        if cached is not None:  # the expression cache (module notes): no sympy
+            fg, fz, wf = cached["fg"], cached["fz"], cached["w"]
+        else:
+            consts = _constants(cfg.get("constants", {}), plant_syms)
+            with V.context("[nominal]"):
+                f0_e = parse(V.required("[nominal]", Nm, "f0"), xs, name="f0", names=consts)
+                g0_e = parse(V.required("[nominal]", Nm, "g0"), xs, name="g0", names=consts)
+            with_nominal = {**consts, "f0": f0_e, "g0": g0_e}  # f and g may use them
+            f_e = parse(V.required("[plant]", P, "f"), plant_syms, name="f", names=with_nominal)
+            g_e = parse(V.required("[plant]", P, "g"), plant_syms, name="g", names=with_nominal)
+            zd_e = [
+                parse(e, plant_syms, name=f"zero_dynamics[{i}]", names=consts)
+                for i, e in enumerate(zd)
+            ]
+            w_e = parse(P.get("disturbance", "0"), ["t"], name="disturbance", names=consts)
+            fg = to_jax([f_e, g_e], plant_syms, ["f", "g"])
+            fz = to_jax(zd_e, plant_syms, [f"zero_dynamics[{i}]" for i in range(p)]) if p else None
+            wf = to_jax([w_e], ["t"], ["disturbance"])
+        built.update(fg=fg, fz=fz, w=wf)
         plant = Plant(
             n=n,
             f=PlantFn(fg, 0),
@@ -239,7 +263,8 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         eso = ESO(L, eps, O.get("M"), sat_eps)
 
     with V.context("[nominal]"):
-        nom_fn = to_jax([f0_e, g0_e], xs, ["f0", "g0"])
+        nom_fn = cached["nominal"] if cached is not None else to_jax([f0_e, g0_e], xs, ["f0", "g0"])
+        built["nominal"] = nom_fn
         nominal = NominalModel(
             n,
             f0=StateFn(nom_fn, 0),
@@ -251,8 +276,13 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
 
     with V.context("[cost]"):
         Qv = V.required("[cost]", C, "Q")
+        built["Q"] = None
         if isinstance(Qv, str):
-            q_fn = to_jax([parse(Qv, xs, name="Q", names=consts)], xs, ["Q"])
+            if cached is not None:
+                q_fn = cached["Q"]
+            else:
+                q_fn = to_jax([parse(Qv, xs, name="Q", names=consts)], xs, ["Q"])
+            built["Q"] = q_fn
             cost = Cost(StateFn(q_fn, 0), V.required("[cost]", C, "R"))
         else:
             cost = Cost(V.matrix("Q", Qv, (n, n)), V.required("[cost]", C, "R"), n=n)
@@ -262,9 +292,13 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         if not isinstance(basis_src, list) or not basis_src:
             raise V.fail("basis", basis_src, "a non-empty list of expressions in " + ", ".join(xs))
         check_count("learning.basis_size", len(basis_src), "basis (its size l)")
-        b_e = [parse(e, xs, name=f"basis[{i}]", names=consts) for i, e in enumerate(basis_src)]
-        _distinct_functions(b_e, basis_src)
-        b_fn = to_jax(b_e, xs, [f"basis[{i}]" for i in range(len(b_e))])
+        if cached is not None:
+            b_fn = cached["basis"]
+        else:
+            b_e = [parse(e, xs, name=f"basis[{i}]", names=consts) for i, e in enumerate(basis_src)]
+            _distinct_functions(b_e, basis_src)
+            b_fn = to_jax(b_e, xs, [f"basis[{i}]" for i in range(len(b_e))])
+        built["basis"] = b_fn
         names = _labels("basis_names", Lr.get("basis_names", [str(e) for e in basis_src]))
         basis = Basis(StateFn(b_fn), n, names)
         points, box = _grid(V.required("[learning]", Lr, "grid"), n)
@@ -333,6 +367,8 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
             else V.scalar("z_bound", zb, low=0, low_open=False)
         )
     name = V.label("name", cfg.get("name") or (path.stem if path else "experiment"))
+    if expr_key is not None and cached is None:
+        _store_functions(expr_key, built)
     return Experiment(
         name=name,
         plant=plant,
@@ -356,11 +392,110 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
     )
 
 
+#: The expression cache keeps at most this many entries (a few kB each; the oldest go first).
+MAX_EXPRESSION_ENTRIES = 2000
+#: The functions :func:`build` makes from a file's expressions, as the expression cache keeps them.
+_FUNCTION_KEYS = ("fg", "fz", "w", "nominal", "Q", "basis")
+
+
+def _expression_fields(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The fields of an experiment file that its expression functions are built from."""
+
+    def get(table: str, key: str) -> Any:
+        t = cfg.get(table, {})
+        return t.get(key) if isinstance(t, dict) else ["not a table", repr(t)]
+
+    return {
+        "plant": {k: get("plant", k) for k in ("n", "zero_dynamics", "f", "g", "disturbance")},
+        "nominal": {k: get("nominal", k) for k in ("f0", "g0")},
+        "constants": cfg.get("constants", {}),
+        "Q": get("cost", "Q"),
+        "basis": get("learning", "basis"),
+    }
+
+
+def _entry_path(key: str) -> Path | None:
+    d = export_cache.directory()
+    return None if d is None else d / "expressions" / f"{key}.json"
+
+
+def _cached_functions(cfg: dict[str, Any]) -> tuple[str | None, dict[str, Any] | None]:
+    """The expression cache's key of ``cfg`` (``None``: no cache) and its functions (``None``:
+    no valid entry). A damaged entry counts as none: the build parses and rewrites it."""
+    if export_cache.directory() is None:
+        return None, None
+    key = cache_key(_expression_fields(cfg))
+    path = None if key is None else _entry_path(key)  # (its fields as JSON: no TOML date)
+    if key is None or path is None:
+        return None, None
+    try:
+        entry = json.loads(path.read_text(encoding="utf-8"))
+        body = json.dumps(entry["functions"], sort_keys=True)
+        if entry["key"] != key or entry["sha256"] != hashlib.sha256(body.encode()).hexdigest():
+            raise ValueError("key or digest mismatch")
+        records = entry["functions"]
+        fields = _expression_fields(cfg)
+        needed = {
+            "fg": True, "w": True, "nominal": True, "basis": True,
+            "fz": bool(fields["plant"]["zero_dynamics"]), "Q": isinstance(fields["Q"], str),
+        }  # fmt: skip
+        if set(records) != set(_FUNCTION_KEYS) or any(
+            (records[k] is not None) != v for k, v in needed.items()
+        ):
+            raise ValueError("not the functions of a build of this file")
+        return key, {k: None if r is None else rebuild(r) for k, r in records.items()}
+    except Exception:  # noqa: BLE001 (no entry, a damaged one: parse as without the cache)
+        return key, None
+
+
+def _store_functions(key: str, functions: dict[str, Callable[..., Any] | None]) -> None:
+    """Write the expression cache's entry (atomically; nothing if a function is not portable,
+    :func:`esorl._base.expressions.portable_function`, or the folder is not writable)."""
+    records = {}
+    for k in _FUNCTION_KEYS:
+        f = functions.get(k)
+        rec = None if f is None else getattr(f, "portable", None)
+        if f is not None and rec is None:
+            return
+        records[k] = None if rec is None else list(rec)
+    path = _entry_path(key)
+    if path is None:
+        return
+    body = json.dumps(records, sort_keys=True)
+    text = json.dumps(
+        {"key": key, "sha256": hashlib.sha256(body.encode()).hexdigest(), "functions": records}
+    )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        entries = sorted(path.parent.glob("*.json"), key=_mtime)
+        for old in entries[: max(0, len(entries) - MAX_EXPRESSION_ENTRIES)]:
+            old.unlink(missing_ok=True)  # the least recently written go
+    except OSError:  # a full or read-only disk: the run goes on without storing
+        pass
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:  # removed meanwhile (another process)
+        return 0.0
+
+
 def _constants(table: Any, symbols: list[str]) -> dict[str, Any]:
     """The ``[constants]`` table: named numbers usable in every expression of the file."""
     if not isinstance(table, dict):
         raise V.fail("[constants]", table, "a table of named numbers, e.g. { m = 1.5, tau = 0.1 }")
-    taken = {*symbols, "f0", "g0", *FUNCTIONS, *CONSTANTS}
+    import sympy as sp
+
+    taken = {*symbols, "f0", "g0", *FUNCTION_NAMES, *CONSTANT_NAMES}
     out = {}
     with V.context("[constants]"):
         for key, value in table.items():
@@ -378,6 +513,8 @@ def _constants(table: Any, symbols: list[str]) -> dict[str, Any]:
 def _distinct_functions(exprs: list[Any], source: list[Any]) -> None:
     """Reject a constant basis function and one that repeats another: V̂ = Θᵀφ needs l distinct,
     non-constant functions (a constant has φ_x = 0, a repeat makes the weights unidentifiable)."""
+    import sympy as sp
+
     seen: dict[Any, int] = {}
     for i, e in enumerate(exprs):
         if not e.free_symbols:
@@ -406,6 +543,8 @@ def smolyak_size(n: int, level: int) -> int:
 def _cheap_to_expand(e: Any) -> bool:
     """Expanding ``e`` stays small: few operations and integer powers of at most 8 (a power of a
     sum of many terms, ``(x1 + ... + x9)**40``, would expand into millions of terms)."""
+    import sympy as sp
+
     if sp.count_ops(e) > 200:
         return False
     return all(

@@ -24,8 +24,6 @@ from esorl._base.options import (
 from esorl._config.experiment import Experiment
 from esorl._core.points import check_segments
 from esorl._loops.result import SimulationResult
-from esorl._loops.sampled_checkpoint import Checkpointing
-from esorl._loops.sampled_loop import SAMPLED_OPTIONS, simulate_sampled
 from esorl._loops.segmented import simulate_segmented
 from esorl._loops.simulate import simulate
 
@@ -104,6 +102,10 @@ def run_sampled(
 
     ``sample_time`` overrides ``[loop] sample_time`` (one of them is required).
     """
+    # imported here: the sampled loop (and diffrax with it) is not loaded by a continuous run
+    from esorl._loops.sampled_checkpoint import Checkpointing
+    from esorl._loops.sampled_loop import SAMPLED_OPTIONS, simulate_sampled
+
     lo = exp.loop
     h = sample_time if sample_time is not None else lo.sample_time
     if h is None:

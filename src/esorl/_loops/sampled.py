@@ -125,32 +125,55 @@ def _substep(
 
 def switched_rk4(f: Any, s: StepState, h: Array, t: Array, gb: Any) -> StepState:
     """One RK4 sub-step of ``s.ctrl`` with the eq. (16) switch (module notes): ``f(active)`` is
-    the derivative ``ControllerState -> ControllerState`` with the Γ law on or frozen, ``gb`` ς1.
-    Shared by the ESO-RL step and the sampled baselines (:mod:`esorl._loops.sampled_baselines`)."""
+    the derivative ``ControllerState -> ControllerState`` with the Γ law on or frozen (``active``
+    a traced boolean), ``gb`` ς1. Shared by the ESO-RL step and the sampled baselines
+    (:mod:`esorl._loops.sampled_baselines`).
 
-    def frozen(_):
-        return s._replace(ctrl=rk4(f(False), s.ctrl, h))
+    Two RK4 call sites in all: the try over the whole sub-step (the Γ law as ``s.active`` says),
+    and, only when ‖Γ‖ passes ς1 within it, one ``while_loop`` that runs the :data:`BISECTIONS`
+    halvings and then the rest of the sub-step with Γ frozen through its single call site
+    (:func:`_crossing`). The compiled step so holds two copies of the right-hand side instead of
+    five: the program, and so the first step of a fresh process that loads it, is that much
+    smaller, while a sub-step without a crossing costs one RK4 step as before.
+    """
+    cand = rk4(f(s.active), s.ctrl, h)
+    cross = s.active & (gamma_norm(cand.Gamma) > gb)
 
-    def live(_):
-        cand = rk4(f(True), s.ctrl, h)
+    def crossed(_):
+        lo, rest = _crossing(f, s.ctrl, h, gb)
+        return s._replace(ctrl=rest, active=jnp.asarray(False), t_gamma=t + lo * h)
 
-        def cross(_):
-            def bisect(_, lohi):
-                lo, hi = lohi
-                mid = 0.5 * (lo + hi)
-                over = gamma_norm(rk4(f(True), s.ctrl, mid * h).Gamma) > gb
-                return jnp.where(over, lo, mid), jnp.where(over, mid, hi)
+    return jax.lax.cond(cross, crossed, lambda _: s._replace(ctrl=cand), None)
 
-            lo, _hi = jax.lax.fori_loop(0, BISECTIONS, bisect, (jnp.zeros(()), jnp.ones(())))
-            mid = rk4(f(True), s.ctrl, lo * h)
-            mid = mid._replace(Gamma=mid.Gamma * (gb / gamma_norm(mid.Gamma)))
-            rest = rk4(f(False), mid, (1.0 - lo) * h)
-            return s._replace(ctrl=rest, active=jnp.asarray(False), t_gamma=t + lo * h)
 
-        over = gamma_norm(cand.Gamma) > gb
-        return jax.lax.cond(over, cross, lambda _: s._replace(ctrl=cand), None)
+def _crossing(f: Any, c: ControllerState, h: Array, gb: Any) -> tuple[Array, ControllerState]:
+    """The eq. (16) switch inside a sub-step from ``c`` whose full step takes ‖Γ‖ past ς1: the
+    crossing fraction ``lo`` by :data:`BISECTIONS` halvings of [0, 1] (Γ law on), Γ at ``lo``
+    rescaled to ‖Γ‖ = ς1, then the rest ``(1 - lo) h`` with Γ frozen. One ``while_loop`` with one
+    RK4 call site (phase 1: a halving; 2: the rest; 3: done). The state at the final ``lo`` is the
+    halving's own RK4 step to ``lo`` (``c`` itself while ``lo`` stays 0: an RK4 step of length 0
+    gives it exactly), the arithmetic of halving, then stepping to ``lo`` anew."""
 
-    return jax.lax.cond(s.active, live, frozen, None)
+    def sel(flag, a, b):
+        return jax.tree_util.tree_map(lambda x, y: jnp.where(flag, x, y), a, b)
+
+    def body(st):
+        phase, k, lo, hi, base, _out = st
+        mid = 0.5 * (lo + hi)
+        halving = phase == 1
+        x = rk4(f(halving), sel(halving, c, base), jnp.where(halving, mid, 1.0 - lo) * h)
+        below = halving & jnp.logical_not(gamma_norm(x.Gamma) > gb)
+        k2 = jnp.where(halving, k + 1, k).astype(jnp.int32)
+        base2 = sel(below, x, base)  # the state at lo moves with lo
+        last = halving & (k2 == BISECTIONS)
+        scaled = base2._replace(Gamma=base2.Gamma * (gb / gamma_norm(base2.Gamma)))
+        phase2 = jnp.where(halving, jnp.where(last, 2, 1), 3).astype(jnp.int32)
+        return (phase2, k2, jnp.where(below, mid, lo), jnp.where(halving & ~below, mid, hi),
+                sel(last, scaled, base2), x)  # fmt: skip
+
+    st0 = (jnp.ones((), jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros(()), jnp.ones(()), c, c)
+    _p, _k, lo, _hi, _b, rest = jax.lax.while_loop(lambda st: st[0] != 3, body, st0)
+    return lo, rest
 
 
 def step(
@@ -284,6 +307,7 @@ class SampledShell:
     actuator: Actuator
     substeps: int | None
     observer: str
+    state0: ControllerState
     t: float
     _eps: float
     _s: StepState
@@ -343,6 +367,42 @@ class SampledShell:
         """Compile the step with a measurement shaped like ``m``; the state is not changed."""
         no = (_F, _f(0.0))
         jax.block_until_ready(self._call(self._s, m, _f(0.0), _f(self._eps), _i(4), no, no))
+
+    # --- checkpoints (the state and settings every sampled controller stores) ------------------
+    def _state_arrays(self) -> dict[str, np.ndarray]:
+        c = self._s.ctrl
+        return {
+            "xhat": np.asarray(c.xhat),
+            "theta_v": np.asarray(c.theta_v),
+            "theta_c": np.asarray(c.theta_c),
+            "Gamma": np.asarray(c.Gamma),
+            "alpha": np.asarray(c.alpha),  # the discount of law "pi" (size 0 for the paper's)
+            "active": np.asarray(self._s.active),
+            "u_prev": np.asarray(self._s.u),
+            "t_gamma": np.asarray(self._s.t_gamma),
+            "h_prev": np.asarray(self._s.h_prev),
+            "t": np.asarray(self.t, dtype=float),
+            **{f"state0.{k}": np.asarray(v) for k, v in self.state0._asdict().items()},
+        }
+
+    def _shell_meta(self) -> dict[str, Any]:
+        return {
+            "actuator": {"u_max": self.actuator.u_max, "du_max": self.actuator.du_max},
+            "substeps": self.substeps,
+            "observer": self.observer,
+        }
+
+    @staticmethod
+    def _shell_options(meta: dict[str, Any]) -> dict[str, Any]:
+        """The constructor's ``actuator``, ``substeps`` and ``observer`` from a checkpoint."""
+        act = meta.get("actuator", {})
+        return {
+            "actuator": Actuator(
+                float(act.get("u_max", math.inf)), float(act.get("du_max", math.inf))
+            ),
+            "substeps": None if meta.get("substeps", 4) is None else int(meta.get("substeps", 4)),
+            "observer": str(meta.get("observer", "held")),
+        }
 
 
 class Controller(SampledShell):
@@ -466,34 +526,16 @@ class Controller(SampledShell):
         )
 
     # --- checkpoints ---------------------------------------------------------------------------
-    def _arrays(self) -> dict[str, np.ndarray]:
-        c = self._s.ctrl
-        return {
-            "xhat": np.asarray(c.xhat),
-            "theta_v": np.asarray(c.theta_v),
-            "theta_c": np.asarray(c.theta_c),
-            "Gamma": np.asarray(c.Gamma),
-            "alpha": np.asarray(c.alpha),  # the discount of law "pi" (size 0 for the paper's)
-            "active": np.asarray(self._s.active),
-            "u_prev": np.asarray(self._s.u),
-            "t_gamma": np.asarray(self._s.t_gamma),
-            "h_prev": np.asarray(self._s.h_prev),
-            "t": np.asarray(self.t, dtype=float),
-            **{f"state0.{k}": np.asarray(v) for k, v in self.state0._asdict().items()},
-        }
-
     def _meta(self) -> dict[str, Any]:
         return {
             "config": self.config,
             "law_fingerprint": ck.law_fingerprint(self.law),
-            "actuator": {"u_max": self.actuator.u_max, "du_max": self.actuator.du_max},
-            "substeps": self.substeps,
-            "observer": self.observer,
+            **self._shell_meta(),
         }
 
     def save(self, path: str | Path) -> Path:
         """Write everything needed to continue learning to ``path`` (atomically)."""
-        return ck.write(path, "controller", self._arrays(), self._meta())
+        return ck.write(path, "controller", self._state_arrays(), self._meta())
 
     @classmethod
     def load(cls, path: str | Path, law: ControlLaw | None = None) -> Controller:
@@ -504,10 +546,10 @@ class Controller(SampledShell):
         for a corrupted or mismatched file.
         """
         arrays, meta = ck.read(path, "controller")
-        return cls._restore(path, arrays, meta, law, "")
+        return cls._restore(path, arrays, meta, law)
 
     @classmethod
-    def _restore(cls, path, arrays, meta, law, prefix: str) -> Controller:
+    def _restore(cls, path, arrays, meta, law) -> Controller:  # type: ignore[no-untyped-def]
         config = meta.get("config")
         if law is None:
             if config is None:
@@ -522,47 +564,42 @@ class Controller(SampledShell):
                     f"checkpoint '{path}': stored configuration no longer builds ({err})"
                 ) from None
         ck.check_law(path, meta, law)
-        m, l = law.n + 1, law.learner.size
-
-        def a(name, shape):
-            return ck.need(arrays, path, prefix + name, shape)
-
-        shapes = [(m,), (l,), (l,), (l, l)]  # the law "pi" also stores its discount α
-        fields = ControllerState._fields[: 5 if law.learner.law == "pi" else 4]
-        shapes += [(1,)] if law.learner.law == "pi" else []
-        state0 = ControllerState(
-            *(jnp.asarray(a(f"state0.{k}", sh)) for k, sh in zip(fields, shapes, strict=True))
-        )
-        act = meta.get("actuator", {})
-        ctrl = cls(
-            law,
-            state0,
-            actuator=Actuator(
-                float(act.get("u_max", math.inf)), float(act.get("du_max", math.inf))
-            ),
-            substeps=None if meta.get("substeps", 4) is None else int(meta.get("substeps", 4)),
-            observer=str(meta.get("observer", "held")),
-            config=config,
-        )
-        cs = ControllerState(
-            jnp.asarray(a("xhat", (m,))),
-            jnp.asarray(a("theta_v", (l,))),
-            jnp.asarray(a("theta_c", (l,))),
-            jnp.asarray(a("Gamma", (l, l))),
-            *([jnp.asarray(a("alpha", (1,)))] if law.learner.law == "pi" else []),
-        )
-        g0 = float(gamma_norm(state0.Gamma))
-        gb = float(law.learner.gains.gamma_bound)
-        live = {k: np.asarray(v) for k, v in cs._asdict().items()}
-        live.update(u_prev=a("u_prev", ()), t=a("t", ()))  # invariants, even with a valid digest
-        ck.check_controller_state(path, live, {k: np.shape(v) for k, v in live.items()}, gb, g0)
-        ck.check_controller_state(path, dict(state0._asdict()), {}, math.inf)
-        ctrl._s = StepState(
-            cs,
-            jnp.asarray(bool(a("active", ()))),
-            jnp.asarray(a("u_prev", ())),
-            jnp.asarray(a("t_gamma", ())),
-            jnp.asarray(arrays[prefix + "h_prev"] if prefix + "h_prev" in arrays else 0.0),
-        )
-        ctrl.t = float(a("t", ()))
+        state0, s, t = read_state(path, arrays, law)
+        ctrl = cls(law, state0, config=config, **cls._shell_options(meta))
+        ctrl._s, ctrl.t = s, t
         return ctrl
+
+
+def read_state(
+    path: str | Path, arrays: dict[str, np.ndarray], law: ControlLaw
+) -> tuple[ControllerState, StepState, float]:
+    """The initial state, the current :class:`StepState` and t stored by a sampled controller's
+    checkpoint (:meth:`SampledShell._state_arrays`), for the law ``law``: every array checked for
+    its shape, and the invariants of a legitimate run (finite, ‖Γ‖ <= ς1 of eq. 16) even when the
+    file's digest is valid. Raises :class:`~esorl.CheckpointError` naming the array."""
+    m, l = law.n + 1, law.learner.size
+
+    def a(name, shape):
+        return ck.need(arrays, path, name, shape)
+
+    pi = law.learner.law == "pi"
+    shapes = [(m,), (l,), (l,), (l, l)] + ([(1,)] if pi else [])  # "pi" also stores α
+    fields = ControllerState._fields[: 5 if pi else 4]
+    state0 = ControllerState(
+        *(jnp.asarray(a(f"state0.{k}", sh)) for k, sh in zip(fields, shapes, strict=True))
+    )
+    cs = ControllerState(*(jnp.asarray(a(k, sh)) for k, sh in zip(fields, shapes, strict=True)))
+    g0 = float(gamma_norm(state0.Gamma))
+    gb = float(law.learner.gains.gamma_bound)
+    live = {k: np.asarray(v) for k, v in cs._asdict().items()}
+    live.update(u_prev=a("u_prev", ()), t=a("t", ()))  # invariants, even with a valid digest
+    ck.check_controller_state(path, live, {k: np.shape(v) for k, v in live.items()}, gb, g0)
+    ck.check_controller_state(path, dict(state0._asdict()), {}, math.inf)
+    s = StepState(
+        cs,
+        jnp.asarray(bool(a("active", ()))),
+        jnp.asarray(a("u_prev", ())),
+        jnp.asarray(a("t_gamma", ())),
+        jnp.asarray(arrays["h_prev"] if "h_prev" in arrays else 0.0),
+    )
+    return state0, s, float(a("t", ()))

@@ -37,6 +37,7 @@ time reuses it.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,7 +49,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from esorl._base import checkpoint as ck
 from esorl._base import validate as V
+from esorl._base.errors import CheckpointError
+from esorl._base.export_cache import cached_jit
 from esorl._base.options import LOOP_OBSERVERS, Actuator, LoopOptions, SolverOptions
 from esorl._config.experiment import Experiment
 from esorl._config.load import load_experiment
@@ -72,6 +76,7 @@ from esorl._loops.sampled import (
     _pick,
     apply_actuator,
     initial_step_state,
+    read_state,
     rk4,
     step,
     switched_rk4,
@@ -192,7 +197,7 @@ def _checked_step(loop, s, m, t, dt, act, substeps, observer, last, hold):
     return s1, u, u_cmd, ok
 
 
-_checked_step_jit = eqx.filter_jit(_checked_step)
+_checked_step_jit = cached_jit(_checked_step)
 
 
 # --- the stateful controller ---------------------------------------------------------------------
@@ -240,6 +245,9 @@ class BaselineController(SampledShell):
     observer : {"held", "discrete"}
         The observer scheme of the ESO kinds (module notes); no effect for ``"oracle"`` and
         ``"no_observer"``, which have no ESO.
+    config : dict, optional
+        The experiment's TOML dict (:func:`sampled_baseline` passes it), stored by :meth:`save`
+        so that :meth:`load` can rebuild the baseline; ``omega_c`` ADRC's bandwidth as given.
     """
 
     def __init__(
@@ -251,6 +259,8 @@ class BaselineController(SampledShell):
         actuator: Actuator | None = None,
         substeps: int | None = None,
         observer: str = "held",
+        config: dict[str, Any] | None = None,
+        omega_c: float | None = None,
     ):
         if not isinstance(loop, BaselineLoop):
             raise V.fail("loop", type(loop).__name__, "a baseline loop (make_baseline)")
@@ -271,6 +281,8 @@ class BaselineController(SampledShell):
             )
         )  # fmt: skip
         self.observer = observer
+        self.config = config
+        self.omega_c = None if omega_c is None else float(omega_c)
         self._eps = float(loop.controller.eso.eps)
         self._redo_held = loop.has_observer  # u_applied redoes a held sample only with an ESO
         self.reset()
@@ -353,6 +365,76 @@ class BaselineController(SampledShell):
             tg if (learns and math.isfinite(tg)) else None,
         )
 
+    # --- checkpoints ---------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """Write the state and settings to ``path`` (atomically; :mod:`esorl._base.checkpoint`):
+        x̂, Θv, Θc, Γ, the eq. (16) switch, the last u, t, the initial state, the actuator,
+        sub-steps, observer scheme, the kind, ω_c and the experiment's configuration."""
+        meta = {
+            "config": self.config,
+            "baseline": self.kind,  # ("kind" is the checkpoint's, CHECKPOINT_KIND)
+            "omega_c": self.omega_c,
+            "law_fingerprint": baseline_fingerprint(self.loop),
+            **self._shell_meta(),
+        }
+        return ck.write(path, CHECKPOINT_KIND, self._state_arrays(), meta)
+
+    @classmethod
+    def load(cls, path: str | Path, loop: BaselineLoop | None = None) -> BaselineController:
+        """Continue from a checkpoint written by :meth:`save`.
+
+        The baseline is rebuilt from the stored configuration, kind and ω_c (as
+        :func:`sampled_baseline` built it), or taken from ``loop`` (then it must be the one the
+        checkpoint was saved with: a baseline built with a custom ``u0_star`` stores no
+        configuration and needs it). Raises :class:`~esorl.CheckpointError` for a corrupted or
+        mismatched file, naming what is wrong.
+        """
+        arrays, meta = ck.read(path, CHECKPOINT_KIND)
+        kind, config = str(meta.get("baseline")), meta.get("config")
+        if kind not in KINDS:
+            raise CheckpointError(
+                f"checkpoint '{path}': kind {kind!r}; expected one of {', '.join(KINDS)}"
+            )
+        if loop is None:
+            if config is None:
+                raise CheckpointError(
+                    f"checkpoint '{path}': the baseline was not built from a TOML file (or with a "
+                    "custom u0_star), so it cannot be rebuilt; pass loop= (the baseline it was "
+                    "saved from)"
+                )
+            try:
+                loop, _ = make_baseline(load_experiment(config), kind, omega_c=meta.get("omega_c"))
+            except Exception as err:
+                raise CheckpointError(
+                    f"checkpoint '{path}': stored configuration no longer builds ({err})"
+                ) from None
+        if baseline_fingerprint(loop) != meta.get("law_fingerprint"):
+            raise CheckpointError(
+                f"checkpoint '{path}': was written for a different {kind} baseline (gains, ε, "
+                "plant or cost differ); load it with the baseline it was saved from"
+            )
+        state0, s, t = read_state(path, arrays, loop.controller)
+        ctrl = cls(loop, kind, state0, config=config, omega_c=meta.get("omega_c"),
+                   **cls._shell_options(meta))  # fmt: skip
+        ctrl._s, ctrl.t = s, t
+        return ctrl
+
+
+#: The ``kind`` of a :class:`BaselineController` checkpoint file.
+CHECKPOINT_KIND = "baseline_controller"
+
+
+def baseline_fingerprint(loop: BaselineLoop) -> str:
+    """SHA-256 of the baseline's numbers: its law's (:func:`esorl._base.checkpoint.
+    law_fingerprint`) and every array of the loop (gains, plant constants), with its type."""
+    h = hashlib.sha256(type(loop).__name__.encode())
+    h.update(ck.law_fingerprint(loop.controller).encode())
+    for leaf in jax.tree_util.tree_leaves(eqx.filter(loop, eqx.is_array)):
+        a = np.ascontiguousarray(np.asarray(leaf, dtype=float))
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
 
 def sampled_baseline(
     source: Experiment | str | Path | dict[str, Any],
@@ -397,6 +479,8 @@ def sampled_baseline(
     kw.setdefault("substeps", lo.substeps)
     kw.setdefault("observer", lo.observer)
     kw.setdefault("state0", exp.state0)
+    kw.setdefault("config", exp.config if u0_star is None else None)  # rebuilt by load()
+    kw.setdefault("omega_c", omega_c)
     return BaselineController(loop, ALIASES.get(kind, kind), **kw)
 
 
@@ -470,7 +554,7 @@ def compare_loop(
         jax.random.PRNGKey(int(noise.seed)),
         jnp.asarray(float(options.divergence_bound)),
         loop.actuator,
-        int(loop.substeps_for(eps, h)),
+        jnp.asarray(np.int64(loop.substeps_for(eps, h))),
         float(SAMPLED_OPTIONS.rtol),
         float(SAMPLED_OPTIONS.atol),
         loop.observer,

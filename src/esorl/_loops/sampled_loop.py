@@ -146,7 +146,7 @@ class SampledLoop(AbstractLoop):
     key: Array
     bound: Array
     actuator: Actuator = eqx.field(static=True)
-    substeps: int = eqx.field(static=True)
+    substeps: Array  # traced (an int64 scalar): any sub-step count runs the same compiled loop
     rtol: float = eqx.field(static=True)
     atol: float = eqx.field(static=True)
     observer: str = eqx.field(static=True, default="held")
@@ -357,7 +357,7 @@ def simulate_sampled(
         jax.random.PRNGKey(int(noise.seed)),
         jnp.asarray(float(options.divergence_bound)),
         actuator,
-        int(nsub),
+        jnp.asarray(np.int64(nsub)),
         float(options.rtol),
         float(options.atol),
         observer,

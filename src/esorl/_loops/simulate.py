@@ -12,20 +12,18 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jax import Array
 from jax.flatten_util import ravel_pytree
 
 from esorl._base import validate as V
 from esorl._base.export_cache import cached_jit
-from esorl._base.options import SOLVER_NAMES, SolverOptions
+from esorl._base.options import SolverOptions
 from esorl._base.runtime import compile_while
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import gamma_norm
@@ -35,24 +33,27 @@ from esorl._loops.plants import PlantLike
 from esorl._loops.result import SimulationResult, compile_monitors
 from esorl._loops.status import compile_checks
 from esorl._loops.types import (
-    SOLVER_RESULTS,
     LoopState,
     RawSolution,
     divergence_margin,
     too_large,
 )
 
-SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
-    "tsit5": dfx.Tsit5,
-    "dopri5": dfx.Dopri5,
-    "dopri8": dfx.Dopri8,
-    "bosh3": dfx.Bosh3,
-    "heun": dfx.Heun,
-    "midpoint": dfx.Midpoint,
-    "ralston": dfx.Ralston,
-    "euler": dfx.Euler,
-}
-assert tuple(SOLVERS) == SOLVER_NAMES
+if TYPE_CHECKING:
+    import diffrax as dfx
+    import optimistix as optx
+
+#: Names that live in :mod:`esorl._loops.solvers` (diffrax and optimistix are imported only when a
+#: solve is traced: a run whose solve comes from the export cache never loads them).
+_IN_SOLVERS = ("SOLVERS", "EventBisection", "result_code", "step_control")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _IN_SOLVERS:
+        from esorl._loops import solvers
+
+        return getattr(solvers, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class ClosedLoop(AbstractContinuousLoop):
@@ -86,45 +87,6 @@ class ClosedLoop(AbstractContinuousLoop):
         """The law's monitors (:func:`~esorl._loops.interface.law_monitors`)."""
         u = self.control(t, s) if u is None else u
         return law_monitors(self.plant, self.controller, t, s, u)
-
-
-class EventBisection(optx.Bisection):
-    """Bisection that also stops once its bracket is down to two adjacent floats.
-
-    ``optx.Bisection`` stops when the bracket is narrower than ``atol + rtol |t|`` *and* the
-    event function is below ``atol`` at the last midpoint. For the Γ-freeze event of eq. (16),
-    ς1 - ‖Γ(t)‖, the second test can be unreachable: with ς1 = 2000 one float step of ‖Γ‖ is
-    2.3e-13 and ‖Γ‖ grows at β ς1 = 2e5 /s, so between two adjacent floats of t the function
-    jumps by several 1e-13, plus the rounding of the eigenvalue solve and of the dense output
-    (a 10×10 Γ on the 4th-order chain of issue 12: |ς1 - ‖Γ‖| stays at 1.1e-12 > atol). The
-    midpoint then no longer moves, the 256 iterations of the root find run out and diffrax
-    stops the solve with ``nonlinear_max_steps_reached``, whatever ``max_steps`` of the solve.
-    Here the root find also ends when the midpoint equals an end of the bracket (the event time
-    is then known to the resolution of t): a root find that converged before returns the very
-    same time (the midpoint stays put once the bracket is two adjacent floats), so runs that
-    worked are bitwise unchanged.
-    """
-
-    def terminate(self, fn, y, args, options, state, tags):  # type: ignore[no-untyped-def]
-        done, result = super().terminate(fn, y, args, options, state, tags)
-        mid = state.lower + 0.5 * (state.upper - state.lower)
-        at_resolution = ((mid == state.lower) | (mid == state.upper)) & jnp.isfinite(state.error)
-        return done | at_resolution, result
-
-
-def result_code(result: Any) -> Array:
-    """The index in :data:`~esorl._loops.types.SOLVER_RESULTS` of diffrax's ``sol.result``
-    (``len(SOLVER_RESULTS)`` for a result not named there)."""
-    names = [n for n in SOLVER_RESULTS if hasattr(dfx.RESULTS, n)]
-    hits = jnp.stack([jnp.asarray(result == getattr(dfx.RESULTS, n)) for n in names])
-    codes = jnp.asarray([SOLVER_RESULTS.index(n) for n in names])
-    return jnp.where(jnp.any(hits), codes[jnp.argmax(hits)], len(SOLVER_RESULTS))
-
-
-def _step_control(opts: SolverOptions) -> tuple[Any, float | None]:
-    if opts.dt is not None:
-        return dfx.ConstantStepSize(), opts.dt
-    return dfx.PIDController(rtol=opts.rtol, atol=opts.atol), None
 
 
 def step_budget(opts: SolverOptions, t_final: float) -> int:
@@ -178,8 +140,12 @@ def solve(
     a branch that does not run): Example 1's steps about a quarter cheaper. For batches, where the
     compile is paid once for many members.
     """
+    import diffrax as dfx
+
+    from esorl._loops.solvers import SOLVERS, EventBisection, result_code, step_control
+
     solver = SOLVERS[opts.solver]()
-    ctrl, dt0 = _step_control(opts)
+    ctrl, dt0 = step_control(opts)
     bound = opts.divergence_bound
     gb = loop.controller.learner.gains.gamma_bound
     # The solver works on one flat vector: its per-step arithmetic (stages, error norm, step

@@ -3,7 +3,10 @@
 One function, :func:`assess`, judges every run, single (:class:`~esorl.SimulationResult`, the
 sampled loop) or a member of a batch (:class:`~esorl._studies.batch.BatchResult`), from the same
 inputs: the solver's own status (:func:`solver_status`), the saved state x(t) against the set X, and
-the weights at the last saved time.
+the weights at the last saved time. A summary batch
+(:func:`~esorl._studies.batch.simulate_summary`) decides the members of a block that pass every
+check at once (:func:`clean_verdicts`: the same verdicts, over the member axis) and calls
+:func:`assess` for the others.
 
 Failures (each one makes the status say so; ``"ok"`` only when none holds, and ``esorl run`` then
 exits 1):
@@ -502,6 +505,19 @@ def block_terms(loop: AbstractLoop, t: Array, x: Array, theta_c: Array) -> tuple
     return _model_terms(loop, t, x, z), eig
 
 
+def trajectory_terms(loop: AbstractLoop, t: Any, x: Any) -> tuple[np.ndarray, ...]:
+    """:func:`_model_terms` at every saved sample of B members at once (``t`` (T,), ``x``
+    (B, T, n), z = 0): ω, f, g, f0, g0, each (B, T, ...). One compiled call for a block's members
+    that left X, whose :func:`trajectory_checks` judge every saved state, instead of one per
+    member (``terms[j][i, :k]`` for member ``i``'s first ``k`` samples)."""
+    x = np.asarray(x, dtype=float)
+    B, T = x.shape[0], x.shape[1]
+    tt = np.broadcast_to(np.asarray(t, dtype=float), (B, T)).reshape(-1)
+    z = np.zeros((B * T, loop.plant.p))
+    out = _model_terms(loop, tt, x.reshape(B * T, -1), z)
+    return tuple(np.asarray(a).reshape((B, T) + np.shape(a)[1:]) for a in out)
+
+
 def a4_failure(learner: Learner, theta_c: Any, eig: Any = None) -> str | None:
     """A4 (eq. 30) is zero at Θc: λmin(Σ μ_i μ_iᵀ) <= :data:`A4_REL_TOL` · λmax (or λmax = 0).
 
@@ -636,6 +652,128 @@ def assess(
             f"[{', '.join(f'{a:.3g}' for a in pc.v_argmin or [])}]"
         )
     return Assessment("; ".join(failures) or "ok", warnings, checks, left)
+
+
+def clean_verdicts(
+    loop: AbstractLoop,
+    solver_ok: Any,
+    set_box: Any,
+    x0: Any,
+    theta_v: Any,
+    theta_c: Any,
+    policy: tuple[Any, Any, Any, Any],
+    terms: tuple[Any, ...],
+    a4_eig: Any,
+    left_set: Any = None,
+) -> list[Assessment | None]:
+    """The verdicts of a block of B members that pass every check, decided for all at once.
+
+    For each member the very :class:`Assessment` that :func:`assess` gives a member judged on its
+    first saved sample (``t[:1]``, ``x0``; no ``z``, as a summary batch calls it for members that
+    stayed in X) with ``policy`` = :func:`policy_from_terms` of its terms, ``terms`` and
+    ``a4_eig``, when that verdict is ``"ok"`` without a warning: the solver finished
+    (``solver_ok``), x0 inside X (and ``left_set`` false: inside at every saved time), no zero or
+    wrong-signed control gain and f0, g0 within M_f, M_g at x0 (:func:`trajectory_checks`), finite
+    weights, V̂ > 0 on the data points, a Hurwitz linearised nominal loop (:func:`policy_checks`),
+    A4 > 0 (:func:`a4_failure`). None for every other member: the caller runs :func:`assess` for
+    it, which words the failure or warning.
+
+    The tests are those of :func:`assess` on the same float64 values, written over the member axis
+    (the eigenvalues of the B linearised loops by one stacked ``numpy.linalg.eigvals``, the same
+    LAPACK routine per matrix), so the statuses, checks and values are the same bit for bit; a
+    block costs a few NumPy calls instead of about 0.8 ms of Python per member.
+
+    Parameters
+    ----------
+    loop : AbstractLoop
+        The batch's loop (its learner gives the data points, M_f and M_g).
+    solver_ok : array (B,) of bool
+        :func:`solver_status` is ``"ok"`` (not diverged, diffrax successful).
+    set_box : array or None
+        X as (n, 2) bounds (None: no check of the set, as :func:`assess`).
+    x0 : array (B, n)
+        The first saved state of each member.
+    theta_v, theta_c : array (B, l)
+        The weights at each member's last saved time.
+    policy : tuple
+        The terms of :func:`policy_checks` per member: V̂ at the data points (B, N), A_cl
+        (B, n, n), the grid Bellman RMS (B,), rms Q (B,).
+    terms : tuple
+        ω, f, g, f0, g0 at (t0, x0) per member (:func:`block_terms`), each with B rows.
+    a4_eig : array (B, l)
+        The A4 eigenvalues at each member's Θc (:func:`block_terms`), ascending.
+    left_set : array (B,) of bool, optional
+        x outside X at some saved time (a member that did is not decided here).
+    """
+    ok = np.asarray(solver_ok, dtype=bool).reshape(-1).copy()
+    B = ok.size
+    tv = np.asarray(theta_v, dtype=float).reshape(B, -1)
+    tc = np.asarray(theta_c, dtype=float).reshape(B, -1)
+    ok &= np.isfinite(tv).all(axis=1) & np.isfinite(tc).all(axis=1)
+    if left_set is not None:
+        ok &= ~np.asarray(left_set, dtype=bool).reshape(-1)
+    learner = loop.controller.learner
+    if set_box is not None:  # set_excursions and trajectory_checks at the one sample x0
+        box = np.asarray(set_box, dtype=float)
+        x = np.asarray(x0, dtype=float).reshape(B, -1)
+        viol = np.maximum(box[:, 0] - x, x - box[:, 1]) / _widths(box)
+        ok &= ~((viol > 0).any(axis=1) | ~np.isfinite(x).all(axis=1))
+        ok &= np.isfinite(x).all(axis=1) & (x >= box[:, 0]).all(axis=1) & (x <= box[:, 1]).all(1)
+        cols = [np.asarray(a, dtype=float).reshape(B, -1) for a in terms[2:5]]
+        if any(c.shape[1] != 1 for c in cols):  # not one value per member: judge one by one
+            return [None] * B
+        g, f0, g0 = (c[:, 0] for c in cols)
+        nom = learner.nominal
+        with np.errstate(invalid="ignore", over="ignore"):
+            zero_g0 = np.isfinite(g0) & (g0 == 0.0)
+            wrong = np.isfinite(g) & np.isfinite(g0) & (g * g0 <= 0.0) & ~zero_g0
+            if loop.plant.p == 0:  # assess judges the plant's g only with z (z = 0 when p = 0)
+                ok &= ~wrong
+            ok &= ~zero_g0
+            for val, bound in ((f0, float(nom.Mf)), (g0, float(nom.Mg))):
+                ok &= ~(~np.isfinite(val) | (np.abs(val) > bound))
+    # policy_from_terms over the member axis
+    pts = np.asarray(learner.points)
+    v, a_cl, rms, q = (np.asarray(a, dtype=float) for a in policy)
+    v = v.reshape(B, -1)
+    rms, q = rms.reshape(B), q.reshape(B)
+    scale = max(float(np.abs(pts).max()), 1e-300)
+    away = np.linalg.norm(pts, axis=1) > 1e-12 * scale
+    if not away.any():
+        return [None] * B
+    ok &= np.isfinite(v[:, away]).all(axis=1)
+    k = np.argmin(np.where(away, v, np.inf), axis=1)
+    v_min = v[np.arange(B), k]
+    ok &= v_min > 0.0
+    a_cl = a_cl.reshape(B, pts.shape[1], pts.shape[1])
+    ok &= np.isfinite(a_cl).all(axis=(1, 2))
+    eig = np.full(B, np.nan)
+    if ok.any():
+        eig[ok] = np.linalg.eigvals(a_cl[ok]).real.max(axis=1)
+    with np.errstate(invalid="ignore"):
+        ok &= eig < 0.0
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        rel = np.where(q > 0, rms / q, rms)
+    # a4_failure over the member axis
+    e = np.asarray(a4_eig, dtype=float).reshape(B, -1)
+    lo, hi = e[:, 0], e[:, -1]
+    with np.errstate(invalid="ignore", over="ignore"):
+        ok &= np.isfinite(e).all(axis=1) & (hi > 0.0) & (lo > A4_REL_TOL * hi)
+    back = True if set_box is not None else None
+    out: list[Assessment | None] = [None] * B
+    for i in np.nonzero(ok)[0].tolist():
+        r = float(rel[i])
+        checks = {
+            "x_returned_to_set": back,
+            "x_left_set_final_at": None,
+            "v_positive_on_grid": True,
+            "v_min_on_grid": float(v_min[i]),
+            "policy_max_real_eig": float(eig[i]),
+            "policy_stabilising": True,
+            "bellman_rms_rel_final": r if math.isfinite(r) else None,
+        }
+        out[i] = Assessment("ok", [], checks, None)
+    return out
 
 
 def converged(checks: dict[str, Any], theta_err_rel: float | None) -> bool:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -58,9 +59,11 @@ from esorl._loops.status import (
     _policy_terms,
     assess,
     block_terms,
+    clean_verdicts,
     converged,
     policy_from_terms,
     solver_status,
+    trajectory_terms,
 )
 from esorl._loops.types import LoopState, RawSolution
 
@@ -753,62 +756,114 @@ def _row(tree: Any, i: int) -> Any:
     return jax.tree_util.tree_map(lambda a: a[i], tree)
 
 
+#: Members per call of :func:`esorl._loops.status.trajectory_terms` in a summary block (those
+#: that left X): one compiled shape, and about 1/30 of the memory of the whole block at once.
+_TRAJ_CHUNK = 32
+
+
 def _summary_rows(
-    s: Any, shown: Mapping[str, np.ndarray], n: int, base: BatchResult, ts: np.ndarray
+    s: Any,
+    shown: Mapping[str, np.ndarray],
+    n: int,
+    base: BatchResult,
+    ts: np.ndarray,
+    vectorised: bool = True,
 ) -> tuple[dict[str, Any], list[Assessment]]:
-    """Verdicts and columns of one block's ``n`` members (the first ``n`` rows of ``s``)."""
+    """Verdicts and columns of one block's ``n`` members (the first ``n`` rows of ``s``).
+
+    The members that pass every check get their verdict for the whole block at once
+    (:func:`esorl._loops.status.clean_verdicts`); the others, and all of them with ``vectorised``
+    false, one by one through :func:`esorl._loops.status.assess` (the same verdicts either way).
+    """
     # the model terms at each member's first saved state and the A4 eigenvalues at its final Θc,
     # for the whole (padded) block in one call: per member they were two compiled calls (1.3 ms)
     terms_b, eigs_b = block_terms(
         base.loop, jnp.full(s.x.shape[0], ts[0]), jnp.asarray(s.x)[:, 0, :],
         jnp.asarray(s.theta_c_last),
     )  # fmt: skip
-    terms = tuple(np.asarray(a) for a in terms_b)
-    eigs = np.asarray(eigs_b)
+    terms = tuple(np.asarray(a)[:n] for a in terms_b)
+    eigs = np.asarray(eigs_b)[:n]
     s = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], s)
-    pts = np.asarray(base.loop.controller.learner.points)
-    verdicts: list[Assessment] = []
-    conv: list[bool] = []
-    ref = base.theta_ref
-    for i in range(n):
-        # solver_status reads the final state only to name the diverged components
-        y_i = _row(s.y_end, i) if bool(s.diverged[i]) else None
-        raw_i = RawSolution(
-            None, y_i, s.t_end[i], s.t_gamma[i], s.diverged[i], s.result_ok[i],  # type: ignore[arg-type]
-            s.num_steps[i], s.result[i],
+    if vectorised:
+        verdicts = clean_verdicts(
+            base.loop, ~s.diverged & s.result_ok, base.set_box, s.x[:, 0, :], s.theta_v_last,
+            s.theta_c_last, s.policy, terms, eigs, left_set=s.left_set,
         )  # fmt: skip
-        t_end = float(s.t_end[i])
-        solver = solver_status(base.loop, raw_i, t_end, base.t_final, base.options)
-        tv, tc = s.theta_v_last[i], s.theta_c_last[i]
-        if np.isfinite(tv).all() and np.isfinite(tc).all():
-            pc = policy_from_terms(pts, *(a[i] for a in s.policy))
-        else:
-            pc = PolicyChecks(None, None, None, None)  # as status.policy_checks
-        if base.set_box is not None and bool(s.left_set[i]):
-            k = int((ts <= t_end + 1e-12).sum()) - 1
-            t_i, x_i = ts[: k + 1], s.x[i, : k + 1]
-            terms_i = None
-        else:  # inside X at every saved time: the first sample says as much as all of them
-            t_i, x_i = ts[:1], s.x[i, :1]
-            terms_i = tuple(a[i : i + 1] for a in terms)
-        v = assess(base.loop, solver, t_i, x_i, base.set_box, tv, tc, policy=pc, terms=terms_i,
-                   a4_eig=eigs[i])  # fmt: skip
-        verdicts.append(v)
-        err = None
-        if ref is not None:
-            err = float(np.abs(tc - ref).max() / np.abs(ref).max())
-        conv.append(converged(v.checks, err))
+    else:
+        verdicts = [None] * n
+    pts = np.asarray(base.loop.controller.learner.points)
+    rest = [i for i in range(n) if verdicts[i] is None]
+    traj: dict[int, tuple[np.ndarray, ...]] = {}
+    left = (
+        [i for i in rest if base.set_box is not None and bool(s.left_set[i])] if vectorised else []
+    )
+    for c in range(0, len(left), _TRAJ_CHUNK):
+        # the model along the saved x(t) of the members that left X (trajectory_checks judges
+        # every saved state of theirs), _TRAJ_CHUNK members per call (one compiled shape)
+        part = left[c : c + _TRAJ_CHUNK]
+        rows = part + [part[-1]] * (_TRAJ_CHUNK - len(part))
+        got = trajectory_terms(base.loop, ts, s.x[rows])
+        for j, i in enumerate(part):
+            traj[i] = tuple(a[j] for a in got)
+    for i in rest:
+        verdicts[i] = _summary_verdict(s, i, base, ts, pts, terms, eigs, traj.get(i))
+    ref = base.theta_ref
+    errs: list[float | None] = [None] * n
+    if ref is not None:
+        errs = (np.abs(s.theta_c_last - ref).max(axis=1) / np.abs(ref).max()).tolist()
+    done: list[Assessment] = verdicts  # type: ignore[assignment]
+    conv = [converged(v.checks, e) for v, e in zip(done, errs, strict=True)]
     tc_end = np.asarray(s.y_end.ctrl.theta_c)
     err_end = t_conv = None
     if ref is not None:
         err_end = np.abs(tc_end - ref).max(axis=1) / np.abs(ref).max()
         t_conv = np.asarray(s.t_conv, dtype=float)
     cols = _columns(
-        {k: np.asarray(v)[:n] for k, v in shown.items()}, verdicts, conv, s.t_end, tc_end,
+        {k: np.asarray(v)[:n] for k, v in shown.items()}, done, conv, s.t_end, tc_end,
         err_end, t_conv, np.asarray(s.y_end.J), s.u_absmax, np.asarray(s.y_end.x), s.t_gamma,
         s.num_steps,
     )  # fmt: skip
-    return cols, verdicts
+    return cols, done
+
+
+def _summary_verdict(
+    s: Any, i: int, base: BatchResult, ts: np.ndarray, pts: np.ndarray, terms: tuple[Any, ...],
+    eigs: np.ndarray, traj: tuple[np.ndarray, ...] | None = None,
+) -> Assessment:  # fmt: skip
+    """Member ``i`` of a summary block through :func:`esorl._loops.status.assess` (``traj``:
+    the model terms along its saved x(t), :func:`esorl._loops.status.trajectory_terms`; None:
+    computed here, when it left X)."""
+    # solver_status reads the final state only to name the diverged components
+    y_i = _row(s.y_end, i) if bool(s.diverged[i]) else None
+    raw_i = RawSolution(
+        None, y_i, s.t_end[i], s.t_gamma[i], s.diverged[i], s.result_ok[i],  # type: ignore[arg-type]
+        s.num_steps[i], s.result[i],
+    )  # fmt: skip
+    t_end = float(s.t_end[i])
+    solver = solver_status(base.loop, raw_i, t_end, base.t_final, base.options)
+    tv, tc = s.theta_v_last[i], s.theta_c_last[i]
+    if np.isfinite(tv).all() and np.isfinite(tc).all():
+        pc = policy_from_terms(pts, *(a[i] for a in s.policy))
+    else:
+        pc = PolicyChecks(None, None, None, None)  # as status.policy_checks
+    if base.set_box is not None and bool(s.left_set[i]):
+        k = int((ts <= t_end + 1e-12).sum()) - 1
+        t_i, x_i = ts[: k + 1], s.x[i, : k + 1]
+        terms_i = None if traj is None else tuple(a[: k + 1] for a in traj)
+    else:  # inside X at every saved time: the first sample says as much as all of them
+        t_i, x_i = ts[:1], s.x[i, :1]
+        terms_i = tuple(a[i : i + 1] for a in terms)
+    return assess(base.loop, solver, t_i, x_i, base.set_box, tv, tc, policy=pc, terms=terms_i,
+                  a4_eig=eigs[i])  # fmt: skip
+
+
+def summary_block_size(members: int, block: int, n_dev: int) -> int:
+    """Members per compiled call of :func:`simulate_summary`: the ``ceil(members / block)`` blocks
+    made equal (a multiple of ``n_dev``), so the last one is not mostly padding (10 000 members
+    in blocks of at most 1024: ten of 1000, not 240 padded members solved for nothing)."""
+    k = -(-members // block)
+    size = -(-members // k)
+    return size + (-size) % n_dev
 
 
 def simulate_summary(
@@ -831,15 +886,17 @@ def simulate_summary(
     same size); each block's solve reduces its saved series on the device to the columns of
     :meth:`BatchResult.table` (status by the rules of a single run, :func:`esorl._loops.status.
     assess`; final Θc error, 1 % convergence time, J, max |u|, ...), so memory is bounded by the
-    block, not by the number of members. The next block is dispatched before the previous one's
-    rows are built and written.
+    block, not by the number of members. A block's rows are built and written on a worker thread
+    while the next block is solved; the members that pass every check get their status for the
+    whole block at once (:func:`esorl._loops.status.clean_verdicts`), the others one by one.
 
     Parameters
     ----------
     source, members, t_final, options, save_dt, devices, chunk, set_box
         As :func:`simulate_batch`.
     block : int
-        Members per compiled call (memory: about ``block`` × saved x(t) + the summaries).
+        At most this many members per compiled call (memory: about ``block`` × saved x(t) + the
+        summaries); the blocks are made equal (:func:`summary_block_size`).
     parquet : path, optional
         Stream the table to this Parquet file, one row group per block, as blocks finish (needs
         pyarrow: ``pip install esorl[table]``).
@@ -876,9 +933,8 @@ def simulate_summary(
     loop = ClosedLoop(plant, exp.controller)
     y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
     ts = save_times(T, opts.save_dt)
-    size = min(block, B)
-    n_dev = _devices(devices, size)
-    size += (-size) % n_dev
+    n_dev = _devices(devices, min(block, B))
+    size = summary_block_size(B, block, n_dev)
     box = _box(exp, set_box)
     base = BatchResult(
         members={}, ts=ts, raw=None, u_absmax=np.zeros(0), t_final=T, options=opts,  # type: ignore[arg-type]
@@ -903,36 +959,51 @@ def simulate_summary(
     import pandas as pd
 
     frames, ends, walls = [], [], []
+    done = [0]
+
+    def finish(cur: Any, lo: int) -> tuple[int, Any, Any]:
+        """Block ``lo``'s rows (and its Parquet row group), on the worker thread."""
+        nonlocal writer
+        n = min(size, B - lo)
+        part = {k: np.asarray(v)[lo : lo + n] for k, v in shown.items()}
+        cols, _ = _summary_rows(cur, part, n, base, ts)
+        frame = pd.DataFrame({"member": np.arange(lo, lo + n), **cols})
+        if parquet is not None:
+            tab = pa.Table.from_pandas(frame, preserve_index=False)
+            if writer is None:
+                writer = pq.ParquetWriter(str(parquet), tab.schema)
+            writer.write_table(tab.cast(writer.schema))
+        return n, frame, jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], cur.y_end)
+
+    def collect(res: tuple[int, Any, Any]) -> None:
+        n, frame, end = res
+        frames.append(frame)
+        ends.append(end)
+        done[0] += n
+        if progress is not None:
+            progress(done[0], B)
+
+    # A block's rows are built on a worker thread while the caller's thread runs the next
+    # block's solve (the compiled call waits for its result, without the GIL).
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="esorl-summary-rows")
+    pending = None
     t0 = last = time.perf_counter()
     starts = list(range(0, B, size))
-    nxt = dispatch(starts[0])
-    done = 0
     try:
-        for j, lo in enumerate(starts):
-            cur = nxt
+        for lo in starts:
+            cur = dispatch(lo)
             jax.block_until_ready(cur)
             now = time.perf_counter()
             walls.append(now - last)
             last = now
-            if j + 1 < len(starts):
-                nxt = dispatch(starts[j + 1])  # the device works while this block is written
-            n = min(size, B - lo)
-            part = {k: np.asarray(v)[lo : lo + n] for k, v in shown.items()}
-            cols, _ = _summary_rows(cur, part, n, base, ts)
-            cols = {"member": np.arange(lo, lo + n), **cols}
-            frame = pd.DataFrame(cols)
-            if parquet is not None:
-                tab = pa.Table.from_pandas(frame, preserve_index=False)
-                if writer is None:
-                    writer = pq.ParquetWriter(str(parquet), tab.schema)
-                writer.write_table(tab.cast(writer.schema))
-            frames.append(frame)
-            ends.append(jax.tree_util.tree_map(lambda a, n=n: np.asarray(a)[:n], cur.y_end))
+            if pending is not None:
+                collect(pending.result())
+            pending = pool.submit(finish, cur, lo)
             del cur
-            done += n
-            if progress is not None:
-                progress(done, B)
+        assert pending is not None
+        collect(pending.result())
     finally:
+        pool.shutdown(wait=True)
         if writer is not None:
             writer.close()
     wall = time.perf_counter() - t0

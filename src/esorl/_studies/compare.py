@@ -58,6 +58,7 @@ from esorl._loops.sampled_baselines import (
     sampled_warnings,
 )
 from esorl._loops.simulate import SolverOptions, save_times, solve, step_budget
+from esorl._loops.status import set_excursions
 from esorl._loops.types import LoopState
 from esorl._studies import compare_report, peers_history
 from esorl._studies.peers_history import LABEL as HISTORY_LABEL
@@ -392,7 +393,22 @@ def compare(
         rl_runs, meta_rl = _rl_runs(exp, rl_options or RlOptions(), T, b)
         runs.extend(rl_runs)
         meta.setdefault("peers", {})["rl"] = meta_rl
+    for r in (*runs, *study, *observer_runs):
+        r.status = judged_on_set(r.status, r.series, exp.set_box)
     return Comparison(exp.name, runs, study, observer_runs, meta)
+
+
+def judged_on_set(status: str, series: dict[str, np.ndarray], box: Any) -> str:
+    """A row's status with the set X judged too: an ``"ok"`` run whose state left X and did not
+    come back (:func:`esorl._loops.status.set_excursions`: outside X at the end or during the last
+    10 % of the run) gets the cause, time and value instead, as ``esorl run`` reports it (``"left
+    X at t = 4.1 s: x1 = -3.2 (still outside at t = 10 s: x1 = -2.2e4)"``). Runs that stopped
+    (diverged, solver) keep their status; a run without a saved x, or no X, is left alone."""
+    if status != "ok" or box is None or "x" not in series or "t" not in series:
+        return status
+    b = np.asarray(box, dtype=float)
+    fail = set_excursions(series["t"], series["x"], b).failure(b)
+    return status if fail is None else fail
 
 
 def _history_runs(
