@@ -137,6 +137,7 @@ def switched_rk4(f: Any, s: StepState, h: Array, t: Array, gb: Any) -> StepState
     smaller, while a sub-step without a crossing costs one RK4 step as before.
     """
     cand = rk4(f(s.active), s.ctrl, h)
+    # ‖Γ‖ (an eigenvalue solve) only while the Γ law is on: frozen sub-steps skip it
     cross = s.active & (gamma_norm(cand.Gamma) > gb)
 
     def crossed(_):
@@ -250,6 +251,18 @@ def _i(x: int) -> Array:
 _T, _F = jnp.asarray(np.bool_(True)), jnp.asarray(np.bool_(False))
 
 
+def _host(x: float) -> np.ndarray:
+    """A float64 0-d NumPy array for a step call's scalars (y, t, dt, u_applied): the abstract
+    value of :func:`_f` (so the same compiled step), without a device transfer of its own (about
+    0.4 µs against 40 µs for ``jnp.asarray``; a step passes five)."""
+    return np.asarray(x, dtype=np.float64)
+
+
+_HT, _NO = np.asarray(True), (np.asarray(False), np.asarray(0.0))
+#: What a step call takes for its array arguments: a JAX array, or a NumPy one (:func:`_host`).
+Arg = Array | np.ndarray
+
+
 def initial_step_state(state0: ControllerState, gamma_bound: float) -> StepState:
     c = ControllerState(*(jnp.asarray(a, dtype=float) for a in state0))
     return StepState(
@@ -311,7 +324,7 @@ class SampledShell:
     t: float
     _eps: float
     _s: StepState
-    _prev: tuple[StepState, Array, float, float] | None
+    _prev: tuple[StepState, Arg, float, float] | None
     #: whether ``u_applied`` redoes the previous sample with the held scheme (an ESO to correct)
     _redo_held = True
 
@@ -331,25 +344,24 @@ class SampledShell:
         """The longest sample one call accepts (s): :data:`MAX_SUBSTEPS` sub-steps of ε/5."""
         return MAX_SUBSTEPS * self._eps / 5.0
 
-    def _call(self, s: StepState, m: Array, t: Array, dt: Array, k: Array, last, hold):  # type: ignore[no-untyped-def]
+    def _call(self, s: StepState, m: Arg, t: Arg, dt: Arg, k: Arg, last, hold):  # type: ignore[no-untyped-def]
         """The compiled step from ``s`` with measurement ``m``: ``(s1, u, u_cmd, ok)``."""
         raise NotImplementedError
 
-    def _advance(self, m: Array, shown: Any, dt: float, u_applied: float | None) -> float:
+    def _advance(self, m: Arg, shown: Any, dt: float, u_applied: float | None) -> float:
         """One sample of length ``dt`` from the (checked) measurement ``m``; ``shown`` is what
         an error names. See :meth:`Controller.step`."""
         dtv = V.scalar("dt", dt, low=0.0, high=self.dt_max, high_open=False)
         ua = None if u_applied is None else V.scalar("u_applied", u_applied)
-        no = (_F, _f(0.0))
+        no, k = _NO, np.asarray(self.substeps_for(dtv), dtype=np.int64)
         s = self._s
         if ua is not None and self.observer == "held" and self._redo_held and self._prev:
             ps, pm, pt, pdt = self._prev  # redo the previous sample with the applied input
-            s, _, _, ok = self._call(
-                ps, pm, _f(pt), _f(pdt), _i(self.substeps_for(pdt)), no, (_T, _f(ua))
-            )
+            kp = np.asarray(self.substeps_for(pdt), dtype=np.int64)
+            s, _, _, ok = self._call(ps, pm, _host(pt), _host(pdt), kp, no, (_HT, _host(ua)))
             self._check(ok, "u_applied", ua)
-        last = no if ua is None else (_T, _f(ua))
-        s1, u, _, ok = self._call(s, m, _f(self.t), _f(dtv), _i(self.substeps_for(dtv)), last, no)
+        last = no if ua is None else (_HT, _host(ua))
+        s1, u, _, ok = self._call(s, m, _host(self.t), _host(dtv), k, last, no)
         self._check(ok, "y, dt", (shown, dtv))
         self._prev = (s, m, self.t, dtv)
         self._s = s1
@@ -363,7 +375,7 @@ class SampledShell:
                 "inputs for which the controller state stays finite (the step was not taken)",
             )  # fmt: skip
 
-    def _warm(self, m: Array) -> None:
+    def _warm(self, m: Arg) -> None:
         """Compile the step with a measurement shaped like ``m``; the state is not changed."""
         no = (_F, _f(0.0))
         jax.block_until_ready(self._call(self._s, m, _f(0.0), _f(self._eps), _i(4), no, no))
@@ -502,7 +514,7 @@ class Controller(SampledShell):
             state is then left as it was).
         """
         yv = V.scalar("y", y)
-        return self._advance(_f(yv), yv, dt, u_applied)
+        return self._advance(_host(yv), yv, dt, u_applied)
 
     def warmup(self) -> None:
         """Compile the step now (one compilation serves every y, dt, sub-step count and

@@ -70,9 +70,11 @@ from esorl._loops.plants import PlantVariant
 from esorl._loops.result import loop_series
 from esorl._loops.sampled import (
     MAX_SUBSTEPS,
+    Arg,
     SampledShell,
     StepState,
     _f,
+    _host,
     _pick,
     apply_actuator,
     initial_step_state,
@@ -303,15 +305,15 @@ class BaselineController(SampledShell):
         return _checked_step_jit(self.loop, s, m, t, dt, self.actuator, k, self.observer, last,
                                  hold)  # fmt: skip
 
-    def _measurement(self, y: Any) -> Array:
+    def _measurement(self, y: Any) -> Arg:
         p = self.loop.plant
         if self.measures == "y":
-            return _f(V.scalar("y", y))
+            return _host(V.scalar("y", y))
         if self.measures == "x":
             v = V.vector("y", y, p.n, what=f"the plant state x: {self.kind} measures x")
         else:
             v = V.vector("y", y, p.n + p.p, what=f"x and z stacked: {self.kind} measures both")
-        return jnp.asarray(np.asarray(v, dtype=np.float64))
+        return np.asarray(v, dtype=np.float64)
 
     def step(self, y: Any, dt: float, u_applied: float | None = None) -> float:
         """Advance by one sample of length ``dt`` from the measurement ``y``; return u.
