@@ -55,3 +55,19 @@ def git_rev() -> str:
                               text=True, cwd=RESULTS.parent).stdout.strip()  # fmt: skip
     except OSError:
         return "?"
+
+
+def solve_args(exp) -> tuple:
+    """The arguments ``esorl.simulate`` gives the compiled solve (``esorl._loops.simulate.
+    _solve_jit``) for one run of ``exp``: loop, initial state, save times, horizon, options and
+    step budget. The benchmarks that time the solve alone (``bench_scaling``, ``bench_points``)
+    lower, compile and call it on these."""
+    import jax.numpy as jnp
+
+    from esorl._loops.simulate import ClosedLoop, initial_loop_state, save_times, step_budget
+
+    opts, T = exp.options, exp.t_final
+    loop = ClosedLoop(exp.plant, exp.controller)
+    y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
+    ts = jnp.asarray(save_times(T, opts.save_dt))
+    return (loop, y0, ts, jnp.asarray(T), opts, step_budget(opts, T))

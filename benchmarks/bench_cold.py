@@ -155,6 +155,20 @@ def import_rows(tot: dict[str, float]) -> list[str]:
     return [f"| {k} | {v:.2f} | {100 * v / tot['total']:.0f} % |" for v, k in rows if v >= 0.01]
 
 
+def command_lines(rows: list[str], summary: str, how: str = "") -> list[str]:
+    """The command table of :func:`command_table` with its heading and summary, as lines."""
+    return [
+        "`esorl run examples/example1.toml --no-figures`, wall clock of the command "
+        f"({how}Python start-up, CLI, summary table and the process's exit included):",
+        "",
+        "| persistent compile cache | runs [s] | best [s] | median [s] |",
+        "|---|---|---|---|",
+        *rows,
+        "",
+        summary,
+    ]
+
+
 def command_table(repeats: int = 3) -> tuple[list[str], str]:
     """The command's wall clock in each cache setting, interleaved: table rows and a summary."""
     cmd: dict[str, list[float]] = {}
@@ -386,15 +400,7 @@ def main() -> None:
         text = "\n".join([
             f"Machine: {machine()}",
             "",
-            "`esorl run examples/example1.toml --no-figures`, wall clock of the command "
-            "(`python benchmarks/bench_cold.py --commands`; Python start-up, CLI, summary table "
-            "and the process's exit included):",
-            "",
-            "| persistent compile cache | runs [s] | best [s] | median [s] |",
-            "|---|---|---|---|",
-            *cmd_rows,
-            "",
-            cmd_summary,
+            *command_lines(cmd_rows, cmd_summary, "`python benchmarks/bench_cold.py --commands`; "),
         ])  # fmt: skip
         print(text)
         write_section("bench_cold_commands", "## Start of `esorl run` (issue 15 item 5)\n\n" + text)
@@ -465,14 +471,7 @@ def main() -> None:
         f"{seq_total:.2f} → {tuned_total:.2f} s. Warm cache total {warm_total:.2f} s "
         f"({base_total / warm_total:.2f}x against XLA's defaults without a cache).",
         "",
-        "`esorl run examples/example1.toml --no-figures`, wall clock of the command (Python "
-        "start-up, CLI, summary table and the process's exit included):",
-        "",
-        "| persistent compile cache | runs [s] | best [s] | median [s] |",
-        "|---|---|---|---|",
-        *cmd_rows,
-        "",
-        cmd_summary,
+        *command_lines(cmd_rows, cmd_summary),
     ])  # fmt: skip
     tot = imports()
     text += "\n".join([

@@ -43,21 +43,12 @@ def sets(n: int, l: int, box: list) -> list[tuple[str, dict]]:
 def prepare(exp) -> dict:
     """Compile the solve of one experiment (as ``bench_scaling.timed``) and run it once."""
     import jax
-    import jax.numpy as jnp
+    from _report import solve_args
 
-    from esorl._loops.simulate import (
-        ClosedLoop,
-        _solve_jit,
-        initial_loop_state,
-        save_times,
-        step_budget,
-    )
+    from esorl._loops.simulate import _solve_jit
 
-    opts, T = exp.options, exp.t_final
-    loop = ClosedLoop(exp.plant, exp.controller)
-    y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
-    ts = jnp.asarray(save_times(T, opts.save_dt))
-    args = (loop, y0, ts, jnp.asarray(T), opts, step_budget(opts, T))
+    args = solve_args(exp)
+    ts = args[2]
     t0 = time.perf_counter()
     _solve_jit.lower(*args).compile()
     compile_s = time.perf_counter() - t0

@@ -38,21 +38,11 @@ BASES = {
 
 def timed(exp, repeats: int = 3) -> dict:
     import jax
-    import jax.numpy as jnp
+    from _report import solve_args
 
-    from esorl._loops.simulate import (
-        ClosedLoop,
-        _solve_jit,
-        initial_loop_state,
-        save_times,
-        step_budget,
-    )
+    from esorl._loops.simulate import _solve_jit
 
-    opts, T = exp.options, exp.t_final
-    loop = ClosedLoop(exp.plant, exp.controller)
-    y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
-    ts = jnp.asarray(save_times(T, opts.save_dt))
-    args = (loop, y0, ts, jnp.asarray(T), opts, step_budget(opts, T))
+    args = solve_args(exp)
     t0 = time.perf_counter()
     lowered = _solve_jit.lower(*args)
     t1 = time.perf_counter()
@@ -139,21 +129,11 @@ def solve_cost(exp, repeats: int = 2) -> dict:
     compile, per accepted + rejected step (``num_steps``). ``again``: one more timing.
     """
     import jax
-    import jax.numpy as jnp
+    from _report import solve_args
 
-    from esorl._loops.simulate import (
-        ClosedLoop,
-        _solve_jit,
-        initial_loop_state,
-        save_times,
-        step_budget,
-    )
+    from esorl._loops.simulate import _solve_jit
 
-    opts, T = exp.options, exp.t_final
-    loop = ClosedLoop(exp.plant, exp.controller)
-    y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
-    args = (loop, y0, jnp.asarray(save_times(T, opts.save_dt)), jnp.asarray(T), opts,
-            step_budget(opts, T))  # fmt: skip
+    args = solve_args(exp)
     t0 = time.perf_counter()
     comp = _solve_jit.lower(*args).compile()
     compile_s = time.perf_counter() - t0

@@ -328,6 +328,26 @@ class SampledShell:
     #: whether ``u_applied`` redoes the previous sample with the held scheme (an ESO to correct)
     _redo_held = True
 
+    def _configure(
+        self, state0: ControllerState, actuator: Actuator | None, substeps: int | None,
+        observer: str, eps: Any,
+    ) -> None:  # fmt: skip
+        """The settings every sampled controller checks and keeps (its constructor's)."""
+        if observer not in OBSERVERS:
+            raise V.fail("observer", observer, "one of " + ", ".join(map(repr, OBSERVERS)))
+        self.state0 = state0
+        self.actuator = actuator or Actuator()
+        self.substeps = (
+            None
+            if substeps is None
+            else int(
+                V.scalar("substeps", substeps, low=1, high=MAX_SUBSTEPS, low_open=False,
+                         high_open=False, integer=True)
+            )
+        )  # fmt: skip
+        self.observer = observer
+        self._eps = float(eps)
+
     def _reset_to(self, s0: StepState) -> None:
         self._s = s0
         self.t = 0.0
@@ -451,22 +471,10 @@ class Controller(SampledShell):
     ):
         if not isinstance(law, ControlLaw):
             raise V.fail("law", type(law).__name__, "an esorl.ControlLaw")
-        if observer not in OBSERVERS:
-            raise V.fail("observer", observer, "one of " + ", ".join(map(repr, OBSERVERS)))
         self.law = law
-        self.state0 = law.init_state() if state0 is None else state0
-        self.actuator = actuator or Actuator()
-        self.substeps = (
-            None
-            if substeps is None
-            else int(
-                V.scalar("substeps", substeps, low=1, high=MAX_SUBSTEPS, low_open=False,
-                         high_open=False, integer=True)
-            )
-        )  # fmt: skip
-        self.observer = observer
+        s0 = law.init_state() if state0 is None else state0
+        self._configure(s0, actuator, substeps, observer, law.eso.eps)
         self.config = config
-        self._eps = float(law.eso.eps)
         self.reset()
 
     @classmethod

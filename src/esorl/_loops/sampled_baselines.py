@@ -69,7 +69,6 @@ from esorl._loops.baselines import (
 from esorl._loops.plants import PlantVariant
 from esorl._loops.result import loop_series
 from esorl._loops.sampled import (
-    MAX_SUBSTEPS,
     Arg,
     SampledShell,
     StepState,
@@ -266,26 +265,14 @@ class BaselineController(SampledShell):
     ):
         if not isinstance(loop, BaselineLoop):
             raise V.fail("loop", type(loop).__name__, "a baseline loop (make_baseline)")
-        if observer not in LOOP_OBSERVERS:
-            raise V.fail("observer", observer, "one of " + ", ".join(map(repr, LOOP_OBSERVERS)))
         if actuator is not None and not isinstance(actuator, Actuator):
             raise V.fail("actuator", type(actuator).__name__, "an esorl Actuator")
         self.loop = loop
         self.kind = kind
-        self.state0 = loop.controller.init_state() if state0 is None else state0
-        self.actuator = actuator or Actuator()
-        self.substeps = (
-            None
-            if substeps is None
-            else int(
-                V.scalar("substeps", substeps, low=1, high=MAX_SUBSTEPS, low_open=False,
-                         high_open=False, integer=True)
-            )
-        )  # fmt: skip
-        self.observer = observer
+        s0 = loop.controller.init_state() if state0 is None else state0
+        self._configure(s0, actuator, substeps, observer, loop.controller.eso.eps)
         self.config = config
         self.omega_c = None if omega_c is None else float(omega_c)
-        self._eps = float(loop.controller.eso.eps)
         self._redo_held = loop.has_observer  # u_applied redoes a held sample only with an ESO
         self.reset()
 
