@@ -96,8 +96,8 @@ def test_bad_members_are_config_errors(example1, members):
 
 def test_summary_only_gives_the_full_batch_table(example1, x_batch, tmp_path):
     """simulate_summary reduces the series on the device, block by block (here 2 members per
-    block, the last block padded), and streams the table to Parquet: the same status strings,
-    checks, errors, convergence times and final states as the full batch's table."""
+    block, the last block padded), and streams the table to Parquet: with ``specialise=False``
+    (the full batch's compiled program) the very table of the full batch, value for value."""
     import pandas as pd
 
     from esorl._studies.batch import simulate_summary
@@ -105,17 +105,11 @@ def test_summary_only_gives_the_full_batch_table(example1, x_batch, tmp_path):
     opts = dataclasses.replace(example1.options, divergence_bound=50.0)
     seen = []
     s = simulate_summary(example1, X_MEMBERS, options=opts, save_dt=0.05, block=2,
-                         parquet=tmp_path / "m.parquet",
+                         parquet=tmp_path / "m.parquet", specialise=False,
                          progress=lambda d, t: seen.append((d, t)))  # fmt: skip
     full, summ = x_batch.table(), s.table()
     assert s.blocks == 3 and seen == [(2, 5), (4, 5), (5, 5)]
-    assert list(summ.columns) == list(full.columns)
-    for col in full.columns:
-        a, b = full[col], summ[col]
-        if a.dtype.kind == "f":
-            assert np.allclose(a.to_numpy(float), b.to_numpy(float), rtol=1e-9, equal_nan=True)
-        else:
-            assert list(a.astype(str)) == list(b.astype(str)), col
+    pd.testing.assert_frame_equal(summ, full, check_exact=True)
     assert summ["status"][4].startswith("diverged at t = ")
     assert "x left X and came back" in summ["warnings"][3]  # the corner members leave X briefly
     assert np.allclose(s.theta_c(), x_batch.theta_c(), rtol=1e-9)
@@ -124,8 +118,66 @@ def test_summary_only_gives_the_full_batch_table(example1, x_batch, tmp_path):
     assert list(streamed["status"]) == list(full["status"])
 
 
+def test_a_specialised_summary_agrees_with_the_full_batch_to_rounding(example1, x_batch):
+    """The default summary compiles the solve with the study's shared values as constants (XLA
+    folds the data grid's terms): the same statuses and warnings as the full batch, Θc of the
+    members that stayed in X to 1e-12, and J, max |u|, the step counts, which go through the
+    ESO's peaking, to rounding amplified by it (1e-4, a few steps in a thousand); the member that
+    diverges, diverges at the same time to 1e-4."""
+    from esorl._studies.batch import simulate_summary
+
+    opts = dataclasses.replace(example1.options, divergence_bound=50.0)
+    summ = simulate_summary(example1, X_MEMBERS, options=opts, save_dt=0.05, block=2).table()
+    full = x_batch.table()
+    assert list(summ.columns) == list(full.columns)
+    for col in ("status", "warnings", "converged"):
+        assert list(summ[col].astype(str)) == list(full[col].astype(str)), col
+    tc = [f"theta_c[{i}]" for i in range(3)]
+    assert np.allclose(summ[tc][:4], full[tc][:4], rtol=1e-12, atol=0)
+    for col in ("J", "J_u0", "u_absmax", "t_end", "gamma_freeze_t"):
+        assert np.allclose(summ[col], full[col], rtol=1e-4, atol=0), col
+    steps_s, steps_f = summ["n_steps"].to_numpy(), full["n_steps"].to_numpy()
+    assert (np.abs(steps_s - steps_f) <= 0.02 * steps_f).all()
+
+
 def test_summary_bad_block_is_a_config_error(example1):
     from esorl._studies.batch import simulate_summary
 
     with pytest.raises(ConfigError, match="block"):
         simulate_summary(example1, {"initial.x": [[0.5, 0.5]]}, block=0)
+
+
+def test_a_summary_judges_each_member_with_its_own_bounds_along_its_trajectory(example1):
+    """A member whose M_g = 2.5 is below sup_X |g0| = 3 (Example 1's g0 = cos 2x1 + 2) gets the
+    full batch's warning "g0 beyond its bound inside X" although g0 is within 2.5 at its first
+    sample: the summary judges it with its own M_g and on every saved state in X, as the full
+    batch does; the member with the TOML's M_g = 3 gets none."""
+    from esorl._studies.batch import simulate_summary
+
+    members = {"nominal.Mg": [3.0, 2.5], "initial.x": [[1.5, 1.5], [1.5, 1.5]]}
+    full = simulate_batch(example1, members, save_dt=0.05, t_final=5.0).table()
+    assert full["warnings"][0] == ""
+    assert full["warnings"][1].startswith("g0 beyond its bound inside X: |g0| = 3 at t = ")
+    assert "> M_g = 2.5" in full["warnings"][1]
+    for specialise in (True, False):
+        s = simulate_summary(example1, members, save_dt=0.05, t_final=5.0, specialise=specialise)
+        summ = s.table()
+        assert list(summ["status"]) == list(full["status"])
+        assert list(summ["warnings"]) == list(full["warnings"])
+
+
+def test_a_summary_gives_the_peaking_warning_of_a_member_without_output_bounds(example1):
+    """A corner member with no ESO output bound (observer.M = inf) leaves X through the ESO's
+    peaking: the summary words it as the full batch does ("the ESO's peaking reaches the
+    plant"), and the member with the TOML's M = 2 gets only the excursion."""
+    from esorl._studies.batch import simulate_summary
+
+    inf = float("inf")
+    members = {"observer.M": [[2.0, 2.0, 2.0], [inf, inf, inf]],
+               "initial.x": [[-2.0, 2.0], [-2.0, 2.0]]}  # fmt: skip
+    full = simulate_batch(example1, members, save_dt=0.05, t_final=5.0).table()
+    assert "peaking" not in full["warnings"][0]
+    assert "the ESO's peaking reaches the plant" in full["warnings"][1]
+    for specialise in (True, False):
+        s = simulate_summary(example1, members, save_dt=0.05, t_final=5.0, specialise=specialise)
+        assert list(s.table()["warnings"]) == list(full["warnings"])

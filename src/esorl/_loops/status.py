@@ -505,15 +505,16 @@ def block_terms(loop: AbstractLoop, t: Array, x: Array, theta_c: Array) -> tuple
     return _model_terms(loop, t, x, z), eig
 
 
-def trajectory_terms(loop: AbstractLoop, t: Any, x: Any) -> tuple[np.ndarray, ...]:
+def trajectory_terms(loop: AbstractLoop, t: Any, x: Any, z: Any = None) -> tuple[np.ndarray, ...]:
     """:func:`_model_terms` at every saved sample of B members at once (``t`` (T,), ``x``
-    (B, T, n), z = 0): ω, f, g, f0, g0, each (B, T, ...). One compiled call for a block's members
-    that left X, whose :func:`trajectory_checks` judge every saved state, instead of one per
-    member (``terms[j][i, :k]`` for member ``i``'s first ``k`` samples)."""
+    (B, T, n), ``z`` (B, T, p), default 0): ω, f, g, f0, g0, each (B, T, ...). One compiled call
+    for a block's members judged on every saved state (:func:`trajectory_checks`), instead of
+    one per member (``terms[j][i, :k]`` for member ``i``'s first ``k`` samples)."""
     x = np.asarray(x, dtype=float)
     B, T = x.shape[0], x.shape[1]
     tt = np.broadcast_to(np.asarray(t, dtype=float), (B, T)).reshape(-1)
-    z = np.zeros((B * T, loop.plant.p))
+    p = loop.plant.p
+    z = np.zeros((B * T, p)) if z is None else np.asarray(z, dtype=float).reshape(B * T, p)
     out = _model_terms(loop, tt, x.reshape(B * T, -1), z)
     return tuple(np.asarray(a).reshape((B, T) + np.shape(a)[1:]) for a in out)
 

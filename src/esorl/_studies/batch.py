@@ -19,8 +19,10 @@ groups members by shape and runs one batch per group.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -34,6 +36,7 @@ from jax import Array
 
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
+from esorl._base.export_cache import Unkeyable, fingerprint
 from esorl._base.options import (
     DEFAULT_THETA0_UNIFORM,
     GAIN_KEYS,
@@ -658,11 +661,16 @@ class _Summary(eqx.Module):
     theta_c_last: Array
     policy: tuple[Array, Array, Array, Array]  # the terms of status.policy_checks there
     left_set: Array  # x outside X at some saved time up to the stop (status.set_excursions)
+    model_flag: Array  # a model check of status.trajectory_checks fails at a saved state in X
     t_conv: Array  # convergence time (1 %) as BatchResult.convergence_time; NaN without Θ*
     x: Array  # saved x(t), (T, n)
+    z: Array  # saved z(t), (T, p)
+    xhat: Array  # saved x̂(t), (T, n+1), for the peaking warning; (0, n+1) when it cannot fire
 
 
-def _one_summary(loop, y0, vals, ts, t_final, opts, max_steps, vectorised, box, ref, tol):
+def _one_summary(
+    loop, y0, vals, ts, t_final, opts, max_steps, vectorised, box, ref, tol, keep_xhat=False
+):
     raw, u_absmax = _one(loop, y0, vals, ts, t_final, opts, max_steps, vectorised)
     lp, _ = _member(loop, y0, vals)
     valid = ts <= raw.t_end + 1e-12
@@ -673,14 +681,15 @@ def _one_summary(loop, y0, vals, ts, t_final, opts, max_steps, vectorised, box, 
     policy = _policy_terms(
         lp.controller.learner, jnp.where(finite, tv, 0.0), jnp.where(finite, tc, 0.0)
     )
-    x = raw.ys.x
+    x, z = raw.ys.x, raw.ys.z
     if box is None:
-        left = jnp.asarray(False)
+        left = flag = jnp.asarray(False)
     else:
         width = jnp.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
         viol = jnp.maximum(box[:, 0] - x, x - box[:, 1]) / width
         out = jnp.any(viol > 0, axis=1) | ~jnp.all(jnp.isfinite(x), axis=1)
         left = jnp.any(out & valid)
+        flag = _model_flag(lp, ts, x, z, box, valid)
     if ref is None:
         t_conv = jnp.asarray(jnp.nan)
     else:
@@ -692,20 +701,112 @@ def _one_summary(loop, y0, vals, ts, t_final, opts, max_steps, vectorised, box, 
         t_conv = jnp.where(last_bad < 0, ts[0], jnp.where(last_bad < ts.shape[0] - 1, nxt, jnp.nan))
     return _Summary(
         raw.y_end, raw.t_end, raw.t_gamma, raw.diverged, raw.result_ok, raw.num_steps,
-        raw.result, u_absmax, tv, tc, policy, left, t_conv, x,
+        raw.result, u_absmax, tv, tc, policy, left, flag, t_conv, x, z,
+        c.xhat if keep_xhat else c.xhat[:0],
     )  # fmt: skip
 
 
-def _summary_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol):
-    """:func:`_batch_impl` with :func:`_one_summary` per member."""
+def _model_flag(lp: ClosedLoop, ts: Array, x: Array, z: Array, box: Array, valid: Array) -> Array:
+    """Whether :func:`esorl._loops.status.trajectory_checks` (with the saved z) finds a failure
+    or a warning at some saved state inside X: g0 = 0, the plant's g of the other sign or zero,
+    |f0| > M_f or |g0| > M_g, or f0, g0 not finite. Such a member is judged on its whole saved
+    trajectory, which words it; the others on their first sample."""
+    plant, nom = lp.plant, lp.controller.learner.nominal
+
+    def one(ti: Array, xi: Array, zi: Array) -> Array:
+        w = plant.disturbance(ti)
+        g, f0, g0 = plant.g(xi, zi, w, ti), nom.f0_raw(xi), nom.g0_raw(xi)
+        zero = jnp.isfinite(g0) & (g0 == 0.0)
+        wrong = jnp.isfinite(g) & jnp.isfinite(g0) & (g * g0 <= 0.0)
+        over_f = ~jnp.isfinite(f0) | (jnp.abs(f0) > nom.Mf)
+        over_g = ~jnp.isfinite(g0) | (jnp.abs(g0) > nom.Mg)
+        return zero | wrong | over_f | over_g
+
+    inside = (
+        jnp.all(jnp.isfinite(x), axis=1)
+        & jnp.all(x >= box[:, 0], axis=1)
+        & jnp.all(x <= box[:, 1], axis=1)
+    )
+    return jnp.any(jax.vmap(one)(ts, x, z) & inside & valid)
+
+
+def _summary_impl(
+    loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat=False
+):
+    """:func:`_batch_impl` with :func:`_one_summary` per member (``keep_xhat``: x̂(t) kept too, for
+    the peaking warning of the members that leave X)."""
 
     def member(v):
-        return _one_summary(loop, y0, v, ts, t_final, opts, max_steps, chunk > 1, box, ref, tol)
+        return _one_summary(
+            loop, y0, v, ts, t_final, opts, max_steps, chunk > 1, box, ref, tol, keep_xhat
+        )
 
     return _over_members(member, vals, n_dev, chunk)
 
 
 _summary_jit = eqx.filter_jit(_summary_impl)
+
+#: The specialised summary solves of :func:`_specialised` (the last few studies), by fingerprint.
+_SPECIALISED: OrderedDict[str, Callable[[dict[str, Array]], Any]] = OrderedDict()
+_SPECIALISED_KEEP = 4
+
+
+@eqx.filter_jit
+def _grid_cached(loop: ClosedLoop) -> ClosedLoop:
+    """The loop with its data grid's constants computed (one compiled program)."""
+    return loop.with_grid_cache()
+
+
+def grid_fixed(keys: Any) -> bool:
+    """Whether members that vary ``keys`` share the data grid's constants (:class:`~esorl.
+    PointData`: φ_x, f0, g0, Q at the points): every key but the nominal model's bounds."""
+    return not any(str(k).startswith("nominal.") for k in keys)
+
+
+#: Member keys that change what a member's verdict judges (the plant's g through ω, the nominal
+#: f0, g0 and their bounds, through μ the A4 eigenvalues: R, and the ESO output bounds of the
+#: peaking warning): a study that varies one judges each member with its own loop.
+VERDICT_KEYS = (
+    "nominal.Mf", "nominal.Mg", "nominal.sat_eps", "cost.R", "plant.disturbance_scale",
+    "observer.M",
+)  # fmt: skip
+
+
+def verdict_keys(keys: Any) -> list[str]:
+    """The keys among ``keys`` that change a member's verdict (:data:`VERDICT_KEYS`)."""
+    return [str(k) for k in keys if str(k) in VERDICT_KEYS]
+
+
+def _specialised(
+    loop, y0, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat, fixed
+):
+    """:func:`_summary_impl` compiled for this study: everything but the members' values is a
+    constant of the program (the loop, x(0) and the other defaults, the save times, the options),
+    and, when ``fixed`` (:func:`grid_fixed`), the data grid's constants too, so XLA folds them
+    into the right-hand side. Example 1: 4.1 -> 3.1 ms per member. The numbers are those of the
+    solve with the loop as an argument up to rounding (XLA reassociates products of constants):
+    Θc to about 1e-14; the adaptive steps then differ, and J and max |u|, which integrate the
+    ESO's peaking, to about 1e-5. One compile per study; the last few are kept."""
+    base = _grid_cached(loop) if fixed else loop
+    args = (base, y0, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat)
+    try:
+        key = fingerprint(args)
+    except Unkeyable:
+        key = None
+    if key is not None and key in _SPECIALISED:
+        _SPECIALISED.move_to_end(key)
+        return _SPECIALISED[key]
+
+    def run(vals: dict[str, Array]) -> Any:
+        return _summary_impl(base, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk, box,
+                             ref, tol, keep_xhat)  # fmt: skip
+
+    fn = jax.jit(run)
+    if key is not None:
+        _SPECIALISED[key] = fn
+        while len(_SPECIALISED) > _SPECIALISED_KEEP:
+            _SPECIALISED.popitem(last=False)
+    return fn
 
 
 @dataclass
@@ -768,26 +869,51 @@ def _summary_rows(
     base: BatchResult,
     ts: np.ndarray,
     vectorised: bool = True,
+    member_loops: list[ClosedLoop] | None = None,
 ) -> tuple[dict[str, Any], list[Assessment]]:
     """Verdicts and columns of one block's ``n`` members (the first ``n`` rows of ``s``).
 
     The members that pass every check get their verdict for the whole block at once
     (:func:`esorl._loops.status.clean_verdicts`); the others, and all of them with ``vectorised``
     false, one by one through :func:`esorl._loops.status.assess` (the same verdicts either way).
+    ``member_loops``: each member's own loop, for a study that varies what the verdict judges
+    (:func:`verdict_keys`): the members that are not clean are then judged with their loops, as
+    :meth:`BatchResult.verdicts` does, and every member's model terms and A4 eigenvalues come
+    from its loop; otherwise all are judged with ``base.loop``. (Which members are clean does
+    not depend on the loop: their model checks along the whole trajectory ran in the solve with
+    each member's own loop, ``model_flag``.)
     """
-    # the model terms at each member's first saved state and the A4 eigenvalues at its final Θc,
-    # for the whole (padded) block in one call: per member they were two compiled calls (1.3 ms)
-    terms_b, eigs_b = block_terms(
-        base.loop, jnp.full(s.x.shape[0], ts[0]), jnp.asarray(s.x)[:, 0, :],
-        jnp.asarray(s.theta_c_last),
-    )  # fmt: skip
-    terms = tuple(np.asarray(a)[:n] for a in terms_b)
-    eigs = np.asarray(eigs_b)[:n]
+    if member_loops is not None:
+        # the model terms and A4 eigenvalues of each member with its own loop: one call on the
+        # whole block per distinct loop (the block's compiled shape), its members' rows kept
+        args = (jnp.full(s.x.shape[0], ts[0]), jnp.asarray(s.x)[:, 0, :],
+                jnp.asarray(s.theta_c_last))  # fmt: skip
+        groups: dict[int, list[int]] = {}
+        for i in range(n):
+            groups.setdefault(id(member_loops[i]), []).append(i)
+        parts: list[Any] = [None] * n
+        for rows in groups.values():
+            terms_g, eig_g = block_terms(member_loops[rows[0]], *args)
+            here = [np.asarray(a) for a in terms_g]
+            eig = np.asarray(eig_g)
+            for i in rows:
+                parts[i] = ([a[i] for a in here], eig[i])
+        terms = tuple(np.stack([p[0][j] for p in parts]) for j in range(5))
+        eigs = np.stack([p[1] for p in parts])
+    else:
+        # the model terms at each member's first saved state and the A4 eigenvalues at its
+        # final Θc, for the whole (padded) block in one call: per member two calls (1.3 ms)
+        terms_b, eigs_b = block_terms(
+            base.loop, jnp.full(s.x.shape[0], ts[0]), jnp.asarray(s.x)[:, 0, :],
+            jnp.asarray(s.theta_c_last),
+        )  # fmt: skip
+        terms = tuple(np.asarray(a)[:n] for a in terms_b)
+        eigs = np.asarray(eigs_b)[:n]
     s = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], s)
     if vectorised:
         verdicts = clean_verdicts(
             base.loop, ~s.diverged & s.result_ok, base.set_box, s.x[:, 0, :], s.theta_v_last,
-            s.theta_c_last, s.policy, terms, eigs, left_set=s.left_set,
+            s.theta_c_last, s.policy, terms, eigs, left_set=s.left_set | s.model_flag,
         )  # fmt: skip
     else:
         verdicts = [None] * n
@@ -795,18 +921,21 @@ def _summary_rows(
     rest = [i for i in range(n) if verdicts[i] is None]
     traj: dict[int, tuple[np.ndarray, ...]] = {}
     left = (
-        [i for i in rest if base.set_box is not None and bool(s.left_set[i])] if vectorised else []
+        [i for i in rest if base.set_box is not None and _whole_trajectory(s, i)]
+        if vectorised and member_loops is None  # (own loops: each member's terms in assess)
+        else []
     )
     for c in range(0, len(left), _TRAJ_CHUNK):
-        # the model along the saved x(t) of the members that left X (trajectory_checks judges
-        # every saved state of theirs), _TRAJ_CHUNK members per call (one compiled shape)
+        # the model along the saved x(t), z(t) of the members judged on their whole trajectory
+        # (trajectory_checks judges every saved state of theirs), _TRAJ_CHUNK members per call
         part = left[c : c + _TRAJ_CHUNK]
-        rows = part + [part[-1]] * (_TRAJ_CHUNK - len(part))
-        got = trajectory_terms(base.loop, ts, s.x[rows])
+        padded = part + [part[-1]] * (_TRAJ_CHUNK - len(part))
+        got = trajectory_terms(base.loop, ts, s.x[padded], s.z[padded])
         for j, i in enumerate(part):
             traj[i] = tuple(a[j] for a in got)
     for i in rest:
-        verdicts[i] = _summary_verdict(s, i, base, ts, pts, terms, eigs, traj.get(i))
+        own = None if member_loops is None else member_loops[i]
+        verdicts[i] = _summary_verdict(s, i, base, ts, pts, terms, eigs, traj.get(i), own)
     ref = base.theta_ref
     errs: list[float | None] = [None] * n
     if ref is not None:
@@ -828,11 +957,12 @@ def _summary_rows(
 
 def _summary_verdict(
     s: Any, i: int, base: BatchResult, ts: np.ndarray, pts: np.ndarray, terms: tuple[Any, ...],
-    eigs: np.ndarray, traj: tuple[np.ndarray, ...] | None = None,
+    eigs: np.ndarray, traj: tuple[np.ndarray, ...] | None = None, loop: ClosedLoop | None = None,
 ) -> Assessment:  # fmt: skip
     """Member ``i`` of a summary block through :func:`esorl._loops.status.assess` (``traj``:
     the model terms along its saved x(t), :func:`esorl._loops.status.trajectory_terms`; None:
-    computed here, when it left X)."""
+    computed here, when it left X; ``loop``: the member's own loop, default ``base.loop``)."""
+    loop = base.loop if loop is None else loop
     # solver_status reads the final state only to name the diverged components
     y_i = _row(s.y_end, i) if bool(s.diverged[i]) else None
     raw_i = RawSolution(
@@ -840,21 +970,33 @@ def _summary_verdict(
         s.num_steps[i], s.result[i],
     )  # fmt: skip
     t_end = float(s.t_end[i])
-    solver = solver_status(base.loop, raw_i, t_end, base.t_final, base.options)
+    solver = solver_status(loop, raw_i, t_end, base.t_final, base.options)
     tv, tc = s.theta_v_last[i], s.theta_c_last[i]
     if np.isfinite(tv).all() and np.isfinite(tc).all():
         pc = policy_from_terms(pts, *(a[i] for a in s.policy))
     else:
         pc = PolicyChecks(None, None, None, None)  # as status.policy_checks
-    if base.set_box is not None and bool(s.left_set[i]):
+    xhat_i = None
+    if base.set_box is not None and _whole_trajectory(s, i):
+        # as the full batch judges a member: every saved state up to the stop, with z (and x̂)
         k = int((ts <= t_end + 1e-12).sum()) - 1
-        t_i, x_i = ts[: k + 1], s.x[i, : k + 1]
+        t_i, x_i, z_i = ts[: k + 1], s.x[i, : k + 1], s.z[i, : k + 1]
+        if s.xhat.shape[1] > 0:
+            xhat_i = s.xhat[i, : k + 1]
         terms_i = None if traj is None else tuple(a[: k + 1] for a in traj)
-    else:  # inside X at every saved time: the first sample says as much as all of them
-        t_i, x_i = ts[:1], s.x[i, :1]
+    else:  # inside X at every saved time, the model checks passing at all of them (model_flag
+        # false): the first sample says as much as all of them
+        t_i, x_i, z_i = ts[:1], s.x[i, :1], None
         terms_i = tuple(a[i : i + 1] for a in terms)
-    return assess(base.loop, solver, t_i, x_i, base.set_box, tv, tc, policy=pc, terms=terms_i,
-                  a4_eig=eigs[i])  # fmt: skip
+    return assess(loop, solver, t_i, x_i, base.set_box, tv, tc, policy=pc, terms=terms_i,
+                  a4_eig=eigs[i], z=z_i, xhat=xhat_i)  # fmt: skip
+
+
+def _whole_trajectory(s: Any, i: int) -> bool:
+    """Whether summary member ``i`` is judged on its whole saved trajectory (it left X, a model
+    check fails at a saved state in X, or its solver stopped): what decides its verdict is then
+    not at its first sample."""
+    return bool(s.left_set[i]) or bool(s.model_flag[i]) or not bool(s.result_ok[i])
 
 
 def summary_block_size(members: int, block: int, n_dev: int) -> int:
@@ -879,6 +1021,7 @@ def simulate_summary(
     set_box: Any = None,
     parquet: Any = None,
     progress: Callable[[int, int], None] | None = None,
+    specialise: bool = True,
 ) -> BatchSummary:
     """:func:`simulate_batch` for large studies: the members' table and final states only.
 
@@ -888,7 +1031,12 @@ def simulate_summary(
     assess`; final Θc error, 1 % convergence time, J, max |u|, ...), so memory is bounded by the
     block, not by the number of members. A block's rows are built and written on a worker thread
     while the next block is solved; the members that pass every check get their status for the
-    whole block at once (:func:`esorl._loops.status.clean_verdicts`), the others one by one.
+    whole block at once (:func:`esorl._loops.status.clean_verdicts`), the others one by one. The
+    model checks of a single run along the saved trajectory (control authority, f0 and g0 within
+    M_f, M_g inside X) run in the solve with each member's own loop (``model_flag``); a member
+    that fails one, left X or stopped is judged on its whole saved x(t), z(t), as
+    :meth:`BatchResult.verdicts` judges it, and with its own loop when the study varies what the
+    verdict reads (:data:`VERDICT_KEYS`).
 
     Parameters
     ----------
@@ -902,6 +1050,12 @@ def simulate_summary(
         pyarrow: ``pip install esorl[table]``).
     progress : callable, optional
         ``progress(members_done, members_total)`` after each block.
+    specialise : bool
+        Compile the solve for this study, with everything the members share as constants
+        (default; about 1.3x faster per member on Example 1). The numbers then equal
+        :func:`simulate_batch`'s up to rounding (Θc to about 1e-14; J and max |u|, through the
+        ESO's peaking, to about 1e-5), not bit for bit. ``False``: the very program of
+        :func:`simulate_batch`, with the loop as an argument (the same numbers).
 
     Returns
     -------
@@ -943,6 +1097,15 @@ def simulate_summary(
     ref = None if exp.theta_ref is None else jnp.asarray(exp.theta_ref)
     jbox = None if box is None else jnp.asarray(box)
     budget = step_budget(opts, T)
+    # x̂(t) is kept only where the peaking warning can fire: some ESO output bound M_i not given
+    M = np.asarray(exp.controller.eso.M, dtype=float)
+    keep_xhat = box is not None and ("observer.M" in vals or not np.isfinite(M).all())
+    args = (jnp.asarray(ts), jnp.asarray(T), opts, budget, n_dev, int(chunk), jbox, ref, 0.01,
+            keep_xhat)  # fmt: skip
+    if specialise:
+        solve_block = _specialised(loop, y0, *args, grid_fixed(vals))
+    else:
+        solve_block = functools.partial(_summary_jit, loop, y0)
 
     def dispatch(lo: int) -> Any:
         hi = min(lo + size, B)
@@ -951,22 +1114,30 @@ def simulate_summary(
             part = v[lo:hi]
             pad = size - part.shape[0]
             feed[k] = jnp.asarray(np.concatenate([part, np.repeat(part[-1:], pad, axis=0)]))
-        return _summary_jit(
-            loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, budget, n_dev, int(chunk),
-            jbox, ref, 0.01,
-        )  # fmt: skip
+        return solve_block(feed) if specialise else solve_block(feed, *args)
 
     import pandas as pd
 
     frames, ends, walls = [], [], []
     done = [0]
 
+    keys = verdict_keys(vals)
+
     def finish(cur: Any, lo: int) -> tuple[int, Any, Any]:
         """Block ``lo``'s rows (and its Parquet row group), on the worker thread."""
         nonlocal writer
         n = min(size, B - lo)
         part = {k: np.asarray(v)[lo : lo + n] for k, v in shown.items()}
-        cols, _ = _summary_rows(cur, part, n, base, ts)
+        own = None
+        if keys:  # each member judged with its own loop (the values that change a verdict)
+            own, made = [], {}
+            for i in range(n):
+                row = tuple(np.asarray(vals[k])[lo + i].tobytes() for k in keys)
+                if row not in made:
+                    vi = {k: jnp.asarray(np.asarray(vals[k])[lo + i]) for k in keys}
+                    made[row] = _member(loop, y0, vi)[0]
+                own.append(made[row])
+        cols, _ = _summary_rows(cur, part, n, base, ts, member_loops=own)
         frame = pd.DataFrame({"member": np.arange(lo, lo + n), **cols})
         if parquet is not None:
             tab = pa.Table.from_pandas(frame, preserve_index=False)
