@@ -181,3 +181,24 @@ def test_a_summary_gives_the_peaking_warning_of_a_member_without_output_bounds(e
     for specialise in (True, False):
         s = simulate_summary(example1, members, save_dt=0.05, t_final=5.0, specialise=specialise)
         assert list(s.table()["warnings"]) == list(full["warnings"])
+
+
+def test_a_second_summary_of_the_same_study_reuses_its_compiled_program(example1, monkeypatch):
+    """The specialised program is found again by the study's fingerprint: a second call with the
+    same study (a fresh but equal loop, grid cache and options) traces nothing."""
+    from esorl._studies import batch
+
+    traced = []
+    real = batch._summary_impl
+
+    def counting(*a, **k):
+        traced.append(1)
+        return real(*a, **k)
+
+    opts = dataclasses.replace(example1.options, divergence_bound=50.0)
+    kw = dict(options=opts, save_dt=0.05, block=2)
+    first = batch.simulate_summary(example1, X_MEMBERS, **kw).table()
+    monkeypatch.setattr(batch, "_summary_impl", counting)
+    again = batch.simulate_summary(example1, X_MEMBERS, **kw).table()
+    assert traced == []
+    assert list(again["J"]) == list(first["J"])

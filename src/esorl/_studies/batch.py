@@ -747,7 +747,9 @@ def _summary_impl(
 _summary_jit = eqx.filter_jit(_summary_impl)
 
 #: The specialised summary solves of :func:`_specialised` (the last few studies), by fingerprint.
-_SPECIALISED: OrderedDict[str, Callable[[dict[str, Array]], Any]] = OrderedDict()
+_SPECIALISED: OrderedDict[str, tuple[Callable[[dict[str, Array]], Any], tuple[Any, ...]]] = (
+    OrderedDict()
+)
 _SPECIALISED_KEEP = 4
 
 
@@ -783,19 +785,28 @@ def _specialised(
     """:func:`_summary_impl` compiled for this study: everything but the members' values is a
     constant of the program (the loop, x(0) and the other defaults, the save times, the options),
     and, when ``fixed`` (:func:`grid_fixed`), the data grid's constants too, so XLA folds them
-    into the right-hand side. Example 1: 4.1 -> 3.1 ms per member. The numbers are those of the
-    solve with the loop as an argument up to rounding (XLA reassociates products of constants):
-    Θc to about 1e-14; the adaptive steps then differ, and J and max |u|, which integrate the
-    ESO's peaking, to about 1e-5. One compile per study; the last few are kept."""
+    into the right-hand side. Example 1 on one device: 4.1-4.4 -> 3.3-3.5 ms per member (on
+    this 2-core VM's two devices only about 1.05x: two members at once run about 1.5x slower each
+    than one alone). The numbers are those of the solve with the loop as an argument up to
+    rounding (XLA reassociates products of constants): Θc to about 1e-14; the adaptive steps
+    then differ, and J and max |u|, which integrate the ESO's peaking, to about 1e-5. One
+    compile per study, found again by the study's :func:`~esorl._base.export_cache.fingerprint`
+    (a loop it cannot key, e.g. a plant holding an arbitrary Python object: by the identity of
+    the plant and the controller, which the entry keeps alive); the last few are kept."""
     base = _grid_cached(loop) if fixed else loop
-    args = (base, y0, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat)
+    rest = (y0, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat)
+    keep: tuple[Any, ...] = ()
     try:
-        key = fingerprint(args)
+        key: str | None = fingerprint((base, *rest))
     except Unkeyable:
-        key = None
+        try:
+            key = f"id:{id(loop.plant)}:{id(loop.controller)}:{fingerprint(rest)}"
+            keep = (loop.plant, loop.controller)
+        except Unkeyable:
+            key = None
     if key is not None and key in _SPECIALISED:
         _SPECIALISED.move_to_end(key)
-        return _SPECIALISED[key]
+        return _SPECIALISED[key][0]
 
     def run(vals: dict[str, Array]) -> Any:
         return _summary_impl(base, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk, box,
@@ -803,7 +814,7 @@ def _specialised(
 
     fn = jax.jit(run)
     if key is not None:
-        _SPECIALISED[key] = fn
+        _SPECIALISED[key] = (fn, keep)
         while len(_SPECIALISED) > _SPECIALISED_KEEP:
             _SPECIALISED.popitem(last=False)
     return fn
