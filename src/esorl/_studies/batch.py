@@ -988,7 +988,9 @@ def _summary_verdict(
     else:
         pc = PolicyChecks(None, None, None, None)  # as status.policy_checks
     xhat_i = None
-    if base.set_box is not None and _whole_trajectory(s, i):
+    # without a set X only a stop's non-finite cause reads the trajectory (its last samples)
+    whole = _whole_trajectory(s, i) if base.set_box is not None else not bool(s.result_ok[i])
+    if whole:
         # as the full batch judges a member: every saved state up to the stop, with z (and x̂)
         k = int((ts <= t_end + 1e-12).sum()) - 1
         t_i, x_i, z_i = ts[: k + 1], s.x[i, : k + 1], s.z[i, : k + 1]
@@ -1063,7 +1065,8 @@ def simulate_summary(
         ``progress(members_done, members_total)`` after each block.
     specialise : bool
         Compile the solve for this study, with everything the members share as constants
-        (default; about 1.3x faster per member on Example 1). The numbers then equal
+        (default; Example 1: 1.25x faster per member on one device, about 1.05x on this 2-core
+        VM's two devices, where two members at once run slower each). The numbers then equal
         :func:`simulate_batch`'s up to rounding (Θc to about 1e-14; J and max |u|, through the
         ESO's peaking, to about 1e-5), not bit for bit. ``False``: the very program of
         :func:`simulate_batch`, with the loop as an argument (the same numbers).
