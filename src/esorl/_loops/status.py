@@ -197,6 +197,17 @@ def _vec(a: np.ndarray) -> str:
     return "[" + ", ".join(f"{v:.3g}" for v in np.asarray(a).reshape(-1)) + "]"
 
 
+def model_violations(g: Any, f0: Any, g0: Any, Mf: Any, Mg: Any, xp: Any = np) -> tuple[Any, ...]:
+    """The model checks of :func:`trajectory_checks` per sample, as boolean masks: g0 = 0; the
+    plant's g zero or of the other sign than g0 (g0 != 0); |f0| > M_f or f0 not finite; |g0| >
+    M_g or g0 not finite. ``xp``: NumPy (host verdicts) or ``jax.numpy`` (inside a solve)."""
+    zero_g0 = xp.isfinite(g0) & (g0 == 0.0)
+    wrong = xp.isfinite(g) & xp.isfinite(g0) & (g * g0 <= 0.0) & ~zero_g0
+    over_f0 = ~xp.isfinite(f0) | (xp.abs(f0) > Mf)
+    over_g0 = ~xp.isfinite(g0) | (xp.abs(g0) > Mg)
+    return zero_g0, wrong, over_f0, over_g0
+
+
 def trajectory_checks(
     loop: AbstractLoop,
     t: np.ndarray,
@@ -231,9 +242,10 @@ def trajectory_checks(
     ti, xi = t[inside], x[inside]
     g, f0, g0 = g_all[inside], f0_all[inside], g0_all[inside]
     failures, warnings = [], []
+    Mf, Mg = float(nom.Mf), float(nom.Mg)
     with np.errstate(invalid="ignore"):
-        zero_g0 = np.isfinite(g0) & (g0 == 0.0)
-        wrong = np.isfinite(g) & np.isfinite(g0) & (g * g0 <= 0.0) & ~zero_g0 & plant_g
+        zero_g0, wrong, over_f0, over_g0 = model_violations(g, f0, g0, Mf, Mg)
+    wrong = wrong & plant_g
     if zero_g0.any():
         k = int(np.argmax(zero_g0))
         failures.append(
@@ -249,9 +261,7 @@ def trajectory_checks(
             f"{'not at all' if g[k] == 0.0 else 'the wrong way'}: |g - g0| >= |g0| there, so "
             "A3 (eq. 29, k_g < 1) fails"
         )
-    for name, val, bound in (("f0", f0, float(nom.Mf)), ("g0", g0, float(nom.Mg))):
-        with np.errstate(invalid="ignore"):
-            over = ~np.isfinite(val) | (np.abs(val) > bound)
+    for name, val, bound, over in (("f0", f0, Mf, over_f0), ("g0", g0, Mg, over_g0)):
         if over.any():
             k = int(np.argmax(np.where(np.isfinite(val), np.abs(val), np.inf)))
             m = f"M_{name[0]} = {bound:g}"
@@ -726,13 +736,12 @@ def clean_verdicts(
         g, f0, g0 = (c[:, 0] for c in cols)
         nom = learner.nominal
         with np.errstate(invalid="ignore", over="ignore"):
-            zero_g0 = np.isfinite(g0) & (g0 == 0.0)
-            wrong = np.isfinite(g) & np.isfinite(g0) & (g * g0 <= 0.0) & ~zero_g0
-            if loop.plant.p == 0:  # assess judges the plant's g only with z (z = 0 when p = 0)
-                ok &= ~wrong
-            ok &= ~zero_g0
-            for val, bound in ((f0, float(nom.Mf)), (g0, float(nom.Mg))):
-                ok &= ~(~np.isfinite(val) | (np.abs(val) > bound))
+            zero_g0, wrong, over_f0, over_g0 = model_violations(
+                g, f0, g0, float(nom.Mf), float(nom.Mg)
+            )
+        if loop.plant.p == 0:  # assess judges the plant's g only with z (z = 0 when p = 0)
+            ok &= ~wrong
+        ok &= ~zero_g0 & ~over_f0 & ~over_g0
     # policy_from_terms over the member axis
     pts = np.asarray(learner.points)
     v, a_cl, rms, q = (np.asarray(a, dtype=float) for a in policy)

@@ -19,7 +19,6 @@ groups members by shape and runs one batch per group.
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 from collections import OrderedDict
@@ -59,11 +58,13 @@ from esorl._loops.simulate import (
 from esorl._loops.status import (
     Assessment,
     PolicyChecks,
+    _model_terms,
     _policy_terms,
     assess,
     block_terms,
     clean_verdicts,
     converged,
+    model_violations,
     policy_from_terms,
     solver_status,
     trajectory_terms,
@@ -711,23 +712,15 @@ def _model_flag(lp: ClosedLoop, ts: Array, x: Array, z: Array, box: Array, valid
     or a warning at some saved state inside X: g0 = 0, the plant's g of the other sign or zero,
     |f0| > M_f or |g0| > M_g, or f0, g0 not finite. Such a member is judged on its whole saved
     trajectory, which words it; the others on their first sample."""
-    plant, nom = lp.plant, lp.controller.learner.nominal
-
-    def one(ti: Array, xi: Array, zi: Array) -> Array:
-        w = plant.disturbance(ti)
-        g, f0, g0 = plant.g(xi, zi, w, ti), nom.f0_raw(xi), nom.g0_raw(xi)
-        zero = jnp.isfinite(g0) & (g0 == 0.0)
-        wrong = jnp.isfinite(g) & jnp.isfinite(g0) & (g * g0 <= 0.0)
-        over_f = ~jnp.isfinite(f0) | (jnp.abs(f0) > nom.Mf)
-        over_g = ~jnp.isfinite(g0) | (jnp.abs(g0) > nom.Mg)
-        return zero | wrong | over_f | over_g
-
+    nom = lp.controller.learner.nominal
+    _, _, g, f0, g0 = (a.reshape(-1) for a in _model_terms(lp, ts, x, z))
+    bad = model_violations(g, f0, g0, nom.Mf, nom.Mg, xp=jnp)
     inside = (
         jnp.all(jnp.isfinite(x), axis=1)
         & jnp.all(x >= box[:, 0], axis=1)
         & jnp.all(x <= box[:, 1], axis=1)
     )
-    return jnp.any(jax.vmap(one)(ts, x, z) & inside & valid)
+    return jnp.any((bad[0] | bad[1] | bad[2] | bad[3]) & inside & valid)
 
 
 def _summary_impl(
@@ -793,11 +786,12 @@ def _specialised(
     compile per study, found again by the study's :func:`~esorl._base.export_cache.fingerprint`
     (a loop it cannot key, e.g. a plant holding an arbitrary Python object: by the identity of
     the plant and the controller, which the entry keeps alive); the last few are kept."""
-    base = _grid_cached(loop) if fixed else loop
-    rest = (y0, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat)
+    # the key: the loop as given (its grid constants follow from it), so a study found again
+    # neither recomputes them nor hashes them
+    rest = (y0, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat, fixed)
     keep: tuple[Any, ...] = ()
     try:
-        key: str | None = fingerprint((base, *rest))
+        key: str | None = fingerprint((loop, *rest))
     except Unkeyable:
         try:
             key = f"id:{id(loop.plant)}:{id(loop.controller)}:{fingerprint(rest)}"
@@ -807,6 +801,7 @@ def _specialised(
     if key is not None and key in _SPECIALISED:
         _SPECIALISED.move_to_end(key)
         return _SPECIALISED[key][0]
+    base = _grid_cached(loop) if fixed else loop
 
     def run(vals: dict[str, Array]) -> Any:
         return _summary_impl(base, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk, box,
@@ -1119,7 +1114,9 @@ def simulate_summary(
     if specialise:
         solve_block = _specialised(loop, y0, *args, grid_fixed(vals))
     else:
-        solve_block = functools.partial(_summary_jit, loop, y0)
+
+        def solve_block(feed: dict[str, Array]) -> Any:
+            return _summary_jit(loop, y0, feed, *args)
 
     def dispatch(lo: int) -> Any:
         hi = min(lo + size, B)
@@ -1128,7 +1125,7 @@ def simulate_summary(
             part = v[lo:hi]
             pad = size - part.shape[0]
             feed[k] = jnp.asarray(np.concatenate([part, np.repeat(part[-1:], pad, axis=0)]))
-        return solve_block(feed) if specialise else solve_block(feed, *args)
+        return solve_block(feed)
 
     import pandas as pd
 
