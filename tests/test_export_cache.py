@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import os
+import subprocess
+import sys
 import threading
 import warnings
 from pathlib import Path
@@ -226,3 +229,98 @@ def test_the_solve_and_the_controller_step_from_the_cache_match_a_fresh_trace(ca
         us[-1].append(np.asarray(ctrl.state.theta_c).tobytes())
     assert us[0] == us[1] == us[2]
     assert any(p.name.endswith(".esx") for p in cache.iterdir())
+
+
+_SUMMARY = """
+import dataclasses, hashlib, sys, numpy as np, jax
+from esorl import load_experiment
+from esorl._base import export_cache as ec
+from esorl._studies import batch
+ec.set_directory(None if sys.argv[1] == "off" else sys.argv[1])
+real, traced = batch._summary_impl, []
+def counting(*a, **k):
+    traced.append(1)
+    return real(*a, **k)
+batch._summary_impl = counting
+exp = dataclasses.replace(load_experiment(sys.argv[2]), t_final=0.5)
+members = {"initial.x": np.array([[1.0, -1.0], [0.5, 0.2], [-1.5, 1.9], [3.0, 0.0]])}
+s = batch.simulate_summary(exp, members, block=4)
+frame = s.table().to_csv(float_format="%.17g")
+ends = b"".join(np.asarray(a).tobytes() for a in jax.tree.leaves(s.y_end))
+import equinox as eqx
+from esorl import run
+from esorl._loops import simulate
+solves = []
+def counting_solve(*a, **k):
+    solves.append(1)
+    return simulate.solve(*a, **k)
+simulate._solve_cached.jitted = eqx.filter_jit(counting_solve)  # keyed by solve all the same
+r = run(exp)  # the single run's solve (and its monitors, checks) from the cache too
+series = b"".join(np.asarray(r.series[k]).tobytes() for k in ("x", "xhat", "theta_c", "J", "a4"))
+print(len(jax.devices()), len(traced), hashlib.sha256(frame.encode() + ends).hexdigest(),
+      len(solves), hashlib.sha256(series).hexdigest(), r.summary()["n_steps"])
+"""
+
+
+def _fresh_processes(code: str, modes: list[str], *args: str) -> list[list[str]]:
+    """``python -c code MODE *args`` in fresh processes on two host devices, in equinox's NaN
+    check mode (as the ``esorl`` command runs; under ``raise`` equinox's checks are host
+    callbacks, which an export cannot hold): each one's printed words."""
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+           "ESORL_EXPORT_CACHE": "1", "EQX_ON_ERROR": "nan"}  # fmt: skip
+    runs = []
+    for mode in modes:
+        p = subprocess.run([sys.executable, "-c", code, mode, *args], env=env, text=True,
+                           capture_output=True, timeout=600)  # fmt: skip
+        assert p.returncode == 0, p.stderr[-3000:]
+        runs.append(p.stdout.split())
+    return runs
+
+
+def test_a_summary_study_from_the_cache_matches_a_fresh_trace_and_traces_nothing(tmp_path):
+    """simulate_summary's specialised program (the study's constants inside it, the members over
+    two devices) is kept too: a fresh process reads its entry and traces nothing, and the table
+    and final states are those of a run without the cache, bit for bit; so are the single run's
+    series and step count (``esorl.run``, its solve read from the cache, not traced)."""
+    d = str(tmp_path / "export")
+    runs = _fresh_processes(_SUMMARY, ["off", d, d], str(EXAMPLES / "example1.toml"))
+    assert [r[0] for r in runs] == ["2", "2", "2"]
+    assert [r[1] for r in runs] == ["1", "1", "0"]  # traced without the cache, to write; read
+    assert runs[0][2] == runs[1][2] == runs[2][2]
+    assert [r[3] for r in runs] == ["1", "1", "0"]  # the single run's solve: the same
+    assert runs[0][4:] == runs[1][4:] == runs[2][4:]
+    assert any(p.suffix == ".esx" for p in Path(d).iterdir())
+
+
+_SHARDED = """
+import sys, numpy as np, jax, jax.numpy as jnp
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from esorl._base import export_cache as ec
+ec.set_directory(None if sys.argv[1] == "off" else sys.argv[1])
+traced = []
+mesh = Mesh(np.asarray(jax.devices()[:2]), ("m",))
+def f(x):
+    traced.append(1)
+    g = jax.shard_map(lambda v: jnp.sin(v) * 3.0 + v**2, mesh=mesh, in_specs=(P("m"),),
+                      out_specs=P("m"), check_vma=False)
+    return {"y": g(x), "s": jnp.sum(x)}
+x = jnp.linspace(-1.0, 1.0, 8)
+out = ec.CachedJit(f)(jax.device_put(x, NamedSharding(mesh, P("m"))))  # split: kept
+again = ec.CachedJit(f)(x)  # not split: another key; JAX could not call its export: not kept
+assert np.asarray(again["y"]).tobytes() == np.asarray(out["y"]).tobytes()
+print(len(jax.devices()), len(traced) - 1, np.asarray(out["y"]).tobytes().hex(), float(out["s"]))
+"""
+
+
+def test_a_function_sharded_over_two_devices_is_read_back_in_a_fresh_process(tmp_path):
+    """A trace over two host devices (``shard_map``, as a batch over devices is) on an input split
+    over them: a second process reads the entry (no trace) and gives the numbers of the process
+    that wrote it and of plain filter_jit. JAX calls such an export only in a two-device context,
+    which the input's split gives; a call on an unsplit input is marked and runs traced."""
+    d = str(tmp_path / "export")
+    runs = _fresh_processes(_SHARDED, ["off", d, d])
+    assert [r[0] for r in runs] == ["2", "2", "2"]
+    assert [r[1] for r in runs] == ["1", "1", "0"]
+    assert runs[0][2:] == runs[1][2:] == runs[2][2:]
+    kept = sorted(p.suffix for p in Path(d).iterdir())
+    assert kept == [".esx", ".none"]  # the unsplit call: marked, run by filter_jit

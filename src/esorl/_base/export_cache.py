@@ -18,7 +18,8 @@ The key (:func:`entry_key`) is a SHA-256 digest of
   JAX's backend, its devices, ``XLA_FLAGS``, equinox's check mode and the JAX settings that
   change a trace (x64, matmul precision, ...);
 * the arguments: the shape, dtype and weak type of each array (the traced inputs, as
-  ``filter_jit`` traces them) and a fingerprint of everything else, which ``filter_jit`` bakes into
+  ``filter_jit`` traces them), and its split where it is split over several devices, and a
+  fingerprint of everything else, which ``filter_jit`` bakes into
   the trace as constants: the pytree structure (node types and their static data), Python
   numbers and strings, NumPy values, and functions by their code: bytecode, constants, names,
   defaults and closure cells, recursively (so two experiments whose expressions differ only in a
@@ -41,6 +42,12 @@ is traced as by ``filter_jit`` (the one process that finds out traces it twice),
 its default mode (``raise``) a function with a check holds a host callback and is not exportable
 (the solves; the ``esorl`` command runs them with ``EQX_ON_ERROR=nan``, :mod:`esorl_cli`), one
 without any (the sampled controller's step) is exported in every mode.
+
+Several devices. A function traced over K devices (a batch split over them by ``shard_map``,
+:func:`esorl._studies.batch.simulate_summary`) is exported with its inputs' split (arrays
+committed to a ``NamedSharding``; the split is part of the key) and called with it: JAX calls
+such an export only in a K-device context. One whose inputs are not split over the devices is
+marked and traced.
 
 Switches: the cache is on where the persistent compile cache is (:func:`enable_compile_cache`
 calls :func:`set_directory` with ``<compile cache>/export``; the ``esorl`` command does it by
@@ -300,6 +307,12 @@ def _aval(x: Any) -> tuple[tuple[int, ...], str, bool]:
     return tuple(np.shape(x)), np.dtype(x.dtype).str, weak
 
 
+def _traced_as(x: Any) -> tuple[Any, ...]:
+    """What a traced input's entry depends on: :func:`_aval`, and the split of an array over
+    several devices (the export records it and is called with it: :func:`_shardings`)."""
+    return (*_aval(x), repr(x.sharding) if _many(x) else None)
+
+
 def entry_key(fn: Callable[..., Any], treedef: Any, leaves: list[Any], dyn: list[bool]) -> str:
     """The digest an entry of ``fn`` on these arguments is stored under (see the module notes).
 
@@ -311,7 +324,7 @@ def entry_key(fn: Callable[..., Any], treedef: Any, leaves: list[Any], dyn: list
     _fp_tree(treedef, h, seen)
     for leaf, is_dyn in zip(leaves, dyn, strict=True):
         if is_dyn:
-            h.update(repr(_aval(leaf)).encode())
+            h.update(repr(_traced_as(leaf)).encode())
         else:
             h.update(b"static:")
             _fp(leaf, h, seen)
@@ -486,7 +499,7 @@ class CachedJit:
         try:
             memo_key = (
                 treedef,
-                tuple(_aval(x) if is_d else x for x, is_d in zip(leaves, dyn, strict=True)),
+                tuple(_traced_as(x) if is_d else x for x, is_d in zip(leaves, dyn, strict=True)),
             )
             hash(memo_key)
         except TypeError:  # unhashable static data: filter_jit would refuse it too
@@ -510,7 +523,8 @@ class CachedJit:
                 return exported.call(*a)
 
             call.__name__ = call.__qualname__ = f"cached_{getattr(self.fn, '__name__', 'fn')}"
-            run = jax.jit(call).lower(*dyn_args).compile()  # named in JAX's compile cache
+            shard = _shardings(exported, dyn_args)
+            run = jax.jit(call, **shard).lower(*dyn_args).compile()  # named in the compile cache
             compiled = _Compiled(run, dyn, out_tree)
             with _lock:
                 self._memo[memo_key] = compiled
@@ -543,13 +557,10 @@ class CachedJit:
             out_box.append(out_tree)
             return out_leaves
 
-        specs = [
-            jax.ShapeDtypeStruct(np.shape(x), x.dtype, weak_type=_aval(x)[2])
-            for x, is_d in zip(leaves, dyn, strict=True)
-            if is_d
-        ]
+        specs = [_spec(x) for x, is_d in zip(leaves, dyn, strict=True) if is_d]
         try:
             exported = jex.export(jax.jit(flat))(*specs)
+            _shardings(exported, specs)  # callable later (Unkeyable: marked, filter_jit used)
             blob = bytes(exported.serialize())
             out_tree = out_box[-1]
             tree_blob = pickle.dumps(out_tree)
@@ -565,6 +576,39 @@ class CachedJit:
             return None
         _write(d, key, blob, tree_blob, _name(self.fn))
         return exported, out_tree
+
+
+def _many(x: Any) -> bool:
+    """Whether ``x`` (an array or its ``ShapeDtypeStruct``) is split over several devices (a batch
+    over devices)."""
+    sharding = getattr(x, "sharding", None)
+    return len(getattr(sharding, "device_set", ())) > 1
+
+
+def _shardings(exported: Any, args: list[Any]) -> dict[str, Any]:
+    """``jax.jit``'s input shardings for calling ``exported`` on ``args``: none for a one-device
+    export; for one traced over K devices, those of the arguments split over them (JAX calls
+    such an export only in a K-device context, which they give; the outputs' are left to XLA,
+    as for the ``jax.jit`` that :meth:`CachedJit._prepare` exported).
+
+    Raises :class:`Unkeyable` for a K-device export none of whose arguments is split."""
+    if exported.nr_devices <= 1:
+        return {}
+    ins = tuple(x.sharding if _many(x) else None for x in args)
+    if all(sh is None for sh in ins):
+        raise Unkeyable(f"a function traced over {exported.nr_devices} devices, no input split")
+    return {"in_shardings": ins}
+
+
+def _spec(x: Any) -> Any:
+    """The abstract argument ``jax.export`` traces ``x`` as: its shape, dtype and weak type, and
+    the sharding of an array committed to several devices (a batch split over devices), so
+    that the export records it (:func:`_shardings`)."""
+    import jax
+
+    return jax.ShapeDtypeStruct(
+        np.shape(x), x.dtype, weak_type=_aval(x)[2], sharding=x.sharding if _many(x) else None
+    )
 
 
 def cached_jit(fn: Callable[..., Any]) -> Any:

@@ -25,7 +25,7 @@ from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -35,7 +35,7 @@ from jax import Array
 
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
-from esorl._base.export_cache import Unkeyable, fingerprint
+from esorl._base.export_cache import CachedJit, Unkeyable, fingerprint
 from esorl._base.options import (
     DEFAULT_THETA0_UNIFORM,
     GAIN_KEYS,
@@ -186,11 +186,18 @@ def _over_members(member, vals, n_dev, chunk):
 
     if n_dev <= 1:
         return fn(vals)
-    from jax.sharding import Mesh, PartitionSpec
-
-    mesh = Mesh(np.asarray(jax.devices()[:n_dev]), ("members",))
-    spec = PartitionSpec("members")
+    sharding = member_sharding(n_dev)
+    mesh, spec = sharding.mesh, sharding.spec
     return jax.shard_map(fn, mesh=mesh, in_specs=(spec,), out_specs=spec, check_vma=False)(vals)
+
+
+def member_sharding(n_dev: int) -> Any:
+    """The members' axis split over the first ``n_dev`` host devices (the ``shard_map`` of
+    :func:`_over_members`), as a ``NamedSharding``."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    return NamedSharding(Mesh(np.asarray(jax.devices()[:n_dev]), ("members",)),
+                         PartitionSpec("members"))  # fmt: skip
 
 
 _batch_jit = eqx.filter_jit(_batch_impl)
@@ -646,9 +653,11 @@ def _frame(cols: dict[str, Any]):
 
 
 # --- summary-only batches -------------------------------------------------------------------------
-class _Summary(eqx.Module):
+class _Summary(NamedTuple):
     """What the compiled solve of :func:`simulate_summary` returns per member: no saved series but
-    x(t) (kept per block, for the members that left X), only reductions of them."""
+    x(t) (kept per block, for the members that left X), only reductions of them. A NamedTuple,
+    like :class:`~esorl._loops.types.RawSolution`: its tree structure survives pickling, which the
+    export cache needs to keep the specialised program (an ``eqx.Module``'s does not)."""
 
     y_end: LoopState
     t_end: Array
@@ -807,7 +816,7 @@ def _specialised(
         return _summary_impl(base, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk, box,
                              ref, tol, keep_xhat)  # fmt: skip
 
-    fn = jax.jit(run)
+    fn = CachedJit(run) if key is not None and not keep else jax.jit(run)
     if key is not None:
         _SPECIALISED[key] = (fn, keep)
         while len(_SPECIALISED) > _SPECIALISED_KEEP:
@@ -1124,8 +1133,10 @@ def simulate_summary(
         for k, v in vals.items():
             part = v[lo:hi]
             pad = size - part.shape[0]
-            feed[k] = jnp.asarray(np.concatenate([part, np.repeat(part[-1:], pad, axis=0)]))
-        return solve_block(feed)
+            feed[k] = np.concatenate([part, np.repeat(part[-1:], pad, axis=0)])
+        # committed to the devices' split (as the shard_map inside reads them): the export cache
+        # then records the split, which a later process needs to call the program it keeps
+        return solve_block(jax.device_put(feed, member_sharding(n_dev) if n_dev > 1 else None))
 
     import pandas as pd
 
