@@ -242,12 +242,19 @@ def counting(*a, **k):
     traced.append(1)
     return real(*a, **k)
 batch._summary_impl = counting
+import equinox as eqx
+real_batch = batch._batch_impl
+def counting_batch(*a, **k):
+    traced.append(1)
+    return real_batch(*a, **k)
+batch._batch_jit.jitted = eqx.filter_jit(counting_batch)  # keyed by _batch_impl all the same
 exp = dataclasses.replace(load_experiment(sys.argv[2]), t_final=0.5)
 members = {"initial.x": np.array([[1.0, -1.0], [0.5, 0.2], [-1.5, 1.9], [3.0, 0.0]])}
 s = batch.simulate_summary(exp, members, block=4)
 frame = s.table().to_csv(float_format="%.17g")
 ends = b"".join(np.asarray(a).tobytes() for a in jax.tree.leaves(s.y_end))
-import equinox as eqx
+full = batch.simulate_batch(exp, members).table().drop(columns="wall_batch_s", errors="ignore")
+frame += full.to_csv(float_format="%.17g")  # the full batch's program: kept alike
 from esorl import run
 from esorl._loops import simulate
 solves = []
@@ -280,12 +287,13 @@ def _fresh_processes(code: str, modes: list[str], *args: str) -> list[list[str]]
 def test_a_summary_study_from_the_cache_matches_a_fresh_trace_and_traces_nothing(tmp_path):
     """simulate_summary's specialised program (the study's constants inside it, the members over
     two devices) is kept too: a fresh process reads its entry and traces nothing, and the table
-    and final states are those of a run without the cache, bit for bit; so are the single run's
-    series and step count (``esorl.run``, its solve read from the cache, not traced)."""
+    and final states are those of a run without the cache, bit for bit; so are the full batch's
+    table (``simulate_batch``) and the single run's series and step count (``esorl.run``, its
+    solve read from the cache, not traced)."""
     d = str(tmp_path / "export")
     runs = _fresh_processes(_SUMMARY, ["off", d, d], str(EXAMPLES / "example1.toml"))
     assert [r[0] for r in runs] == ["2", "2", "2"]
-    assert [r[1] for r in runs] == ["1", "1", "0"]  # traced without the cache, to write; read
+    assert [r[1] for r in runs] == ["2", "2", "0"]  # summary, full batch: traced; read
     assert runs[0][2] == runs[1][2] == runs[2][2]
     assert [r[3] for r in runs] == ["1", "1", "0"]  # the single run's solve: the same
     assert runs[0][4:] == runs[1][4:] == runs[2][4:]

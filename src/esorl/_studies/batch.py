@@ -35,7 +35,7 @@ from jax import Array
 
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
-from esorl._base.export_cache import CachedJit, Unkeyable, fingerprint
+from esorl._base.export_cache import CachedJit, Unkeyable, cached_jit, fingerprint
 from esorl._base.options import (
     DEFAULT_THETA0_UNIFORM,
     GAIN_KEYS,
@@ -200,7 +200,7 @@ def member_sharding(n_dev: int) -> Any:
                          PartitionSpec("members"))  # fmt: skip
 
 
-_batch_jit = eqx.filter_jit(_batch_impl)
+_batch_jit = cached_jit(_batch_impl)  # filter_jit, its trace kept by the export cache
 
 
 @dataclass
@@ -520,9 +520,8 @@ def simulate_batch(
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
         raise V.fail("chunk", chunk, "an integer >= 1 (members per vmapped solve)")
     pad = (-B) % n_dev
-    feed = {
-        k: jnp.asarray(np.concatenate([v, np.repeat(v[-1:], pad, axis=0)])) for k, v in vals.items()
-    }
+    feed = {k: np.concatenate([v, np.repeat(v[-1:], pad, axis=0)]) for k, v in vals.items()}
+    feed = jax.device_put(feed, member_sharding(n_dev) if n_dev > 1 else None)  # as in the summary
     t0 = time.perf_counter()
     raw, umax = _batch_jit(
         loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev,
