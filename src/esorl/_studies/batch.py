@@ -793,7 +793,9 @@ def _specialised(
     then differ, and J and max |u|, which integrate the ESO's peaking, to about 1e-5. One
     compile per study, found again by the study's :func:`~esorl._base.export_cache.fingerprint`
     (a loop it cannot key, e.g. a plant holding an arbitrary Python object: by the identity of
-    the plant and the controller, which the entry keeps alive); the last few are kept."""
+    the plant and the controller, which the entry keeps alive); the last few are kept. A keyed
+    program is a :class:`~esorl._base.export_cache.CachedJit`: where the export cache is on, a
+    fresh process reads its trace from disk instead of tracing it again (Example 1: 3.3 s)."""
     # the key: the loop as given (its grid constants follow from it), so a study found again
     # neither recomputes them nor hashes them
     rest = (y0, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat, fixed)
