@@ -200,6 +200,17 @@ def member_sharding(n_dev: int) -> Any:
                          PartitionSpec("members"))  # fmt: skip
 
 
+def member_feed(vals: Mapping[str, np.ndarray], size: int, n_dev: int) -> dict[str, Array]:
+    """The members' values padded to ``size`` rows (the last member repeated) and committed to
+    their split over ``n_dev`` devices (:func:`member_sharding`, as the ``shard_map`` inside reads
+    them; the export cache records the split, which a later process needs to call the program it
+    keeps)."""
+    feed = {}
+    for k, v in vals.items():
+        feed[k] = np.concatenate([v, np.repeat(v[-1:], size - v.shape[0], axis=0)])
+    return jax.device_put(feed, member_sharding(n_dev) if n_dev > 1 else None)
+
+
 _batch_jit = cached_jit(_batch_impl)  # filter_jit, its trace kept by the export cache
 
 
@@ -519,9 +530,7 @@ def simulate_batch(
     n_dev = _devices(devices, B)
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
         raise V.fail("chunk", chunk, "an integer >= 1 (members per vmapped solve)")
-    pad = (-B) % n_dev
-    feed = {k: np.concatenate([v, np.repeat(v[-1:], pad, axis=0)]) for k, v in vals.items()}
-    feed = jax.device_put(feed, member_sharding(n_dev) if n_dev > 1 else None)  # as in the summary
+    feed = member_feed(vals, B + (-B) % n_dev, n_dev)
     t0 = time.perf_counter()
     raw, umax = _batch_jit(
         loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev,
@@ -1130,14 +1139,7 @@ def simulate_summary(
 
     def dispatch(lo: int) -> Any:
         hi = min(lo + size, B)
-        feed = {}
-        for k, v in vals.items():
-            part = v[lo:hi]
-            pad = size - part.shape[0]
-            feed[k] = np.concatenate([part, np.repeat(part[-1:], pad, axis=0)])
-        # committed to the devices' split (as the shard_map inside reads them): the export cache
-        # then records the split, which a later process needs to call the program it keeps
-        return solve_block(jax.device_put(feed, member_sharding(n_dev) if n_dev > 1 else None))
+        return solve_block(member_feed({k: v[lo:hi] for k, v in vals.items()}, size, n_dev))
 
     import pandas as pd
 
