@@ -24,7 +24,9 @@ command calls; its numbers are the command's own), for the first run (empty cach
 (both caches hold the solve), ``--repeats K`` of each (default 3). ``--against SRC`` runs another
 copy of esorl's source (a folder holding the package ``esorl``, e.g. the last commit's:
 ``git archive HEAD | tar -x -C /tmp/old``, then ``--against /tmp/old/src``) interleaved with
-this one, each with its own caches: the before/after of a change on a noisy machine.
+this one, each with its own caches: the before/after of a change on a noisy machine. Each repeat
+also runs :data:`FLOOR` (a 2-state pendulum through diffrax as esorl solves, without esorl, in a
+fresh process): the first-run floor of any diffrax program on this machine.
 """
 
 from __future__ import annotations
@@ -205,6 +207,84 @@ def command_table(repeats: int = 3) -> tuple[list[str], str]:
     return cmd_rows, summary
 
 
+#: A 2-state pendulum through diffrax the way esorl solves (Tsit5, PID step control, saving at
+#: 401 times and at t1, an event with a bisection root finder), with none of esorl: the floor of
+#: any diffrax program's first run on this machine. Prints its phases as JSON.
+FLOOR = r"""
+import json, sys, time
+t0 = time.perf_counter()
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+import diffrax as dfx
+import optimistix as optx
+t1 = time.perf_counter()
+import sympy
+t2 = time.perf_counter()
+def f(t, y, args):
+    return jnp.stack([y[1], -jnp.sin(y[0]) - 0.1 * y[1]])
+ts = jnp.linspace(0.0, 20.0, 401)
+def solve(y0):
+    return dfx.diffeqsolve(
+        dfx.ODETerm(f), dfx.Tsit5(), 0.0, 20.0, 1e-3, y0,
+        saveat=dfx.SaveAt(subs=[dfx.SubSaveAt(ts=ts), dfx.SubSaveAt(t1=True)]),
+        stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10),
+        event=dfx.Event(lambda t, y, args, **kw: 10.0 - jnp.max(jnp.abs(y)),
+                        root_finder=optx.Bisection(rtol=1e-12, atol=1e-12)),
+        max_steps=100000, throw=False,
+    )
+y0 = jnp.array([1.0, 0.0])
+low = jax.jit(solve).lower(y0)
+t3 = time.perf_counter()
+c = low.compile()
+t4 = time.perf_counter()
+jax.block_until_ready(c(y0))
+t5 = time.perf_counter()
+print(json.dumps(dict(imp=t1 - t0, sympy=t2 - t1, lower=t3 - t2, compile=t4 - t3, run=t5 - t4)))
+"""
+
+
+def floor_run() -> dict[str, float]:
+    """One fresh process of :data:`FLOOR` with esorl's XLA CPU flags in ``XLA_FLAGS`` (what the
+    command's compile uses): its phases and its wall clock (interpreter start and exit included)."""
+    sys.path.insert(0, str(ROOT / "src"))
+    from esorl._base.runtime import tune_xla
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    tune_xla(env)
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", FLOOR], capture_output=True, text=True,
+                         check=True, env=env)  # fmt: skip
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    got["wall"] = time.perf_counter() - t0
+    return got
+
+
+def floor_lines(runs: list[dict[str, float]]) -> list[str]:
+    """The table of :func:`floor_run`'s runs (ranges) and what it says about the first run."""
+
+    def rng(key: str) -> str:
+        vals = [r[key] for r in runs]
+        return f"{min(vals):.2f}-{max(vals):.2f}"
+
+    return [
+        "The floor of any diffrax program's first run here: a 2-state pendulum solved as esorl "
+        "solves (Tsit5, PID control, saving at 401 times and t1, an event with a bisection root "
+        "finder), with esorl's XLA flags and without esorl, in a fresh process "
+        f"(`FLOOR` in `benchmarks/bench_cold.py`, {len(runs)} runs interleaved with the ones "
+        "above; sympy imported too, as parsing a TOML needs it):",
+        "",
+        "| phase | wall [s] |",
+        "|---|---|",
+        f"| import jax, diffrax, optimistix | {rng('imp')} |",
+        f"| import sympy | {rng('sympy')} |",
+        f"| trace and lower the solve | {rng('lower')} |",
+        f"| compile | {rng('compile')} |",
+        f"| run | {rng('run')} |",
+        f"| **process (wall, start and exit included)** | **{rng('wall')}** |",
+    ]
+
+
 #: The phases of ``--split``: (label, the mark that ends it); each starts where the previous ends.
 PHASES = (
     ("interpreter start", "start"),
@@ -331,15 +411,18 @@ def split_run(src: str | None, cache: str) -> dict[str, Any]:
 
 def split_table(repeats: int = 3, against: str | None = None) -> str:
     """``--split``: the phases of the first and the warm runs, this source (and ``against``)
-    interleaved, as a Markdown table of ranges (wall; CPU in brackets)."""
+    interleaved, as a Markdown table of ranges (wall; CPU in brackets), and the floor of
+    :func:`floor_run` (one per repeat)."""
     trees = [("this tree", None)] + ([(f"`{against}`", against)] if against else [])
     runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    floors: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory() as base:
         for k in range(repeats):  # each repeat: a fresh cache per tree; first runs, then warm
             caches = [str(Path(base) / f"{k}-{i}") for i in range(len(trees))]
             for kind in ("first run", "warm"):
                 for (name, src), cache in zip(trees, caches, strict=True):
                     runs.setdefault((name, kind), []).append(split_run(src, cache))
+            floors.append(floor_run())
     cols = [(name, kind) for kind in ("warm", "first run") for name, _ in trees]
 
     def rng(vals: list[float]) -> str:
@@ -367,7 +450,7 @@ def split_table(repeats: int = 3, against: str | None = None) -> str:
 
     packages = " | ".join(f"{used(c, 'sympy')} / {used(c, 'diffrax')}" for c in cols)
     rows.append(f"| imports sympy / diffrax | {packages} |")
-    return "\n".join(rows)
+    return "\n".join([*rows, "", *floor_lines(floors)])
 
 
 def main() -> None:

@@ -128,7 +128,7 @@ def hold_plant_result(
     sol = dfx.diffeqsolve(
         dfx.ODETerm(rhs), dfx.Tsit5(), t, t + h, h, (x, z, J), saveat=dfx.SaveAt(t1=True),
         stepsize_controller=dfx.PIDController(rtol=rtol, atol=atol), max_steps=max_steps,
-        throw=False,
+        throw=False, adjoint=dfx.ForwardMode(),  # plain while loops: see simulate.solve
     )  # fmt: skip
     assert sol.ys is not None
     x1, z1, J1 = (a_[-1] for a_ in sol.ys)

@@ -186,11 +186,16 @@ def solve(
         rtol=1e-12, atol=1e-12, flip=True
     )
 
+    # adjoint=ForwardMode: plain while loops for the step loop and the Runge-Kutta stages instead
+    # of diffrax's default checkpointed ones, whose reverse-mode machinery (a custom VJP, the loop
+    # body closure-converted) traces the step three times. Nothing differentiates a solve in
+    # reverse mode; the outputs are the same bit for bit (single runs and batches), and the
+    # solve's trace is about 0.1-0.3 s shorter.
     def run(active: Array | bool | None, t0: Any, t1: Any, y: Array, times: Array, cond: Any):
         return dfx.diffeqsolve(
             rhs(active), solver, t0, t1, dt0, y, saveat=saveat(times),
             stepsize_controller=ctrl, event=dfx.Event(cond, root_finder=root),
-            max_steps=max_steps, throw=False,
+            max_steps=max_steps, throw=False, adjoint=dfx.ForwardMode(),
         )  # fmt: skip
 
     if opts.gamma_switch == "indicator":
