@@ -264,7 +264,11 @@ def _worker_main() -> None:  # pragma: no cover - runs in the worker process
 
     import esorl
 
-    out, sys.stdout = sys.stdout, sys.stderr  # anything esorl prints must not garble the answers
+    # anything esorl prints must not garble the answers: Python's prints and, at the level of the
+    # file descriptor, those of C libraries (LAPACK's error handler writes to stdout)
+    out = os.fdopen(os.dup(sys.stdout.fileno()), "w")
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
+    sys.stdout = sys.stderr
     for line in sys.stdin:
         case = json.loads(line)
         try:
@@ -346,8 +350,12 @@ class Worker:
                 self.stop()
                 outcome, detail = "crash", "worker died during the case"
             else:
-                ans = json.loads(line)
-                outcome, detail = ans["outcome"], ans["detail"]
+                try:
+                    ans = json.loads(line)
+                    outcome, detail = ans["outcome"], ans["detail"]
+                except (ValueError, KeyError, TypeError):  # not one of the worker's answers
+                    self.stop()
+                    outcome, detail = "crash", f"the worker answered {line[:300]!r}"
                 self.checked += detail == "checked"
         if self.canary.exists():
             self.canary.unlink()

@@ -97,6 +97,34 @@ def test_g0_that_vanishes_on_the_grid_is_rejected():
         load(nominal__g0="x1")
 
 
+def test_a_grid_box_that_overflows_the_basis_is_refused_at_its_data_point():
+    # x1² is inf at x1 = -1e300: the Bellman error there, and every update of eq. (15)-(17) with
+    # it, would be NaN from the first step (the run used to spend its whole step budget at t = 0)
+    with pytest.raises(
+        ConfigError,
+        match=r"^\[learning\] basis: got 'φ_1\(x\) = inf at the data point x = \[-1e\+300, -2\.0\]'; "
+        r"expected finite values at every data point",
+    ):
+        load(learning__grid={"box": [[-1e300, 2], [-2, 2]], "points": 5})
+
+
+def test_a_state_cost_undefined_at_a_data_point_is_refused():
+    with pytest.raises(
+        ConfigError, match=r"^\[cost\] Q: got 'Q\(x\) = inf at the data point x = \[-2\.0, 0\.0\]'"
+    ):
+        load(cost__Q="x1**2 + x2**2 + 1/x2")
+
+
+def test_a_reference_fit_on_points_where_the_basis_overflows_is_refused(example1):
+    import numpy as np
+
+    from esorl._core.reference import weights_in_basis
+
+    pts = np.array([[1e200, 0.0], [1.0, 1.0], [2.0, -1.0]])
+    with pytest.raises(ConfigError, match=r"^reference: got 'φ\(x\) = \[inf, 0\.0, 0\.0\], "):
+        weights_in_basis(np.eye(2), example1.controller.learner.basis, pts)
+
+
 def test_missing_required_keys_and_tables_are_named():
     with pytest.raises(ConfigError, match=r"^\[plant\]: missing required key 'f'$"):
         load(plant__f=None)

@@ -111,9 +111,52 @@ PI_LYAPUNOV_MARGIN = 0.5
 
 
 @eqx.filter_jit
-def _g0_on_points(nominal: NominalModel, pts: Array) -> Array:
-    """g0 at every point, compiled as one program (eagerly it is tens of small compiles)."""
-    return jax.vmap(nominal.g0)(pts)
+def _on_points(
+    nominal: NominalModel, cost: Cost, basis: Basis, pts: Array
+) -> tuple[Array, Array, Array, Array, Array]:
+    """φ, φ_x, f0, g0 and Q at every point, compiled as one program (eagerly it is tens of small
+    compiles): what the Bellman error of eq. (7) reads at the data points x^i."""
+
+    def one(x: Array) -> tuple[Array, Array, Array, Array, Array]:
+        return basis.phi(x), basis.jacobian(x), nominal.f0(x), nominal.g0(x), cost.Q(x)
+
+    return jax.vmap(one)(pts)
+
+
+def check_point_values(
+    nominal: NominalModel, cost: Cost, basis: Basis, pts: np.ndarray
+) -> np.ndarray:
+    """Raise a ConfigError where φ, φ_x, f0 or g0 (saturated, Remark 1) or Q is not finite at a
+    data point; return g0 at the points.
+
+    A non-finite value at one point makes the Bellman error δ there, and with it every update of
+    eq. (15)-(17), NaN from the first step on: the run could only fail, later and less clearly.
+    """
+    phi, phix, f0, g0, q = (
+        np.asarray(v).reshape(len(pts), -1)
+        for v in _on_points(nominal, cost, basis, jnp.asarray(pts))
+    )
+    n = nominal.n
+    parts = (
+        ("learning.basis", phi, lambda j: f"φ_{j + 1}(x)"),
+        ("learning.basis", phix, lambda j: f"∂φ_{j // n + 1}/∂x_{j % n + 1}"),
+        ("nominal.f0", f0, lambda j: "f0(x)"),
+        ("nominal.g0", g0, lambda j: "g0(x)"),
+        ("cost.Q", q, lambda j: "Q(x)"),
+    )
+    for key, vals, label in parts:
+        bad = ~np.isfinite(vals)
+        if bad.any():
+            i = int(np.argmax(bad.any(axis=1)))
+            j = int(np.argmax(bad[i]))
+            with V.context(f"[{key.split('.')[0]}]"):  # the table that holds the key
+                raise V.fail(
+                    key,
+                    f"{label(j)} = {vals[i, j]} at the data point x = {pts[i].tolist()}",
+                    "finite values at every data point x^i of eq. (49), where the Bellman error "
+                    "is extrapolated (a smaller learning.grid box, or an expression defined there)",
+                )
+    return g0[:, 0]
 
 
 def gamma_norm(Gamma: Array) -> Array:
@@ -186,7 +229,7 @@ class Learner(eqx.Module):
         pts = np.asarray(points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != nominal.n or pts.shape[0] < 1:
             raise V.fail("points", pts.shape, f"an (N, {nominal.n}) array of data points")
-        g0 = np.asarray(_g0_on_points(nominal, jnp.asarray(pts)))
+        g0 = check_point_values(nominal, cost, basis, pts)
         scale = max(float(np.abs(g0).max()), 1e-300)
         small = np.abs(g0) <= 1e-9 * scale
         if small.any() or (g0.min() < 0 < g0.max()):

@@ -70,6 +70,14 @@ def weights_in_basis(
     X = jnp.asarray(points)
     Phi = np.asarray(jax.vmap(basis.phi)(X))
     target = np.einsum("ni,ij,nj->n", points, value, points)
+    finite = np.isfinite(Phi).all(axis=1) & np.isfinite(target)
+    if not finite.all():  # LAPACK's least squares would fail on them (and print to stdout)
+        i = int(np.argmin(finite))
+        raise V.fail(
+            "reference",
+            f"φ(x) = {Phi[i].tolist()}, xᵀPx = {target[i]} at x = {points[i].tolist()}",
+            "finite values at the points where Θ* is fitted (a grid over learning.grid.box)",
+        )
     theta, *_ = np.linalg.lstsq(Phi, target, rcond=None)
     resid = np.abs(Phi @ theta - target).max()
     if resid > rtol * max(1.0, np.abs(target).max()):
