@@ -94,6 +94,30 @@ def test_bad_members_are_config_errors(example1, members):
         simulate_batch(example1, members)
 
 
+@pytest.mark.parametrize(
+    ("members", "message"),
+    [
+        (
+            {"learning.lambda_c1": [[5.0]]},
+            r"^learning\.lambda_c1: got 'an array of shape \(1, 1\)'; expected one number per "
+            r"member \(learning\.lambda_c1 is a number\)",
+        ),
+        (
+            {"initial.x": [[0.0, 0.0, 0.0]]},
+            r"^initial\.x: got 'an array of shape \(1, 3\)'; expected an array of shape "
+            r"\(members, 2\)",
+        ),
+        (
+            {"initial.x": [[0.0, 0.0], [1.0, np.inf]]},
+            r"^initial\.x: got '\[1\.0, inf\] for member 1'; expected finite numbers",
+        ),
+    ],
+)
+def test_a_bad_member_value_is_named_with_its_shape_or_its_member(example1, members, message):
+    with pytest.raises(ConfigError, match=message):
+        simulate_batch(example1, members)
+
+
 def test_summary_only_gives_the_full_batch_table(example1, x_batch, tmp_path):
     """simulate_summary reduces the series on the device, block by block (here 2 members per
     block, the last block padded), and streams the table to Parquet: with ``specialise=False``

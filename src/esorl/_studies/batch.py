@@ -380,18 +380,18 @@ class BatchResult:
 
 def _as_rows(key: str, value: Any, size: int | None, B: int | None) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
-    want = "a value per member" if size is None else f"an array of shape (members, {size})"
-    if size is None:
-        if arr.ndim != 1:
-            raise V.fail(key, arr.shape, want)
-    elif arr.ndim != 2 or arr.shape[1] != size:
-        if arr.ndim == 1 and arr.shape[0] == size and B is None:
-            raise V.fail(key, arr.shape, want)
-        raise V.fail(key, arr.shape, want)
+    if size is None and arr.ndim != 1:
+        raise V.fail(
+            key, f"an array of shape {arr.shape}", f"one number per member ({key} is a number)"
+        )
+    if size is not None and (arr.ndim != 2 or arr.shape[1] != size):
+        raise V.fail(key, f"an array of shape {arr.shape}", f"an array of shape (members, {size})")
     if B is not None and arr.shape[0] != B:
         raise V.fail(key, f"{arr.shape[0]} members", f"{B} members like the other keys")
-    if not np.isfinite(arr).all() and key not in ("observer.M", "nominal.Mf", "nominal.Mg"):
-        raise V.fail(key, "non-finite values", "finite numbers")
+    bad = ~np.isfinite(arr)
+    if bad.any() and key not in ("observer.M", "nominal.Mf", "nominal.Mg"):
+        i = int(np.argmax(bad.reshape(len(arr), -1).any(axis=1)))
+        raise V.fail(key, f"{arr[i].tolist()} for member {i}", "finite numbers")
     return arr
 
 
