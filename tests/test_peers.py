@@ -101,3 +101,29 @@ def test_bad_peer_and_options_are_config_errors(example1, tmp_path):
         app, ["compare", str(example1.source), "--out", str(tmp_path), "--peers", "sac"]
     )
     assert res.exit_code == 2 and "peers" in res.output
+
+
+def test_an_mpc_that_could_not_be_built_or_would_not_end_is_refused_before_it_starts(
+    example1, tmp_path
+):
+    # a horizon of 2e10 samples exhausted the memory inside do-mpc (exit 3); 2e7 NLP solves of
+    # 1 µs samples never ended
+    with pytest.raises(
+        esorl.ConfigError, match=r"^mpc\.horizon: got 1000000000\.0; expected at most 1000 samples"
+    ):
+        MpcOptions(horizon=1e9)
+    with pytest.raises(
+        esorl.ConfigError, match=r"^mpc\.sample_time: got 1e-06; .*t_final = 20 gives 2e\+07"
+    ):
+        MpcOptions(sample_time=1e-6, horizon=1e-6).check_run(20.0)
+    with pytest.raises(esorl.ConfigError, match=r"^mpc\.collocation_deg"):
+        MpcOptions(collocation_deg=10**6)
+    from esorl._cli.app import app
+
+    for args in (["--peers", "mpc", "--mpc-horizon", "1e9"], ["--history-rule", "bogus"]):
+        # every peer's options are checked, listed in --peers or not
+        res = CliRunner().invoke(
+            app, ["compare", str(example1.source), "--out", str(tmp_path), *args]
+        )
+        assert res.exit_code == 2, res.output
+        assert ("mpc.horizon" if "mpc" in args else "history rule: got 'bogus'") in res.output

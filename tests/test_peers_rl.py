@@ -111,6 +111,20 @@ def test_bad_settings_raise_config_errors_naming_the_parameter(exp):
         peers_rl.RlOptions(samples=0)
     with pytest.raises(ConfigError, match="rl.x0"):
         peers_rl.RlOptions(x0="corner")
+    with pytest.raises(
+        ConfigError,
+        match=r"^rl\.samples: got 1000000000000; expected a whole number in \[1, 100000000\]",
+    ):
+        peers_rl.RlOptions(samples=10**12)
+    with pytest.raises(ConfigError, match=r"^rl\.seed: got -1"):
+        peers_rl.RlOptions(seed=-1)
+    with pytest.raises(
+        ConfigError,
+        match=r"^rl\.sample_time: got 1e-12; expected at most 1000000 samples in a training episode",
+    ):
+        peers_rl.RlOptions(sample_time=1e-12).check_run(20.0)
+    with pytest.raises(ConfigError, match=r"^rl\.sample_time: .* in the run"):
+        peers_rl.RlOptions(sample_time=1e-3, episode_time=1.0).check_run(2000.0)
     with pytest.raises(ConfigError, match="observe"):
         PlantGymnaxEnv.from_experiment(exp, observe="w")
     with pytest.raises(ConfigError, match="termination_penalty"):

@@ -91,6 +91,10 @@ def register(app: typer.Typer) -> None:
             band = inputs.positive(band, "--band")
             inputs.positive(mpc_horizon, "--mpc-horizon")
             inputs.positive(mpc_sample_time, "--mpc-sample-time")
+            # every peer's options checked, given or not in --peers: a bad value typed is an error
+            mpc_options = MpcOptions(sample_time=mpc_sample_time, horizon=mpc_horizon)
+            history_options = HistoryOptions(record=history_record, rule=history_rule)
+            rl_options = RlOptions(samples=rl_samples, seed=rl_seed, sample_time=rl_sample_time)
             inputs.read_file(file, "FILE")
             exp = load_experiment(file)
             sample_time = inputs.number("loop.sample_time", sample_time, "--sample-time")
@@ -99,6 +103,11 @@ def register(app: typer.Typer) -> None:
             check_run(
                 exp, t_final=t_final, sample_time=sample_time, names=("--t-final", "--sample-time")
             )
+            run_time = exp.t_final if t_final is None else t_final
+            if "mpc" in peers:
+                mpc_options.check_run(run_time)
+            if "rl" in peers:
+                rl_options.check_run(run_time)
             inputs.out_dir(out)  # before the work: a bad --out fails now, not after the runs
             remedy = None
             if not no_remedy and exp.remedy is None:
@@ -114,17 +123,9 @@ def register(app: typer.Typer) -> None:
                     alphas=() if no_study else (0.5, 0.2, 0.1, 0.0),
                     remedy=remedy,
                     peers=tuple(peers),
-                    mpc_options=MpcOptions(sample_time=mpc_sample_time, horizon=mpc_horizon)
-                    if "mpc" in peers
-                    else None,
-                    history_options=HistoryOptions(record=history_record, rule=history_rule)
-                    if "history" in peers
-                    else None,
-                    rl_options=RlOptions(
-                        samples=rl_samples, seed=rl_seed, sample_time=rl_sample_time
-                    )
-                    if "rl" in peers
-                    else None,
+                    mpc_options=mpc_options if "mpc" in peers else None,
+                    history_options=history_options if "history" in peers else None,
+                    rl_options=rl_options if "rl" in peers else None,
                     sample_time=sample_time,
                     observer=observer,
                 )

@@ -53,6 +53,15 @@ from esorl._loops.types import LoopState
 LABEL = "NMPC (do-mpc, nominal model)"
 
 
+#: At most this many samples in the MPC's prediction horizon (do-mpc's NLP grows with it: a
+#: horizon of 1e9 samples exhausted the memory while do-mpc built its structures).
+MAX_HORIZON_STEPS = 1000
+#: At most this many MPC steps in a run (one NLP solve each: 1e-6 s over 20 s never ended).
+MAX_RUN_STEPS = 20_000
+#: Highest degree of the collocation polynomial per step.
+MAX_COLLOCATION_DEG = 9
+
+
 @dataclass(frozen=True)
 class MpcOptions:
     """Settings of the NMPC peer.
@@ -86,11 +95,32 @@ class MpcOptions:
         V.positive("mpc.horizon", self.horizon)
         if self.horizon < self.sample_time:
             raise V.fail("mpc.horizon", self.horizon, f">= sample_time = {self.sample_time}")
+        if self.horizon / self.sample_time > MAX_HORIZON_STEPS + 0.5:
+            raise V.fail(
+                "mpc.horizon",
+                self.horizon,
+                f"at most {MAX_HORIZON_STEPS} samples of sample_time = {self.sample_time:g} "
+                f"(the NLP grows with them; this horizon is {self.horizon / self.sample_time:.3g})",
+            )
         if self.terminal not in ("care", "none"):
             raise V.fail("mpc.terminal", self.terminal, "'care' or 'none'")
         if self.u_max is not None:
             V.positive("mpc.u_max", self.u_max)
-        V.scalar("mpc.collocation_deg", self.collocation_deg, low=1, low_open=False, integer=True)
+        V.scalar(
+            "mpc.collocation_deg", self.collocation_deg, low=1, low_open=False, integer=True,
+            high=MAX_COLLOCATION_DEG, high_open=False,
+        )  # fmt: skip
+
+    def check_run(self, t_final: float) -> None:
+        """Raise a ConfigError when a run of ``t_final`` seconds needs more than
+        :data:`MAX_RUN_STEPS` MPC steps (one NLP solve each)."""
+        if t_final / self.sample_time > MAX_RUN_STEPS:
+            raise V.fail(
+                "mpc.sample_time",
+                self.sample_time,
+                f"t_final / sample_time <= {MAX_RUN_STEPS} MPC steps, one NLP solve each "
+                f"(t_final = {t_final:g} gives {t_final / self.sample_time:.3g})",
+            )
 
     @property
     def steps(self) -> int:
@@ -268,6 +298,7 @@ def run_mpc(
     """
     o = opts or MpcOptions()
     T = float(exp.t_final if t_final is None else V.positive("t_final", t_final))
+    o.check_run(T)
     ctl = make_mpc(exp, o) if mpc is None else mpc
     ctrl = exp.controller
     plant = PlantVariant.blended(exp.plant, ctrl.nominal, kappa)

@@ -54,6 +54,14 @@ ALGORITHMS = ("td3", "sac", "ppo")
 STARTS = ("box", "fixed")
 
 
+#: At most this many plant transitions of training (rejax's total_timesteps).
+MAX_SAMPLES = 100_000_000
+#: At most this many samples in a training episode or in the evaluation run (one held u each).
+MAX_RUN_STEPS = 1_000_000
+#: At most this many RK4 steps per sample in the training environment.
+MAX_SUBSTEPS = 1000
+
+
 @dataclass(frozen=True)
 class RlOptions:
     """Settings of the deep-RL peer.
@@ -101,8 +109,14 @@ class RlOptions:
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
             raise V.fail("rl.algorithm", self.algorithm, "one of " + ", ".join(ALGORITHMS))
-        V.scalar("rl.samples", self.samples, low=1, low_open=False, integer=True)
-        V.scalar("rl.seed", self.seed, low=0, low_open=False, integer=True)
+        V.scalar(
+            "rl.samples", self.samples, low=1, low_open=False, integer=True, high=MAX_SAMPLES,
+            high_open=False,
+        )  # fmt: skip
+        V.scalar(
+            "rl.seed", self.seed, low=0, low_open=False, integer=True, high=2**32 - 1,
+            high_open=False,
+        )  # fmt: skip
         V.positive("rl.sample_time", self.sample_time)
         if self.episode_time is not None:
             V.positive("rl.episode_time", self.episode_time)
@@ -110,11 +124,26 @@ class RlOptions:
                 raise V.fail("rl.episode_time", self.episode_time, f">= {self.sample_time}")
         if self.x0 not in STARTS:
             raise V.fail("rl.x0", self.x0, "'box' or 'fixed'")
-        V.scalar("rl.substeps", self.substeps, low=1, low_open=False, integer=True)
+        V.scalar(
+            "rl.substeps", self.substeps, low=1, low_open=False, integer=True, high=MAX_SUBSTEPS,
+            high_open=False,
+        )  # fmt: skip
         if not isinstance(self.hyper, dict) or not all(isinstance(k, str) for k in self.hyper):
             raise V.fail("rl.hyper", self.hyper, "a dict of rejax keyword arguments")
         V.positive("rl.rtol", self.rtol)
         V.positive("rl.atol", self.atol)
+
+    def check_run(self, t_final: float) -> None:
+        """Raise a ConfigError when a training episode (``episode_time``, default ``t_final``) or
+        the evaluation run of ``t_final`` seconds has more than :data:`MAX_RUN_STEPS` samples."""
+        for what, T in (("a training episode", self.episode_time or t_final), ("the run", t_final)):
+            if T / self.sample_time > MAX_RUN_STEPS:
+                raise V.fail(
+                    "rl.sample_time",
+                    self.sample_time,
+                    f"at most {MAX_RUN_STEPS} samples in {what} ({T:g} s gives "
+                    f"{T / self.sample_time:.3g})",
+                )
 
 
 @dataclass
@@ -181,6 +210,7 @@ def make_env(exp: Experiment, o: RlOptions) -> Any:
 def train(exp: Experiment, opts: RlOptions | None = None) -> RlAgent:
     """Train rejax's agent on the experiment's plant with the budget of ``opts``."""
     o = opts or RlOptions()
+    o.check_run(float(exp.t_final))
     rejax = _import_rejax()
     env = make_env(exp, o)
     params = env.default_params
@@ -246,6 +276,7 @@ def run_policy(
     """
     T = float(exp.t_final if t_final is None else V.positive("t_final", t_final))
     o = agent.options
+    o.check_run(T)
     ctrl = exp.controller
     plant = PlantVariant.blended(exp.plant, ctrl.nominal, kappa)
     h = float(o.sample_time)
