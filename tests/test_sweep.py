@@ -116,6 +116,34 @@ def test_cli_bad_vary_is_a_config_error(tmp_path):
     assert "KEY=VALUES" in res.output
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        # 2e13 saved samples: the save grid used to be allocated (exit 3, out of memory)
+        (["--save-dt", "1e-12"], "save_dt: got 1e-12; expected a value with t_final / save_dt"),
+        (["--chunk", "0"], "--chunk: got 0; expected a whole number >= 1"),  # not "block"
+        (["--address", "1.2.3.4:1"], "--address: got '1.2.3.4:1'; expected --backend ray too"),
+    ],
+)
+def test_cli_bad_options_are_named_before_any_member_runs(tmp_path, args, message):
+    res = CliRunner().invoke(
+        app,
+        ["sweep", str(EXAMPLES / "example1.toml"), "--vary", "initial.x=uniform(-2,2)",
+         "--samples", "2", "--out", str(tmp_path / "s"), "--no-plots", *args],
+    )  # fmt: skip
+    assert res.exit_code == 2, res.output
+    assert message in " ".join(res.output.split())
+    assert not (tmp_path / "s" / "sweep.csv").exists()
+
+
+def test_a_batch_whose_saved_series_would_not_fit_is_refused(example1):
+    from esorl._studies.batch import simulate_batch, simulate_summary
+
+    for solve in (simulate_batch, simulate_summary):
+        with pytest.raises(ConfigError, match=r"^save_dt: got 1e-12; .*t_final = 20 gives 2e\+13"):
+            solve(example1, {"initial.x": [[0.1, 0.2]]}, save_dt=1e-12)
+
+
 def test_ray_backend_gives_the_local_result(example1, cli_sweep):
     ray = pytest.importorskip("ray")
     spec = SweepSpec(

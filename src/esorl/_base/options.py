@@ -499,8 +499,9 @@ class SweepSpec:
         spec = cls(vary={k: parse_values(k, v) for k, v in vary.items()}, **kw)
         return spec.checked(require_vary=False)
 
-    def checked(self, require_vary: bool = True) -> SweepSpec:
-        """The spec with every value converted and checked (:data:`RULES`)."""
+    def checked(self, require_vary: bool = True, t_final: float | None = None) -> SweepSpec:
+        """The spec with every value converted and checked (:data:`RULES`); ``t_final``: the
+        experiment's horizon, for the saved samples when the spec sets none."""
         if require_vary and not self.vary:
             raise V.fail("vary", {}, "at least one KEY=VALUES")
         self.samples = int(check("sweep.samples", self.samples))
@@ -510,8 +511,9 @@ class SweepSpec:
             self.t_final = check("sweep.t_final", self.t_final)
         if self.devices is not None:
             self.devices = int(check("sweep.devices", self.devices))
-        if self.t_final is not None:
-            check_ratio(self.t_final, self.save_dt, MAX_SAVED - 1, "save_dt", "saved samples")
+        horizon = self.t_final if self.t_final is not None else t_final
+        if horizon is not None:
+            check_ratio(horizon, self.save_dt, MAX_SAVED - 1, "save_dt", "saved samples")
         members = self.samples
         for values in self.vary.values():
             members *= 1 if isinstance(values, Dist) else len(values)

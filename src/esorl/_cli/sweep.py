@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._cli import inputs
 from esorl._loops.result import dumps_strict
@@ -66,7 +67,12 @@ def sweep(
         given = (("samples", samples), ("seed", seed), ("backend", backend),
                  ("t_final", t_final), ("save_dt", save_dt))  # fmt: skip
         kw: dict[str, Any] = {k: v for k, v in given if v is not None}
-        spec = dataclasses.replace(base, vary={**base.vary, **extra}, **kw).checked()
+        spec = dataclasses.replace(base, vary={**base.vary, **extra}, **kw)
+        spec = spec.checked(t_final=exp.t_final)
+        if chunk is not None:
+            V.scalar("--chunk", chunk, low=1, low_open=False, integer=True)
+        if address is not None and spec.backend != "ray":
+            raise V.fail("--address", address, "--backend ray too (a Ray cluster to join)")
     except ConfigError as err:
         console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
         raise typer.Exit(2) from None

@@ -41,6 +41,7 @@ from esorl._base.options import (
     GAIN_KEYS,
     RULES,
     check_gamma0,
+    check_horizon,
     default_sat_eps,
 )
 from esorl._core.observer import is_hurwitz
@@ -521,6 +522,7 @@ def simulate_batch(
     if save_dt is not None:
         opts = replace(opts, save_dt=V.positive("save_dt", save_dt))
     T = V.positive("t_final", exp.t_final if t_final is None else t_final)
+    check_horizon(T, opts)  # saved samples, fixed steps: what fits the machine
     plant = exp.plant
     if "plant.disturbance_scale" in vals:
         plant = PlantVariant.scaled(plant, 1.0)
@@ -1097,6 +1099,7 @@ def simulate_summary(
     if save_dt is not None:
         opts = replace(opts, save_dt=V.positive("save_dt", save_dt))
     T = V.positive("t_final", exp.t_final if t_final is None else t_final)
+    check_horizon(T, opts)  # saved samples, fixed steps: what fits the machine
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
         raise V.fail("chunk", chunk, "an integer >= 1 (members per vmapped solve)")
     writer = None

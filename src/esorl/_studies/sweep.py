@@ -272,6 +272,10 @@ def run_sweep(
     """
     import pandas as pd
 
+    if chunk_members is not None:
+        chunk_members = int(
+            V.scalar("chunk_members", chunk_members, low=1, low_open=False, integer=True)
+        )
     t0 = time.perf_counter()
     groups = plan(base, spec)
     total = sum(_group_size(g) for g in groups)
