@@ -70,6 +70,15 @@ def test_corrupted_checkpoints_raise(ctrl_toml, tmp_path):
     (tmp_path / "trunc.npz").write_bytes(raw[: len(raw) // 2])
     with pytest.raises(esorl.CheckpointError, match="cannot be read"):
         Controller.load(tmp_path / "trunc.npz")
+    # not an archive at all (a text file given by mistake): said so, not as NumPy's pickle advice
+    (tmp_path / "text.npz").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    with pytest.raises(
+        esorl.CheckpointError, match=r"not an NPZ archive \(it starts with b'root'\)"
+    ):
+        Controller.load(tmp_path / "text.npz")
+    np.savez(tmp_path / "objects.npz", a=np.array([{"x": 1}], dtype=object))
+    with pytest.raises(esorl.CheckpointError, match="pickled objects, which esorl never writes"):
+        Controller.load(tmp_path / "objects.npz")
     # rewrite one array with a different value but keep the header: the digest catches it
     with np.load(path) as data:
         arrs = {k: data[k] for k in data.files}

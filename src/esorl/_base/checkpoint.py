@@ -262,13 +262,25 @@ def read(path: str | Path, kind: str) -> tuple[dict[str, np.ndarray], dict[str, 
             f"checkpoint '{path}': {path.stat().st_size} bytes; expected at most {MAX_BYTES} "
             "(not a checkpoint esorl wrote)"
         )
+    with path.open("rb") as fh:
+        head = fh.read(4)
+    if head not in (b"PK\x03\x04", b"PK\x05\x06"):  # the two starts of a zip archive (NPZ)
+        raise CheckpointError(
+            f"checkpoint '{path}': not an NPZ archive (it starts with {head!r}); expected a file "
+            "written by esorl's save()"
+        )
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
     except Exception as err:  # zip/npy errors of a truncated or edited file
+        why = (  # NumPy's own text advises loading the file unsafely: not esorl's advice
+            "it holds pickled objects, which esorl never writes: not loaded"
+            if "pickle" in str(err)
+            else f"{type(err).__name__}: {err}"
+        )
         raise CheckpointError(
-            f"checkpoint '{path}': cannot be read ({type(err).__name__}: {err}); "
-            "expected a file written by esorl's save()"
+            f"checkpoint '{path}': cannot be read ({why}); expected a file written by "
+            "esorl's save()"
         ) from None
     raw = arrays.pop("__meta__", None)
     if raw is None:
