@@ -20,6 +20,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 import pytest
@@ -40,14 +41,23 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _start(args: list[str], tmp: str) -> subprocess.Popen:
+def _start(args: list[str], tmp: str, name: str) -> subprocess.Popen:
+    """``ray start ... --block`` as its own process group; its output goes to ``tmp/name.log``."""
     env = {**os.environ, "EQX_ON_ERROR": "nan", "RAY_USAGE_STATS_ENABLED": "0"}
     env.pop("RAY_ADDRESS", None)
-    return subprocess.Popen(
-        [str(RAY), "start", *args, "--num-cpus=1", "--block", "--disable-usage-stats"],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-        cwd=tmp,
-    )  # fmt: skip
+    with open(Path(tmp) / f"{name}.log", "wb") as log:
+        return subprocess.Popen(
+            [str(RAY), "start", *args, "--num-cpus=1", "--block", "--disable-usage-stats"],
+            env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, cwd=tmp,
+        )  # fmt: skip
+
+
+def _failed(what: str, proc: subprocess.Popen, tmp: str, name: str) -> NoReturn:
+    """Fail the fixture with what ``ray start`` said (exit code and the end of its output)."""
+    rc = proc.poll()
+    tail = (Path(tmp) / f"{name}.log").read_bytes()[-3000:].decode(errors="replace")
+    state = "still running" if rc is None else f"exited with code {rc}"
+    pytest.fail(f"{what} ({name}: {state}); its output ends with:\n{tail}")
 
 
 def _ours(tmp: str) -> list[int]:
@@ -89,6 +99,32 @@ def _nodes_alive() -> int:
     return sum(1 for n in ray.nodes() if n["Alive"])
 
 
+def _head(tmp: str, ip: str, deadline: float) -> tuple[subprocess.Popen, int]:
+    """Start the head node and wait until its GCS port opens. A free port is found by binding
+    and releasing one, which another process may take first, so a head that exits before its
+    port opens is started once more on a new port (its output is kept: ``tmp/head1.log``)."""
+    for attempt in (1, 2):
+        port = _free_port()
+        name = f"head{attempt}"
+        head = _start(["--head", f"--port={port}", "--include-dashboard=false",
+                       f"--temp-dir={tmp}"], tmp, name)  # fmt: skip
+        while True:  # the GCS port opens once the head is up
+            try:
+                socket.create_connection((ip, port), timeout=1).close()
+                return head, port
+            except OSError:
+                if time.monotonic() > deadline or (head.poll() is not None and attempt == 2):
+                    try:
+                        _failed("ray head node did not start", head, tmp, name)
+                    finally:
+                        _stop(head, tmp)
+                if head.poll() is not None:
+                    _stop(head, tmp)
+                    break
+                time.sleep(1)
+    raise AssertionError("unreachable")
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """A head node and a second node, each a ``ray start --block`` process; the driver (this
@@ -96,27 +132,17 @@ def cluster():
     if ray.is_initialized():
         ray.shutdown()
     tmp = tempfile.mkdtemp(prefix="/tmp/esr")  # short: Ray's socket paths live under it
-    port = _free_port()
     ip = ray.util.get_node_ip_address()
+    deadline = time.monotonic() + 180
+    head, port = _head(tmp, ip, deadline)
     address = f"{ip}:{port}"
-    head = _start(["--head", f"--port={port}", "--include-dashboard=false",
-                   f"--temp-dir={tmp}"], tmp)  # fmt: skip
     node2 = None
     try:
-        deadline = time.monotonic() + 180
-        while True:  # the GCS port opens once the head is up
-            try:
-                socket.create_connection((ip, port), timeout=1).close()
-                break
-            except OSError:
-                if time.monotonic() > deadline or head.poll() is not None:
-                    pytest.fail("ray head node did not start")
-                time.sleep(1)
-        node2 = _start([f"--address={address}"], tmp)
+        node2 = _start([f"--address={address}"], tmp, "node2")
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
         while _nodes_alive() < 2:
             if time.monotonic() > deadline or node2.poll() is not None:
-                pytest.fail("second ray node did not join")
+                _failed("second ray node did not join", node2, tmp, "node2")
             time.sleep(1)
         head_id = next(n["NodeID"] for n in ray.nodes()
                        if "node:__internal_head__" in n["Resources"])  # fmt: skip
