@@ -120,10 +120,15 @@ def test_bad_settings_raise_config_errors_naming_the_parameter(exp):
         peers_rl.RlOptions(seed=-1)
     with pytest.raises(
         ConfigError,
-        match=r"^rl\.sample_time: got 1e-12; expected at most 1000000 samples in a training episode",
+        match=r"^rl\.sample_time: got 1e-12; expected a value with t_final / rl\.sample_time "
+        r"<= 1e\+06 samples in a training episode \(t_final = 20 gives 2e\+13\)",
     ):
         peers_rl.RlOptions(sample_time=1e-12).check_run(20.0)
-    with pytest.raises(ConfigError, match=r"^rl\.sample_time: .* in the run"):
+    with pytest.raises(
+        ConfigError, match=r"^rl\.sample_time: .*episode_time = 10000 gives 1e\+07"
+    ):  # the episode's own length, when it is set
+        peers_rl.RlOptions(sample_time=1e-3, episode_time=1e4).check_run(20.0)
+    with pytest.raises(ConfigError, match=r"^rl\.sample_time: .* in the run \(t_final = 2000"):
         peers_rl.RlOptions(sample_time=1e-3, episode_time=1.0).check_run(2000.0)
     with pytest.raises(ConfigError, match="observe"):
         PlantGymnaxEnv.from_experiment(exp, observe="w")

@@ -193,17 +193,37 @@ def check_count(key: str, count: int, name: str | None = None) -> int:
     return int(rule.check(name or key.split(".", 1)[1], count))
 
 
-def check_ratio(t_final: float, step: float, limit: int, name: str, what: str = "steps") -> int:
-    """The count ``t_final / step`` (saved samples, fixed steps, sampled-loop samples), at most
-    ``limit``; computed in floats from checked finite positive numbers, so it cannot overflow
-    (``step = 1e-300`` gives a count of 1e300, which is rejected, not converted to an int)."""
+def check_ratio(
+    t_final: float,
+    step: float,
+    limit: int,
+    name: str,
+    what: str = "steps",
+    horizon: str = "t_final",
+) -> int:
+    """The count ``t_final / step`` (saved samples, fixed steps, sampled-loop samples, a peer's
+    samples), at most ``limit``; computed in floats from checked finite positive numbers, so it
+    cannot overflow (``step = 1e-300`` gives a count of 1e300, which is rejected, not converted to
+    an int). ``horizon`` names the span in the message (``t_final``, ``episode_time``)."""
     count = t_final / step
     if not math.isfinite(count) or count > limit:
         raise V.fail(
-            name, step, f"a value with t_final / {name} <= {limit:.3g} {what} (t_final = "
+            name, step, f"a value with {horizon} / {name} <= {limit:.3g} {what} ({horizon} = "
             f"{t_final:g} gives {count:.3g})"
         )  # fmt: skip
     return math.floor(count)
+
+
+def check_whole(name: str, value: Any, high: float | None = None, low: int = 1) -> int:
+    """A whole number in [low, high] (a count, a degree, a chunk size) that is not a TOML key of
+    :data:`RULES`; errors name ``name``."""
+    rule = Rule(low=low, high=high, low_open=False, high_open=False, integer=True)
+    return int(rule.check(name, value))
+
+
+def check_seed(name: str, value: Any) -> int:
+    """A seed: a whole number in [0, :data:`MAX_SEED`]."""
+    return int(_SEED.check(name, value))
 
 
 def memory_estimate(n: int, p: int, l: int, points: int, saved: int) -> int:

@@ -48,7 +48,7 @@ def sweep(
     no_plots: bool = typer.Option(False, "--no-plots", help="Skip the summary plots."),
 ) -> None:
     """Run many closed loops (vmapped batches) and write sweep.csv/.parquet and plots to OUT."""
-    from esorl._base.options import SweepSpec, parse_values
+    from esorl._base.options import SweepSpec, check_whole, parse_values
     from esorl._base.runtime import host_devices_while
     from esorl._config.load import load_experiment
     from esorl._studies.sweep import run_sweep, summary
@@ -70,7 +70,7 @@ def sweep(
         spec = dataclasses.replace(base, vary={**base.vary, **extra}, **kw)
         spec = spec.checked(t_final=exp.t_final)
         if chunk is not None:
-            V.scalar("--chunk", chunk, low=1, low_open=False, integer=True)
+            check_whole("--chunk", chunk)
         if address is not None and spec.backend != "ray":
             raise V.fail("--address", address, "--backend ray too (a Ray cluster to join)")
     except ConfigError as err:

@@ -43,6 +43,7 @@ from jax import Array
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._base.expressions import FUNCTIONS, parse, symbol_names
+from esorl._base.options import check_ratio, check_whole
 from esorl._config.experiment import Experiment
 from esorl._core.reference import care
 from esorl._loops.baselines import BaselineLoop
@@ -106,21 +107,15 @@ class MpcOptions:
             raise V.fail("mpc.terminal", self.terminal, "'care' or 'none'")
         if self.u_max is not None:
             V.positive("mpc.u_max", self.u_max)
-        V.scalar(
-            "mpc.collocation_deg", self.collocation_deg, low=1, low_open=False, integer=True,
-            high=MAX_COLLOCATION_DEG, high_open=False,
-        )  # fmt: skip
+        check_whole("mpc.collocation_deg", self.collocation_deg, high=MAX_COLLOCATION_DEG)
 
     def check_run(self, t_final: float) -> None:
         """Raise a ConfigError when a run of ``t_final`` seconds needs more than
         :data:`MAX_RUN_STEPS` MPC steps (one NLP solve each)."""
-        if t_final / self.sample_time > MAX_RUN_STEPS:
-            raise V.fail(
-                "mpc.sample_time",
-                self.sample_time,
-                f"t_final / sample_time <= {MAX_RUN_STEPS} MPC steps, one NLP solve each "
-                f"(t_final = {t_final:g} gives {t_final / self.sample_time:.3g})",
-            )
+        check_ratio(
+            t_final, self.sample_time, MAX_RUN_STEPS, "mpc.sample_time",
+            "MPC steps, one NLP solve each",
+        )  # fmt: skip
 
     @property
     def steps(self) -> int:

@@ -41,6 +41,7 @@ from jax import Array
 
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
+from esorl._base.options import check_ratio, check_seed, check_whole
 from esorl._config.experiment import Experiment
 from esorl._loops.plants import PlantVariant
 from esorl._loops.result import loop_series
@@ -109,14 +110,8 @@ class RlOptions:
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
             raise V.fail("rl.algorithm", self.algorithm, "one of " + ", ".join(ALGORITHMS))
-        V.scalar(
-            "rl.samples", self.samples, low=1, low_open=False, integer=True, high=MAX_SAMPLES,
-            high_open=False,
-        )  # fmt: skip
-        V.scalar(
-            "rl.seed", self.seed, low=0, low_open=False, integer=True, high=2**32 - 1,
-            high_open=False,
-        )  # fmt: skip
+        check_whole("rl.samples", self.samples, high=MAX_SAMPLES)
+        check_seed("rl.seed", self.seed)
         V.positive("rl.sample_time", self.sample_time)
         if self.episode_time is not None:
             V.positive("rl.episode_time", self.episode_time)
@@ -124,10 +119,7 @@ class RlOptions:
                 raise V.fail("rl.episode_time", self.episode_time, f">= {self.sample_time}")
         if self.x0 not in STARTS:
             raise V.fail("rl.x0", self.x0, "'box' or 'fixed'")
-        V.scalar(
-            "rl.substeps", self.substeps, low=1, low_open=False, integer=True, high=MAX_SUBSTEPS,
-            high_open=False,
-        )  # fmt: skip
+        check_whole("rl.substeps", self.substeps, high=MAX_SUBSTEPS)
         if not isinstance(self.hyper, dict) or not all(isinstance(k, str) for k in self.hyper):
             raise V.fail("rl.hyper", self.hyper, "a dict of rejax keyword arguments")
         V.positive("rl.rtol", self.rtol)
@@ -136,14 +128,14 @@ class RlOptions:
     def check_run(self, t_final: float) -> None:
         """Raise a ConfigError when a training episode (``episode_time``, default ``t_final``) or
         the evaluation run of ``t_final`` seconds has more than :data:`MAX_RUN_STEPS` samples."""
-        for what, T in (("a training episode", self.episode_time or t_final), ("the run", t_final)):
-            if T / self.sample_time > MAX_RUN_STEPS:
-                raise V.fail(
-                    "rl.sample_time",
-                    self.sample_time,
-                    f"at most {MAX_RUN_STEPS} samples in {what} ({T:g} s gives "
-                    f"{T / self.sample_time:.3g})",
-                )
+        episode = ("episode_time", self.episode_time) if self.episode_time else ("t_final", t_final)
+        check_ratio(
+            episode[1], self.sample_time, MAX_RUN_STEPS, "rl.sample_time",
+            "samples in a training episode", horizon=episode[0],
+        )  # fmt: skip
+        check_ratio(
+            t_final, self.sample_time, MAX_RUN_STEPS, "rl.sample_time", "samples in the run"
+        )
 
 
 @dataclass

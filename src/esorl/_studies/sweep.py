@@ -29,7 +29,7 @@ import numpy as np
 
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
-from esorl._base.options import Dist, SweepSpec
+from esorl._base.options import Dist, SweepSpec, check_whole
 from esorl._config.load import load_experiment
 from esorl._loops.result import dumps_strict
 from esorl._loops.status import status_kind
@@ -123,7 +123,7 @@ class Chunk:
 def chunks(groups: list[Group], size: int) -> list[Chunk]:
     """Split every group into chunks of at most ``size`` members (the last ones padded by the
     batch to the same shape, so one compiled program serves every chunk of a group)."""
-    size = int(V.scalar("chunk_members", size, low=1, low_open=False, integer=True))
+    size = check_whole("chunk_members", size)
     out, first = [], 0
     for gi, g in enumerate(groups):
         B = _group_size(g)
@@ -273,9 +273,7 @@ def run_sweep(
     import pandas as pd
 
     if chunk_members is not None:
-        chunk_members = int(
-            V.scalar("chunk_members", chunk_members, low=1, low_open=False, integer=True)
-        )
+        chunk_members = check_whole("chunk_members", chunk_members)
     t0 = time.perf_counter()
     groups = plan(base, spec)
     total = sum(_group_size(g) for g in groups)
