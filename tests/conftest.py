@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import secrets
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -11,11 +15,30 @@ import pytest
 # temporary directory); every test compiles what it runs.
 os.environ["ESORL_CACHE_DIR"] = "off"
 
+
 import esorl
 from esorl import Experiment, load_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
+
+
+def _ray_session_token() -> None:
+    """One Ray token for every node and driver the tests start, as Ray >= 2.5x requires of a
+    cluster with token authentication (its default): 32 random bytes in hex, as
+    ``ray get-auth-token --generate`` makes, in a private folder (0700, the file 0600) named by
+    ``RAY_AUTH_TOKEN_PATH``, removed at exit. Set before anything imports Ray: a process keeps the
+    first token it reads. Older Ray ignores it. The user's ~/.ray/auth_token is not touched."""
+    folder = tempfile.mkdtemp(prefix="esorl-ray-token-")
+    path = Path(folder) / "auth_token"
+    path.write_text(secrets.token_hex(32))
+    path.chmod(0o600)
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    os.environ.pop("RAY_AUTH_TOKEN", None)
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(path)
+
+
+_ray_session_token()
 
 
 @pytest.fixture(scope="session")

@@ -99,9 +99,10 @@ def test_the_ray_backend_lets_ray_choose_the_cluster(monkeypatch):
     """ray.init() without num_cpus: the cluster given by --address, else Ray's own resolution
     ($RAY_ADDRESS, else a local one with the machine's cores); passing num_cpus fails when Ray
     connects to an existing cluster."""
-    from esorl._studies import sweep
+    from esorl._studies import cluster, sweep
 
     calls: list[tuple[tuple, dict]] = []
+    monkeypatch.setattr(cluster, "check_listening", lambda address: None)  # no head to reach
 
     class Stop(Exception):
         pass

@@ -5,6 +5,12 @@ Two nodes on this machine, each its own ``ray start`` process (``--head --num-cp
 over x(0), one shape group, is split into member chunks that both nodes run; when the second node
 dies during the sweep, its chunks are run again on the head: every member is in the table once.
 
+The cluster is secured as Ray >= 2.5x secures one by default, with token authentication: the
+session's token (tests/conftest.py, ``RAY_AUTH_TOKEN_PATH``) is given to both nodes and to this
+driver. A driver with a wrong token, with none, or pointed at a port where nothing listens is
+refused with exit 2 and one line naming the cause and the Ray setting (``esorl sweep`` in a
+subprocess: a process keeps the first token it reads).
+
 Reference: the same sweep on the local backend (the members are the same closed loops, so their
 final Θc and J agree to rounding); Example 1's ideal weights Θ* = [1.5, 2, 1] (Section IV-A).
 Skipped unless ray is installed (``pip install esorl[ray]``).
@@ -43,7 +49,7 @@ def _free_port() -> int:
 
 def _start(args: list[str], tmp: str, name: str) -> subprocess.Popen:
     """``ray start ... --block`` as its own process group; its output goes to ``tmp/name.log``."""
-    env = {**os.environ, "EQX_ON_ERROR": "nan", "RAY_USAGE_STATS_ENABLED": "0"}
+    env = {**os.environ, "EQX_ON_ERROR": "nan", "RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": tmp}
     env.pop("RAY_ADDRESS", None)
     with open(Path(tmp) / f"{name}.log", "wb") as log:
         return subprocess.Popen(
@@ -106,8 +112,7 @@ def _head(tmp: str, ip: str, deadline: float) -> tuple[subprocess.Popen, int]:
     for attempt in (1, 2):
         port = _free_port()
         name = f"head{attempt}"
-        head = _start(["--head", f"--port={port}", "--include-dashboard=false",
-                       f"--temp-dir={tmp}"], tmp, name)  # fmt: skip
+        head = _start(["--head", f"--port={port}", "--include-dashboard=false"], tmp, name)
         while True:  # the GCS port opens once the head is up
             try:
                 socket.create_connection((ip, port), timeout=1).close()
@@ -132,26 +137,32 @@ def cluster():
     if ray.is_initialized():
         ray.shutdown()
     tmp = tempfile.mkdtemp(prefix="/tmp/esr")  # short: Ray's socket paths live under it
-    ip = ray.util.get_node_ip_address()
-    deadline = time.monotonic() + 180
-    head, port = _head(tmp, ip, deadline)
-    address = f"{ip}:{port}"
-    node2 = None
-    try:
-        node2 = _start([f"--address={address}"], tmp, "node2")
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
-        while _nodes_alive() < 2:
-            if time.monotonic() > deadline or node2.poll() is not None:
-                _failed("second ray node did not join", node2, tmp, "node2")
-            time.sleep(1)
-        head_id = next(n["NodeID"] for n in ray.nodes()
-                       if "node:__internal_head__" in n["Resources"])  # fmt: skip
-        yield {"address": address, "node2": node2, "head_id": head_id, "tmp": tmp}
-    finally:
-        ray.shutdown()
-        if node2 is not None:
-            _stop(node2)
-        _stop(head, tmp)
+    # Ray's folder (tmp/ray) for both nodes and this driver: Ray 2.9 looks for the raylet's
+    # socket there (with `ray start --temp-dir` it did not find it and the driver aborted)
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("RAY_TMPDIR", tmp)
+        ip = ray.util.get_node_ip_address()
+        deadline = time.monotonic() + 180
+        head, port = _head(tmp, ip, deadline)
+        address = f"{ip}:{port}"
+        node2 = None
+        try:
+            # the driver joins before the second node starts: with two raylets on one machine,
+            # Ray 2.9's driver may pick the one that has not made its socket yet, and abort
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+            node2 = _start([f"--address={address}"], tmp, "node2")
+            while _nodes_alive() < 2:
+                if time.monotonic() > deadline or node2.poll() is not None:
+                    _failed("second ray node did not join", node2, tmp, "node2")
+                time.sleep(1)
+            head_id = next(n["NodeID"] for n in ray.nodes()
+                           if "node:__internal_head__" in n["Resources"])  # fmt: skip
+            yield {"address": address, "node2": node2, "head_id": head_id, "tmp": tmp}
+        finally:
+            ray.shutdown()
+            if node2 is not None:
+                _stop(node2)
+            _stop(head, tmp)
 
 
 def _spec(samples: int) -> SweepSpec:
@@ -207,3 +218,55 @@ def test_a_node_that_dies_loses_no_member_and_counts_none_twice(cluster, example
     local = _local(example1, 12)
     assert np.allclose(tab[COLS].to_numpy(), local[COLS].to_numpy(), rtol=1e-9)
     assert (tab["node"] == cluster["head_id"]).sum() >= 5  # the rest ran on the head
+
+
+AUTH = hasattr(ray.exceptions, "AuthenticationError")  # Ray with token authentication
+
+
+def _sweep_cli(address: str, env: dict[str, str], tmp_path: Path) -> subprocess.CompletedProcess:
+    """``esorl sweep ... --backend ray --address ADDRESS`` in a fresh process with ``env``."""
+    base = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    cmd = [sys.executable, "-m", "esorl_cli", "sweep", str(EXAMPLE1), "--vary",
+           "initial.x=uniform(-2,2)", "--samples", "2", "--t-final", "1", "--backend", "ray",
+           "--address", address, "--out", str(tmp_path / "out"), "--no-plots"]  # fmt: skip
+    return subprocess.run(
+        cmd, env={**base, "RAY_USAGE_STATS_ENABLED": "0", **env}, capture_output=True,
+        text=True, timeout=300, cwd=tmp_path,
+    )  # fmt: skip
+
+
+EXAMPLE1 = Path(__file__).resolve().parents[1] / "examples" / "example1.toml"
+
+
+@pytest.mark.skipif(not AUTH, reason="this Ray has no token authentication")
+def test_a_driver_with_a_wrong_token_or_none_is_refused_with_exit_2(cluster, tmp_path):
+    wrong = tmp_path / "wrong_token"
+    wrong.write_text("0" * 64)
+    home = tmp_path / "home"  # no ~/.ray/auth_token there
+    home.mkdir()
+    cases = {
+        "not the cluster's": {"RAY_AUTH_TOKEN_PATH": str(wrong), "HOME": str(home)},
+        "no Ray token": {"HOME": str(home)},
+        "RAY_AUTH_MODE=disabled here": {
+            "RAY_AUTH_MODE": "disabled", "HOME": str(home),
+        },
+    }  # fmt: skip
+    for cause, env in cases.items():
+        done = _sweep_cli(cluster["address"], env, tmp_path)
+        out = done.stdout + done.stderr
+        assert done.returncode == 2, out
+        line = " ".join(done.stdout.split())  # the console wraps at its width
+        line = line[line.index("configuration error") :]
+        assert cause in line and "refused this driver" in line, out
+        assert "ray get-auth-token" in line or "RAY_AUTH_MODE" in line, out
+        assert "Traceback" not in out and "internal error" not in out
+
+
+def test_an_address_where_nothing_listens_is_refused_with_exit_2(tmp_path):
+    port = _free_port()  # bound and released: nothing listens there
+    done = _sweep_cli(f"127.0.0.1:{port}", {}, tmp_path)
+    out = done.stdout + done.stderr
+    assert done.returncode == 2, out
+    line = " ".join(done.stdout.split())  # the console wraps at its width
+    assert f"address: got '127.0.0.1:{port}'" in line, out
+    assert f"ray start --head --port={port}" in line, out

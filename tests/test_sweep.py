@@ -149,7 +149,8 @@ def test_ray_backend_gives_the_local_result(example1, cli_sweep):
     spec = SweepSpec(
         vary={"learning.lambda_v2": [5.0, 10.0]}, t_final=4.0, save_dt=0.1, backend="ray"
     ).checked()
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    # a new local cluster of its own, whatever else runs on the machine
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         tab = run_sweep(example1.config, spec, out=None)
     finally:

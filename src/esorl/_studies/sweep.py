@@ -28,13 +28,13 @@ from typing import Any
 import numpy as np
 
 from esorl._base import validate as V
-from esorl._base.errors import ConfigError
 from esorl._base.options import Dist, SweepSpec, check_whole
 from esorl._config.load import load_experiment
 from esorl._loops.result import dumps_strict
 from esorl._loops.status import status_kind
 from esorl._studies.batch import KEYS as BATCH_KEYS
 from esorl._studies.batch import member_sizes, simulate_summary
+from esorl._studies.cluster import ray_connect
 
 
 @dataclass
@@ -207,7 +207,7 @@ def _ray_run(
 
     import jax
 
-    ray = _ray_connect(address)
+    ray = ray_connect(address)
     cache = getattr(jax.config, "jax_compilation_cache_dir", None) or None
     env = {"EQX_ON_ERROR": os.environ.get("EQX_ON_ERROR", "nan")}
     task = ray.remote(_run_chunk).options(
@@ -349,22 +349,8 @@ def run_sweep(
     return table
 
 
-def _ray_connect(address: str | None) -> Any:
-    """The ``ray`` module, joined to the cluster at ``address`` (else Ray's own resolution:
-    ``$RAY_ADDRESS``, then a new local cluster) unless this process already is."""
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError(
-            "backend: got 'ray'; expected ray to be installed (pip install esorl[ray])"
-        ) from None
-    if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    return ray
-
-
 def _ray_cpus(address: str | None) -> int:
-    ray = _ray_connect(address)
+    ray = ray_connect(address)
     return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
 
