@@ -15,13 +15,10 @@ of eq. 16, a wrong shape).
 from __future__ import annotations
 
 import datetime
-import glob
 import hashlib
 import importlib.metadata
 import json
 import math
-import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -30,6 +27,7 @@ import equinox as eqx
 import jax
 import numpy as np
 
+from esorl._base import outputs
 from esorl._base.errors import CheckpointError
 
 FORMAT = "esorl-checkpoint"
@@ -199,7 +197,8 @@ def law_fingerprint(law: Any) -> str:
 
 
 def write(path: str | Path, kind: str, arrays: dict[str, Any], meta: dict[str, Any]) -> Path:
-    """Write a checkpoint atomically (temporary file in the same directory, fsync, rename)."""
+    """Write a checkpoint atomically (:func:`esorl._base.outputs.save_npz`: a temporary file in
+    the same directory, fsync, rename; the temporary files of killed writers removed)."""
     path = Path(path)
     if path.is_dir():
         raise CheckpointError(f"checkpoint: got '{path}', a directory; expected a file path")
@@ -220,36 +219,7 @@ def write(path: str | Path, kind: str, arrays: dict[str, Any], meta: dict[str, A
         msg = f"checkpoint '{path}': metadata is not JSON-serialisable ({err})"
         raise CheckpointError(msg) from None
     arr["__meta__"] = np.frombuffer(text.encode(), dtype=np.uint8)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent
-    )
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arr)  # type: ignore[arg-type]
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _remove_orphans(path)
-    return path
-
-
-def _remove_orphans(path: Path) -> None:
-    """Remove the temporary files of ``path`` left by writers that were killed (kill -9, power
-    loss) mid-write: their name holds the writer's process id, and that process is gone."""
-    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
-        pid = tmp.name[len(path.name) + 2 :].split(".", 1)[0]
-        if not pid.isdigit() or int(pid) == os.getpid():
-            continue
-        try:
-            os.kill(int(pid), 0)  # signal 0: only asks whether the process exists
-        except ProcessLookupError:
-            tmp.unlink(missing_ok=True)
-        except OSError:  # it exists (another user's process): leave its file alone
-            pass
+    return outputs.save_npz(path, arr, compressed=False)
 
 
 def read(path: str | Path, kind: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

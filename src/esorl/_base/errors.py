@@ -17,3 +17,15 @@ class ExpressionError(ConfigError):
 
 class CheckpointError(ConfigError):
     """A checkpoint that is corrupted or does not match the configuration."""
+
+
+class OutputError(ConfigError, OSError):
+    """An output that cannot be written: a full disk, a read-only folder, an output folder that
+    another esorl process is writing. The message names the path and the system's reason; what
+    was written before stays whole (every file is renamed into place complete, ``summary.json``
+    last), and nothing claims success."""
+
+
+class MissingExtraError(ConfigError, ImportError):
+    """An optional part of esorl that is not installed; the message names the extra and its
+    ``pip install 'esorl[...]'`` line."""

@@ -30,12 +30,17 @@ Both paths, the one that writes an entry and the one that reads it, run the very
 program (the deserialised export), so a cache hit gives bitwise the results of the run that wrote
 it; ``tests/test_export_cache.py`` also checks them against ``filter_jit`` itself.
 
-Safety. An entry is one file ``<key>.esx``: a header with the key and the SHA-256 of the payload,
-then the payload (the serialised export and the output's pytree structure). A file whose header,
-key or digest does not match (truncated, corrupt, another format) is ignored (one warning per
-process) and the function traced as if there were no entry, then the file is replaced. Files are
-written to a temporary file in the same directory and renamed (atomic on POSIX), so concurrent
-writers leave one complete entry. A function that ``jax.export`` cannot express (a host callback,
+Safety. An entry is one file ``<key>.esx``: a header with the key and the HMAC of the payload
+(:mod:`esorl._base.signing`: a per-user key kept outside the cache, so that whoever can write
+the folder cannot forge one), then the payload (the serialised export and the output's pytree
+structure, pickled). A file whose header, key or HMAC does not match (truncated, corrupt, edited,
+another format, written with another key) is ignored (one warning per process) before anything in
+it is unpickled or deserialised, and the function traced as if there were no entry, then the file
+is replaced. A folder that others can write to is not used (:func:`set_directory`). Files are
+written to a temporary file in the same directory and renamed (atomic on POSIX,
+:mod:`esorl._base.outputs`), so concurrent writers leave one complete entry.
+
+A function that ``jax.export`` cannot express (a host callback,
 e.g. equinox's checks under ``EQX_ON_ERROR=raise``; a custom call JAX does not guarantee stable)
 is traced as by ``filter_jit`` (the one process that finds out traces it twice), and a marker
 ``<key>.none`` keeps later processes from trying again. equinox's check mode is part of the key: in
@@ -66,7 +71,6 @@ import json
 import os
 import pickle
 import sys
-import tempfile
 import threading
 import types
 import warnings
@@ -76,8 +80,10 @@ from typing import Any
 
 import numpy as np
 
+from esorl._base import outputs, signing
+
 #: The format of an entry file; part of every key.
-FORMAT = b"ESORL-EXPORT-1\n"
+FORMAT = b"ESORL-EXPORT-2\n"  # 2: entries carry an HMAC (esorl._base.signing)
 #: The entries kept in the cache directory (bytes); beyond it the least recently written go.
 MAX_BYTES = 256 * 2**20
 #: Packages whose versions are part of the key.
@@ -98,9 +104,12 @@ def set_directory(path: str | Path | None) -> Path | None:
         return None
     d = Path(path)
     try:
-        d.mkdir(parents=True, exist_ok=True)
+        d.mkdir(parents=True, exist_ok=True, mode=0o700)
     except OSError:  # read-only: run without the cache rather than fail
         _state["dir"] = None
+        return None
+    if signing.key() is None or not signing.usable_folder(d, "export cache folder"):
+        _state["dir"] = None  # no key to sign with (warned), or others can write the folder
         return None
     _state["dir"] = d
     return d
@@ -357,11 +366,11 @@ def _read(d: Path, key: str) -> tuple[bytes, bytes] | str | None:
         rest = blob[len(FORMAT) :]
         line, _, payload = rest.partition(b"\n")
         head = json.loads(line)
-        if head["key"] != key or head["sha256"] != hashlib.sha256(payload).hexdigest():
-            raise ValueError("key or digest mismatch (truncated or corrupt)")
         n = int(head["n_export"])
-        if len(payload) != n + int(head["n_tree"]):
-            raise ValueError("wrong length")
+        if head["key"] != key or len(payload) != n + int(head["n_tree"]):
+            raise ValueError("not the entry of its key, or truncated")
+        if not signing.verify(head["hmac"], FORMAT, key.encode(), payload):
+            raise ValueError("its HMAC does not verify: damaged, edited or not written by esorl")
         return payload[:n], payload[n:]
     except (ValueError, KeyError, TypeError, UnicodeDecodeError) as err:
         _warn_once(f"esorl's export cache: ignoring the unreadable entry {path} ({err}); tracing")
@@ -369,27 +378,18 @@ def _read(d: Path, key: str) -> tuple[bytes, bytes] | str | None:
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    outputs.write_bytes(path, data)  # temporary name, fsync, rename (an OSError on failure)
 
 
 def _write(d: Path, key: str, exported: bytes, tree: bytes, name: str) -> None:
     payload = exported + tree
+    tag = signing.sign(FORMAT, key.encode(), payload)
+    if tag is None:  # no key: nothing is stored that could not be verified
+        return
     head = {
         "key": key,
         "function": name,
-        "sha256": hashlib.sha256(payload).hexdigest(),
+        "hmac": tag,
         "n_export": len(exported),
         "n_tree": len(tree),
     }

@@ -207,15 +207,18 @@ def enable_compile_cache(path: str | Path | None = None) -> Path | None:
     """
     import jax
 
-    from esorl._base import export_cache
+    from esorl._base import export_cache, signing
 
     d = default_cache_dir() if path is None else Path(path)
     if d is None:
         export_cache.set_directory(None)
         return None
     try:
-        d.mkdir(parents=True, exist_ok=True)
+        d.mkdir(parents=True, exist_ok=True, mode=0o700)
     except OSError:  # read-only home: run without the cache rather than fail
+        export_cache.set_directory(None)
+        return None
+    if not signing.usable_folder(d, "compile cache folder"):  # others could write executables
         export_cache.set_directory(None)
         return None
     jax.config.update("jax_compilation_cache_dir", str(d))

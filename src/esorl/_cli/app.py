@@ -14,7 +14,6 @@ import datetime
 import json
 import logging
 import os
-import shutil
 import sys
 import tempfile
 import time
@@ -22,6 +21,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+import click
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -31,7 +31,7 @@ from typer.core import TyperGroup
 
 from esorl._base.errors import ConfigError
 from esorl._cli import compare as cli_compare
-from esorl._cli import inputs
+from esorl._cli import failures, inputs
 from esorl._cli import loop as cli_loop
 from esorl._cli import reproduce as cli_reproduce
 from esorl._cli import sweep as cli_sweep
@@ -44,7 +44,11 @@ EXIT_CODES = {
     "authority, A4 = 0, policy not stabilising); everything it computed is written all the same. "
     "esorl check: a check FAILs",
     2: "bad input: the experiment file, an option or a path (a configuration error, the message "
-    "names the parameter, the value and what was expected)",
+    "names the parameter, the value and what was expected; a file that is not UTF-8 names the "
+    "byte); or the machine cannot serve it: an output that cannot be written (a full disk, a "
+    "read-only folder, another esorl writing the same --out: an output error naming the path, "
+    "nothing left that claims success) or an optional part that is not installed (its pip "
+    "install line)",
     3: "internal error (a bug in esorl): one line here, the traceback in the log file it names",
 }
 
@@ -52,7 +56,9 @@ _HELP = (
     "ESO-based reinforcement-learning disturbance-rejection control (esorl).\n\n"
     "Exit codes: 0 ok; 1 the run failed (diverged, left X, the solver stopped, no control "
     "authority, ...: the status says why; esorl check: a check FAILs); 2 bad input (the file, an "
-    "option or a path: a configuration error naming it); 3 an internal error (a one-line "
+    "option or a path: a configuration error naming it), an output that cannot be written (full "
+    "disk, read-only folder, --out in use by another esorl) or an optional part not installed "
+    "(the pip install line); 3 an internal error (a one-line "
     "message and the log file holding the traceback, in $ESORL_LOG_DIR or <temp dir>/esorl-logs)."
     ' Details in the README, section "Command line".'
 )
@@ -80,9 +86,45 @@ def internal_error_log(err: BaseException, argv: list[str] | None = None) -> Pat
     return path
 
 
+def _plain_help(cmd: click.Command, ctx: click.Context) -> None:
+    """Make a command's help print every word and its flags show as flags (once per command).
+
+    Typer renders help texts as Rich markup, which swallows bracketed words (``[sweep]``,
+    ``esorl[mpc]``, ``[loop] sample_time``): the texts are escaped here. Typer also shows a type
+    after a flag (``--no-cache <bool>``) as if it took a value: a flag's metavar is set empty.
+    """
+    if getattr(cmd, "_esorl_plain", False):
+        return
+    cmd._esorl_plain = True  # type: ignore[attr-defined]
+    for attr in ("help", "short_help", "epilog"):
+        text = getattr(cmd, attr, None)
+        if isinstance(text, str):
+            setattr(cmd, attr, escape(text))
+    for param in cmd.get_params(ctx):  # the help option too
+        text = getattr(param, "help", None)
+        if isinstance(text, str):
+            param.help = escape(text)  # type: ignore[attr-defined]
+        if getattr(param, "is_flag", False) and getattr(param, "metavar", "") is None:
+            param.metavar = ""  # (typer's options are not click.Option subclasses)
+
+
 class _Commands(TyperGroup):
-    """The command group: a :class:`~esorl.ConfigError` that a command lets through exits 2 with
-    its message, any other exception exits 3 with one line and a log file (:data:`EXIT_CODES`)."""
+    """The command group: a :class:`~esorl.ConfigError` that a command lets through (an
+    :class:`~esorl.OutputError`, a :class:`~esorl.MissingExtraError` too) and an ``OSError`` of
+    the machine (:data:`esorl._cli.failures.MACHINE_ERRNOS`) exit 2 with one line; any other
+    exception exits 3 with one line and a log file (:data:`EXIT_CODES`)."""
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        cmd = super().get_command(ctx, cmd_name)
+        if cmd is not None:
+            _plain_help(cmd, ctx)
+        return cmd
+
+    def format_help(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        _plain_help(self, ctx)
+        for name in self.list_commands(ctx):
+            self.get_command(ctx, name)
+        super().format_help(ctx, formatter)
 
     def invoke(self, ctx: typer.Context) -> Any:  # type: ignore[override]
         try:
@@ -90,9 +132,11 @@ class _Commands(TyperGroup):
         except (typer.Exit, typer.Abort, typer.TyperException, SystemExit):
             raise  # exit codes, and usage errors (exit 2) that typer reports itself
         except ConfigError as err:
-            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
-            raise typer.Exit(2) from None
+            raise failures.stop(err, console) from None
         except Exception as err:  # an internal error: never a traceback on the console
+            machine = failures.machine_error(err)  # no space, read-only, ...: not a bug
+            if machine is not None:
+                raise failures.stop(machine, console) from None
             log = internal_error_log(err)
             first = (str(err).splitlines() or [""])[0][:200]
             console.print(
@@ -137,8 +181,7 @@ def _load(path: Path):
     try:
         return load_experiment(path)
     except ConfigError as err:
-        console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
-        raise typer.Exit(2) from None
+        raise failures.stop(err, console) from None
 
 
 def _progress() -> Progress:
@@ -155,12 +198,10 @@ def _progress() -> Progress:
 def run(
     file: Path = typer.Argument(..., help="Experiment TOML file."),
     out: Path = typer.Option(Path("out"), "--out", "-o", help="Output directory."),
-    t_final: float | None = typer.Option(
-        None, help="Override t_final (s) of the simulation table."
-    ),
+    t_final: float | None = typer.Option(None, help="Override [simulation] t_final (s)."),
     sample_time: float | None = typer.Option(
         None,
-        help="Run the controller sampled at this period (s); also the loop table's sample_time.",
+        help="Run the controller sampled at this period (s); overrides [loop] sample_time.",
     ),
     checkpoint_every: float | None = typer.Option(
         None, help="Checkpoint the sampled loop every T seconds (to OUT/checkpoint.npz)."
@@ -171,7 +212,7 @@ def run(
     """Simulate an experiment and write figures, series.npz and summary.json to OUT.
 
     Continuous time by default; a sampled-data loop (plant solved between samples, controller
-    stepped every h) when a sample time is given here or in the loop table of the file.
+    stepped every h) when a sample time is given here or in the [loop] table of the file.
 
     Exit code 0: status "ok"; 1: the run failed (diverged, the solver stopped, the state left X
     and did not come back, no control authority, A4 = 0, the learned policy does not stabilise
@@ -187,8 +228,7 @@ def run(
             file, t_final, sample_time, checkpoint_every, resume
         )
     except ConfigError as err:
-        console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
-        raise typer.Exit(2) from None
+        raise failures.stop(err, console) from None
     with _progress() as prog:
         task = prog.add_task(f"loading {file}", total=None)
         exp = _load(file)
@@ -215,16 +255,10 @@ def run(
                     checkpoint_path=ck_path, resume=resume,
                 )  # fmt: skip
         except ConfigError as err:
-            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
-            raise typer.Exit(2) from None
-        prog.update(task, description="writing results")
+            raise failures.stop(err, console) from None
+        prog.update(task, description="writing results" + ("" if no_figures else " and figures"))
         result.meta["wall_total_s"] = time.perf_counter() - t_start
-        result.save(out)
-        if exp.source is not None:
-            shutil.copyfile(exp.source, out / "experiment.toml")
-        if not no_figures:
-            prog.update(task, description="drawing figures")
-            result.plot(out)
+        result.save(out, source=exp.source, figures=not no_figures)  # summary.json last
         prog.update(task, description="done")
     _print_summary(result.summary(), out)
     if not result.ok:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import shutil
 from pathlib import Path
 
 import typer
@@ -13,7 +12,7 @@ from rich.table import Table
 
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
-from esorl._cli import inputs
+from esorl._cli import failures, inputs
 
 console = Console()
 
@@ -130,11 +129,8 @@ def register(app: typer.Typer) -> None:
                     observer=observer,
                 )
         except ConfigError as err:
-            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
-            raise typer.Exit(2) from None
-        cmp.save(out, figures=not no_figures)
-        if exp.source is not None:
-            shutil.copyfile(exp.source, out / "experiment.toml")
+            raise failures.stop(err, console) from None
+        cmp.save(out, figures=not no_figures, source=exp.source)  # comparison.json last
         mode = (
             f", sampled at h = {cmp.meta['sample_time']:g} s, {cmp.meta['observer']} ESO"
             if cmp.meta.get("mode") == "sampled"

@@ -16,6 +16,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import click
+
+from esorl._base import outputs
 from esorl._base import validate as V
 from esorl._base.options import check
 
@@ -34,9 +37,10 @@ def positive(value: Any, option: str) -> float | None:
 
 
 def out_dir(path: Path, option: str = "--out") -> Path:
-    """The output directory, created now and probed for writing: a path naming an existing file,
-    a place that cannot be created or a directory that cannot be written is refused before the
-    command does any work."""
+    """The output directory, created now, probed for writing and locked for this command: a path
+    naming an existing file, a place that cannot be created, a directory that cannot be written
+    or one another esorl process is writing (:func:`esorl._base.outputs.lock_folder`) is refused
+    before the command does any work. The lock is given back when the command ends."""
     if path.exists() and not path.is_dir():
         raise V.fail(option, str(path), "a directory (it names an existing file)")
     try:
@@ -48,6 +52,10 @@ def out_dir(path: Path, option: str = "--out") -> Path:
         raise V.fail(
             option, str(path), f"a directory esorl can create and write ({err.strerror or err})"
         ) from None
+    lock = outputs.lock_folder(path, option)
+    ctx = click.get_current_context(silent=True)
+    if ctx is not None:  # a command: held until it ends (else until the process ends)
+        ctx.call_on_close(lock.release)
     return path
 
 

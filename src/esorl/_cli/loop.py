@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 import time
 from pathlib import Path
 
@@ -11,7 +10,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from esorl._base.errors import ConfigError
-from esorl._cli import inputs
+from esorl._cli import failures, inputs
 
 console = Console()
 
@@ -62,11 +61,7 @@ def run_loop(
         resume=resume,
     )
     result.meta["wall_total_s"] = time.perf_counter() - t_start
-    result.save(out)
-    if exp.source is not None:
-        shutil.copyfile(exp.source, out / "experiment.toml")
-    if figures:
-        result.plot(out)
+    result.save(out, source=exp.source, figures=figures)  # all-or-nothing, summary.json last
     return result
 
 
@@ -105,8 +100,7 @@ def register(app: typer.Typer) -> None:
                 figures=not no_figures,
             )
         except ConfigError as err:  # includes CheckpointError
-            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
-            raise typer.Exit(2) from None
+            raise failures.stop(err, console) from None
         s = result.summary()
         console.print(
             f"{escape(s['name'])}: {escape(s['status'])}; h = {s.get('sample_time')} s; "

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from esorl._base.errors import ConfigError
-from esorl._cli import inputs
+from esorl._cli import failures, inputs
 
 
 def register(app: typer.Typer) -> None:
@@ -27,8 +27,7 @@ def register(app: typer.Typer) -> None:
         try:
             inputs.out_dir(out, "--out")  # before the work: a bad --out fails now
         except ConfigError as err:
-            typer.echo(f"configuration error: {err}")
-            raise typer.Exit(2) from None
+            raise failures.stop(err) from None
         res = run_all(out)
         typer.echo(
             f"wrote {out}/report.md, report.json and {len(res['figures'])} figures "

@@ -8,12 +8,19 @@ from typing import Any
 
 import typer
 from rich.console import Console
-from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
+from esorl._base import extras, outputs
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
-from esorl._cli import inputs
+from esorl._cli import failures, inputs
 from esorl._loops.result import dumps_strict
 
 console = Console()
@@ -54,6 +61,7 @@ def sweep(
     from esorl._studies.sweep import run_sweep, summary
 
     try:
+        extras.require("table", "esorl sweep")  # pandas: its table (sweep.csv)
         inputs.out_dir(out)  # before the runs: a bad --out fails now, not after them
         with host_devices_while():  # JAX's backend starts here: one CPU device per core
             exp = load_experiment(file)
@@ -73,17 +81,20 @@ def sweep(
             check_whole("--chunk", chunk)
         if address is not None and spec.backend != "ray":
             raise V.fail("--address", address, "--backend ray too (a Ray cluster to join)")
+        if spec.backend == "ray":
+            extras.require("ray", "esorl sweep --backend ray")
     except ConfigError as err:
-        console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
-        raise typer.Exit(2) from None
+        raise failures.stop(err, console) from None
 
     cols = (
         TextColumn("{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
     )
-    with Progress(*cols, console=console) as prog:
+    with outputs.bundle(out, "--out"), Progress(*cols, console=console) as prog:
         task = prog.add_task(f"sweep '{exp.name}' ({spec.backend})", total=None)
 
         def progress(chunks: int, done: int, total: int) -> None:
@@ -93,10 +104,9 @@ def sweep(
             result = run_sweep(exp.config, spec, out, progress=progress, plots=not no_plots,
                                address=address, chunk_members=chunk)  # fmt: skip
         except ConfigError as err:
-            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
-            raise typer.Exit(2) from None
-    s = summary(result)
-    (out / "summary.json").write_text(dumps_strict(s, indent=2))
+            raise failures.stop(err, console) from None
+        s = summary(result)
+        outputs.write_text(out / outputs.SUMMARY, dumps_strict(s, indent=2))  # last
     console.print_json(dumps_strict(s))
     console.print(f"{len(result)} members written to [bold]{out}/sweep.csv[/]")
 

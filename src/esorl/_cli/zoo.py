@@ -10,7 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from esorl._base.errors import ConfigError
-from esorl._cli import inputs
+from esorl._cli import failures, inputs
 
 console = Console()
 
@@ -63,8 +63,7 @@ def register(app: typer.Typer) -> None:
 
             table = run_zoo(paths, laws=law_list, t_final=t_final, only=subs, on_row=progress)
         except ConfigError as err:
-            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
-            raise typer.Exit(2) from None
+            raise failures.stop(err, console) from None
         table.save(out)
         t = Table(title=f"plant zoo ({len(table.rows)} runs, {table.meta['wall_s']:.0f} s)")
         for c in ("plant", "n", "p", "law", "start", "converged", "t 1 %", "x left X", "status"):

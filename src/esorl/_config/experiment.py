@@ -13,16 +13,15 @@ esorl's source and the versions (:func:`esorl._base.expressions.cache_key`). A l
 :func:`build` of a file with the same fields takes them from there and neither imports sympy nor
 parses (they are the very same functions: :func:`esorl._base.expressions.rebuild`); every other
 table is validated as always. An entry is written only after a build succeeded, so a file with a
-bad expression always goes the full way and gets its error; a damaged entry is ignored and
-rewritten.
+bad expression always goes the full way and gets its error. An entry is Python source (what
+sympy's printer wrote), so it is compiled only when its HMAC, made with the user's key kept
+outside the cache (:mod:`esorl._base.signing`), verifies: a damaged, edited or foreign entry is
+ignored with one warning, never run, and rewritten; a folder others can write to is not used.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from esorl._base import export_cache
+from esorl._base import export_cache, outputs, signing
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._base.expressions import (
@@ -392,6 +391,8 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
     )
 
 
+#: What the HMAC of an expression entry covers first (then its key and its functions).
+_ENTRY_FORMAT = b"ESORL-EXPRESSIONS-ENTRY-2\n"
 #: The expression cache keeps at most this many entries (a few kB each; the oldest go first).
 MAX_EXPRESSION_ENTRIES = 2000
 #: The functions :func:`build` makes from a file's expressions, as the expression cache keeps them.
@@ -428,11 +429,21 @@ def _cached_functions(cfg: dict[str, Any]) -> tuple[str | None, dict[str, Any] |
     path = None if key is None else _entry_path(key)  # (its fields as JSON: no TOML date)
     if key is None or path is None:
         return None, None
+    if not path.parent.is_dir() or not signing.usable_folder(
+        path.parent, "expression cache folder"
+    ):
+        return key, None
     try:
-        entry = json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_bytes()
+    except OSError:  # no entry
+        return key, None
+    try:
+        entry = json.loads(text.decode("utf-8"))
         body = json.dumps(entry["functions"], sort_keys=True)
-        if entry["key"] != key or entry["sha256"] != hashlib.sha256(body.encode()).hexdigest():
-            raise ValueError("key or digest mismatch")
+        if entry["key"] != key:
+            raise ValueError("not the entry of its key")
+        if not signing.verify(entry["hmac"], _ENTRY_FORMAT, key.encode(), body.encode()):
+            raise ValueError("its HMAC does not verify: damaged, edited or not written by esorl")
         records = entry["functions"]
         fields = _expression_fields(cfg)
         needed = {
@@ -444,7 +455,12 @@ def _cached_functions(cfg: dict[str, Any]) -> tuple[str | None, dict[str, Any] |
         ):
             raise ValueError("not the functions of a build of this file")
         return key, {k: None if r is None else rebuild(r) for k, r in records.items()}
-    except Exception:  # noqa: BLE001 (no entry, a damaged one: parse as without the cache)
+    except Exception as err:  # noqa: BLE001 (a damaged or foreign entry: parse, rewrite it)
+        signing.warn_once(
+            "expression-entry",
+            f"esorl's expression cache: ignoring the entry {path} ({type(err).__name__}: "
+            f"{str(err)[:200]}); parsing the expressions and rewriting it",
+        )
         return key, None
 
 
@@ -462,19 +478,15 @@ def _store_functions(key: str, functions: dict[str, Callable[..., Any] | None]) 
     if path is None:
         return
     body = json.dumps(records, sort_keys=True)
-    text = json.dumps(
-        {"key": key, "sha256": hashlib.sha256(body.encode()).hexdigest(), "functions": records}
-    )
+    tag = signing.sign(_ENTRY_FORMAT, key.encode(), body.encode())
+    if tag is None:  # no key (warned): nothing is stored that could not be verified
+        return
+    text = json.dumps({"key": key, "hmac": tag, "functions": records})
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+        if not signing.usable_folder(path.parent, "expression cache folder"):
+            return
+        outputs.write_text(path, text)
         entries = sorted(path.parent.glob("*.json"), key=_mtime)
         for old in entries[: max(0, len(entries) - MAX_EXPRESSION_ENTRIES)]:
             old.unlink(missing_ok=True)  # the least recently written go

@@ -17,6 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from esorl._base import outputs  # noqa: E402
 from esorl._core.basis import grid  # noqa: E402
 from esorl._loops.plots import RunLike  # noqa: E402
 
@@ -69,7 +70,7 @@ def fig1_block_diagram(path: Path) -> None:
         ha="center",
         transform=ax.transAxes,
     )
-    fig.savefig(path, dpi=120)
+    outputs.save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -86,7 +87,7 @@ def fig11_grid(path: Path, res: RunLike | None) -> None:
     ax.set_title("Fig. 11: 5x5 data grid")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    outputs.save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -105,7 +106,7 @@ def _states(path: Path, res: RunLike, title: str) -> None:
     axs[n].set_xlabel("t (s)")
     axs[0].set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    outputs.save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -117,7 +118,7 @@ def _control(path: Path, res: RunLike, title: str) -> None:
     ax.set_ylabel("u")
     ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    outputs.save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -140,7 +141,7 @@ def _weights(path: Path, runs: Mapping[str, RunLike], title: str) -> None:
     axs[0][0].legend(fontsize=6)
     axs[0][0].set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    outputs.save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -153,7 +154,7 @@ def _a4(path: Path, runs: Mapping[str, RunLike]) -> None:
         ax.set_title(f"Fig. 8: A4, {label} (min {res.series['a4'].min():.3g})", fontsize=9)
     np.atleast_1d(axs)[-1].set_xlabel("t (s)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    outputs.save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from esorl._base import outputs  # noqa: E402
 from esorl._base import validate as V  # noqa: E402
 
 
@@ -195,9 +196,12 @@ def save_figures(figs: dict[str, Any], directory: str | Path) -> None:
     """Save each figure as ``<directory>/<name>.png`` (directory created) and close it."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    for name, fig in figs.items():
-        fig.savefig(d / f"{name}.png", dpi=120)
-        plt.close(fig)
+    try:
+        for name, fig in figs.items():
+            outputs.save_figure(fig, d / f"{name}.png", dpi=120)  # all-or-nothing
+    finally:
+        for fig in figs.values():
+            plt.close(fig)
 
 
 def comparison_figures(cmp: ComparisonLike, out: str | Path | None = None) -> dict[str, Any]:

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from esorl._base import outputs
 from esorl._base.export_cache import cached_jit
 from esorl._base.options import SolverOptions
 from esorl._loops.interface import AbstractLoop
@@ -345,17 +346,26 @@ class SimulationResult:
         return converged(self.checks, rel)
 
     # --- persistence -------------------------------------------------------------------------
-    def save(self, directory: str | Path) -> Path:
-        """Write ``series.npz`` and ``summary.json`` into ``directory`` (created if needed).
+    def save(
+        self, directory: str | Path, *, source: str | Path | None = None, figures: bool = False
+    ) -> Path:
+        """Write ``series.npz`` (and a copy of the experiment file ``source`` as
+        ``experiment.toml``, and the figures) and ``summary.json`` into ``directory``.
 
-        ``summary.json`` is strict JSON: a non-finite number is written as ``null``.
+        All-or-nothing (:func:`esorl._base.outputs.bundle`): the folder is locked against other
+        esorl processes, an old ``summary.json`` is removed first, every file is written under a
+        temporary name and renamed into place, and ``summary.json`` comes last, only when every
+        other file exists. A write that fails raises :class:`~esorl.OutputError` and leaves no
+        summary (and no temporary file). ``summary.json`` is strict JSON: a non-finite number is
+        written as ``null``.
         """
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(d / "series.npz", **self.series)  # type: ignore[arg-type]
-        tmp = d / "summary.json.tmp"
-        tmp.write_text(dumps_strict(self.summary(), indent=2))
-        tmp.replace(d / "summary.json")
+        with outputs.bundle(directory, "directory") as d:
+            outputs.save_npz(d / "series.npz", self.series)
+            if source is not None:
+                outputs.copy_file(source, d / "experiment.toml")
+            if figures:
+                self.plot(d)
+            outputs.write_text(d / outputs.SUMMARY, dumps_strict(self.summary(), indent=2))
         return d
 
     @classmethod

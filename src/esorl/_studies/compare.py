@@ -38,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from esorl._base import outputs
 from esorl._base import validate as V
 from esorl._config.experiment import Experiment
 from esorl._core.reference import care
@@ -154,15 +155,21 @@ class Comparison:
 
         return comparison_figures(self, out)
 
-    def save(self, out: str | Path, figures: bool = True) -> Path:
-        """Write comparison.md/.csv/.json, the side tables, ``series.npz`` and the PNG figures."""
-        d = compare_report.write(
+    def save(self, out: str | Path, figures: bool = True, source: str | Path | None = None) -> Path:
+        """Write comparison.md/.csv/.json, the side tables, ``series.npz``, the PNG figures and a
+        copy of the experiment file ``source`` (``experiment.toml``); all-or-nothing, with
+        ``comparison.json`` last (:func:`esorl._studies.compare_report.write`)."""
+
+        def also(d: Path) -> None:
+            if source is not None:
+                outputs.copy_file(source, d / "experiment.toml")
+            if figures:
+                self.plot(d)
+
+        return compare_report.write(
             out, self.name, self.meta, self.table(), self.observer_table(), self.study_table(),
-            self.arrays(),
+            self.arrays(), also=also,
         )  # fmt: skip
-        if figures:
-            self.plot(d)
-        return d
 
 
 # --- metrics ---------------------------------------------------------------------------------

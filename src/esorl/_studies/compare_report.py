@@ -9,12 +9,15 @@ runs the controllers, computes the metrics and calls down into these writers. Th
 from __future__ import annotations
 
 import csv
+import io
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from esorl._base import outputs
 from esorl._loops.result import dumps_strict
 from esorl._studies import peers_history
 
@@ -115,24 +118,28 @@ def write(
     observer: list[Row],
     study: list[Row],
     arrays: dict[str, np.ndarray],
+    also: Callable[[Path], object] | None = None,
 ) -> Path:
     """Write comparison.md/.csv/.json, observer_init.csv, initial_weights_study.csv, series.npz.
 
     The arguments are those of :func:`to_markdown`, plus ``arrays`` (``"<controller>/<variant>/
-    <series>"`` -> array) for ``series.npz``. The side tables are written only when not empty.
-    Returns the directory (created).
+    <series>"`` -> array) for ``series.npz`` and ``also`` (called with the folder: the figures,
+    the experiment's copy). The side tables are written only when not empty. All-or-nothing
+    (:func:`esorl._base.outputs.bundle`): ``comparison.json``, which holds every run's status, is
+    removed first and written last. Returns the directory (created).
     """
-    d = Path(out)
-    d.mkdir(parents=True, exist_ok=True)
-    (d / "comparison.md").write_text(to_markdown(name, meta, rows, observer, study))
-    _csv(d / "comparison.csv", rows, list(COLUMNS))
-    if observer:
-        _csv(d / "observer_init.csv", observer, list(COLUMNS))
-    if study:
-        _csv(d / "initial_weights_study.csv", study, list(study[0]))
-    blob = {"name": name, "meta": meta, "rows": rows, "observer_init": observer, "study": study}
-    (d / "comparison.json").write_text(dumps_strict(blob, indent=2, default=_json))
-    np.savez_compressed(d / "series.npz", **arrays)  # type: ignore[arg-type]
+    with outputs.bundle(out, "directory", summary="comparison.json") as d:
+        outputs.write_text(d / "comparison.md", to_markdown(name, meta, rows, observer, study))
+        _csv(d / "comparison.csv", rows, list(COLUMNS))
+        if observer:
+            _csv(d / "observer_init.csv", observer, list(COLUMNS))
+        if study:
+            _csv(d / "initial_weights_study.csv", study, list(study[0]))
+        outputs.save_npz(d / "series.npz", arrays)
+        if also is not None:
+            also(d)
+        blob = {"name": name, "meta": meta, "rows": rows, "observer_init": observer, "study": study}
+        outputs.write_text(d / "comparison.json", dumps_strict(blob, indent=2, default=_json))
     return d
 
 
@@ -159,10 +166,11 @@ def _mode_lines(m: dict[str, Any]) -> list[str]:
 
 
 def _csv(path: Path, rows: list[Row], fields: list[str]) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
+    text = io.StringIO(newline="")
+    w = csv.DictWriter(text, fieldnames=fields)
+    w.writeheader()
+    w.writerows(rows)
+    outputs.write_text(path, text.getvalue())
 
 
 def _json(v: Any) -> Any:

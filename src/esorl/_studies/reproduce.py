@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from esorl._base import outputs
 from esorl._config.experiment import Experiment
 from esorl._config.load import load_experiment
 from esorl._core.rates import rates
@@ -203,12 +204,13 @@ def reproduce(out: str | Path, cases: list[tuple[str, str, float, dict[str, Any]
         for v in ("paper", "remedy"):
             key = ("example1 basis7", v)
             evidence[f"basis7_stall_{v}"] = stall_point(results[key], exps[key])
-    figs = write_figures(out, results)
-    extra = {
-        "findings": findings(rows),
-        "evidence": evidence,
-        "figures": figs,
-        "runtime_s": time.perf_counter() - t0,
-    }
-    write_report(out, rows, extra)
+    with outputs.bundle(out, "directory", summary="report.json"):  # report.json last
+        figs = write_figures(out, results)
+        extra = {
+            "findings": findings(rows),
+            "evidence": evidence,
+            "figures": figs,
+            "runtime_s": time.perf_counter() - t0,
+        }
+        write_report(out, rows, extra)
     return {"rows": rows, **extra}

@@ -9,6 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from esorl._base import outputs
 from esorl._loops.result import dumps_strict
 
 
@@ -26,8 +27,8 @@ def fmt(v: Any, digits: int = 4) -> str:
 
 
 def write_report(out: Path, rows: list[dict[str, Any]], extra: dict[str, Any]) -> None:
-    """``report.json`` (everything) and ``report.md`` (the table and the findings)."""
-    (out / "report.json").write_text(dumps_strict({"rows": rows, **extra}, indent=2, default=str))
+    """``report.md`` (the table and the findings), then ``report.json`` (everything), each
+    all-or-nothing (:mod:`esorl._base.outputs`)."""
     cols = [
         ("experiment", "experiment"),
         ("variant", "variant"),
@@ -57,7 +58,9 @@ def write_report(out: Path, rows: list[dict[str, Any]], extra: dict[str, Any]) -
     lines += [f"- {f}" for f in extra.get("findings", [])]
     lines += ["", "```json", dumps_strict(extra.get("evidence", {}), indent=1, default=str), "```"]
     lines += ["", f"Runtime: {extra.get('runtime_s', 0):.0f} s.", ""]
-    (out / "report.md").write_text("\n".join(lines))
+    outputs.write_text(out / "report.md", "\n".join(lines))
+    report = dumps_strict({"rows": rows, **extra}, indent=2, default=str)
+    outputs.write_text(out / "report.json", report)  # last: the file that says what worked
 
 
 def findings(rows: list[dict[str, Any]]) -> list[str]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import itertools
 import json
+import os
 import re
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -27,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from esorl._base import outputs
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._base.options import Dist, SweepSpec, check_whole
@@ -321,15 +323,19 @@ def run_sweep(
 
                 tab = run_group(g, spec, block=block, progress=part)
                 done(i, tab, c.first, blocks=len(blocks), report=False)
-    finally:
-        stream.close()
+    except BaseException:
+        stream.close(complete=False)  # no partial sweep.parquet is left
+        raise
+    stream.close()
     table = pd.concat([tables[i] for i in sorted(tables)], ignore_index=True)
     table = table.sort_values("member", kind="stable", ignore_index=True)
     if d is not None:
-        table.to_csv(d / "sweep.csv", index=False)
+        with outputs.replacing(d / "sweep.csv") as tmp:
+            table.to_csv(tmp, index=False)
         if not stream.ok:  # the chunks' columns differed: written whole instead
             try:
-                table.to_parquet(d / "sweep.parquet", index=False)
+                with outputs.replacing(d / "sweep.parquet") as tmp:
+                    table.to_parquet(tmp, index=False)
             except ImportError:
                 pass
         meta = {
@@ -343,7 +349,7 @@ def run_sweep(
             "wall_s": time.perf_counter() - t0,
             **stats,
         }
-        (d / "sweep.json").write_text(dumps_strict(meta, indent=2))
+        outputs.write_text(d / "sweep.json", dumps_strict(meta, indent=2))
         if plots:
             sweep_plots(table, list(spec.vary), d)
     return table
@@ -376,6 +382,7 @@ class _Stream:
     def __init__(self, path: Path | None) -> None:
         self.path, self.ok = path, path is not None
         self.writer: Any = None
+        self.tmp: Path | None = None  # written under a temporary name, renamed when complete
         if path is not None:
             try:
                 import pyarrow  # noqa: F401
@@ -383,7 +390,7 @@ class _Stream:
                 self.ok = False
 
     def write(self, tab: Any) -> None:
-        if not self.ok:
+        if not self.ok or self.path is None:
             return
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -391,16 +398,28 @@ class _Stream:
         try:
             t = pa.Table.from_pandas(tab, preserve_index=False)
             if self.writer is None:
-                self.writer = pq.ParquetWriter(str(self.path), t.schema)
+                self.tmp = outputs.temporary(self.path)
+                self.writer = pq.ParquetWriter(str(self.tmp), t.schema)
             self.writer.write_table(t.select(self.writer.schema.names).cast(self.writer.schema))
         except (pa.ArrowInvalid, pa.ArrowTypeError, KeyError, ValueError):
-            self.close()
+            self.close(complete=False)
             self.ok = False
 
-    def close(self) -> None:
+    def close(self, complete: bool = True) -> None:
+        """Close the file; renamed into place when ``complete``, else removed."""
         if self.writer is not None:
-            self.writer.close()
-            self.writer = None
+            try:
+                self.writer.close()
+            finally:
+                self.writer = None
+        tmp, self.tmp = self.tmp, None
+        if tmp is None or self.path is None:
+            return
+        if complete and self.ok:
+            with outputs.replacing(self.path) as target:
+                os.replace(tmp, target)  # (synced and renamed over the path by replacing)
+        else:
+            tmp.unlink(missing_ok=True)
 
 
 def _scalar_columns(table: Any, keys: Iterable[str]) -> list[str]:
@@ -446,7 +465,7 @@ def sweep_plots(table: Any, keys: list[str], out: Path) -> list[Path]:
         fig.tight_layout()
         name = re.sub(r"[^\w.]+", "_", col)
         path = out / f"sweep_{name}.png"
-        fig.savefig(path, dpi=110)
+        outputs.save_figure(fig, path, dpi=110)
         plt.close(fig)
         paths.append(path)
     return paths

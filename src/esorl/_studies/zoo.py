@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import io
 import math
 import time
 import tomllib
@@ -22,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from esorl._base import outputs
 from esorl._base.errors import ConfigError
 from esorl._config.load import load_experiment
 from esorl._experiments.run import run
@@ -256,25 +258,26 @@ class Zoo:
         return "\n".join(lines) + "\n"
 
     def save(self, directory: str | Path) -> Path:
-        """Write ``zoo.md``, ``zoo.csv``, ``zoo.json`` (and each run's ``summary.json`` under
-        ``runs/``) into ``directory`` (created if needed)."""
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "zoo.md").write_text(self.to_markdown())
-        with (d / "zoo.csv").open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        """Write ``zoo.md``, ``zoo.csv``, each run's ``summary.json`` under ``runs/`` and
+        ``zoo.json`` into ``directory`` (created if needed); all-or-nothing, ``zoo.json`` last
+        (:func:`esorl._base.outputs.bundle`)."""
+        with outputs.bundle(directory, "directory", summary="zoo.json") as d:
+            outputs.write_text(d / "zoo.md", self.to_markdown())
+            text = io.StringIO(newline="")
+            w = csv.DictWriter(text, fieldnames=COLUMNS)
             w.writeheader()
             for r in self.rows:
                 w.writerow({**r, "warnings": "; ".join(map(str, r["warnings"]))})
-        doc = {"meta": self.meta, "columns": list(COLUMNS), "rows": self.rows}
-        (d / "zoo.json").write_text(dumps_strict(doc, indent=2, default=str))
-        runs = d / "runs"
-        for r, s in zip(self.rows, self.summaries, strict=True):
-            if s is not None:
-                runs.mkdir(exist_ok=True)
-                label = "".join(c if c.isalnum() or c in "-_." else "_" for c in r["start"])
-                name = f"{r['plant']}__{r['law']}__{label}.json"
-                (runs / name).write_text(dumps_strict(s, indent=2, default=str))
+            outputs.write_text(d / "zoo.csv", text.getvalue())
+            runs = d / "runs"
+            for r, s in zip(self.rows, self.summaries, strict=True):
+                if s is not None:
+                    runs.mkdir(exist_ok=True)
+                    label = "".join(c if c.isalnum() or c in "-_." else "_" for c in r["start"])
+                    name = f"{r['plant']}__{r['law']}__{label}.json"
+                    outputs.write_text(runs / name, dumps_strict(s, indent=2, default=str))
+            doc = {"meta": self.meta, "columns": list(COLUMNS), "rows": self.rows}
+            outputs.write_text(d / "zoo.json", dumps_strict(doc, indent=2, default=str))
         return d
 
 
