@@ -180,7 +180,11 @@ def test_importing_esorl_leaves_equinox_checks_alone_and_the_command_asks_for_na
     touch it; the esorl command's entry point (esorl_cli) sets it to nan unless the user set it."""
     cache = tmp_path / "c"
     got = _python(CHECK_MODE.format(first="import esorl", cache=cache))
-    assert got.stdout.split() == ["raise", "None", "EquinoxRuntimeError", "1"], got.stderr
+    # left unset: equinox's default, and no warning about it (issue 28)
+    assert got.stdout.split() == ["raise", "None", "EquinoxRuntimeError", "0"], got.stderr
+    got = _python(CHECK_MODE.format(first="import esorl", cache=cache), EQX_ON_ERROR="raise")
+    # set by the user to a mode that keeps the solves out of the cache: one warning says so
+    assert got.stdout.split() == ["raise", "raise", "EquinoxRuntimeError", "1"], got.stderr
     got = _python(CHECK_MODE.format(first="import esorl", cache=cache), EQX_ON_ERROR="nan")
     assert got.stdout.split() == ["nan", "nan", "nan", "0"], got.stderr  # the user's choice
     entry = (  # the command's entry point with a stand-in for the Typer app

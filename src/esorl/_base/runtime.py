@@ -202,8 +202,12 @@ def enable_compile_cache(path: str | Path | None = None) -> Path | None:
     ones of eager operations too (a ``jnp.asarray`` of a new shape compiles one: 5-25 ms each, a
     dozen in a run of Example 1, where loading one takes 2-8 ms); later processes load them
     instead of compiling. Returns the directory
-    (``None``: disabled). Warns when equinox's check mode (:func:`checks_mode`) keeps the solves
-    out of the cache.
+    (``None``: disabled, or a folder others can write to: :mod:`esorl._base.signing`, warned).
+    Warns when the user set equinox's check mode (:func:`checks_mode`, ``EQX_ON_ERROR``) to one
+    that keeps the solves out of the cache; with ``EQX_ON_ERROR`` unset (equinox's default
+    ``raise``) it does not: the other executables are cached, the solves with equinox's checks
+    are compiled in each process (``EQX_ON_ERROR=nan``, which the ``esorl`` command sets, caches
+    them too).
     """
     import jax
 
@@ -233,12 +237,12 @@ def enable_compile_cache(path: str | Path | None = None) -> Path | None:
     # the traced and lowered functions next to it (esorl._base.export_cache; ESORL_EXPORT_CACHE=0
     # keeps this one off): a fresh process then skips tracing as well as compiling
     export_cache.set_directory(d / "export")
-    if checks_mode() not in _NO_CALLBACK_MODES:
+    if "EQX_ON_ERROR" in os.environ and checks_mode() not in _NO_CALLBACK_MODES:
         warnings.warn(
             f"equinox runs its checks with EQX_ON_ERROR={checks_mode()}: the compiled solves hold "
             "host callbacks, which JAX does not store in the persistent compile cache (the "
-            "results are the same; leave EQX_ON_ERROR unset, or set it to nan, and import esorl "
-            "before equinox, to cache them)",
+            "results are the same; set EQX_ON_ERROR=nan before importing esorl, or run the "
+            "esorl command, to cache them)",
             stacklevel=2,
         )
     return d

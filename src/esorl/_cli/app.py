@@ -21,7 +21,6 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-import click
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -86,7 +85,7 @@ def internal_error_log(err: BaseException, argv: list[str] | None = None) -> Pat
     return path
 
 
-def _plain_help(cmd: click.Command, ctx: click.Context) -> None:
+def _plain_help(cmd: Any, ctx: Any) -> None:
     """Make a command's help print every word and its flags show as flags (once per command).
 
     Typer renders help texts as Rich markup, which swallows bracketed words (``[sweep]``,
@@ -114,13 +113,13 @@ class _Commands(TyperGroup):
     the machine (:data:`esorl._cli.failures.MACHINE_ERRNOS`) exit 2 with one line; any other
     exception exits 3 with one line and a log file (:data:`EXIT_CODES`)."""
 
-    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
         cmd = super().get_command(ctx, cmd_name)
         if cmd is not None:
             _plain_help(cmd, ctx)
         return cmd
 
-    def format_help(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+    def format_help(self, ctx: Any, formatter: Any) -> None:
         _plain_help(self, ctx)
         for name in self.list_commands(ctx):
             self.get_command(ctx, name)
@@ -144,6 +143,8 @@ class _Commands(TyperGroup):
                 f"bug in esorl, the traceback is in {escape(str(log))}"
             )
             raise typer.Exit(3) from None
+        finally:
+            inputs.release_held()  # the command's output folders: another esorl may write them
 
 
 app = typer.Typer(
@@ -182,6 +183,21 @@ def _load(path: Path):
         return load_experiment(path)
     except ConfigError as err:
         raise failures.stop(err, console) from None
+
+
+def _load_quietly(path: Path):
+    from esorl._config.load import load_experiment
+
+    inputs.read_file(path, "FILE")
+    return load_experiment(path)
+
+
+def _report(exp: Any) -> list[Any]:
+    """The lines of ``esorl check``: the hypotheses, then the learning's diagnostics."""
+    from esorl._experiments.checks import check_experiment
+    from esorl._experiments.diagnostics import learning_checks
+
+    return check_experiment(exp) + learning_checks(exp)
 
 
 def _progress() -> Progress:
@@ -324,19 +340,23 @@ def check(
 
     Exit code 0: no line FAILs (pass, warn and info lines only); 1: at least one FAILs (a
     hypothesis of Theorem 1 that can be checked is violated: the run cannot be trusted), with
-    ``--json`` too; 2: the file is not valid; 3: an internal error.
+    ``--json`` too; 2: the file is not valid; 3: an internal error. With ``--json`` stdout holds
+    strict JSON whatever the outcome: the list of checks, or one object naming the file, the
+    outcome, the exit code and the message (also on stderr).
     """
-    from esorl._experiments.checks import check_experiment
-    from esorl._experiments.diagnostics import learning_checks
-
-    exp = _load(file)
-    report = check_experiment(exp) + learning_checks(exp)
-    failed = [c for c in report if c.level == "fail"]
     if as_json:
-        console.print_json(json.dumps([c.as_dict() for c in report], allow_nan=False))
-        if failed:
+        try:
+            report = _report(_load_quietly(file))
+            text = json.dumps([c.as_dict() for c in report], allow_nan=False, indent=2)
+        except Exception as err:  # every outcome is JSON: the bad file, the machine, a bug
+            raise failures.json_failure(file, err, internal_error_log) from None
+        sys.stdout.write(text + "\n")
+        if any(c.level == "fail" for c in report):
             raise typer.Exit(1)
         return
+    exp = _load(file)
+    report = _report(exp)
+    failed = [c for c in report if c.level == "fail"]
     shown = {
         "pass": "[green]pass[/]",
         "fail": "[red]FAIL[/]",

@@ -12,7 +12,10 @@ way; any other exception is a bug in esorl (exit 3, :func:`esorl._cli.app.intern
 from __future__ import annotations
 
 import errno
+import json
 import sys
+from collections.abc import Callable
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -64,3 +67,27 @@ def stop(
     else:
         (console or Console()).print(text, soft_wrap=True)
     return typer.Exit(2)
+
+
+def json_failure(
+    file: Path, err: BaseException, internal_log: Callable[[BaseException], Path]
+) -> typer.Exit:
+    """A failure of a command run with ``--json``: one JSON object on stdout (``file``,
+    ``outcome``, ``exit_code``, ``message``; ``log``: the traceback's file of an internal error),
+    the message also on stderr; returns the ``typer.Exit`` (2, or 3 for a bug) to raise."""
+    known = err if isinstance(err, ConfigError) else machine_error(err)
+    doc: dict[str, object] = {"file": str(file)}
+    if known is not None:
+        doc.update(outcome=label(known), exit_code=2, message=" ".join(str(known).split()))
+    else:
+        log = internal_log(err)
+        first = (str(err).splitlines() or [""])[0][:200]
+        doc.update(
+            outcome="internal error", exit_code=3, log=str(log),
+            message=f"{type(err).__name__}: {first}; this is a bug in esorl, the traceback is in "
+            f"{log}",
+        )  # fmt: skip
+    sys.stdout.write(json.dumps(doc, ensure_ascii=False) + "\n")
+    sys.stdout.flush()
+    sys.stderr.write(f"{doc['outcome']}: {doc['message']}\n")
+    return typer.Exit(int(doc["exit_code"]))  # type: ignore[call-overload]

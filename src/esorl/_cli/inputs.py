@@ -16,8 +16,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import click
-
 from esorl._base import outputs
 from esorl._base import validate as V
 from esorl._base.options import check
@@ -52,11 +50,19 @@ def out_dir(path: Path, option: str = "--out") -> Path:
         raise V.fail(
             option, str(path), f"a directory esorl can create and write ({err.strerror or err})"
         ) from None
-    lock = outputs.lock_folder(path, option)
-    ctx = click.get_current_context(silent=True)
-    if ctx is not None:  # a command: held until it ends (else until the process ends)
-        ctx.call_on_close(lock.release)
+    held.append(outputs.lock_folder(path, option))  # released when the command ends
     return path
+
+
+#: The output folders' locks the running command holds (:func:`out_dir`); the command group
+#: (:class:`esorl._cli.app._Commands`) releases them when the command ends, however it ends.
+held: list[outputs.FolderLock] = []
+
+
+def release_held() -> None:
+    """Release the locks of :data:`held` (the command has ended)."""
+    while held:
+        held.pop().release()
 
 
 def write_file(path: Path | None, option: str) -> Path | None:
