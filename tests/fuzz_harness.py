@@ -271,8 +271,8 @@ def _worker_main() -> None:  # pragma: no cover - runs in the worker process
     sys.stdout = sys.stderr
     for line in sys.stdin:
         case = json.loads(line)
-        try:
-            exp = esorl.load_experiment(case["cfg"])
+        try:  # a parsed config, or a file (its bytes are the case: encodings, nesting)
+            exp = esorl.load_experiment(case["path"] if "path" in case else case["cfg"])
             if case["check"]:
                 esorl.check_experiment(exp)
             answer = {"outcome": "ok", "detail": "checked" if case["check"] else "loaded"}
@@ -315,26 +315,36 @@ class Worker:
             self.proc.wait()
             self.proc = None
 
-    def run(self, cfg: dict[str, Any], label: str = "", check: bool | None = None) -> str:
+    def run(
+        self,
+        cfg: dict[str, Any] | None,
+        label: str = "",
+        check: bool | None = None,
+        path: Path | None = None,
+    ) -> str:
         """Run one case; return its outcome (and keep the failures).
 
         ``check``: also run ``esorl.check_experiment`` on a valid experiment (it simulates, so it
         takes seconds); default: while fewer than ``check_budget`` valid cases were checked.
+        ``path``: the case is this file (loaded by ``esorl.load_experiment(path)``), not ``cfg``.
         """
         import selectors
 
         fresh = self.proc is None or self.proc.poll() is not None
         if fresh:
             self.proc = self._start()
-        real = with_canary(cfg, str(self.canary))
         assert self.proc.stdin is not None and self.proc.stdout is not None
         do_check = self.checked < self.check_budget if check is None else check
+        if path is not None:
+            case: dict[str, Any] = {"path": str(path), "check": do_check}
+        else:
+            case = {"cfg": with_canary(cfg, str(self.canary)), "check": do_check}
         try:
-            self.proc.stdin.write(json.dumps({"cfg": real, "check": do_check}) + "\n")
+            self.proc.stdin.write(json.dumps(case) + "\n")
             self.proc.stdin.flush()
         except BrokenPipeError:
             self.stop()
-            return self._record("crash", "worker died before the case", label, cfg)
+            return self._record("crash", "worker died before the case", label)
         sel = selectors.DefaultSelector()
         sel.register(self.proc.stdout, selectors.EVENT_READ)
         # a fresh worker's first case also pays for importing esorl and JAX; a check simulates
@@ -360,12 +370,12 @@ class Worker:
         if self.canary.exists():
             self.canary.unlink()
             outcome, detail = "executed", f"the canary file was created ({outcome}: {detail})"
-        return self._record(outcome, detail, label, cfg)
+        return self._record(outcome, detail, label)
 
     def counts_total(self) -> int:
         return sum(self.counts.values())
 
-    def _record(self, outcome: str, detail: str, label: str, cfg: dict[str, Any]) -> str:
+    def _record(self, outcome: str, detail: str, label: str) -> str:
         self.counts[outcome] += 1
         if outcome not in ("ok", "clean"):
             self.failures.append({"outcome": outcome, "case": label, "detail": detail})

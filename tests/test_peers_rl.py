@@ -160,3 +160,28 @@ def test_the_rl_row_appears_in_compare_with_J_samples_and_wall_time(exp):
     assert r.metrics["J"] == pytest.approx(J_hand, rel=2e-2)
     # the report names the peer's budget (it used to fail on the MPC peer's keys)
     assert "trained on 512 plant samples" in cmp.to_markdown()
+
+
+def test_the_training_reports_its_progress_without_changing_what_it_learns(exp):
+    """The progress bar of ``esorl compare --peers rl`` (issue 28): the compiled training reports
+    the transitions done about 50 times, ending at the budget, and the policy is bit for bit the
+    one trained without the reports (the same iterations, split into chunks that divide them)."""
+    o = peers_rl.RlOptions(samples=320, episode_time=0.5, hyper={"buffer_size": 320})
+    seen: list[tuple[int, int]] = []
+    quiet = peers_rl.train(exp, o)
+    told = peers_rl.train(exp, o, progress=lambda done, total: seen.append((done, total)))
+    assert quiet.samples == told.samples == 320
+    assert seen and {t for _, t in seen} == {320}
+    assert max(d for d, _ in seen) == 320 and len(seen) == 20  # 20 iterations of 8 envs x 2
+    obs = jnp.asarray([[0.3, -0.2], [1.5, 1.0], [-2.0, 0.7]])
+    key = jax.random.PRNGKey(0)
+    for x in obs:
+        assert np.array_equal(np.asarray(quiet.act(x, key)), np.asarray(told.act(x, key)))
+
+
+def test_progress_chunks_divide_the_iterations():
+    for n in (1, 7, 20, 97, 100, 625, 1000):
+        m = peers_rl.progress_chunk(n)
+        assert n % m == 0 and (n // m <= 50 or m == 1)
+    assert peers_rl.progress_chunk(1000) == 20  # 50 chunks of 20 iterations
+    assert peers_rl.progress_chunk(97) == 1  # a prime: every iteration reports

@@ -44,6 +44,8 @@ except _metadata.PackageNotFoundError:  # a source tree that is not installed
 from esorl._base.errors import CheckpointError as CheckpointError  # noqa: E402
 from esorl._base.errors import ConfigError as ConfigError  # noqa: E402
 from esorl._base.errors import ExpressionError as ExpressionError  # noqa: E402
+from esorl._base.errors import MissingExtraError as MissingExtraError  # noqa: E402
+from esorl._base.errors import OutputError as OutputError  # noqa: E402
 from esorl._base.options import Actuator as Actuator  # noqa: E402
 from esorl._base.options import LoopOptions as LoopOptions  # noqa: E402
 from esorl._base.options import Noise as Noise  # noqa: E402
@@ -218,7 +220,9 @@ __all__ = [
     "ExpressionError",
     "Learner",
     "LearningGains",
+    "MissingExtraError",
     "NominalModel",
+    "OutputError",
     "Plant",
     "SimulationResult",
     "SolverOptions",

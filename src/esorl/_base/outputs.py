@@ -238,11 +238,18 @@ def lock_folder(folder: str | Path, option: str = "--out") -> FolderLock:
 @contextlib.contextmanager
 def bundle(folder: str | Path, option: str = "--out", summary: str = SUMMARY) -> Iterator[Path]:
     """The output folder, locked, with its old ``summary`` removed: write the bundle's files
-    inside the block, the summary last (:func:`write_text`)."""
+    inside the block, the summary last (:func:`write_text`). An ``OSError`` inside the block is
+    raised as :class:`~esorl.OutputError` (no summary is written after it)."""
     d = Path(folder)
     with lock_folder(d, option):
         try:
             (d / summary).unlink(missing_ok=True)
         except OSError as err:
             raise _failed(d / summary, err) from None
-        yield d
+        try:
+            yield d
+        except OSError as err:
+            if isinstance(err, OutputError):
+                raise
+            where = Path(err.filename) if err.filename else d
+            raise _failed(where, err) from None

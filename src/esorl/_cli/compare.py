@@ -3,13 +3,25 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    Progress,
+    SpinnerColumn,
+    TaskProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
+from esorl._base import extras
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._cli import failures, inputs
@@ -45,8 +57,11 @@ def register(app: typer.Typer) -> None:
             "'history' (concurrent learning with a recorded history stack instead of the grid); "
             "'rl' (model-free deep RL: rejax's TD3 trained on the plant, esorl[rl]).",
         ),
-        rl_samples: int = typer.Option(
-            100_000, help="Deep-RL peer: training budget (plant transitions)."
+        rl_samples: int | None = typer.Option(
+            None,
+            help="Deep-RL peer: training budget in plant transitions (default 10000: about "
+            "2-2.5 min on 2 cores with the compile; 60000, about 8 min, gave its best J: "
+            "docs/comparison.md).",
         ),
         rl_seed: int = typer.Option(0, help="Deep-RL peer: seed of the training."),
         rl_sample_time: float = typer.Option(0.02, help="Deep-RL peer: control period h (s)."),
@@ -93,7 +108,9 @@ def register(app: typer.Typer) -> None:
             # every peer's options checked, given or not in --peers: a bad value typed is an error
             mpc_options = MpcOptions(sample_time=mpc_sample_time, horizon=mpc_horizon)
             history_options = HistoryOptions(record=history_record, rule=history_rule)
-            rl_options = RlOptions(samples=rl_samples, seed=rl_seed, sample_time=rl_sample_time)
+            rl_options = RlOptions(seed=rl_seed, sample_time=rl_sample_time)
+            if rl_samples is not None:
+                rl_options = dataclasses.replace(rl_options, samples=rl_samples)
             inputs.read_file(file, "FILE")
             exp = load_experiment(file)
             sample_time = inputs.number("loop.sample_time", sample_time, "--sample-time")
@@ -105,15 +122,26 @@ def register(app: typer.Typer) -> None:
             run_time = exp.t_final if t_final is None else t_final
             if "mpc" in peers:
                 mpc_options.check_run(run_time)
+                extras.require("mpc", "--peers mpc")  # before the runs, not after them
             if "rl" in peers:
                 rl_options.check_run(run_time)
+                extras.require("rl", "--peers rl")
             inputs.out_dir(out)  # before the work: a bad --out fails now, not after the runs
             remedy = None
             if not no_remedy and exp.remedy is None:
                 cfg = copy.deepcopy(exp.config)
                 cfg.setdefault("learning", {})["precondition"] = True
                 remedy = load_experiment(cfg)
-            with console.status(f"compiling and simulating 5 controllers on '{exp.name}'"):
+            with _progress() as prog:
+                prog.add_task(f"simulating the controllers on '{exp.name}'")
+                rl_task: list[Any] = []  # [task id, transitions done] once the training starts
+
+                def rl_progress(done: int, total: int) -> None:
+                    if not rl_task:
+                        rl_task[:] = [prog.add_task("deep-RL peer: training", total=total), 0]
+                    rl_task[1] = max(rl_task[1], done)  # (the reports may arrive out of order)
+                    prog.update(rl_task[0], completed=rl_task[1])
+
                 cmp = run_compare(
                     exp,
                     t_final=t_final,
@@ -127,6 +155,7 @@ def register(app: typer.Typer) -> None:
                     rl_options=rl_options if "rl" in peers else None,
                     sample_time=sample_time,
                     observer=observer,
+                    rl_progress=rl_progress,
                 )
         except ConfigError as err:
             raise failures.stop(err, console) from None
@@ -149,6 +178,21 @@ def register(app: typer.Typer) -> None:
         console.print(f"results written to [bold]{out}[/]")
         if any(r.status != "ok" for r in cmp.runs if r.controller == "esorl"):
             raise typer.Exit(1)
+
+
+def _progress() -> Progress:
+    """A spinner with the elapsed time for each stage; a stage with a known size (the deep-RL
+    peer's training) also shows a bar, the count and the time left."""
+    return Progress(
+        SpinnerColumn(),
+        TextColumn("{task.description}"),
+        BarColumn(bar_width=24),
+        TaskProgressColumn(),
+        TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
+        console=console,
+    )
 
 
 def _cell(v: object) -> str:

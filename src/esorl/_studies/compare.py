@@ -29,6 +29,7 @@ This module runs and measures; the files are written by :mod:`esorl._studies.com
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -267,6 +268,7 @@ def compare(
     rl_options: RlOptions | None = None,
     sample_time: float | None = None,
     observer: str | None = None,
+    rl_progress: Callable[[int, int], None] | None = None,
     **solver_overrides: Any,
 ) -> Comparison:
     """Run every controller on the experiment's plant and on its disturbance-free variant.
@@ -303,7 +305,7 @@ def compare(
         the grid, T_r = 0.1 s, Chowdhary's rule). Continuous loops only.
     rl_options : RlOptions, optional
         The deep-RL peer's settings (``peers=("rl",)``: rejax's TD3 trained on the plant,
-        extra ``esorl[rl]``, :mod:`esorl._studies.peers_rl`; default 10^5 samples, h = 20 ms).
+        extra ``esorl[rl]``, :mod:`esorl._studies.peers_rl`; default 10^4 samples, h = 20 ms).
     sample_time : float, optional
         The sampled mode: every controller row (esorl, the baselines, the remedy) runs sampled at
         this h (s) against the same continuous plant (:func:`esorl._loops.sampled_baselines.
@@ -313,6 +315,9 @@ def compare(
     observer : {"held", "discrete"}, optional
         The observer scheme of the sampled mode's ESO rows (default the experiment's ``[loop]
         observer``); only with ``sample_time``.
+    rl_progress : callable, optional
+        ``rl_progress(done, total)``: the deep-RL peer's training reports the plant transitions
+        done (:func:`esorl._studies.peers_rl.train`), for a progress bar.
     """
     T = float(exp.t_final if t_final is None else V.positive("t_final", t_final))
     for c in controllers:
@@ -397,7 +402,7 @@ def compare(
         runs.extend(hist_runs)
         meta.setdefault("peers", {})["history"] = meta_hist
     if "rl" in peers:
-        rl_runs, meta_rl = _rl_runs(exp, rl_options or RlOptions(), T, b)
+        rl_runs, meta_rl = _rl_runs(exp, rl_options or RlOptions(), T, b, rl_progress)
         runs.extend(rl_runs)
         meta.setdefault("peers", {})["rl"] = meta_rl
     for r in (*runs, *study, *observer_runs):
@@ -473,12 +478,16 @@ def _mpc_runs(
 
 
 def _rl_runs(
-    exp: Experiment, o: RlOptions, T: float, band: float
+    exp: Experiment,
+    o: RlOptions,
+    T: float,
+    band: float,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[list[Run], dict[str, Any]]:
     """The deep-RL peer: one agent trained on the plant, its policy run on both variants."""
     from esorl._studies import peers_rl
 
-    agent = peers_rl.train(exp, o)
+    agent = peers_rl.train(exp, o, progress=progress)
     h_ms = o.sample_time * 1e3
     label = f"{RL_LABEL}: {o.algorithm.upper()}, {agent.samples} samples, h = {h_ms:g} ms"
     runs = []

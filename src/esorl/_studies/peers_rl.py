@@ -61,6 +61,18 @@ MAX_SAMPLES = 100_000_000
 MAX_RUN_STEPS = 1_000_000
 #: At most this many RK4 steps per sample in the training environment.
 MAX_SUBSTEPS = 1000
+#: How often a training reports its progress (:func:`train`'s ``progress``).
+PROGRESS_REPORTS = 50
+#: The default budget of plant transitions. Chosen from the measured cost of TD3 with
+#: :data:`TD3_DEFAULTS` on Example 1 (``python benchmarks/bench_rl_peer.py``, docs/comparison.md):
+#: 7.5-9.6 ms of wall per transition on the shared 2-core VM, plus 20-40 s of compiling and 20 s
+#: of evaluation, so 10^4 transitions take 2-2.5 min there; 6·10^4 (about 8 min) gave the best
+#: J measured (40.8, against 15.45 for esorl), 10^5 no better.
+DEFAULT_SAMPLES = 10_000
+#: rejax TD3 settings used unless ``hyper`` names them: 8 environments stepped together, 2
+#: updates per iteration (rejax's defaults: 1 and 1, which cost 11.5 ms per transition here and
+#: learned less from 10^4: J 82 against 38).
+TD3_DEFAULTS: dict[str, Any] = {"num_envs": 8, "num_epochs": 2}
 
 
 @dataclass(frozen=True)
@@ -72,7 +84,8 @@ class RlOptions:
     algorithm : {"td3", "sac", "ppo"}
         rejax's algorithm (default TD3: its policy is deterministic).
     samples : int
-        Budget of plant transitions for training (rejax's ``total_timesteps``).
+        Budget of plant transitions for training (rejax's ``total_timesteps``); default
+        :data:`DEFAULT_SAMPLES` (about 2-2.5 min on a 2-core machine, compile included).
     seed : int
         Seed of the training (and of the stochastic policies' evaluation).
     sample_time : float
@@ -87,7 +100,8 @@ class RlOptions:
         RK4 steps per sample in the training environment.
     hyper : dict
         Further keywords of rejax's ``create`` (e.g. ``learning_rate``, ``gamma``,
-        ``batch_size``, ``fill_buffer``, ``num_envs``); the off-policy algorithms fill their buffer
+        ``batch_size``, ``fill_buffer``, ``num_envs``); TD3 takes :data:`TD3_DEFAULTS` for those
+        not given; the off-policy algorithms fill their buffer
         with min(2048, samples / 10) transitions unless ``fill_buffer`` is given, and keep
         min(131072, samples) transitions (``buffer_size``: on CPU, rejax's default 131072 made a
         3000-sample training several times slower than a 3000-transition buffer).
@@ -96,7 +110,7 @@ class RlOptions:
     """
 
     algorithm: str = "td3"
-    samples: int = 100_000
+    samples: int = DEFAULT_SAMPLES
     seed: int = 0
     sample_time: float = 0.02
     episode_time: float | None = None
@@ -199,14 +213,61 @@ def make_env(exp: Experiment, o: RlOptions) -> Any:
     return PlantGymnaxEnv.from_experiment(exp, observe=o.observe, substeps=o.substeps, **kw)
 
 
-def train(exp: Experiment, opts: RlOptions | None = None) -> RlAgent:
-    """Train rejax's agent on the experiment's plant with the budget of ``opts``."""
+def _steps_per_iteration(algo: Any, algorithm: str) -> int:
+    """Plant transitions per training iteration of rejax's algorithm (its ``train`` loop)."""
+    n = int(algo.num_envs)
+    if algorithm == "td3":
+        return n * int(algo.policy_delay)
+    if algorithm == "ppo":
+        return n * int(algo.num_steps)
+    return n  # SAC (rejax's off-policy loop)
+
+
+def progress_chunk(iterations: int, target: int = PROGRESS_REPORTS) -> int:
+    """The divisor m of ``iterations`` that splits them into the number of chunks nearest to
+    ``target``: reporting after every m iterations leaves the training's iterations (and so its
+    numbers) exactly those of one uninterrupted loop."""
+    divisors = [d for d in range(1, iterations + 1) if iterations % d == 0]
+    return min(divisors, key=lambda d: (abs(iterations // d - target), d))
+
+
+def _reporting(algo: Any, o: RlOptions, progress: Callable[[int, int], None]) -> Any:
+    """``algo`` calling ``progress(samples done, samples in all)`` from inside the compiled
+    training, after every :func:`progress_chunk` iterations (rejax's evaluation callback, run
+    through ``jax.debug.callback``; the iterations are the same as without it)."""
+    spt = _steps_per_iteration(algo, o.algorithm)
+    iterations = -(-int(o.samples) // spt)
+    total = iterations * spt
+
+    def report(step: Any) -> None:
+        progress(int(step), total)
+
+    def callback(algo: Any, ts: Any, rng: Any) -> tuple[()]:
+        jax.debug.callback(report, ts.global_step)
+        return ()
+
+    return algo.replace(eval_freq=progress_chunk(iterations) * spt, eval_callback=callback)
+
+
+def train(
+    exp: Experiment,
+    opts: RlOptions | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RlAgent:
+    """Train rejax's agent on the experiment's plant with the budget of ``opts``.
+
+    ``progress(done, total)``, if given, is called with the plant transitions done about
+    :data:`PROGRESS_REPORTS` times during the training (from the compiled program: the numbers
+    are those of a training without it)."""
     o = opts or RlOptions()
     o.check_run(float(exp.t_final))
     rejax = _import_rejax()
     env = make_env(exp, o)
     params = env.default_params
     hyper = dict(o.hyper)
+    if o.algorithm == "td3":
+        for name, value in TD3_DEFAULTS.items():
+            hyper.setdefault(name, value)
     if o.algorithm in ("td3", "sac"):
         hyper.setdefault("fill_buffer", min(2048, max(1, o.samples // 10)))
         hyper.setdefault("buffer_size", min(131_072, int(o.samples)))
@@ -219,6 +280,8 @@ def train(exp: Experiment, opts: RlOptions | None = None) -> RlAgent:
     except TypeError as err:
         raise V.fail("rl.hyper", o.hyper, f"keywords of rejax's {o.algorithm} ({err})") from None
     algo = algo.replace(eval_callback=_no_evaluation)
+    if progress is not None:
+        algo = _reporting(algo, o, progress)
     key = jax.random.PRNGKey(int(o.seed))
     t0 = time.perf_counter()
     compiled = jax.jit(algo.train).lower(key).compile()

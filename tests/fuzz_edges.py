@@ -1,0 +1,368 @@
+"""The edges of issue 28 as code: where a file, a disk, a cache, an optional package or another
+process meets esorl.
+
+Used by ``tests/test_fuzz.py`` (CI) and ``benchmarks/fuzz_study.py --edges`` (which prints the
+counts of ``docs/reliability.md``). Not a test module itself. The classes (:data:`CLASSES`):
+
+``encodings``      files that are not UTF-8: a stray byte at a random offset, UTF-16, Latin-1, a
+                   NUL, random garbage, truncations (:func:`encoding_cases`);
+``nesting``        arrays, inline tables, dotted keys and headers nested up to 10^5 deep, in a
+                   file and as a Python dict (:func:`nesting_cases`);
+``full disk``      a result saved into a small tmpfs with 0 to 400 kB free, and ``esorl run`` /
+                   ``esorl loop`` on one (:func:`tmpfs`; root only, skipped where ``mount`` fails);
+``read-only``      an output folder on a read-only mount (``chmod`` for a non-root user);
+``concurrent``     two processes writing one output folder at the same moment;
+``tampered cache`` an expression-cache or export-cache entry replaced by one whose code would
+                   create a canary file, with its checksum recomputed (:func:`tamper`);
+``missing extra``  an optional package blocked in a subprocess (``sys.modules[name] = None``).
+
+Each case ends in one of :data:`OUTCOMES` of :mod:`fuzz_harness` or, for the output classes, is
+judged by :func:`judge_folder`: the files left must not *claim success* (a ``summary.json`` next to
+a file that is missing, truncated or not the run's) and no temporary file may remain.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import pickle
+import random
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+EX1 = ROOT / "examples" / "example1.toml"
+CLASSES = (
+    "encodings", "nesting", "full disk", "read-only", "concurrent", "tampered cache",
+    "missing extra",
+)  # fmt: skip
+
+
+@dataclass
+class Tally:
+    """Counts of one class: cases tried, clean exits (a valid result or esorl's one-line
+    refusal), tracebacks, code executed (a canary), outputs left that claim success."""
+
+    tried: int = 0
+    clean: int = 0
+    tracebacks: int = 0
+    executed: int = 0
+    claims: int = 0
+    skipped: str = ""
+    failures: list[str] = field(default_factory=list)
+
+    def add(self, ok: bool, label: str, *, traceback: bool = False, executed: bool = False,
+            claims: bool = False, detail: str = "") -> None:  # fmt: skip
+        self.tried += 1
+        self.clean += ok and not (traceback or executed or claims)
+        self.tracebacks += traceback
+        self.executed += executed
+        self.claims += claims
+        if not ok or traceback or executed or claims:
+            self.failures.append(f"{label}: {detail}"[:3000])
+
+    def row(self) -> str:
+        if self.skipped:
+            return f"skipped ({self.skipped})"
+        return (
+            f"{self.tried} tried, {self.clean} clean, {self.tracebacks} tracebacks, "
+            f"{self.executed} code executed, {self.claims} claiming success"
+        )
+
+
+# --- encodings and nesting: files the worker of fuzz_harness loads ----------------------------
+
+
+def encoding_cases(folder: Path, n_random: int = 16, seed: int = 28) -> list[tuple[Path, str]]:
+    """Example 1's file with the bytes of another encoding or of garbage (see the module notes)."""
+    rng = random.Random(seed)
+    good = EX1.read_bytes()
+    text = good.decode("utf-8")
+    cases: list[tuple[bytes, str]] = [
+        (text.encode("utf-16"), "UTF-16 with BOM"),
+        (text.encode("utf-16-be"), "UTF-16 BE"),
+        (text.encode("utf-32"), "UTF-32"),
+        (("description = 'caf\u00e9'\n" + text).encode("latin-1", "replace"), "Latin-1 é"),
+        (b"\xef\xbb\xbf" + good, "UTF-8 BOM"),
+        (good.replace(b"\n", b"\r\n"), "CRLF line ends (valid)"),
+        (good.replace(b"\n", b"\r"), "lone CR line ends"),
+        (good[:200] + b"\x00" + good[200:], "a NUL byte"),
+        (b"", "empty file"),
+        (bytes(rng.randrange(256) for _ in range(2048)), "2 kB of random bytes"),
+        (b"\xff" * 64, "0xff bytes"),
+        (good[: len(good) // 2], "cut in half (valid UTF-8)"),
+        ("name = '\u20ac'\n".encode()[:-3] + b"\n" + good, "a multi-byte character cut short"),
+        (b"\xed\xa0\x80", "an encoded surrogate"),
+    ]
+    for _ in range(n_random):
+        pos = rng.randrange(len(good) + 1)
+        bad = rng.choice([b"\xff", b"\xfe", b"\x80", b"\xc0", b"\xc3", b"\xe2\x82", b"\xf8"])
+        cases.append((good[:pos] + bad + good[pos:], f"{bad!r} at byte {pos}"))
+    out = []
+    for i, (data, label) in enumerate(cases):
+        path = folder / f"enc{i}.toml"
+        path.write_bytes(data)
+        out.append((path, label))
+    return out
+
+
+def nesting_cases(folder: Path) -> list[tuple[Path | dict[str, Any], str]]:
+    """Deeply nested TOML (in Example 1's file) and one deeply nested dict (the Python API)."""
+    base = EX1.read_text()
+    texts = []
+    for depth in (33, 100, 1000, 3000, 100_000):
+        texts.append((base.replace("x = [", "x = " + "[" * depth + "]" * (depth - 1) + ", [", 1),
+                      f"[initial] x nested {depth} deep"))  # fmt: skip
+    for depth in (100, 3000):
+        texts.append((base + "\nextra = " + "{a = " * depth + "1" + "}" * depth + "\n",
+                      f"inline tables {depth} deep"))  # fmt: skip
+        texts.append((base + "\n" + ".".join(["a"] * depth) + " = 1\n", f"dotted key {depth}"))
+        texts.append((base + "\n[" + ".".join(["b"] * depth) + "]\nc = 1\n", f"header {depth}"))
+    texts.append((base + '\ndescription = "' + "[" * 200 + '"\n', "brackets in a string"))
+    out: list[tuple[Path | dict[str, Any], str]] = []
+    for i, (text, label) in enumerate(texts):
+        path = folder / f"nest{i}.toml"
+        path.write_text(text)
+        out.append((path, label))
+    deep: Any = 1
+    for _ in range(3000):
+        deep = [deep]
+    out.append(({"plant": {"n": deep}}, "a dict nested 3000 deep (Python API)"))
+    return out
+
+
+# --- output folders ------------------------------------------------------------------------------
+
+#: The files of a run's bundle (``SimulationResult.save(..., source, figures=True)``).
+BUNDLE = ("series.npz", "experiment.toml", "states.png", "control.png", "weights.png", "a4.png",
+          "learning.png")  # fmt: skip
+
+
+def _png_whole(path: Path) -> bool:
+    data = path.read_bytes()
+    return data.startswith(b"\x89PNG\r\n\x1a\n") and data.endswith(b"IEND\xaeB`\x82")
+
+
+def judge_folder(d: Path, series: dict[str, Any] | None = None) -> tuple[list[str], bool]:
+    """``(temporary files left, whether the folder claims a success it does not have)``.
+
+    A folder claims success when it holds ``summary.json`` and a file of :data:`BUNDLE` is
+    missing, truncated (an NPZ that does not load, a PNG without its end), or ``series.npz`` is
+    not ``series`` (the run's arrays, when given)."""
+    import numpy as np
+
+    if not d.is_dir():
+        return [], False
+    temps = sorted(p.name for p in d.iterdir() if p.name.endswith(".tmp"))
+    if not (d / "summary.json").exists():
+        return temps, False
+    try:
+        json.loads((d / "summary.json").read_text())
+        with np.load(d / "series.npz") as data:
+            got = {k: data[k] for k in data.files}
+        whole = all((d / name).exists() for name in BUNDLE) and all(
+            _png_whole(d / n) for n in BUNDLE if n.endswith(".png")
+        )
+        if series is not None:
+            whole = (
+                whole
+                and set(got) == set(series)
+                and all(
+                    np.array_equal(got[k], np.asarray(series[k]), equal_nan=True) for k in series
+                )
+            )
+    except Exception:  # noqa: BLE001 - unreadable: the summary claims what is not there
+        whole = False
+    return temps, not whole
+
+
+def can_mount() -> str:
+    """Empty when this process may mount a tmpfs (root, and the kernel lets it), else why not."""
+    if not hasattr(os, "geteuid") or os.geteuid() != 0:
+        return "not root"
+    with tempfile.TemporaryDirectory() as d:
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", d],
+                           capture_output=True, text=True)  # fmt: skip
+        if r.returncode != 0:
+            return f"mount -t tmpfs refused ({r.stderr.strip()[:100]})"
+        subprocess.run(["umount", d], check=True)
+    return ""
+
+
+@contextlib.contextmanager
+def tmpfs(size_kb: int) -> Iterator[Path]:
+    """A tmpfs of ``size_kb`` kB mounted on a temporary folder (root only)."""
+    with tempfile.TemporaryDirectory(prefix="esorl-tmpfs-") as d:
+        subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_kb}k", "tmpfs", d], check=True)
+        try:
+            yield Path(d)
+        finally:
+            subprocess.run(["umount", "-l", d], check=False)
+
+
+def fill(folder: Path, free_bytes: int) -> None:
+    """Leave about ``free_bytes`` free on ``folder``'s file system (a filler file)."""
+    st = os.statvfs(folder)
+    have = st.f_bavail * st.f_frsize
+    filler = folder / "filler"
+    with filler.open("ab") as fh:
+        chunk = b"\0" * 4096
+        for _ in range(max(0, (have - free_bytes) // 4096)):
+            try:
+                fh.write(chunk)
+                fh.flush()
+            except OSError:
+                break
+
+
+def remount_read_only(folder: Path) -> None:
+    subprocess.run(["mount", "-o", "remount,ro", str(folder)], check=True)
+
+
+# --- tampered caches -----------------------------------------------------------------------------
+
+
+class _Canary:
+    """Unpickling this object creates the canary file (what a forged pickle would do)."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (open, (self.path, "w"))
+
+
+def _canary_source(canary: Path) -> str:
+    return (
+        f"def _lambdifygenerated(*args):\n"
+        f"    __import__('pathlib').Path({str(canary)!r}).touch()\n"
+        f"    return 0.0\n"
+    )
+
+
+def tamper(cache: Path, kind: str, canary: Path) -> int:
+    """Replace every entry of one kind in ``cache`` (an ``ESORL_CACHE_DIR``) by one whose code
+    would create ``canary``; returns the entries changed. Kinds:
+
+    ``expr-source``  the expression entries' source, the old ``sha256`` field recomputed;
+    ``expr-hmac``    the same with an HMAC made with another key (a foreign machine's entry);
+    ``expr-garbage`` the entries overwritten with bytes that are not JSON;
+    ``export-pickle`` the export entries' pickled output structure replaced by a pickle that
+                     opens the canary, the header's lengths and the old SHA-256 recomputed;
+    ``export-garbage`` the export entries truncated to half.
+    """
+    import hashlib
+    import hmac
+
+    changed = 0
+    if kind.startswith("expr"):
+        for path in sorted((cache / "export" / "expressions").glob("*.json")):
+            if kind == "expr-garbage":
+                path.write_bytes(b"\x00{not json" * 10)
+                changed += 1
+                continue
+            entry = json.loads(path.read_text())
+            for rec in entry["functions"].values():
+                for fn in rec or []:
+                    fn["source"] = _canary_source(canary)
+                    fn["name"] = "_lambdifygenerated"
+            body = json.dumps(entry["functions"], sort_keys=True)
+            entry["sha256"] = hashlib.sha256(body.encode()).hexdigest()
+            if kind == "expr-hmac":
+                entry["hmac"] = hmac.new(b"another key" * 3, body.encode(), "sha256").hexdigest()
+            path.write_text(json.dumps(entry))
+            changed += 1
+        return changed
+    for path in sorted((cache / "export").glob("*.esx")):
+        blob = path.read_bytes()
+        if kind == "export-garbage":
+            path.write_bytes(blob[: len(blob) // 2])
+            changed += 1
+            continue
+        fmt, _, rest = blob.partition(b"\n")
+        line, _, payload = rest.partition(b"\n")
+        head = json.loads(line)
+        exported = payload[: head["n_export"]]
+        tree = pickle.dumps(_Canary(str(canary)))
+        head["n_tree"] = len(tree)
+        head["sha256"] = hashlib.sha256(exported + tree).hexdigest()
+        path.write_bytes(fmt + b"\n" + json.dumps(head).encode() + b"\n" + exported + tree)
+        changed += 1
+    return changed
+
+
+TAMPER_KINDS = ("expr-source", "expr-hmac", "expr-garbage", "export-pickle", "export-garbage")
+
+
+# --- processes -----------------------------------------------------------------------------------
+
+
+def esorl_cli(args: list[str], *, env: dict[str, str] | None = None, blocked: tuple[str, ...] = (),
+              timeout: float = 600.0, cwd: Path | None = None) -> subprocess.CompletedProcess:  # fmt: skip
+    """``esorl ARGS`` in a fresh process; ``blocked``: modules made unimportable first (an
+    optional part that is not installed)."""
+    code = (
+        "import sys\n"
+        f"for name in {list(blocked)!r}:\n"
+        "    sys.modules[name] = None  # import of it raises ModuleNotFoundError\n"
+        f"sys.argv = ['esorl', *{list(args)!r}]\n"
+        "import esorl_cli\n"
+        "esorl_cli.main()\n"
+    )
+    full = {**os.environ, **(env or {})}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=full, timeout=timeout, cwd=cwd)  # fmt: skip
+
+
+def clean_exit(r: subprocess.CompletedProcess, codes: tuple[int, ...] = (0, 1, 2)) -> bool:
+    """Exit code in ``codes``, no traceback, and an exit 2 says why in one line of esorl's."""
+    out = r.stdout + r.stderr
+    if "Traceback" in out or r.returncode not in codes:
+        return False
+    if r.returncode == 2:
+        return any(
+            word in out for word in ("configuration error", "output error", "missing optional part")
+        )
+    return True
+
+
+WRITER = """
+import json, os, sys, time
+from pathlib import Path
+from esorl._base import outputs
+d = Path(sys.argv[1]); start = float(sys.argv[2])
+while time.time() < start:
+    time.sleep(0.001)
+try:
+    with outputs.bundle(d, "--out"):
+        for i in range(20):
+            outputs.write_text(d / f"part{i}.txt", str(os.getpid()))
+        outputs.write_text(d / "summary.json", json.dumps({"pid": os.getpid()}))
+    print("wrote")
+except outputs.OutputError as err:
+    print("refused", err)
+"""
+
+
+def concurrent_writers(d: Path, n: int = 2) -> tuple[list[str], bool]:
+    """``n`` processes write a bundle into ``d`` at the same instant; returns what each said and
+    whether the folder is consistent (every part written by the process its summary names)."""
+    import time
+
+    start = time.time() + 3.0
+    procs = [subprocess.Popen([sys.executable, "-c", WRITER, str(d), str(start)],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for _ in range(n)]  # fmt: skip
+    said = [p.communicate(timeout=300)[0].strip() for p in procs]
+    summary = d / "summary.json"
+    if not summary.exists():
+        return said, True
+    pid = str(json.loads(summary.read_text())["pid"])
+    parts = [(d / f"part{i}.txt").read_text() for i in range(20)]
+    return said, all(p == pid for p in parts)
