@@ -144,15 +144,21 @@ BUNDLE = ("series.npz", "experiment.toml", "states.png", "control.png", "weights
           "learning.png")  # fmt: skip
 
 
+#: The files of a bundle written without its figures (``--no-figures``).
+NO_FIGURES = ("series.npz", "experiment.toml")
+
+
 def _png_whole(path: Path) -> bool:
     data = path.read_bytes()
     return data.startswith(b"\x89PNG\r\n\x1a\n") and data.endswith(b"IEND\xaeB`\x82")
 
 
-def judge_folder(d: Path, series: dict[str, Any] | None = None) -> tuple[list[str], bool]:
+def judge_folder(
+    d: Path, series: dict[str, Any] | None = None, files: tuple[str, ...] = BUNDLE
+) -> tuple[list[str], bool]:
     """``(temporary files left, whether the folder claims a success it does not have)``.
 
-    A folder claims success when it holds ``summary.json`` and a file of :data:`BUNDLE` is
+    A folder claims success when it holds ``summary.json`` and a file of ``files`` is
     missing, truncated (an NPZ that does not load, a PNG without its end), or ``series.npz`` is
     not ``series`` (the run's arrays, when given)."""
     import numpy as np
@@ -166,8 +172,8 @@ def judge_folder(d: Path, series: dict[str, Any] | None = None) -> tuple[list[st
         json.loads((d / "summary.json").read_text())
         with np.load(d / "series.npz") as data:
             got = {k: data[k] for k in data.files}
-        whole = all((d / name).exists() for name in BUNDLE) and all(
-            _png_whole(d / n) for n in BUNDLE if n.endswith(".png")
+        whole = all((d / name).exists() for name in files) and all(
+            _png_whole(d / n) for n in files if n.endswith(".png")
         )
         if series is not None:
             whole = (
@@ -343,6 +349,7 @@ try:
     with outputs.bundle(d, "--out"):
         for i in range(20):
             outputs.write_text(d / f"part{i}.txt", str(os.getpid()))
+            time.sleep(0.1)  # holds the folder for 2 s: the others arrive meanwhile
         outputs.write_text(d / "summary.json", json.dumps({"pid": os.getpid()}))
     print("wrote")
 except outputs.OutputError as err:
@@ -355,7 +362,7 @@ def concurrent_writers(d: Path, n: int = 2) -> tuple[list[str], bool]:
     whether the folder is consistent (every part written by the process its summary names)."""
     import time
 
-    start = time.time() + 3.0
+    start = time.time() + 10.0  # every process has imported esorl by then
     procs = [subprocess.Popen([sys.executable, "-c", WRITER, str(d), str(start)],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
              for _ in range(n)]  # fmt: skip
@@ -366,3 +373,215 @@ def concurrent_writers(d: Path, n: int = 2) -> tuple[list[str], bool]:
     pid = str(json.loads(summary.read_text())["pid"])
     parts = [(d / f"part{i}.txt").read_text() for i in range(20)]
     return said, all(p == pid for p in parts)
+
+
+# --- the classes as studies: each returns its Tally ---------------------------------------------
+
+
+def run_inputs(worker: Any, folder: Path) -> dict[str, Tally]:
+    """``encodings`` and ``nesting`` through the worker of :mod:`fuzz_harness` (the dict case in
+    this process: JSON cannot carry it), each case a valid experiment or a ConfigError."""
+    import esorl
+
+    tallies = {"encodings": Tally(), "nesting": Tally()}
+    for path, label in encoding_cases(folder):
+        outcome = worker.run(None, f"encoding: {label}", check=False, path=path)
+        tallies["encodings"].add(outcome in ("ok", "clean"), label,
+                                 traceback=outcome == "traceback", detail=outcome)  # fmt: skip
+    for case, label in nesting_cases(folder):
+        if isinstance(case, dict):
+            try:
+                esorl.load_experiment(case)
+                outcome = "ok"
+            except esorl.ConfigError:
+                outcome = "clean"
+            except Exception:  # noqa: BLE001 - counted
+                outcome = "traceback"
+        else:
+            outcome = worker.run(None, f"nesting: {label}", check=False, path=case)
+        tallies["nesting"].add(outcome == "clean", label, traceback=outcome == "traceback",
+                               detail=outcome)  # fmt: skip
+    return tallies
+
+
+FREE_KB = (0, 4, 8, 16, 32, 48, 64, 96, 128, 160, 200, 400)
+#: The commands run on a full disk (each exits 2 with an output error, no summary left).
+FULL_DISK_COMMANDS = (
+    ["run", str(EX1), "--t-final", "0.05"],
+    ["loop", str(EX1), "--t-final", "0.05", "--sample-time", "0.01", "--checkpoint-every", "0.01",
+     "--no-figures"],
+)  # fmt: skip
+
+
+def run_full_disk(result: Any, free_kb: tuple[int, ...] = FREE_KB, cli: bool = True) -> Tally:
+    """``result.save(..., figures=True)`` into a 1 MB tmpfs with ``free_kb`` kB free, into an
+    empty folder and over a complete earlier bundle; then :data:`FULL_DISK_COMMANDS` with 8 kB
+    free (root only)."""
+    from esorl import OutputError
+
+    t = Tally()
+    for kb in free_kb:
+        for old in (False, True):
+            label = f"save with {kb} kB free{', over an earlier bundle' if old else ''}"
+            with tmpfs(1024) as m:
+                d = m / "o"
+                if old:
+                    result.save(d, source=EX1, figures=True)
+                fill(m, kb * 1024)
+                try:
+                    result.save(d, source=EX1, figures=True)
+                    ok, detail = True, "written"
+                except OutputError as err:
+                    ok, detail = "could not be written" in str(err), str(err)
+                except Exception as err:  # noqa: BLE001 - counted
+                    t.add(False, label, traceback=True, detail=repr(err))
+                    continue
+                temps, claims = judge_folder(d, result.series)
+                t.add(ok and not temps, label, claims=claims, detail=f"{detail}; {temps}")
+    for cmd in FULL_DISK_COMMANDS if cli else ():
+        with tmpfs(1024) as m:
+            fill(m, 8 * 1024)
+            r = esorl_cli([*cmd, "--out", str(m / "o")])
+            temps, claims = judge_folder(m / "o", files=BUNDLE if cmd[0] == "run" else NO_FIGURES)
+            out = " ".join((r.stdout + r.stderr).split())
+            ok = r.returncode == 2 and clean_exit(r) and "No space left on device" in out
+            t.add(ok and not temps and not (m / "o" / "summary.json").exists(),
+                  f"esorl {cmd[0]} on a full disk", traceback="Traceback" in out, claims=claims,
+                  detail=out[-1500:])  # fmt: skip
+    return t
+
+
+def run_read_only(result: Any, folder: Path, cli: bool = True) -> Tally:
+    """A complete bundle on a mount made read-only (``chmod 0555`` for a non-root user): a new
+    ``save`` is refused and the bundle stays byte for byte; ``esorl run`` into it and into a new
+    folder under it exits 2 before any work."""
+    from esorl import OutputError
+
+    t = Tally()
+    root = hasattr(os, "geteuid") and os.geteuid() == 0
+    with contextlib.ExitStack() as stack:
+        if root:
+            m = stack.enter_context(tmpfs(2048))
+        else:
+            m = folder / "ro"
+            m.mkdir()
+        d = m / "o"
+        result.save(d, source=EX1, figures=True)
+        before = {p.name: p.read_bytes() for p in d.iterdir()}
+        if root:
+            remount_read_only(m)
+        else:
+            d.chmod(0o555)
+            m.chmod(0o555)
+            stack.callback(d.chmod, 0o755)
+            stack.callback(m.chmod, 0o755)
+        for figures in (True, False):
+            try:
+                result.save(d, source=EX1, figures=figures)
+                ok, detail = False, "written into a read-only folder?"
+            except OutputError as err:
+                ok, detail = True, str(err)
+            except Exception as err:  # noqa: BLE001 - counted
+                t.add(False, "save", traceback=True, detail=repr(err))
+                continue
+            same = {p.name: p.read_bytes() for p in d.iterdir()} == before
+            t.add(ok and same, f"save (figures={figures}) into a read-only folder", detail=detail)
+        for out in (d, m / "new") if cli else ():
+            r = esorl_cli(["run", str(EX1), "--t-final", "0.05", "--out", str(out)])
+            text = " ".join((r.stdout + r.stderr).split())
+            want = f"--out: got '{out}'; expected a directory esorl can create and write"
+            t.add(r.returncode == 2 and clean_exit(r) and want in text, f"esorl run --out {out}",
+                  traceback="Traceback" in text, detail=text[-1500:])  # fmt: skip
+    return t
+
+
+def run_concurrent(folder: Path, trials: int = 3, cli: bool = True) -> Tally:
+    """:func:`concurrent_writers` (3 processes at one instant) ``trials`` times; then two ``esorl
+    run`` on one ``--out`` at once: one runs, the other exits 2 naming the writer."""
+    t = Tally()
+    for trial in range(trials):
+        d = folder / f"writers{trial}"
+        said, consistent = concurrent_writers(d, n=3)
+        kinds = sorted(s.split()[0] if s else "?" for s in said)
+        refusals_named = all("another esorl process (pid" in s for s in said
+                             if s.startswith("refused"))  # fmt: skip
+        temps = [p.name for p in d.iterdir() if p.name.endswith(".tmp")]
+        t.add(kinds == ["refused", "refused", "wrote"] and refusals_named and not temps,
+              f"3 writers, trial {trial}", claims=not consistent, detail=str(said))  # fmt: skip
+    if cli:
+        out = folder / "cli"
+        args = ["run", str(EX1), "--t-final", "0.05", "--no-figures", "--out", str(out)]
+        code = "import sys, esorl_cli; sys.argv = ['esorl', *sys.argv[1:]]; esorl_cli.main()"
+        procs = [subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True)
+                 for _ in range(2)]  # fmt: skip
+        results = [(p.wait(timeout=900), p.stdout.read() if p.stdout else "") for p in procs]
+        codes = sorted(c for c, _ in results)
+        refused = " ".join(" ".join(o.split()) for c, o in results if c == 2)
+        temps, claims = judge_folder(out, files=NO_FIGURES)
+        t.add(codes[0] in (0, 1) and codes[1] == 2 and "another esorl process (pid" in refused
+              and not temps, "two esorl run on one --out", claims=claims,
+              traceback="Traceback" in refused, detail=str(results)[-1500:])  # fmt: skip
+    return t
+
+
+def run_tampered(folder: Path) -> Tally:
+    """A cache filled by one ``esorl run``; then each of :data:`TAMPER_KINDS` and the next run:
+    no canary, the run's own exit code, a warning that names what was ignored; finally the
+    cache folder opened to others (mode 0777): not used, one warning."""
+    t = Tally()
+    cache, canary = folder / "cache", folder / "CANARY"
+    env = {"ESORL_CACHE_DIR": str(cache), "ESORL_CACHE_KEY": str(folder / "key")}
+    args = ["run", str(EX1), "--t-final", "0.05", "--no-figures"]
+    first = esorl_cli([*args, "--out", str(folder / "o0")], env=env)
+    if first.returncode not in (0, 1):
+        t.add(False, "the run that fills the cache", detail=(first.stdout + first.stderr)[-1500:])
+        return t
+    for i, kind in enumerate(TAMPER_KINDS, start=1):
+        n = tamper(cache, kind, canary)
+        r = esorl_cli([*args, "--out", str(folder / f"o{i}")], env=env)
+        text = r.stdout + r.stderr
+        t.add(n > 0 and r.returncode == first.returncode and clean_exit(r) and "ignoring" in text,
+              f"{kind} ({n} entries)", traceback="Traceback" in text,
+              executed=canary.exists(), detail=text[-1500:])  # fmt: skip
+        canary.unlink(missing_ok=True)
+    cache.chmod(0o777)
+    r = esorl_cli([*args, "--out", str(folder / "o9")], env=env)
+    text = " ".join((r.stdout + r.stderr).split())
+    t.add(
+        r.returncode == first.returncode and "is not used: others can write to it" in text,
+        "a cache folder of mode 0777",
+        traceback="Traceback" in text,
+        detail=text[-1500:],
+    )
+    cache.chmod(0o700)
+    return t
+
+
+#: blocked module: (the command, the extra its message must name)
+MISSING = {
+    "pandas": (["sweep", str(EX1), "--vary", "learning.lambda_v2=1,5"], "esorl[table]"),
+    "rejax": (["compare", str(EX1), "--peers", "rl"], "esorl[rl]"),
+    "gymnax": (["compare", str(EX1), "--peers", "rl"], "esorl[rl]"),
+    "do_mpc": (["compare", str(EX1), "--peers", "mpc"], "esorl[mpc]"),
+    "casadi": (["compare", str(EX1), "--peers", "mpc"], "esorl[mpc]"),
+    "ray": (["sweep", str(EX1), "--vary", "learning.lambda_v2=1,5", "--backend", "ray"],
+            "esorl[ray]"),
+}  # fmt: skip
+
+
+def run_missing(folder: Path, modules: tuple[str, ...] = tuple(MISSING)) -> Tally:
+    """Each module of :data:`MISSING` made unimportable in the command's process: exit 2, the
+    extra's ``pip install`` line, nothing written."""
+    t = Tally()
+    for module in modules:
+        cmd, extra = MISSING[module]
+        out = folder / f"missing-{module}"
+        r = esorl_cli([*cmd, "--out", str(out)], blocked=(module,))
+        text = " ".join((r.stdout + r.stderr).split())
+        ok = (r.returncode == 2 and clean_exit(r) and "missing optional part: " in text
+              and f"pip install '{extra}'" in text)  # fmt: skip
+        written = (out / "summary.json").exists() or (out / "sweep.csv").exists()
+        t.add(ok, f"{module} blocked: esorl {cmd[0]}", traceback="Traceback" in text,
+              claims=written, detail=text[-1500:])  # fmt: skip
+    return t

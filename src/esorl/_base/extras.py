@@ -44,7 +44,12 @@ def require(extra: str, what: str) -> list[ModuleType]:
         try:
             modules.append(importlib.import_module(name))
         except ImportError as err:
-            why = "not installed" if isinstance(err, ModuleNotFoundError) else f"{err}"
+            if not isinstance(err, ModuleNotFoundError):
+                why = str(err)
+            elif err.name in (None, name):
+                why = "not installed"
+            else:
+                why = f"it needs {err.name}, which is not installed"
             missing.append(f"{name}: {why}")
     if missing:
         raise MissingExtraError(
