@@ -330,3 +330,12 @@ def test_enable_compile_cache_after_import_does_not_warn_when_eqx_on_error_is_un
     env[signing.KEY_ENV] = str(tmp_path / "key")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+def test_zoo_refuses_a_plant_file_that_is_not_utf8_before_any_run(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(EX1.read_bytes() + b"\n# \xff\n")
+    res = runner.invoke(app, ["zoo", str(bad), "--out", str(tmp_path / "z")])
+    assert res.exit_code == 2, res.output
+    assert f"experiment file '{bad}': byte {len(EX1.read_bytes()) + 3}" in _flat(res.output)
+    assert not (tmp_path / "z" / "zoo.json").exists()

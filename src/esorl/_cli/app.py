@@ -246,7 +246,7 @@ def run(
     except ConfigError as err:
         raise failures.stop(err, console) from None
     with _progress() as prog:
-        task = prog.add_task(f"loading {file}", total=None)
+        task = prog.add_task(f"loading {escape(str(file))}", total=None)
         exp = _load(file)
         try:
             h = sample_time if sample_time is not None else exp.loop.sample_time
@@ -262,7 +262,7 @@ def run(
             inputs.out_dir(out)
             ck_path = out / "checkpoint.npz" if checkpoint_every else None
             inputs.write_file(ck_path, "--out")
-            prog.update(task, description=f"compiling and simulating '{exp.name}'")
+            prog.update(task, description=f"compiling and simulating '{escape(exp.name)}'")
             if h is None:
                 result = run_experiment(exp, **({} if t_final is None else {"t_final": t_final}))
             else:

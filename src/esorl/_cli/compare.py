@@ -133,7 +133,7 @@ def register(app: typer.Typer) -> None:
                 cfg.setdefault("learning", {})["precondition"] = True
                 remedy = load_experiment(cfg)
             with _progress() as prog:
-                prog.add_task(f"simulating the controllers on '{exp.name}'")
+                prog.add_task(f"simulating the controllers on '{escape(exp.name)}'")
                 rl_task: list[Any] = []  # [task id, transitions done] once the training starts
 
                 def rl_progress(done: int, total: int) -> None:

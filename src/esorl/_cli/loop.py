@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
 from esorl._base.errors import ConfigError
 from esorl._cli import failures, inputs
@@ -89,16 +90,19 @@ def register(app: typer.Typer) -> None:
         2: bad input (the file, an option, a path, a checkpoint), checked before the run; 3: an
         internal error (the traceback in the log file it names)."""
         try:
-            result = run_loop(
-                file,
-                out,
-                sample_time=sample_time,
-                t_final=t_final,
-                checkpoint_every=checkpoint_every,
-                checkpoint=checkpoint,
-                resume=resume,
-                figures=not no_figures,
-            )
+            with Progress(SpinnerColumn(), TextColumn("{task.description}"),
+                          TimeElapsedColumn(), console=console) as prog:  # fmt: skip
+                prog.add_task(f"sampled loop of {escape(str(file))}", total=None)
+                result = run_loop(
+                    file,
+                    out,
+                    sample_time=sample_time,
+                    t_final=t_final,
+                    checkpoint_every=checkpoint_every,
+                    checkpoint=checkpoint,
+                    resume=resume,
+                    figures=not no_figures,
+                )
         except ConfigError as err:  # includes CheckpointError
             raise failures.stop(err, console) from None
         s = result.summary()

@@ -5,6 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from esorl._base.errors import ConfigError
 from esorl._cli import failures, inputs
@@ -28,7 +36,16 @@ def register(app: typer.Typer) -> None:
             inputs.out_dir(out, "--out")  # before the work: a bad --out fails now
         except ConfigError as err:
             raise failures.stop(err) from None
-        res = run_all(out)
+        with Progress(
+            TextColumn("reproducing Section IV"), BarColumn(bar_width=24), MofNCompleteColumn(),
+            TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
+        ) as prog:  # fmt: skip
+            task = prog.add_task("runs", total=None)
+
+            def progress(done: int, total: int) -> None:
+                prog.update(task, completed=done, total=total)
+
+            res = run_all(out, progress=progress)
         typer.echo(
             f"wrote {out}/report.md, report.json and {len(res['figures'])} figures "
             f"in {res['runtime_s']:.0f} s"

@@ -8,6 +8,7 @@ from typing import Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -95,7 +96,7 @@ def sweep(
         TimeRemainingColumn(),
     )
     with outputs.bundle(out, "--out"), Progress(*cols, console=console) as prog:
-        task = prog.add_task(f"sweep '{exp.name}' ({spec.backend})", total=None)
+        task = prog.add_task(f"sweep '{escape(exp.name)}' ({spec.backend})", total=None)
 
         def progress(chunks: int, done: int, total: int) -> None:
             prog.update(task, completed=done, total=total, description=f"{chunks} chunk(s) done")

@@ -7,6 +7,14 @@ from pathlib import Path
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
 from esorl._base.errors import ConfigError
@@ -54,14 +62,26 @@ def register(app: typer.Typer) -> None:
             inputs.out_dir(out)  # before the runs: a bad --out fails now, not after them
             paths = list(files) if files else default_files(Path.cwd())
 
-            def progress(row: dict) -> None:
-                ok = "[green]yes[/]" if row["converged"] else "[red]no[/]"
-                console.print(
-                    f"{escape(row['plant'])} · {row['law']} · {escape(row['start'])}: converged "
-                    f"{ok}, {escape(str(row['status']))[:100]} ({row['wall_s']:.1f} s)"
-                )
+            with Progress(
+                TextColumn("{task.description}"), BarColumn(bar_width=24), MofNCompleteColumn(),
+                TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=console,
+            ) as prog:  # fmt: skip
+                task = prog.add_task("zoo", total=None)
 
-            table = run_zoo(paths, laws=law_list, t_final=t_final, only=subs, on_row=progress)
+                def start(total: int) -> None:
+                    prog.update(task, total=total)
+
+                def progress(row: dict) -> None:
+                    ok = "[green]yes[/]" if row["converged"] else "[red]no[/]"
+                    prog.console.print(
+                        f"{escape(row['plant'])} · {row['law']} · {escape(row['start'])}: "
+                        f"converged {ok}, {escape(str(row['status']))[:100]} "
+                        f"({row['wall_s']:.1f} s)"
+                    )
+                    prog.advance(task)
+
+                table = run_zoo(paths, laws=law_list, t_final=t_final, only=subs,
+                                on_row=progress, on_start=start)  # fmt: skip
         except ConfigError as err:
             raise failures.stop(err, console) from None
         table.save(out)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import time
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -176,8 +177,13 @@ def stall_point(res: SimulationResult, exp: Experiment) -> dict[str, Any]:
     }
 
 
-def reproduce(out: str | Path, cases: list[tuple[str, str, float, dict[str, Any]]] | None = None):
-    """Run every case (paper and remedy), write the figures and the reports into ``out``.
+def reproduce(
+    out: str | Path,
+    cases: list[tuple[str, str, float, dict[str, Any]]] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+):
+    """Run every case (paper and remedy), write the figures and the reports into ``out``;
+    ``progress(done, total)`` after each run (for a progress bar).
 
     Returns
     -------
@@ -190,7 +196,8 @@ def reproduce(out: str | Path, cases: list[tuple[str, str, float, dict[str, Any]
     rows: list[dict[str, Any]] = []
     results: dict[tuple[str, str], SimulationResult] = {}
     exps: dict[tuple[str, str], Experiment] = {}
-    for name, file, horizon, learning in cases or CASES:
+    todo = cases or CASES
+    for name, file, horizon, learning in todo:
         for variant, pre in (("paper", False), ("remedy", True)):
             exp = load_experiment(_config(file, learning, pre))
             res = run(exp, t_final=horizon)
@@ -198,6 +205,8 @@ def reproduce(out: str | Path, cases: list[tuple[str, str, float, dict[str, Any]
             exps[(name, variant)] = exp
             rows.append(row(name, variant, exp, res))
             print(f"{name:36s} {variant:7s} {res.status[:30]:30s} err {fmt(rows[-1]['max_err'])}")
+            if progress is not None:
+                progress(len(rows), 2 * len(todo))
     evidence: dict[str, Any] = {}
     if ("example1 basis7", "paper") in results:
         evidence["basis7_initial_policy"] = basis7_evidence()

@@ -17,7 +17,6 @@ import csv
 import io
 import math
 import time
-import tomllib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +24,7 @@ from typing import Any
 
 from esorl._base import outputs
 from esorl._base.errors import ConfigError
-from esorl._config.load import load_experiment
+from esorl._config.load import load_experiment, read_config
 from esorl._experiments.run import run
 from esorl._loops.result import dumps_strict
 
@@ -288,6 +287,7 @@ def run_zoo(
     t_final: float | None = None,
     only: Sequence[str] | None = None,
     on_row: Callable[[Row], None] | None = None,
+    on_start: Callable[[int], None] | None = None,
 ) -> Zoo:
     """Run every plant of ``files`` with every law of ``laws`` (the paper's also from LQR).
 
@@ -303,21 +303,27 @@ def run_zoo(
         Keep the plants whose name or file name contains one of these substrings.
     on_row : callable, optional
         Called with each row as it is finished (progress).
+    on_start : callable, optional
+        Called with the number of rows once they are known, before the first runs.
     """
     t0 = time.perf_counter()
     rows: list[Row] = []
     summaries: list[dict[str, Any] | None] = []
+    plan = []
     for file in plant_files(files):
-        cfg = tomllib.loads(file.read_text())
+        cfg, _ = read_config(file)  # UTF-8, bounded depth: a ConfigError naming the file
         name = str(cfg.get("name", file.stem))
         if only and not any(s in name or s in file.name for s in only):
             continue
-        for law, start, c in variants(cfg, laws):
-            row, summ = run_row(file, law, start, c, t_final)
-            rows.append(row)
-            summaries.append(summ)
-            if on_row is not None:
-                on_row(row)
+        plan += [(file, law, start, c) for law, start, c in variants(cfg, laws)]
+    if on_start is not None:
+        on_start(len(plan))
+    for file, law, start, c in plan:
+        row, summ = run_row(file, law, start, c, t_final)
+        rows.append(row)
+        summaries.append(summ)
+        if on_row is not None:
+            on_row(row)
     meta = {
         "laws": list(laws),
         "t_final_override": t_final,
