@@ -216,7 +216,7 @@ def lock_folder(folder: str | Path, option: str = "--out") -> FolderLock:
         if fcntl is not None:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
+            except BlockingIOError:  # held by another process
                 try:
                     holder = os.pread(fd, 64, 0).decode("ascii", "replace").strip() or "?"
                 finally:
@@ -226,6 +226,8 @@ def lock_folder(folder: str | Path, option: str = "--out") -> FolderLock:
                     "there; expected a folder no other esorl is writing: wait until it ends, or "
                     "choose another folder"
                 ) from None
+            except OSError:  # a file system without locks (ENOLCK): the writes stay atomic
+                pass
         try:
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
