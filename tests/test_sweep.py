@@ -110,8 +110,10 @@ def test_cli_writes_one_row_per_member(cli_sweep):
 
 def test_cli_bad_vary_is_a_config_error(tmp_path):
     res = CliRunner().invoke(
-        app, ["sweep", str(EXAMPLES / "example1.toml"), "--vary", "learning.lambda_v2"]
-    )
+        app,
+        ["sweep", str(EXAMPLES / "example1.toml"), "--vary", "learning.lambda_v2",
+         "--out", str(tmp_path / "s")],  # not the working directory's sweep_out
+    )  # fmt: skip
     assert res.exit_code == 2
     assert "KEY=VALUES" in res.output
 
