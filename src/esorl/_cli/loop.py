@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import shutil
 import time
 from pathlib import Path
 
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
 from esorl._base.errors import ConfigError
-from esorl._cli import inputs
+from esorl._cli import failures, inputs
 
 console = Console()
 
@@ -62,11 +62,7 @@ def run_loop(
         resume=resume,
     )
     result.meta["wall_total_s"] = time.perf_counter() - t_start
-    result.save(out)
-    if exp.source is not None:
-        shutil.copyfile(exp.source, out / "experiment.toml")
-    if figures:
-        result.plot(out)
+    result.save(out, source=exp.source, figures=figures)  # all-or-nothing, summary.json last
     return result
 
 
@@ -94,19 +90,21 @@ def register(app: typer.Typer) -> None:
         2: bad input (the file, an option, a path, a checkpoint), checked before the run; 3: an
         internal error (the traceback in the log file it names)."""
         try:
-            result = run_loop(
-                file,
-                out,
-                sample_time=sample_time,
-                t_final=t_final,
-                checkpoint_every=checkpoint_every,
-                checkpoint=checkpoint,
-                resume=resume,
-                figures=not no_figures,
-            )
+            with Progress(SpinnerColumn(), TextColumn("{task.description}"),
+                          TimeElapsedColumn(), console=console) as prog:  # fmt: skip
+                prog.add_task(f"sampled loop of {escape(str(file))}", total=None)
+                result = run_loop(
+                    file,
+                    out,
+                    sample_time=sample_time,
+                    t_final=t_final,
+                    checkpoint_every=checkpoint_every,
+                    checkpoint=checkpoint,
+                    resume=resume,
+                    figures=not no_figures,
+                )
         except ConfigError as err:  # includes CheckpointError
-            console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
-            raise typer.Exit(2) from None
+            raise failures.stop(err, console) from None
         s = result.summary()
         console.print(
             f"{escape(s['name'])}: {escape(s['status'])}; h = {s.get('sample_time')} s; "

@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import time
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from esorl._base import outputs
 from esorl._config.experiment import Experiment
 from esorl._config.load import load_experiment
 from esorl._core.rates import rates
@@ -175,8 +177,13 @@ def stall_point(res: SimulationResult, exp: Experiment) -> dict[str, Any]:
     }
 
 
-def reproduce(out: str | Path, cases: list[tuple[str, str, float, dict[str, Any]]] | None = None):
-    """Run every case (paper and remedy), write the figures and the reports into ``out``.
+def reproduce(
+    out: str | Path,
+    cases: list[tuple[str, str, float, dict[str, Any]]] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+):
+    """Run every case (paper and remedy), write the figures and the reports into ``out``;
+    ``progress(done, total)`` after each run (for a progress bar).
 
     Returns
     -------
@@ -189,7 +196,8 @@ def reproduce(out: str | Path, cases: list[tuple[str, str, float, dict[str, Any]
     rows: list[dict[str, Any]] = []
     results: dict[tuple[str, str], SimulationResult] = {}
     exps: dict[tuple[str, str], Experiment] = {}
-    for name, file, horizon, learning in cases or CASES:
+    todo = cases or CASES
+    for name, file, horizon, learning in todo:
         for variant, pre in (("paper", False), ("remedy", True)):
             exp = load_experiment(_config(file, learning, pre))
             res = run(exp, t_final=horizon)
@@ -197,18 +205,21 @@ def reproduce(out: str | Path, cases: list[tuple[str, str, float, dict[str, Any]
             exps[(name, variant)] = exp
             rows.append(row(name, variant, exp, res))
             print(f"{name:36s} {variant:7s} {res.status[:30]:30s} err {fmt(rows[-1]['max_err'])}")
+            if progress is not None:
+                progress(len(rows), 2 * len(todo))
     evidence: dict[str, Any] = {}
     if ("example1 basis7", "paper") in results:
         evidence["basis7_initial_policy"] = basis7_evidence()
         for v in ("paper", "remedy"):
             key = ("example1 basis7", v)
             evidence[f"basis7_stall_{v}"] = stall_point(results[key], exps[key])
-    figs = write_figures(out, results)
-    extra = {
-        "findings": findings(rows),
-        "evidence": evidence,
-        "figures": figs,
-        "runtime_s": time.perf_counter() - t0,
-    }
-    write_report(out, rows, extra)
+    with outputs.bundle(out, "directory", summary="report.json"):  # report.json last
+        figs = write_figures(out, results)
+        extra = {
+            "findings": findings(rows),
+            "evidence": evidence,
+            "figures": figs,
+            "runtime_s": time.perf_counter() - t0,
+        }
+        write_report(out, rows, extra)
     return {"rows": rows, **extra}

@@ -14,16 +14,17 @@ from __future__ import annotations
 
 import copy
 import csv
+import io
 import math
 import time
-import tomllib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from esorl._base import outputs
 from esorl._base.errors import ConfigError
-from esorl._config.load import load_experiment
+from esorl._config.load import load_experiment, read_config
 from esorl._experiments.run import run
 from esorl._loops.result import dumps_strict
 
@@ -256,25 +257,26 @@ class Zoo:
         return "\n".join(lines) + "\n"
 
     def save(self, directory: str | Path) -> Path:
-        """Write ``zoo.md``, ``zoo.csv``, ``zoo.json`` (and each run's ``summary.json`` under
-        ``runs/``) into ``directory`` (created if needed)."""
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "zoo.md").write_text(self.to_markdown())
-        with (d / "zoo.csv").open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        """Write ``zoo.md``, ``zoo.csv``, each run's ``summary.json`` under ``runs/`` and
+        ``zoo.json`` into ``directory`` (created if needed); all-or-nothing, ``zoo.json`` last
+        (:func:`esorl._base.outputs.bundle`)."""
+        with outputs.bundle(directory, "directory", summary="zoo.json") as d:
+            outputs.write_text(d / "zoo.md", self.to_markdown())
+            text = io.StringIO(newline="")
+            w = csv.DictWriter(text, fieldnames=COLUMNS)
             w.writeheader()
             for r in self.rows:
                 w.writerow({**r, "warnings": "; ".join(map(str, r["warnings"]))})
-        doc = {"meta": self.meta, "columns": list(COLUMNS), "rows": self.rows}
-        (d / "zoo.json").write_text(dumps_strict(doc, indent=2, default=str))
-        runs = d / "runs"
-        for r, s in zip(self.rows, self.summaries, strict=True):
-            if s is not None:
-                runs.mkdir(exist_ok=True)
-                label = "".join(c if c.isalnum() or c in "-_." else "_" for c in r["start"])
-                name = f"{r['plant']}__{r['law']}__{label}.json"
-                (runs / name).write_text(dumps_strict(s, indent=2, default=str))
+            outputs.write_text(d / "zoo.csv", text.getvalue())
+            runs = d / "runs"
+            for r, s in zip(self.rows, self.summaries, strict=True):
+                if s is not None:
+                    runs.mkdir(exist_ok=True)
+                    label = "".join(c if c.isalnum() or c in "-_." else "_" for c in r["start"])
+                    name = f"{r['plant']}__{r['law']}__{label}.json"
+                    outputs.write_text(runs / name, dumps_strict(s, indent=2, default=str))
+            doc = {"meta": self.meta, "columns": list(COLUMNS), "rows": self.rows}
+            outputs.write_text(d / "zoo.json", dumps_strict(doc, indent=2, default=str))
         return d
 
 
@@ -285,6 +287,7 @@ def run_zoo(
     t_final: float | None = None,
     only: Sequence[str] | None = None,
     on_row: Callable[[Row], None] | None = None,
+    on_start: Callable[[int], None] | None = None,
 ) -> Zoo:
     """Run every plant of ``files`` with every law of ``laws`` (the paper's also from LQR).
 
@@ -300,21 +303,27 @@ def run_zoo(
         Keep the plants whose name or file name contains one of these substrings.
     on_row : callable, optional
         Called with each row as it is finished (progress).
+    on_start : callable, optional
+        Called with the number of rows once they are known, before the first runs.
     """
     t0 = time.perf_counter()
     rows: list[Row] = []
     summaries: list[dict[str, Any] | None] = []
+    plan = []
     for file in plant_files(files):
-        cfg = tomllib.loads(file.read_text())
+        cfg, _ = read_config(file)  # UTF-8, bounded depth: a ConfigError naming the file
         name = str(cfg.get("name", file.stem))
         if only and not any(s in name or s in file.name for s in only):
             continue
-        for law, start, c in variants(cfg, laws):
-            row, summ = run_row(file, law, start, c, t_final)
-            rows.append(row)
-            summaries.append(summ)
-            if on_row is not None:
-                on_row(row)
+        plan += [(file, law, start, c) for law, start, c in variants(cfg, laws)]
+    if on_start is not None:
+        on_start(len(plan))
+    for file, law, start, c in plan:
+        row, summ = run_row(file, law, start, c, t_final)
+        rows.append(row)
+        summaries.append(summ)
+        if on_row is not None:
+            on_row(row)
     meta = {
         "laws": list(laws),
         "t_final_override": t_final,
