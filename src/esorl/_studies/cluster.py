@@ -16,6 +16,7 @@ import os
 import socket
 from typing import Any
 
+from esorl._base import extras
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 
@@ -92,14 +93,10 @@ def refusal(address: str | None, err: BaseException) -> ConfigError:
 def ray_connect(address: str | None) -> Any:
     """The ``ray`` module, joined to the cluster at ``address`` (else Ray's own resolution:
     ``$RAY_ADDRESS``, then the cluster last started on this machine, then a new local one) unless
-    this process already is. A missing Ray, an address where nothing listens and a cluster that
-    refuses the connection (no token, a wrong one) raise a :class:`~esorl.ConfigError`."""
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError(
-            "backend: got 'ray'; expected ray to be installed (pip install 'esorl[ray]')"
-        ) from None
+    this process already is. A missing Ray (:class:`~esorl.MissingExtraError`), an address where
+    nothing listens and a cluster that refuses the connection (no token, a wrong one) raise a
+    :class:`~esorl.ConfigError`."""
+    (ray,) = extras.require("ray", "backend = 'ray'")
     if ray.is_initialized():
         return ray
     target = address or os.environ.get("RAY_ADDRESS")
