@@ -7,6 +7,7 @@ characteristic polynomial (s + ω)^k of the bandwidth parametrisation.
 
 from __future__ import annotations
 
+import copy
 import csv
 
 import numpy as np
@@ -262,6 +263,44 @@ def test_summary_J_is_the_cost_of_the_applied_u(example1_run, cmp1):
     assert summ["J_u0"] == pytest.approx(np.trapezoid(_q(s["x"]) + s["u0"] ** 2, s["t"]), rel=1e-2)
     assert summ["J"] == pytest.approx(cmp1.get("esorl").metrics["J"], rel=1e-4)
     np.testing.assert_allclose(s["cost_rate"], _q(s["x"]) + s["u"] ** 2, rtol=1e-12, atol=1e-12)
+
+
+def test_weight_err_is_the_runs_theta_err_max(example1_run, cmp1, tmp_path):
+    """weight_err of the esorl row is the quantity esorl run calls theta_err_max: by hand from
+    the row's final Θc and [reference] theta, and equal to the run's to the solver's tolerance
+    (the two solve separately); comparison.md defines every column."""
+    row = cmp1.get("esorl")
+    by_hand = np.abs(row.series["theta_c"][-1] - np.array([1.5, 2.0, 1.0])).max()
+    assert row.metrics["weight_err"] == by_hand
+    assert row.metrics["weight_err"] == pytest.approx(
+        example1_run.summary()["theta_err_max"], rel=1e-3
+    )
+    cmp1.save(tmp_path, figures=False)
+    md = (tmp_path / "comparison.md").read_text()
+    assert "`weight_err` = max_j |Θc_j(T) - Θ*_j|" in md and "`theta_err_max`" in md
+    assert "the rows are the same run" not in md  # Example 1 starts at 0.5, far from Θ*
+
+
+def test_a_study_that_starts_at_the_ideal_weights_says_its_rows_coincide():
+    """Θ(0) = Θ* (theta0 = "lqr" on a linear nominal model, quadratic basis, [reference] care):
+    Θ* + α (Θ0 - Θ*) is Θ* for every α, and comparison.md says so under the study table."""
+    from esorl._studies.compare import start_gap
+    from esorl._studies.compare_report import to_markdown
+
+    cfg = copy.deepcopy(DOUBLE_INTEGRATOR)
+    cfg["learning"]["theta0"] = "lqr"
+    cfg["reference"] = {"care": True}
+    exp = load_experiment(cfg)
+    gap = start_gap(exp.state0, exp.theta_ref)
+    assert gap < 1e-9
+    meta = {"t_final": 1.0, "x0": [1.0, 0.0], "oracle_source": "CARE", "adrc_b0": 1.0,
+            "omega_c": 1.0, "omega_c_source": "given", "omega_o": 50.0, "K": [1.0, 1.0],
+            "band": 0.02, "V0": None, "study_start_gap": gap}  # fmt: skip
+    row = {"controller": "esorl", "variant": "disturbed", "status": "ok"}
+    md = to_markdown("di", meta, [row], [], [{"alpha": "1", "J": 1.0}, {"alpha": "0", "J": 1.0}])
+    assert "the rows are the same run" in md
+    assert "the rows are the same run" not in to_markdown("di", {**meta, "study_start_gap": 0.3},
+                                                           [row], [], [{"alpha": "1"}])  # fmt: skip
 
 
 def test_sampled_run_J_is_the_cost_of_the_held_u(example1):

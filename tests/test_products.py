@@ -61,7 +61,7 @@ def test_below_the_threshold_the_quadratic_form_keeps_its_bits():
 
 def chain8_learner(points):
     f0 = lambda x: -jnp.dot(jnp.asarray(COEF), x)  # noqa: E731
-    nominal = NominalModel(N8, f0, lambda x: G0 + 0 * x[0], Mf=300.0, Mg=3.0)
+    nominal = NominalModel(N8, f0, lambda x: G0 + 0 * x[0], Mf=300.0, Mg=3.0, sat_eps=0.02)
     basis = Basis(lambda x: jnp.stack([x[i] * x[j] for i, j in PAIRS]), N8)
     return Learner(nominal, Cost(np.eye(N8), 1.0), basis, points, LearningGains())
 

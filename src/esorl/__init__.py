@@ -56,6 +56,7 @@ from esorl._base.runtime import enable_compile_cache as enable_compile_cache  # 
 _LAZY = {
     "Experiment": "esorl._config.experiment",
     "load_experiment": "esorl._config.load",
+    "experiment": "esorl._config.load",
     "Basis": "esorl._core.basis",
     "grid": "esorl._core.basis",
     "ControlLaw": "esorl._core.controller",
@@ -107,6 +108,7 @@ _LAZY = {
 
 if TYPE_CHECKING:  # the same names, for type checkers
     from esorl._config.experiment import Experiment as Experiment
+    from esorl._config.load import experiment as experiment
     from esorl._config.load import load_experiment as load_experiment
     from esorl._core.basis import Basis as Basis
     from esorl._core.basis import grid as grid
@@ -173,63 +175,17 @@ def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
 
 
+#: The public names: those imported above and those of :data:`_LAZY` (each written once there;
+#: ``tests/test_public_names.py`` checks that the type-checking imports name the same).
 __all__ = [
-    "sampled_baseline",
-    "BaselineController",
-    "RandomPoints",
-    "HistoryStack",
-    "simulate_segmented",
-    "HistoryOptions",
-    "RlOptions",
-    "BatchResult",
-    "BatchSummary",
-    "SweepSpec",
-    "run_sweep",
-    "simulate_batch",
-    "simulate_summary",
+    "CheckpointError",
+    "ConfigError",
+    "ExpressionError",
     "Actuator",
-    "Controller",
     "LoopOptions",
     "Noise",
-    "simulate_sampled",
-    "AdrcLoop",
-    "Comparison",
-    "LqrEsoLoop",
-    "NoObserverLoop",
-    "OracleLoop",
-    "compare",
-    "diagnose",
-    "enable_compile_cache",
-    "rates",
-    "Rates",
-    "check_experiment",
-    "run",
-    "run_sampled",
-    "Basis",
-    "CheckpointError",
-    "Checkpointing",
-    "ClosedLoop",
-    "ConfigError",
-    "ControlLaw",
-    "ControllerState",
-    "Cost",
-    "ESO",
-    "Experiment",
-    "ExpressionError",
-    "Learner",
-    "LearningGains",
-    "NominalModel",
-    "Plant",
-    "SimulationResult",
     "SolverOptions",
-    "care",
-    "gains_from_poles",
-    "grid",
-    "is_hurwitz",
-    "load_experiment",
-    "observer_matrix",
-    "s",
-    "saturate",
-    "simulate",
-    "weights_in_basis",
+    "SweepSpec",
+    "enable_compile_cache",
+    *_LAZY,
 ]

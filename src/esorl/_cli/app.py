@@ -207,6 +207,10 @@ def run(
             ck_path = out / "checkpoint.npz" if checkpoint_every else None
             inputs.write_file(ck_path, "--out")
             prog.update(task, description=f"compiling and simulating '{exp.name}'")
+            if not no_figures:  # matplotlib's import overlaps the solve (it releases the GIL)
+                from esorl._loops.plots import preload
+
+                preload()
             if h is None:
                 result = run_experiment(exp, **({} if t_final is None else {"t_final": t_final}))
             else:
@@ -226,7 +230,7 @@ def run(
             prog.update(task, description="drawing figures")
             result.plot(out)
         prog.update(task, description="done")
-    _print_summary(result.summary(), out)
+    _print_summary(result.summary, out)
     if not result.ok:
         raise typer.Exit(1)
 
@@ -303,21 +307,9 @@ def check(
         if failed:
             raise typer.Exit(1)
         return
-    shown = {
-        "pass": "[green]pass[/]",
-        "fail": "[red]FAIL[/]",
-        "warn": "[yellow]warn[/]",
-        "info": "[blue]info[/]",
-    }
-    t = Table(title=f"{exp.name}: checks before the run")
-    for col in ("check", "value", "requirement", "result", "note"):
-        t.add_column(col)
-    for c in report:
-        t.add_row(
-            escape(c.name), escape(c.value), escape(c.requirement), shown[str(c.level)],
-            escape(c.note),
-        )  # fmt: skip
-    counts = {k: sum(c.level == k for c in report) for k in shown}
+    from esorl._cli.tables import SHOWN, check_report
+
+    counts = {k: sum(c.level == k for c in report) for k in SHOWN}
     if failed:
         names = ", ".join(c.name for c in failed)
         console.print(
@@ -326,7 +318,7 @@ def check(
         )
     else:
         console.print(f"[green]{escape(str(file))} is valid[/]")
-    console.print(t)
+    console.print(check_report(f"{exp.name}: checks before the run", report, console.width))
     console.print(
         ", ".join(f"{v} {k}" for k, v in counts.items())
         + " (warn: a sufficient condition or a diagnostic that does not hold; it does not predict"

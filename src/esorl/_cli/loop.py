@@ -107,7 +107,7 @@ def register(app: typer.Typer) -> None:
         except ConfigError as err:  # includes CheckpointError
             console.print(f"[bold red]configuration error[/]: {escape(str(err))}")
             raise typer.Exit(2) from None
-        s = result.summary()
+        s = result.summary
         console.print(
             f"{escape(s['name'])}: {escape(s['status'])}; h = {s.get('sample_time')} s; "
             f"Θc = {[round(v, 6) for v in s['theta_c']]}; "

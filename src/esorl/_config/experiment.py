@@ -110,6 +110,10 @@ TABLES: dict[str, tuple[str, ...]] = {
     "sweep": SPEC_KEYS,  # parameter sweeps: SweepSpec (ignored by a single run)
 }
 TOP_KEYS = ("name", "description", "constants")
+#: Defaults of the keys a file may leave out, shared with the Python builder
+#: (:func:`esorl.experiment`): Θv(0) (``[learning] theta0``), Γ(0) (``Gamma0``, times I) and the
+#: horizon (``[simulation] t_final``, s).
+THETA0, GAMMA0, T_FINAL = 0.0, 100.0, 20.0
 REQUIRED = ("plant", "nominal", "cost", "observer", "learning", "initial")
 
 
@@ -315,16 +319,8 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
 
     with V.context("[learning]"):
         l = basis.size
-        lqr_fit: float | None = None
-        if "lqr" in (Lr.get("theta0"), Lr.get("theta_c0")):
-            lqr, lqr_fit = lqr_weights(nominal, cost, basis, np.asarray(points))
-        theta0 = lqr if Lr.get("theta0") == "lqr" else _theta(Lr.get("theta0", 0.0), l, "theta0")
-        theta_c0 = (
-            theta0
-            if "theta_c0" not in Lr
-            else lqr
-            if Lr["theta_c0"] == "lqr"
-            else _theta(Lr["theta_c0"], l, "theta_c0")
+        theta0, theta_c0, lqr_fit = initial_weights(
+            controller, Lr.get("theta0", THETA0), Lr.get("theta_c0")
         )
         xhat0 = I0.get("xhat")
         if xhat0 is not None:
@@ -333,14 +329,14 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         # law "pi" on a history stack: the empty stack certifies nothing, so α(0) is the largest
         # discount (the gate lowers it as the stored states allow, esorl._loops.segmented)
         alpha0 = PI_DISCOUNTS[-1] if law == "pi" and isinstance(sched, HistoryStack) else None
-        state0 = controller.init_state(xhat0, theta0, theta_c0, Lr.get("Gamma0", 100.0), alpha0)
+        state0 = controller.init_state(xhat0, theta0, theta_c0, Lr.get("Gamma0", GAMMA0), alpha0)
 
     with V.context("[initial]"):
         x0 = V.vector("x", V.required("[initial]", I0, "x"), n, what="x_1..x_n")
         z0 = V.vector("z", I0.get("z", [0.0] * p), p, what="one value per zero-dynamics state")
 
     with V.context("[simulation]"):
-        t_final = check("simulation.t_final", S.get("t_final", 20.0), "t_final")
+        t_final = check("simulation.t_final", S.get("t_final", T_FINAL), "t_final")
         opt_keys = {k: S[k] for k in S if k != "t_final"}
         try:
             options = SolverOptions(**opt_keys)
@@ -615,6 +611,24 @@ def _eps_linked(observer: dict[str, Any], nominal: dict[str, Any]) -> tuple[str,
     if "sat_eps" in observer:
         return ()
     return ("observer.sat_eps",) + (() if "sat_eps" in nominal else ("nominal.sat_eps",))
+
+
+def initial_weights(
+    controller: ControlLaw, theta0: Any = THETA0, theta_c0: Any = None
+) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """Θv(0) and Θc(0) from ``theta0`` and ``theta_c0`` (each a number, one weight per basis
+    function, ``{uniform = [lo, hi], seed = s}`` or ``"lqr"``; Θc(0) defaults to Θv(0)), and the
+    relative residual of the ``"lqr"`` fit (:func:`esorl._core.reference.lqr_weights`), or None.
+    The TOML's ``[learning]`` and :func:`esorl.experiment` both read their weights here."""
+    lr = controller.learner
+    l = lr.size
+    lqr_fit: float | None = None
+    wants = [isinstance(v, str) and v == "lqr" for v in (theta0, theta_c0)]
+    if any(wants):
+        lqr, lqr_fit = lqr_weights(lr.nominal, lr.cost, lr.basis, np.asarray(lr.points))
+    tv = lqr if wants[0] else _theta(theta0, l, "theta0")
+    tc = tv if theta_c0 is None else lqr if wants[1] else _theta(theta_c0, l, "theta_c0")
+    return tv, tc, lqr_fit
 
 
 def _theta(spec: Any, l: int, name: str) -> np.ndarray:

@@ -23,14 +23,19 @@ What. Two steps, both computed from the basis, the grid and the gains, nothing p
 
 from __future__ import annotations
 
-import copy
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from esorl._config.experiment import Experiment
+from esorl._core.basis import Basis
+from esorl._core.controller import ControlLaw, ControllerState
+from esorl._core.points import HistoryStack
 from esorl._core.rates import rates
 
 #: The fastest critic rate of the remedy, as a fraction of λ_c1 (see the module docstring).
@@ -49,68 +54,60 @@ def basis_scale(learner: Any) -> np.ndarray:
     return np.where(s > 0, s, 1.0)
 
 
-def rescaled_config(cfg: dict[str, Any], exp: Experiment, scale: np.ndarray) -> dict[str, Any]:
-    """Step 1 of the remedy: the configuration in the normalised basis φ̃_j = φ_j / s_j.
+@dataclass(frozen=True)
+class ScaledPhi:
+    """The normalised basis φ̃(x) = φ(x) / s of step 1: a hashable function (the basis is a static
+    field of :class:`~esorl.Basis`), fingerprinted by its fields (the export cache)."""
 
-    Parameters
-    ----------
-    cfg : dict
-        A parsed experiment (``[learning] precondition`` already removed).
-    exp : Experiment
-        ``cfg`` built (:func:`esorl._config.experiment.build`).
-    scale : array
-        s = :func:`basis_scale` of its learner.
+    phi: Callable[[Any], Any]
+    scale: tuple[float, ...]
+
+    def __call__(self, x: Any) -> Any:
+        return self.phi(x) / jnp.asarray(self.scale)
+
+
+def _restart(law: ControlLaw, exp: Experiment, theta_v: Any, theta_c: Any) -> ControllerState:
+    """The initial state of ``law`` with these weights, x̂(0) and Γ(0) of ``exp``; the discount
+    α(0) of law ``"pi"`` recomputed in the new basis (Γ is in the basis' coordinates), except on
+    a history stack, whose α(0) is the largest discount in every basis."""
+    st = exp.state0
+    keep = law.learner.law == "pi" and isinstance(exp.points_schedule, HistoryStack)
+    alpha = float(np.asarray(st.alpha)[0]) if keep else None
+    return law.init_state(st.xhat, np.asarray(theta_v), np.asarray(theta_c), st.Gamma, alpha)
+
+
+def precondition(exp: Experiment) -> Experiment:
+    """The remedy (module notes): ``exp`` in the grid-normalised basis with λ_v2 from the rates.
+
+    One path for the TOML (``[learning] precondition = true``, :func:`esorl.load_experiment`) and
+    Python (:func:`esorl.experiment` with ``precondition=True``).
 
     Returns
     -------
-    dict
-        A new configuration: explicit basis φ̃, Θ(0) and Θ* in it (Θ̃_j = s_j Θ_j).
+    Experiment
+        The same experiment with the basis φ̃_j = φ_j / s_j (s = :func:`basis_scale`), Θv(0),
+        Θc(0) and Θ* as Θ̃_j = s_j Θ_j, λ_v2 raised so that the fastest critic rate of the
+        linearised grid law at Θ(0), Γ = ς1 I, is ``ACTOR_SEPARATION`` λ_c1 (never lowered), and
+        ``remedy = {"scale": s, "lambda_v2": (old, new), "fastest_critic_rate": (old, new)}``;
+        :func:`esorl.run` maps its results back to the original basis
+        (:meth:`esorl.SimulationResult.to_original_basis`).
     """
     lr = exp.controller.learner
-    s = np.asarray(scale, dtype=float)
-    out = copy.deepcopy(cfg)
-    L = out["learning"]
-    L["basis"] = [f"({b})/{float(sj)!r}" for b, sj in zip(cfg["learning"]["basis"], s, strict=True)]
-    L.setdefault("basis_names", list(lr.basis.names))
-    L["theta0"] = (np.asarray(exp.state0.theta_v) * s).tolist()
-    L["theta_c0"] = (np.asarray(exp.state0.theta_c) * s).tolist()
-    if exp.theta_ref is not None:
-        ref = dict(out.get("reference", {}))
-        ref.pop("care", None)
-        ref["theta"] = (np.asarray(exp.theta_ref) * s).tolist()
-        out["reference"] = ref
-    return out
-
-
-def tuned_config(
-    cfg: dict[str, Any], exp: Experiment, scale: np.ndarray
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Step 2 of the remedy: λ_v2 raised so the fastest critic rate is a quarter of λ_c1.
-
-    Parameters
-    ----------
-    cfg, exp : dict, Experiment
-        The output of :func:`rescaled_config` and its build.
-    scale : array
-        The basis scale s of step 1 (:func:`basis_scale` of the original learner).
-
-    Returns
-    -------
-    (dict, dict)
-        The final configuration and ``{"scale": s, "lambda_v2": (old, new),
-        "fastest_critic_rate": (old, new)}``; a run of it maps back to the original basis with
-        :meth:`esorl.SimulationResult.to_original_basis`.
-    """
-    lr2 = exp.controller.learner
-    r = rates(lr2, exp.state0.theta_v, exp.state0.theta_c)
-    lv2 = float(lr2.gains.lambda_v2)
-    target = ACTOR_SEPARATION * float(lr2.gains.lambda_c1)
+    s = basis_scale(lr)
+    basis = Basis(ScaledPhi(lr.basis.phi, tuple(float(v) for v in s)), lr.basis.n, lr.basis.names)
+    mid = eqx.tree_at(lambda c: c.learner.basis, exp.controller, basis)
+    st = exp.state0
+    state = _restart(mid, exp, np.asarray(st.theta_v) * s, np.asarray(st.theta_c) * s)
+    r = rates(mid.learner, state.theta_v, state.theta_c)
+    lv2 = float(lr.gains.lambda_v2)
+    target = ACTOR_SEPARATION * float(lr.gains.lambda_c1)
     new = lv2 * max(1.0, target / r.critic_fastest) if r.critic_fastest > 0 else lv2
-    out = copy.deepcopy(cfg)
-    out["learning"]["lambda_v2"] = new
+    law = eqx.tree_at(lambda c: c.learner.gains.lambda_v2, mid, jnp.asarray(new))
     info = {
-        "scale": np.asarray(scale).tolist(),
+        "scale": s.tolist(),
         "lambda_v2": [lv2, new],
         "fastest_critic_rate": [r.critic_fastest, r.critic_fastest * new / lv2],
     }
-    return out, info
+    ref = None if exp.theta_ref is None else np.asarray(exp.theta_ref) * s
+    return replace(exp, controller=law, state0=_restart(law, exp, state.theta_v, state.theta_c),
+                   theta_ref=ref, remedy=info)  # fmt: skip

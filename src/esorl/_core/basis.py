@@ -88,6 +88,13 @@ def grid(box: ArrayLike, points: int | ArrayLike) -> np.ndarray:
     return np.array(list(itertools.product(*axes)), dtype=float)
 
 
+def points_box(points: ArrayLike) -> np.ndarray:
+    """The smallest box holding the data points, (n, 2): the set X where none is given (a grid's
+    points span its box; :func:`esorl.experiment`, :func:`esorl.simulate`)."""
+    p = np.asarray(points, dtype=float)
+    return np.stack([p.min(axis=0), p.max(axis=0)], axis=1)
+
+
 def check_points(points: object, n: int) -> np.ndarray:
     """User-given data points: an (N, n) array of finite numbers, N >= 1."""
     arr = np.asarray(points, dtype=float) if not isinstance(points, np.ndarray) else points

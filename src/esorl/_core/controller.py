@@ -75,6 +75,8 @@ class ControlLaw(eqx.Module):
     ):
         if eso.order != nominal.n + 1:
             raise V.fail("ESO.L", np.asarray(eso.L).tolist(), f"n+1 = {nominal.n + 1} gains")
+        if nominal.sat_eps is None:  # NominalModel's default: the ESO's width (as the TOML's)
+            nominal = nominal.with_sat_eps(eso.sat_eps)
         self.eso = eso
         self.learner = Learner(
             nominal, cost, basis, points, gains or LearningGains(), law=law, pi_rate=pi_rate

@@ -51,13 +51,23 @@ class ESO(eqx.Module):
     Parameters
     ----------
     L : sequence of float
-        n+1 gains l_1..l_{n+1}; E must be Hurwitz (use :func:`gains_from_poles`).
+        n+1 gains l_1..l_{n+1}; E must be Hurwitz. Give ``L`` or ``poles``, as in the TOML's
+        ``[observer]``.
     eps : float
         ε in (0, 1).
     M : sequence of float, optional
         n+1 saturation bounds M_i (eq. 52-53); ``None`` (or ``inf`` entries) for none.
     sat_eps : float, optional
         Width of the smooth saturation s(ν); defaults to ``eps`` as in the paper.
+    poles : sequence of float, optional
+        The n+1 eigenvalues of E instead of ``L`` (pole placement, :func:`gains_from_poles`; the
+        observer's poles are then ``poles/ε``): ``ESO(poles=[-1, -1, -1], eps=0.02)`` is
+        ``ESO(L=[3, 3, 1], eps=0.02)``.
+
+    Raises
+    ------
+    ConfigError
+        For both or neither of ``L`` and ``poles``, a missing ``eps``, or a bad value (named).
     """
 
     L: Array
@@ -67,12 +77,25 @@ class ESO(eqx.Module):
 
     def __init__(
         self,
-        L: ArrayLike,
-        eps: float,
+        L: ArrayLike | None = None,
+        eps: float | None = None,
         M: ArrayLike | None = None,
         sat_eps: float | None = None,
+        *,
+        poles: ArrayLike | None = None,
     ):
-        Lv = V.vector("ESO.L", L)
+        if (L is None) == (poles is None):
+            raise V.fail(
+                "ESO.L" if L is not None else "ESO.poles", "both" if L is not None else None,
+                "exactly one of L (gains) or poles (pole placement)",
+            )  # fmt: skip
+        if eps is None:
+            raise V.fail("ESO.eps", None, "ε in (0, 1)")
+        Lv = (
+            V.vector("ESO.L", L)
+            if poles is None
+            else gains_from_poles(V.vector("ESO.poles", poles))
+        )
         if Lv.shape[0] < 2:
             raise V.fail("ESO.L", L, "n+1 >= 2 gains")
         if not is_hurwitz(Lv):
@@ -102,7 +125,7 @@ class ESO(eqx.Module):
     @classmethod
     def from_poles(cls, poles: ArrayLike, eps: float, M: ArrayLike | None = None) -> ESO:
         """An ESO whose E has eigenvalues ``poles`` (so the observer poles are ``poles/ε``)."""
-        return cls(gains_from_poles(poles), eps, M)
+        return cls(eps=eps, M=M, poles=poles)
 
     @property
     def order(self) -> int:

@@ -137,8 +137,10 @@ class NominalModel(eqx.Module):
     Mf, Mg : float, optional
         Smooth saturation bounds: ``f0`` is replaced by ``Mf s(f0/Mf)`` (and likewise g0).
         ``None`` (default) means no saturation.
-    sat_eps : float
-        Width ε of the smooth saturation s(ν).
+    sat_eps : float, optional
+        Width ε of the smooth saturation s(ν). ``None`` (default): the ESO's width, set when the
+        model becomes part of a :class:`~esorl.ControlLaw` (the ESO's ``sat_eps``, by default its
+        ε: the TOML's default too); a model used without an ESO needs it given.
     """
 
     n: int = eqx.field(static=True)
@@ -146,7 +148,7 @@ class NominalModel(eqx.Module):
     g0_raw: Callable[[Array], Array] = eqx.field(static=True)
     Mf: Array
     Mg: Array
-    sat_eps: Array
+    sat_eps: Array | None
 
     def __init__(
         self,
@@ -155,25 +157,43 @@ class NominalModel(eqx.Module):
         g0: Callable[[Array], Array],
         Mf: float | None = None,
         Mg: float | None = None,
-        sat_eps: float = 0.02,
+        sat_eps: float | None = None,
     ):
         self.n = int(V.scalar("NominalModel.n", n, low=1, low_open=False, integer=True))
         self.f0_raw = V.callable_("NominalModel.f0", f0)
         self.g0_raw = V.callable_("NominalModel.g0", g0)
         self.Mf = jnp.asarray(np.inf if Mf is None else check("nominal.Mf", Mf, "NominalModel.Mf"))
         self.Mg = jnp.asarray(np.inf if Mg is None else check("nominal.Mg", Mg, "NominalModel.Mg"))
-        self.sat_eps = jnp.asarray(check("nominal.sat_eps", sat_eps, "NominalModel.sat_eps"))
+        self.sat_eps = (
+            None
+            if sat_eps is None
+            else jnp.asarray(check("nominal.sat_eps", sat_eps, "NominalModel.sat_eps"))
+        )
         x = jnp.zeros(self.n)
         _shape("NominalModel.f0", lambda: self.f0_raw(x), ())
         _shape("NominalModel.g0", lambda: self.g0_raw(x), ())
 
+    def with_sat_eps(self, sat_eps: Any) -> NominalModel:
+        """This model with the smoothing width ``sat_eps`` (what :class:`~esorl.ControlLaw` does
+        to a model built without one: it takes the ESO's)."""
+        width = jnp.asarray(check("nominal.sat_eps", sat_eps, "NominalModel.sat_eps"))
+        return eqx.tree_at(lambda m: m.sat_eps, self, width, is_leaf=lambda v: v is None)
+
+    def _width(self) -> Array:
+        if self.sat_eps is None:
+            raise V.fail(
+                "NominalModel.sat_eps", None,
+                "a width for the smooth saturation (a model inside a ControlLaw takes the ESO's)",
+            )  # fmt: skip
+        return self.sat_eps
+
     def f0(self, x: Array) -> Array:
         """Saturated nominal drift ``M_f s(f0(x)/M_f)``."""
-        return saturate(self.f0_raw(x), self.Mf, self.sat_eps)
+        return saturate(self.f0_raw(x), self.Mf, self._width())
 
     def g0(self, x: Array) -> Array:
         """Saturated nominal control coefficient ``M_g s(g0(x)/M_g)``."""
-        return saturate(self.g0_raw(x), self.Mg, self.sat_eps)
+        return saturate(self.g0_raw(x), self.Mg, self._width())
 
     def drift(self, x: Array, u0: Array) -> Array:
         """Nominal closed-loop field ``A x + B (f0(x) + g0(x) u0)`` of eq. (23)."""

@@ -20,6 +20,7 @@ from jax import Array
 
 from esorl._base.export_cache import cached_jit
 from esorl._base.options import SolverOptions
+from esorl._core.basis import points_box
 from esorl._loops.interface import AbstractLoop
 from esorl._loops.status import CHECK_KEYS, assess, converged, set_excursions, solver_status
 from esorl._loops.types import LoopState, RawSolution
@@ -145,6 +146,14 @@ def dumps_strict(value: Any, **kwargs: Any) -> str:
     return json.dumps(strict_json(value), allow_nan=False, **kwargs)
 
 
+class Summary(dict[str, Any]):
+    """The summary of a run (:attr:`SimulationResult.summary`): a dict, which may also be called
+    (``result.summary()``, what it was before it became an attribute) to give itself."""
+
+    def __call__(self) -> Summary:
+        return self
+
+
 @dataclass
 class SimulationResult:
     """Everything a closed-loop run produced.
@@ -201,10 +210,13 @@ class SimulationResult:
 
         ``status``: the solver's (:func:`~esorl._loops.status.solver_status`); the result's status
         adds the checks of :func:`~esorl._loops.status.assess` (the set X, the learned policy).
-        ``t_gamma``: the time Γ froze (eq. 16), ``inf`` if it never did.
+        ``t_gamma``: the time Γ froze (eq. 16), ``inf`` if it never did. ``set_box``: the
+        compact set X, (n, 2); default the box of the learner's data points (:func:`points_box`,
+        what ``[learning] grid`` gives a TOML experiment), so that a run from Python is judged on
+        X (``left X``) as the command line judges the same plant.
         """
         lr = loop.controller.learner
-        box = None if set_box is None else np.asarray(set_box, dtype=float)
+        box = points_box(lr.points) if set_box is None else np.asarray(set_box, dtype=float)
         verdict = assess(
             loop, status, series["t"], series["x"], box, series["theta_v"][-1],
             series["theta_c"][-1], z=series["z"], xhat=series["xhat"], u=series.get("u"),
@@ -295,8 +307,16 @@ class SimulationResult:
     def _ref_scale(self) -> float:
         return float(np.abs(self.theta_ref).max()) if self.theta_ref is not None else 1.0
 
-    def summary(self) -> dict[str, Any]:
-        """The JSON summary (see the README for the meaning of each key)."""
+    @property
+    def summary(self) -> Summary:
+        """The JSON summary, a dict (``result.summary["status"]``; see the docs for each key).
+
+        Also callable, ``result.summary()``, for the code written when it was a method: the call
+        returns the same dict.
+        """
+        return Summary(self._summary())
+
+    def _summary(self) -> dict[str, Any]:
         s = self.series
         t = s["t"]
         last = t >= t[0] + 0.9 * (t[-1] - t[0])
@@ -354,7 +374,7 @@ class SimulationResult:
         d.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(d / "series.npz", **self.series)  # type: ignore[arg-type]
         tmp = d / "summary.json.tmp"
-        tmp.write_text(dumps_strict(self.summary(), indent=2))
+        tmp.write_text(dumps_strict(self.summary, indent=2))
         tmp.replace(d / "summary.json")
         return d
 

@@ -276,7 +276,12 @@ def initial_step_state(state0: ControllerState, gamma_bound: float) -> StepState
 
 @dataclass
 class ControllerView:
-    """A snapshot of the controller state (numpy), with the monitors computed on demand."""
+    """A snapshot of the controller state (numpy), with the monitors computed on demand.
+
+    ``theta_v`` and ``theta_c`` are in the original basis: a law run in a normalised basis
+    φ̃_j = φ_j / s_j (``[learning] precondition``) learns Θ̃_j = s_j Θ_j, reported as
+    Θ_j = Θ̃_j / s_j (``scale`` = s; ``Gamma`` stays the law's own, in φ̃).
+    """
 
     law: ControlLaw = field(repr=False)
     xhat: np.ndarray
@@ -286,6 +291,10 @@ class ControllerView:
     gamma_active: bool
     u_prev: float
     t_gamma: float | None
+    scale: np.ndarray | None = None
+
+    def _law_weights(self, theta: np.ndarray) -> Array:
+        return jnp.asarray(theta if self.scale is None else theta * self.scale)
 
     @property
     def xbar(self) -> np.ndarray:
@@ -299,13 +308,15 @@ class ControllerView:
     @property
     def a4(self) -> float:
         """The A4 quantity of eq. (30) at the current Θc, Γ."""
-        return float(self.law.learner.a4(jnp.asarray(self.theta_c), jnp.asarray(self.Gamma)))
+        return float(self.law.learner.a4(self._law_weights(self.theta_c), jnp.asarray(self.Gamma)))
 
     @property
     def bellman_rms(self) -> float:
         """RMS of the grid Bellman errors δ_i (eq. 49)."""
         lr = self.law.learner
-        return float(lr.grid_bellman_rms(jnp.asarray(self.theta_v), jnp.asarray(self.theta_c)))
+        return float(
+            lr.grid_bellman_rms(self._law_weights(self.theta_v), self._law_weights(self.theta_c))
+        )
 
 
 class SampledShell:
@@ -457,6 +468,10 @@ class Controller(SampledShell):
         discrete ESO in current-estimator form.
     config : dict, optional
         The experiment's TOML dict (set by :meth:`from_toml`), stored in checkpoints.
+    weight_scale : sequence of float, optional
+        s of a law in the normalised basis φ̃_j = φ_j / s_j (``[learning] precondition``; set by
+        :meth:`from_toml` from the experiment's ``remedy``): :attr:`state` reports the weights in
+        the original basis, Θ_j = Θ̃_j / s_j, as :func:`esorl.run_sampled` does.
     """
 
     def __init__(
@@ -468,10 +483,18 @@ class Controller(SampledShell):
         substeps: int | None = None,
         observer: str = "held",
         config: dict[str, Any] | None = None,
+        weight_scale: Any = None,
     ):
         if not isinstance(law, ControlLaw):
             raise V.fail("law", type(law).__name__, "an esorl.ControlLaw")
         self.law = law
+        self.weight_scale = (
+            None
+            if weight_scale is None
+            else V.vector("weight_scale", weight_scale, law.learner.size, what="s_j > 0")
+        )
+        if self.weight_scale is not None and not (self.weight_scale > 0).all():
+            raise V.fail("weight_scale", self.weight_scale.tolist(), "s_j > 0")
         s0 = law.init_state() if state0 is None else state0
         self._configure(s0, actuator, substeps, observer, law.eso.eps)
         self.config = config
@@ -486,6 +509,7 @@ class Controller(SampledShell):
         kw.setdefault("actuator", lo.actuator)
         kw.setdefault("substeps", lo.substeps)
         kw.setdefault("observer", getattr(lo, "observer", "held"))
+        kw.setdefault("weight_scale", exp.remedy["scale"] if exp.remedy else None)
         return cls(exp.controller, exp.state0, config=exp.config, **kw)
 
     # --- running -------------------------------------------------------------------------------
@@ -534,15 +558,17 @@ class Controller(SampledShell):
         """x̂, x̄, Θv, Θc, Γ and the monitors (A4, grid Bellman RMS) of the current state."""
         c = self._s.ctrl
         tg = float(self._s.t_gamma)
+        s = self.weight_scale
         return ControllerView(
             self.law,
             np.asarray(c.xhat),
-            np.asarray(c.theta_v),
-            np.asarray(c.theta_c),
+            np.asarray(c.theta_v) if s is None else np.asarray(c.theta_v) / s,
+            np.asarray(c.theta_c) if s is None else np.asarray(c.theta_c) / s,
             np.asarray(c.Gamma),
             bool(self._s.active),
             float(self._s.u),
             tg if math.isfinite(tg) else None,
+            s,
         )
 
     # --- checkpoints ---------------------------------------------------------------------------
@@ -550,6 +576,7 @@ class Controller(SampledShell):
         return {
             "config": self.config,
             "law_fingerprint": ck.law_fingerprint(self.law),
+            "weight_scale": None if self.weight_scale is None else self.weight_scale.tolist(),
             **self._shell_meta(),
         }
 
@@ -578,14 +605,17 @@ class Controller(SampledShell):
                     "control law cannot be rebuilt; pass law= (the ControlLaw it was saved from)"
                 )
             try:
-                law = load_experiment(config).controller
+                exp = load_experiment(config)
             except Exception as err:
                 raise CheckpointError(
                     f"checkpoint '{path}': stored configuration no longer builds ({err})"
                 ) from None
+            law, scale = exp.controller, exp.remedy["scale"] if exp.remedy else None
+        else:
+            scale = meta.get("weight_scale")
         ck.check_law(path, meta, law)
         state0, s, t = read_state(path, arrays, law)
-        ctrl = cls(law, state0, config=config, **cls._shell_options(meta))
+        ctrl = cls(law, state0, config=config, weight_scale=scale, **cls._shell_options(meta))
         ctrl._s, ctrl.t = s, t
         return ctrl
 

@@ -326,7 +326,9 @@ def simulate(
     theta_ref : array_like, optional
         Ideal weights Θ*, for the error columns of the summary.
     set_box : array_like, optional
-        The compact set X as (n, 2) bounds; the summary reports when x first left it.
+        The compact set X as (n, 2) bounds; the summary reports when x first left it and the
+        status fails a run that left X and stayed out. Default: the box of the controller's data
+        points (as a TOML experiment's ``[learning] grid`` gives it).
     """
     opts = options or SolverOptions()
     T = V.positive("t_final", t_final)

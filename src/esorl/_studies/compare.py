@@ -10,7 +10,10 @@ its nominal model: Δf = Δg = 0, ω = 0). Both variants of one controller share
   (eq. 24 on the compensated system; >= V*(x0) - V*(x(T)) for every controller, = for the oracle);
 * ``ISE`` = ∫ |x|² dt; ``t_settle``: first time after which max_i |x_i| stays below ``band``;
 * ``peak_u`` = max |u|; ``ultimate_bound`` = max_i |x_i| over the last 10 % of the horizon;
-* ``weight_err`` = max_j |Θc_j(T) - Θ*_j| for the learners (when Θ* is known).
+* ``weight_err`` = max_j |Θc_j(T) - Θ*_j| for the learners (when Θ* is known): the quantity
+  ``esorl run`` reports as ``theta_err_max`` (:attr:`esorl.SimulationResult.summary`), from this
+  command's own solve (another save grid, one batch with the nominal variant), so the two agree
+  to the solver's tolerance, not bit for bit.
 
 ``J`` is the cost of the applied u everywhere in esorl (``summary.json``, sweeps, sampled runs);
 the paper loop's ``J_u0`` (∫ Q + R û0² with the nominal part û0 of eq. 26) is not a column here:
@@ -377,6 +380,8 @@ def compare(
         first = next(r for r in runs if r.controller == "esorl" and r.variant == "disturbed")
         study.insert(0, Run("esorl", "disturbed", first.status, {}, dict(first.metrics), "1"))
     meta = _meta(exp, T, b, oracle, oracle_src, adrc, lqr, omega_c, theta_ref)
+    if study and theta_ref is not None:
+        meta["study_start_gap"] = start_gap(exp.state0, theta_ref)
     meta.update(_mode(loops, controllers, h, lo))
     if "mpc" in peers:
         mpc_runs, meta_mpc = _mpc_runs(exp, mpc_options or MpcOptions(), T, b)
@@ -522,6 +527,15 @@ def _remedy_runs(
         m = metrics(series, band, theta_ref, True)
         runs.append(Run("esorl_remedy", variant, status, series, m, REMEDY_LABEL))
     return runs
+
+
+def start_gap(state0: Any, theta_ref: np.ndarray) -> float:
+    """max |Θ(0) - Θ*| over Θv(0) and Θc(0), relative to max(1, max|Θ*|): 0 (to rounding) when
+    the experiment starts at Θ* (``theta0 = "lqr"`` with a linear nominal model and a quadratic
+    basis), where every row of the initial-weight study starts from the same weights."""
+    ref = np.asarray(theta_ref, dtype=float)
+    gap = max(float(np.abs(np.asarray(w) - ref).max()) for w in (state0.theta_v, state0.theta_c))
+    return gap / max(1.0, float(np.abs(ref).max()))
 
 
 def _shift_weights(y0: LoopState, theta_ref: np.ndarray, alpha: float) -> LoopState:

@@ -34,6 +34,20 @@ COLUMNS = (
 
 Row = dict[str, Any]
 
+#: What the columns mean, written under the table of comparison.md.
+COLUMN_NOTES = (
+    "- `J` = ∫ Q(x) + R u² dt with the applied u (as `esorl run`'s `J`); `J_nom` the same with "
+    "the equivalent nominal control (f + g u - f0)/g0; `ISE` = ∫ |x|² dt; `t_settle`: first time "
+    "after which max_i |x_i| stays in the band; `peak_u` = max |u|; `ultimate_bound` = max_i |x_i| "
+    "over the last 10 % of T.",
+    "- `weight_err` = max_j |Θc_j(T) - Θ*_j| of the learners at the end of the row's run: the "
+    "quantity `esorl run` reports as `theta_err_max` (summary.json). This command solves on its "
+    "own save grid (1 ms over the first second) in one batch with the nominal variant, so the two "
+    "agree to the solver's tolerance, not bit for bit.",
+)
+#: A relative start gap max |Θ(0) - Θ*| at most this: the initial-weight study's rows coincide.
+SAME_START = 1e-6
+
 
 def to_markdown(
     name: str, meta: dict[str, Any], rows: list[Row], observer: list[Row], study: list[Row]
@@ -71,6 +85,7 @@ def to_markdown(
         "(Δf = Δg = 0, ω = 0).",
         f"- V*(x0) = {m['V0']:.6g} (floor of J_nom up to V*(x(T)))" if m["V0"] is not None
         else "- V*(x0): unknown (no Θ* and no linear nominal model)",
+        *COLUMN_NOTES,
     ]  # fmt: skip
     for pname, peer in (m.get("peers") or {}).items():
         if pname == "history":  # concurrent learning with a history stack (peers_history)
@@ -104,6 +119,15 @@ def to_markdown(
             "",
             _md_table(study),
         ]
+        gap = m.get("study_start_gap")
+        if gap is not None and gap <= SAME_START:
+            lines += [
+                "",
+                f"- The experiment starts at Θ* (max |Θ(0) - Θ*| = {gap:.2g}, relative; e.g. "
+                '`theta0 = "lqr"`, the CARE weights, with a linear nominal model and a '
+                "quadratic basis): every α gives the same Θ(0), so the rows are the same run "
+                "and say nothing about the start. Set `theta0` elsewhere to study it.",
+            ]
     return "\n".join(lines) + "\n"
 
 

@@ -66,7 +66,7 @@ def _config(file: str, learning: dict[str, Any], precondition: bool) -> dict[str
 
 def row(name: str, variant: str, exp: Experiment, res: SimulationResult) -> dict[str, Any]:
     """One line of the report."""
-    s = res.summary()
+    s = res.summary
     ref = res.theta_ref
     out = {
         "experiment": name,

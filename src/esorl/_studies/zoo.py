@@ -174,7 +174,7 @@ def run_row(
         if exp.theta_ref is None:
             raise ConfigError(f"zoo: {file}: no [reference]; expected Θ* from outside the code")
         res = run(exp, t_final=t_final) if t_final is not None else run(exp)
-        summ = res.summary()
+        summ = res.summary
     except ConfigError as err:
         row.update(status=f"configuration error: {err}", wall_s=time.perf_counter() - t0)
         row.update(converged=False, goal=False)
