@@ -81,6 +81,7 @@ def register(app: typer.Typer) -> None:
         from esorl._config.load import load_experiment
         from esorl._experiments.run import check_run
         from esorl._studies.compare import compare as run_compare
+        from esorl._studies.compare_report import SAME_START
         from esorl._studies.peers_history import HistoryOptions
         from esorl._studies.peers_mpc import MpcOptions
         from esorl._studies.peers_rl import RlOptions
@@ -150,6 +151,12 @@ def register(app: typer.Typer) -> None:
         Console(width=max(console.width, 150)).print(t)
         for w in cmp.meta.get("warnings") or []:
             console.print(f"[yellow]warning[/]: {escape(w)}")
+        gap = cmp.meta.get("study_start_gap")
+        if gap is not None and gap <= SAME_START:
+            console.print(
+                "note: the experiment starts at Θ* (Θ(0) = Θ*), so every row of the initial-weight "
+                "study is the same run (comparison.md)"
+            )
         console.print(f"results written to [bold]{out}[/]")
         if any(r.status != "ok" for r in cmp.runs if r.controller == "esorl"):
             raise typer.Exit(1)

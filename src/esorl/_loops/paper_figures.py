@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from esorl._core.basis import grid  # noqa: E402
-from esorl._loops.plots import RunLike  # noqa: E402
+from esorl._loops.plots import RunLike, math_label  # noqa: E402
 
 
 def fig1_block_diagram(path: Path) -> None:
@@ -136,7 +136,7 @@ def _weights(path: Path, runs: Mapping[str, RunLike], title: str) -> None:
             ax.plot(res.series["t"], res.series["theta_c"][:, j], st, label=label, lw=1)
         if first.theta_ref is not None:
             ax.axhline(first.theta_ref[j], color="0.5", ls=":", lw=1)
-        ax.set_ylabel(f"Θc{j + 1} ({first.basis_names[j]})", fontsize=7)
+        ax.set_ylabel(f"Θc{j + 1} ({math_label(first.basis_names[j])})", fontsize=7)
     axs[0][0].legend(fontsize=6)
     axs[0][0].set_title(title, fontsize=9)
     fig.tight_layout()

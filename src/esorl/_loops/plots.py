@@ -318,14 +318,33 @@ def _log_line(ax: Axes, t: np.ndarray, y: np.ndarray, **kw: Any) -> None:
 
 
 def _few_ticks(*axes: Axes, nx: int = 6, ny: int = 4) -> None:
-    """At most about ``nx`` x-ticks and ``ny`` linear y-ticks per axes: each tick is a few
-    artists to build and draw, and a figure of a run reads as well with fewer."""
-    from matplotlib.ticker import MaxNLocator
-
+    """At most about ``nx`` x-ticks and ``ny`` linear y-ticks per axes, all inside the view: each
+    tick is five artists to build and draw (matplotlib builds one for every location its locator
+    gives, in view or not), and a figure of a run reads as well with fewer."""
+    locator = _in_view_locator()
     for ax in axes:
-        ax.xaxis.set_major_locator(MaxNLocator(nbins=nx))
+        ax.xaxis.set_major_locator(locator(nbins=nx))
         if ax.get_yscale() == "linear":
-            ax.yaxis.set_major_locator(MaxNLocator(nbins=ny))
+            ax.yaxis.set_major_locator(locator(nbins=ny))
+
+
+_LOCATOR: list[type] = []
+
+
+def _in_view_locator() -> type:
+    """matplotlib's ``MaxNLocator`` keeping only the locations inside the view interval."""
+    if not _LOCATOR:
+        from matplotlib.ticker import MaxNLocator
+
+        class InView(MaxNLocator):
+            def __call__(self) -> Any:
+                assert self.axis is not None
+                lo, hi = sorted(self.axis.get_view_interval())
+                tol = 1e-9 * (hi - lo)
+                return [v for v in super().__call__() if lo - tol <= v <= hi + tol]
+
+        _LOCATOR.append(InView)
+    return _LOCATOR[0]
 
 
 # --- the figures of a run ------------------------------------------------------------------
@@ -433,7 +452,9 @@ def weights_figure(r: RunLike, others: Sequence[RunLike] | None = None) -> Figur
             head += f"  (ideal {ref:.4g}, final {float(s['theta_c'][-1, j]):.4g})"
         ax.set_title(y=1.0, label=head, fontsize=8, loc="left")
         ax.grid(alpha=0.3)
-    for ax in axes[-1]:
+    for j in range(max(0, l - cols), l):  # the lowest panel of each column: its time axis
+        ax = axes[j // cols, j % cols]
+        ax.tick_params(labelbottom=True)
         ax.set_xlabel("t (s)")
     ideal = "; dashed: ideal" if r.theta_ref is not None else ""
     fig.suptitle(f"{_safe(r.name)}: actor weights (cf. Fig. 6{ideal})", fontsize=10)
