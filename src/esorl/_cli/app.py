@@ -208,7 +208,7 @@ def run(
             inputs.write_file(ck_path, "--out")
             prog.update(task, description=f"compiling and simulating '{exp.name}'")
             if not no_figures:  # matplotlib's import overlaps the solve (it releases the GIL)
-                from esorl._loops.plots import preload
+                from esorl._loops.drawing import preload
 
                 preload()
             if h is None:

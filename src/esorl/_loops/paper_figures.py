@@ -18,7 +18,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from esorl._core.basis import grid  # noqa: E402
-from esorl._loops.plots import RunLike, math_label  # noqa: E402
+from esorl._loops.labels import math_label  # noqa: E402
+from esorl._loops.plots import RunLike  # noqa: E402
 
 
 def fig1_block_diagram(path: Path) -> None:

@@ -26,7 +26,7 @@ trained on the plant compiled (:mod:`esorl._studies.peers_rl`), with its samples
 
 This module runs and measures; the files are written by :mod:`esorl._studies.compare_report`
 (Markdown, CSV, JSON, ``series.npz``) and the figures drawn by
-:func:`esorl._loops.plots.comparison_figures`, both called from :class:`Comparison`.
+:func:`esorl._loops.compare_plots.comparison_figures`, both called from :class:`Comparison`.
 """
 
 from __future__ import annotations
@@ -152,8 +152,8 @@ class Comparison:
         )
 
     def plot(self, out: str | Path | None = None) -> dict[str, Any]:
-        """The figures of :func:`esorl._loops.plots.comparison_figures` (saved to ``out``)."""
-        from esorl._loops.plots import comparison_figures  # matplotlib: loaded only to plot
+        """The figures of :func:`esorl._loops.compare_plots.comparison_figures` (to ``out``)."""
+        from esorl._loops.compare_plots import comparison_figures  # matplotlib: only to plot
 
         return comparison_figures(self, out)
 

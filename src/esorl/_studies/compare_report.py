@@ -3,7 +3,7 @@
 Everything here takes plain rows (one ``dict`` per run, keys :data:`COLUMNS`) and the comparison's
 ``meta`` dict, so this module depends on no other esorl module: :mod:`esorl._studies.compare`
 runs the controllers, computes the metrics and calls down into these writers. The figures are
-:func:`esorl._loops.plots.comparison_figures`.
+:func:`esorl._loops.compare_plots.comparison_figures`.
 """
 
 from __future__ import annotations
