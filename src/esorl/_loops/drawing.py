@@ -45,8 +45,14 @@ def preload() -> threading.Thread:
     and the solve, which release the GIL, instead of adding to the figures' time.
     """
     th = threading.Thread(target=_warm, name="esorl-preload-matplotlib", daemon=True)
+    _PRELOADS.append(th)
     th.start()
     return th
+
+
+#: The preload threads started: :func:`new_figure` waits for them, so that two threads never
+#: lay out text at once (matplotlib shares its font objects between figures).
+_PRELOADS: list[threading.Thread] = []
 
 
 def _canvas() -> Any:
@@ -65,6 +71,9 @@ def _warm() -> None:
 
 def new_figure(width: float, height: float) -> Figure:
     """A figure of ``width`` x ``height`` inches on its own Agg canvas (no pyplot, no GUI)."""
+    me = threading.current_thread()
+    while _PRELOADS and _PRELOADS[0] is not me:
+        _PRELOADS.pop(0).join()
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(width, height), dpi=DPI)
