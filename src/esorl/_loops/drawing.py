@@ -32,6 +32,8 @@ PNG_LEVEL = 1
 START_WINDOW = 0.2
 #: The window of the start drawn beside u in ``compare_u`` (s).
 U_WINDOW = 0.5
+#: The tick steps (times a power of ten): 0, 5, 10, 15, 20 s rather than 0, 6, 12, 18.
+STEPS = (1.0, 2.0, 2.5, 5.0, 10.0)
 #: Colours of the controllers / weights (matplotlib's default cycle, so they match its legends).
 COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
           "#7f7f7f", "#bcbd22", "#17becf")  # fmt: skip
@@ -140,15 +142,15 @@ def log_line(ax: Axes, t: np.ndarray, y: np.ndarray, **kw: Any) -> None:
     ax.yaxis.set_minor_locator(NullLocator())  # the decades only: no 8 minor ticks each
 
 
-def few_ticks(*axes: Axes, nx: int = 6, ny: int = 4) -> None:
+def few_ticks(*axes: Axes, nx: int = 6, ny: int = 3) -> None:
     """At most about ``nx`` x-ticks and ``ny`` linear y-ticks per axes, all inside the view: each
     tick is five artists to build and draw (matplotlib builds one for every location its locator
     gives, in view or not), and a figure of a run reads as well with fewer."""
     locator = _in_view_locator()
     for ax in axes:
-        ax.xaxis.set_major_locator(locator(nbins=nx))
+        ax.xaxis.set_major_locator(locator(nbins=nx, steps=STEPS))
         if ax.get_yscale() == "linear":
-            ax.yaxis.set_major_locator(locator(nbins=ny))
+            ax.yaxis.set_major_locator(locator(nbins=ny, steps=STEPS))
 
 
 _LOCATOR: list[type] = []
