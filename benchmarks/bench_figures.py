@@ -1,17 +1,18 @@
 """The figures of ``esorl run`` (issue 29 item 5): what they cost, against the code before.
 
-``python benchmarks/bench_figures.py [--repeats K]`` (about a minute):
+``python benchmarks/bench_figures.py [--repeats K]`` (about ten minutes on the loaded 2-core VM):
 
 1. **In one process**, the five PNG files of Example 1's run drawn and written by today's
    :func:`esorl._loops.plots.run_figures` and by the figure code of commit 36a12fe (pyplot,
    ``tight_layout``, math text; its file read with ``git show``, row skipped without git),
    interleaved, ``K`` repeats each after one warm-up of each: median wall clock and CPU time.
 2. **In fresh processes**, the first figures of a process (what ``esorl run`` pays: matplotlib's
-   import and first text layout included), old and new interleaved.
+   import and first text layout included), old and new interleaved; and the new path split into
+   its parts (the import, the first text layout, the five figures).
 3. **The command**, ``esorl run examples/example1.toml`` with its figures and with
    ``--no-figures``, fresh processes interleaved, the compile caches warm (one run of each
    first): the figures' share of the command (today it imports matplotlib on a thread while the
-   run computes, :func:`esorl._loops.plots.preload`).
+   run computes, :func:`esorl._loops.drawing.preload`).
 
 Ratios are against the old code (1, 2) and the ``--no-figures`` run (3) in the same script; the
 machine's load is printed with them (:func:`_report.machine`).
@@ -96,15 +97,33 @@ import esorl
 from esorl import SimulationResult
 r = SimulationResult.load(sys.argv[1])
 mod = sys.argv[2]
+w, c = time.perf_counter(), time.process_time()
 if mod == "new":
     from esorl._loops import plots as m
 else:
     import importlib.util
     spec = importlib.util.spec_from_file_location("old_plots", mod)
     m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)
-w, c = time.perf_counter(), time.process_time()
 m.run_figures(r, sys.argv[3])
 print(time.perf_counter() - w, time.process_time() - c)
+"""
+
+#: The new path in a fresh process, in its three parts: matplotlib's import and the first text
+#: layout (both on the preload thread in ``esorl run``), then the five figures.
+SPLIT = """
+import sys, time
+import esorl
+from esorl import SimulationResult
+from esorl._loops import drawing
+r = SimulationResult.load(sys.argv[1])
+c0 = time.process_time()
+drawing._canvas()
+c1 = time.process_time()
+drawing._warm()
+c2 = time.process_time()
+from esorl._loops import plots
+plots.run_figures(r, sys.argv[2])
+print(c1 - c0, c2 - c1, time.process_time() - c2)
 """
 
 
@@ -112,14 +131,24 @@ def fresh(run: Path, repeats: int) -> list[str]:
     old = old_plots()
     mods = {"new": "new"} | ({"old (36a12fe)": str(old.__file__)} if old is not None else {})
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in mods}
-    out = tempfile.mkdtemp()
+    out_dir = tempfile.mkdtemp()
     for _ in range(repeats):
         for name, mod in mods.items():
-            res = subprocess.run([sys.executable, "-c", CHILD, str(run), mod, out], check=True,
+            res = subprocess.run([sys.executable, "-c", CHILD, str(run), mod, out_dir], check=True,
                                  capture_output=True, text=True)  # fmt: skip
             w, c = map(float, res.stdout.split())
             times[name].append((w, c))
-    return rows("five figures, fresh process (matplotlib import included)", times, "old (36a12fe)")
+    out = rows("five figures, fresh process (matplotlib import included)", times, "old (36a12fe)")
+    parts: list[list[float]] = [[], [], []]
+    for _ in range(repeats):
+        res = subprocess.run([sys.executable, "-c", SPLIT, str(run), out_dir], check=True,
+                             capture_output=True, text=True)  # fmt: skip
+        for k, v in enumerate(map(float, res.stdout.split())):
+            parts[k].append(v)
+    names = ("matplotlib's import", "the first text layout", "the five figures")
+    out += ["", "| new, fresh process, CPU s (median) | |", "|---|---|"]
+    out += [f"| {n} | {statistics.median(v):.3f} |" for n, v in zip(names, parts, strict=True)]
+    return out
 
 
 def command(repeats: int) -> list[str]:
