@@ -105,7 +105,7 @@ def register(app: typer.Typer) -> None:
                 )
         except ConfigError as err:  # includes CheckpointError
             raise failures.stop(err, console) from None
-        s = result.summary()
+        s = result.summary
         console.print(
             f"{escape(s['name'])}: {escape(s['status'])}; h = {s.get('sample_time')} s; "
             f"Θc = {[round(v, 6) for v in s['theta_c']]}; "
