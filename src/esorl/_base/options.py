@@ -338,6 +338,9 @@ LOOP_KEYS = (
 )  # fmt: skip
 #: The observer schemes of the sampled controller (``[loop] observer``; esorl._loops.sampled).
 LOOP_OBSERVERS = ("held", "discrete")
+#: The scheme a sampled loop uses when none is given: the exact discrete ESO, which holds the
+#: continuous loop's cost where the held one runs away (docs/sampled.md, "Which observer").
+DEFAULT_OBSERVER = "discrete"
 
 
 @dataclass(frozen=True)
@@ -370,14 +373,14 @@ class Actuator:
 @dataclass(frozen=True)
 class LoopOptions:
     """The ``[loop]`` table: sample time, RK4 sub-steps, noise and actuator limits, the observer
-    scheme (``"held"``: the continuous ESO with y held; ``"discrete"``: the exact discrete ESO)
-    and the plant solver's step budget per sample (``plant_max_steps``)."""
+    scheme (``"discrete"``, the default: the exact discrete ESO; ``"held"``: the continuous ESO
+    with y held) and the plant solver's step budget per sample (``plant_max_steps``)."""
 
     sample_time: float | None = None
     substeps: int | None = None
     noise: Noise = field(default_factory=Noise)
     actuator: Actuator = field(default_factory=Actuator)
-    observer: str = "held"
+    observer: str = DEFAULT_OBSERVER
     plant_max_steps: int = 4096
 
     def __post_init__(self) -> None:
@@ -402,7 +405,7 @@ class LoopOptions:
                 t.get("substeps"),
                 Noise(t.get("noise_std", 0.0), t.get("noise_seed", 0), t.get("noise_bandwidth")),
                 Actuator(t.get("u_max", math.inf), t.get("du_max", math.inf)),
-                t.get("observer", "held"),
+                t.get("observer", DEFAULT_OBSERVER),
                 t.get("plant_max_steps", 4096),
             )
 

@@ -19,11 +19,11 @@ taken with Γ frozen, and Γ stays frozen from then on — the same switch that
 
 Observer schemes (``observer=``, ``[loop] observer``)
 ---------------------------------------------------
-``"held"`` (the default): step 2 above — the continuous ESO integrated with y_k held, so the
+``"held"``: step 2 above — the continuous ESO integrated with y_k held, so the
 estimate at t_{k+1} has seen y only up to y_k (one sample of lag; good while ω_o·h is small).
-``"discrete"``: the exact zero-order-hold discrete ESO of :mod:`esorl._core.discrete_observer` in
-current-estimator form. At t_k the prediction over the previous sample, ``x̂_k^- = Φ x̂_{k-1} +
-Γ (f0 + g0 u_{k-1})``, is corrected with y_k (``x̂_k = x̂_k^- + L_d (y_k - x̂^-_{k,1})``, no
+``"discrete"`` (the default, :data:`DEFAULT_OBSERVER`): the exact zero-order-hold discrete ESO
+of :mod:`esorl._core.discrete_observer` in current-estimator form. At t_k the prediction over
+the previous sample, ``x̂_k^- = Φ x̂_{k-1} + Γ (f0 + g0 u_{k-1})``, is corrected with y_k (``x̂_k = x̂_k^- + L_d (y_k - x̂^-_{k,1})``, no
 prediction and the gain L_d(dt) at the first step), u_k is computed from x̂_k, and the learning
 laws (15)-(17) are integrated over [t_k, t_k + dt] with x̄ = x̄_k held (RK4 sub-steps and the
 eq. 16 switch as above). The stored x̂ is then the a-posteriori estimate x̂_k.
@@ -37,6 +37,8 @@ function, one more call).
 The step is a pure function compiled once per control law and observer scheme (``dt``, ``t``,
 the sub-step count and the external input are traced, so any sample time reuses the same compiled
 code; the persistent compile cache of :mod:`esorl._base.runtime` keeps it across processes).
+:class:`Controller` runs the same discretisation as generated C code by default
+(``backend="auto"``: :mod:`esorl._loops.cstep`), the JAX step where no C compiler is found.
 """
 
 from __future__ import annotations
@@ -56,14 +58,20 @@ from esorl._base import checkpoint as ck
 from esorl._base import validate as V
 from esorl._base.errors import CheckpointError
 from esorl._base.export_cache import cached_jit
+from esorl._base.options import DEFAULT_OBSERVER as OPTIONS_DEFAULT_OBSERVER
 from esorl._base.options import LOOP_OBSERVERS as OBSERVERS
 from esorl._base.options import Actuator
 from esorl._config.load import load_experiment
 from esorl._core import discrete_observer as dso
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import gamma_norm
+from esorl._loops import cstep
+from esorl._loops.ccode import ExportError
 
 BISECTIONS = 60
+#: The observer scheme of a sampled controller when none is given (``[loop] observer``).
+DEFAULT_OBSERVER = OPTIONS_DEFAULT_OBSERVER
+_NAN = math.nan
 #: Most RK4 sub-steps one sample may take (bounds the work of one ``step``, and so ``dt``).
 MAX_SUBSTEPS = 100_000
 
@@ -106,19 +114,21 @@ def apply_actuator(u_cmd: Array, u_prev: Array, dt: Array, act: Actuator) -> Arr
 
 
 def _substep(
-    law: ControlLaw, s: StepState, y: Array, u: Array, h: Array, t: Array, hold_xhat: bool = False
-) -> StepState:
+    law: ControlLaw, s: StepState, y: Array, u: Array, h: Array, t: Array, hold_xhat: bool = False,
+    frozen: bool = False,
+) -> StepState:  # fmt: skip
     gb = law.learner.gains.gamma_bound
 
     def f(active: bool):
-        if hold_xhat:  # discrete ESO: only the learning laws run inside the sample
+        def d(c):
+            dc = law.derivative(c, y, u, active)
+            if hold_xhat:  # discrete ESO: only the learning laws run inside the sample
+                dc = dc._replace(xhat=jnp.zeros_like(dc.xhat))
+            if frozen:  # fixed weights: only the ESO runs (Controller(frozen=True))
+                dc = ControllerState(dc.xhat, *(jnp.zeros_like(a) for a in dc[1:]))
+            return dc
 
-            def d(c):
-                dc = law.derivative(c, y, u, active)
-                return dc._replace(xhat=jnp.zeros_like(dc.xhat))
-
-            return d
-        return lambda c: law.derivative(c, y, u, active)
+        return d
 
     return switched_rk4(f, s, h, t, gb)
 
@@ -180,9 +190,11 @@ def _crossing(f: Any, c: ControllerState, h: Array, gb: Any) -> tuple[Array, Con
 def step(
     law: ControlLaw, s: StepState, y: Array, t: Array, dt: Array, act: Actuator,
     substeps: int | Array, observer: str = "held", u_last: Array | None = None,
-    u_hold: Array | None = None,
+    u_hold: Array | None = None, frozen: bool = False,
 ) -> tuple[StepState, Array, Array]:  # fmt: skip
     """One sample (pure): returns ``(new state, applied u, commanded u)``; see the module notes.
+
+    ``frozen``: the weights stay fixed (Θv, Θc, Γ, α do not move; only the observer runs).
 
     ``u_last``: the u applied over the previous sample (default the state's own); ``u_hold``: hold
     this u over the coming sample instead of the actuator's output (the held scheme's redo). Both
@@ -207,7 +219,7 @@ def step(
     hold = observer == "discrete"
 
     def body(i, st):
-        return _substep(law, st, y, u, h, t + i * h, hold)
+        return _substep(law, st, y, u, h, t + i * h, hold, frozen)
 
     s0 = s._replace(ctrl=c, u=u) if hold else s._replace(u=u)
     s1 = jax.lax.fori_loop(0, substeps, body, s0)
@@ -226,9 +238,9 @@ def _pick(opt: Any, default: Array) -> Array:
 _step_jit = eqx.filter_jit(step)
 
 
-def _controller_step(law, s, y, t, dt, act, substeps, observer, last, hold):
+def _controller_step(law, s, y, t, dt, act, substeps, observer, last, hold, frozen=False):
     """The Controller's step: the state's finiteness is returned too (checked on the host)."""
-    s1, u, u_cmd = step(law, s, y, t, dt, act, substeps, observer, last, hold)
+    s1, u, u_cmd = step(law, s, y, t, dt, act, substeps, observer, last, hold, frozen)
     leaves = jax.tree_util.tree_leaves((s1.ctrl, u))
     ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in leaves]))
     return s1, u, u_cmd, ok
@@ -433,7 +445,7 @@ class SampledShell:
                 float(act.get("u_max", math.inf)), float(act.get("du_max", math.inf))
             ),
             "substeps": None if meta.get("substeps", 4) is None else int(meta.get("substeps", 4)),
-            "observer": str(meta.get("observer", "held")),
+            "observer": str(meta.get("observer", "held")),  # (written before the key: held)
         }
 
 
@@ -452,11 +464,28 @@ class Controller(SampledShell):
         RK4 sub-steps per sample (see the module notes); ``None`` (default): chosen from each
         call's ``dt``, enough for dt/substeps <= ε/5 and at least 4
         (:meth:`~esorl.LoopOptions.substeps_for`).
-    observer : {"held", "discrete"}
-        The observer scheme (module notes): the continuous ESO with y held (default) or the exact
-        discrete ESO in current-estimator form.
+    observer : {"discrete", "held"}
+        The observer scheme (module notes): the exact discrete ESO in current-estimator form
+        (default: it holds the continuous loop's cost up to ω_o·h of a few, docs/sampled.md) or
+        the continuous ESO with y held.
+    frozen : bool
+        Fixed weights (default False: the controller learns): Θv, Θc, Γ and α stay at their
+        initial values and only the observer runs; u = û0(x̄, Θc) - x̄_{n+1}/g0(x̄) (eq. 27).
+    backend : {"auto", "c", "jax"}
+        Who computes a step. ``"c"``: the controller's C code (:mod:`esorl._loops.ccode`, the code
+        of ``esorl export``) compiled once by the system C compiler and called through ctypes
+        (:mod:`esorl._loops.cstep`; about 1000 times less overhead than a JAX call per sample);
+        it needs a C compiler and a law built from an experiment file (:meth:`from_toml`).
+        ``"jax"``: the compiled JAX step. ``"auto"`` (default): C where it is available, else
+        JAX; :attr:`backend` says which one is used and :attr:`backend_note` why.
     config : dict, optional
         The experiment's TOML dict (set by :meth:`from_toml`), stored in checkpoints.
+
+    Attributes
+    ----------
+    on_step : callable or None
+        Called as ``on_step(controller, y, u)`` after every step (the place for an observer
+        health monitor); ``None`` by default.
     """
 
     def __init__(
@@ -466,15 +495,38 @@ class Controller(SampledShell):
         *,
         actuator: Actuator | None = None,
         substeps: int | None = None,
-        observer: str = "held",
+        observer: str = DEFAULT_OBSERVER,
+        frozen: bool = False,
+        backend: str = "auto",
         config: dict[str, Any] | None = None,
     ):
         if not isinstance(law, ControlLaw):
             raise V.fail("law", type(law).__name__, "an esorl.ControlLaw")
+        if backend not in cstep.BACKENDS:
+            raise V.fail("backend", backend, "one of " + ", ".join(map(repr, cstep.BACKENDS)))
+        if not isinstance(frozen, bool):
+            raise V.fail("frozen", frozen, "True or False")
         self.law = law
         s0 = law.init_state() if state0 is None else state0
         self._configure(s0, actuator, substeps, observer, law.eso.eps)
+        self.frozen = frozen
         self.config = config
+        self.on_step: Any = None
+        self._clib: Any = None
+        self._js: StepState | None = None
+        self._jt = 0.0
+        self.backend, self.backend_note = "jax", "backend='jax' asked for"
+        if backend != "jax":
+            try:
+                self._clib = cstep.library(
+                    law, s0, config, observer=observer, actuator=self.actuator,
+                    substeps=self.substeps, frozen=frozen,
+                )  # fmt: skip
+                self.backend, self.backend_note = "c", "the compiled C step (esorl._loops.cstep)"
+            except (cstep.Unavailable, ExportError) as err:
+                if backend == "c":
+                    raise V.fail("backend", backend, f"a C step that builds ({err})") from None
+                self.backend_note = f"the JAX step: no C step ({err})"
         self.reset()
 
     @classmethod
@@ -485,17 +537,61 @@ class Controller(SampledShell):
         lo = exp.loop
         kw.setdefault("actuator", lo.actuator)
         kw.setdefault("substeps", lo.substeps)
-        kw.setdefault("observer", getattr(lo, "observer", "held"))
+        kw.setdefault("observer", getattr(lo, "observer", DEFAULT_OBSERVER))
         return cls(exp.controller, exp.state0, config=exp.config, **kw)
+
+    # --- the state: in the C struct (backend "c") or a StepState (backend "jax") ---------------
+    @property  # type: ignore[override]
+    def _s(self) -> StepState:
+        if self._clib is None:
+            assert self._js is not None
+            return self._js
+        v = self._clib.get_state()
+        m, l = self.law.n + 1, self.law.learner.size
+        ns = self._clib.nstate
+        alpha = v[ns - 1 : ns] if getattr(self.law.learner, "law", None) == "pi" else []
+        cs = ControllerState(
+            jnp.asarray(v[:m]), jnp.asarray(v[m : m + l]), jnp.asarray(v[m + l : m + 2 * l]),
+            jnp.asarray(np.reshape(v[m + 2 * l : m + 2 * l + l * l], (l, l))),
+            jnp.asarray(np.asarray(alpha, dtype=float)),
+        )  # fmt: skip
+        active, u, tg, hp = v[ns : ns + 4]
+        return StepState(cs, jnp.asarray(bool(active)), _f(u), _f(tg), _f(hp))
+
+    @_s.setter
+    def _s(self, s: StepState) -> None:
+        if self._clib is None:
+            self._js = s
+        else:
+            self._clib.set_state(cstep.state_vector(s, self.t))
+
+    @property  # type: ignore[override]
+    def t(self) -> float:
+        """The time of the next sample (s): the sum of the dt stepped since :meth:`reset`."""
+        if self._clib is None:
+            return self._jt
+        return float(self._clib.get_state()[-1])
+
+    @t.setter
+    def t(self, value: float) -> None:
+        if self._clib is None:
+            self._jt = float(value)
+        else:
+            v = self._clib.get_state()
+            v[-1] = float(value)
+            self._clib.set_state(v)
 
     # --- running -------------------------------------------------------------------------------
     def reset(self) -> None:
         """Back to the initial state and t = 0."""
+        self._jt = 0.0
+        if self._clib is not None:
+            self._clib.reset()
         self._reset_to(initial_step_state(self.state0, float(self.law.learner.gains.gamma_bound)))
 
     def _call(self, s, m, t, dt, k, last, hold):  # type: ignore[no-untyped-def]
         return _controller_step_jit(self.law, s, m, t, dt, self.actuator, k, self.observer, last,
-                                    hold)  # fmt: skip
+                                    hold, self.frozen)  # fmt: skip
 
     def step(self, y: float, dt: float, u_applied: float | None = None) -> float:
         """Advance by one sample of length ``dt`` from the measured output ``y``; return u.
@@ -521,27 +617,55 @@ class Controller(SampledShell):
             For a bad y, dt or u_applied, or when the step would leave the state non-finite (the
             state is then left as it was).
         """
-        yv = V.scalar("y", y)
-        return self._advance(_host(yv), yv, dt, u_applied)
+        c = self._clib
+        if c is not None:
+            if u_applied is None and isinstance(y, float) and isinstance(dt, float):
+                u = c._raw_step(c._ptr, y, dt, _NAN)  # the fast path: one C call
+                if c._status.value:
+                    self._c_refused(c._status.value, y, dt, None)
+            else:
+                yv = V.scalar("y", y)
+                dtv = V.scalar("dt", dt, low=0.0, high=self.dt_max, high_open=False)
+                ua = _NAN if u_applied is None else V.scalar("u_applied", u_applied)
+                u = c._raw_step(c._ptr, yv, dtv, ua)
+                if c._status.value:
+                    self._c_refused(c._status.value, yv, dtv, u_applied)
+        else:
+            yv = V.scalar("y", y)
+            u = self._advance(_host(yv), yv, dt, u_applied)
+        if self.on_step is not None:
+            self.on_step(self, y, u)
+        return u
+
+    def _c_refused(self, status: int, y: Any, dt: Any, u_applied: Any) -> None:
+        """The ConfigError of a step the C code refused (its state is unchanged)."""
+        V.scalar("y", y)
+        V.scalar("dt", dt, low=0.0, high=self.dt_max, high_open=False)
+        if u_applied is not None:
+            V.scalar("u_applied", u_applied)
+        self._check(jnp.asarray(False), "y, dt", (y, dt))
 
     def warmup(self) -> None:
         """Compile the step now (one compilation serves every y, dt, sub-step count and
-        ``u_applied``), so that the first real :meth:`step` is fast; the state is not changed."""
-        self._warm(_f(0.0))
+        ``u_applied``), so that the first real :meth:`step` is fast; the state is not changed.
+        (The C step is compiled, or loaded from its cache, when the controller is built.)"""
+        if self._clib is None:
+            self._warm(_f(0.0))
 
     @property
     def state(self) -> ControllerView:
         """x̂, x̄, Θv, Θc, Γ and the monitors (A4, grid Bellman RMS) of the current state."""
-        c = self._s.ctrl
-        tg = float(self._s.t_gamma)
+        s = self._s
+        c = s.ctrl
+        tg = float(s.t_gamma)
         return ControllerView(
             self.law,
             np.asarray(c.xhat),
             np.asarray(c.theta_v),
             np.asarray(c.theta_c),
             np.asarray(c.Gamma),
-            bool(self._s.active),
-            float(self._s.u),
+            bool(s.active),
+            float(s.u),
             tg if math.isfinite(tg) else None,
         )
 
@@ -550,6 +674,7 @@ class Controller(SampledShell):
         return {
             "config": self.config,
             "law_fingerprint": ck.law_fingerprint(self.law),
+            "frozen": self.frozen,
             **self._shell_meta(),
         }
 
@@ -585,7 +710,8 @@ class Controller(SampledShell):
                 ) from None
         ck.check_law(path, meta, law)
         state0, s, t = read_state(path, arrays, law)
-        ctrl = cls(law, state0, config=config, **cls._shell_options(meta))
+        frozen = bool(meta.get("frozen", False))
+        ctrl = cls(law, state0, config=config, frozen=frozen, **cls._shell_options(meta))
         ctrl._s, ctrl.t = s, t
         return ctrl
 

@@ -53,7 +53,13 @@ from esorl._base import checkpoint as ck
 from esorl._base import validate as V
 from esorl._base.errors import CheckpointError
 from esorl._base.export_cache import cached_jit
-from esorl._base.options import LOOP_OBSERVERS, Actuator, LoopOptions, SolverOptions
+from esorl._base.options import (
+    DEFAULT_OBSERVER,
+    LOOP_OBSERVERS,
+    Actuator,
+    LoopOptions,
+    SolverOptions,
+)
 from esorl._config.experiment import Experiment
 from esorl._config.load import load_experiment
 from esorl._core import discrete_observer as dso
@@ -243,9 +249,9 @@ class BaselineController(SampledShell):
         Magnitude and rate limits (the applied u is what the ESO sees).
     substeps : int, optional
         RK4 sub-steps per sample; default max(4, ⌈5 dt/ε⌉) for each call's dt.
-    observer : {"held", "discrete"}
-        The observer scheme of the ESO kinds (module notes); no effect for ``"oracle"`` and
-        ``"no_observer"``, which have no ESO.
+    observer : {"discrete", "held"}
+        The observer scheme of the ESO kinds (module notes; default the discrete ESO); no effect
+        for ``"oracle"`` and ``"no_observer"``, which have no ESO.
     config : dict, optional
         The experiment's TOML dict (:func:`sampled_baseline` passes it), stored by :meth:`save`
         so that :meth:`load` can rebuild the baseline; ``omega_c`` ADRC's bandwidth as given.
@@ -259,7 +265,7 @@ class BaselineController(SampledShell):
         *,
         actuator: Actuator | None = None,
         substeps: int | None = None,
-        observer: str = "held",
+        observer: str = DEFAULT_OBSERVER,
         config: dict[str, Any] | None = None,
         omega_c: float | None = None,
     ):

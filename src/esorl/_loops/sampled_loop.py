@@ -34,7 +34,7 @@ from jax import Array
 
 from esorl._base import checkpoint as ck
 from esorl._base import validate as V
-from esorl._base.options import Actuator, LoopOptions, SolverOptions
+from esorl._base.options import DEFAULT_OBSERVER, Actuator, LoopOptions, SolverOptions
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.discrete_observer import sample_time_warning
 from esorl._loops.interface import AbstractLoop, law_monitors
@@ -149,7 +149,7 @@ class SampledLoop(AbstractLoop):
     substeps: Array  # traced (an int64 scalar): any sub-step count runs the same compiled loop
     rtol: float = eqx.field(static=True)
     atol: float = eqx.field(static=True)
-    observer: str = eqx.field(static=True, default="held")
+    observer: str = eqx.field(static=True, default=DEFAULT_OBSERVER)
     plant_max_steps: int = eqx.field(static=True, default=4096)
 
     def control(self, t: Array, s: LoopState) -> Array:
@@ -307,8 +307,8 @@ def simulate_sampled(
         Initial controller state of a law.
     loop : LoopOptions, optional
         Sub-steps (default: enough for h/substeps <= ε/5), measurement noise on y and actuator
-        limits (default none), the observer scheme (``"held"``, default, or ``"discrete"``: the
-        exact discrete ESO, :mod:`esorl._core.discrete_observer`) and the plant solver's step
+        limits (default none), the observer scheme (``"discrete"``, default: the exact discrete
+        ESO, :mod:`esorl._core.discrete_observer`; or ``"held"``) and the plant solver's step
         budget per sample ``plant_max_steps`` (default 4096; a run that uses it up stops with a
         status that names it): the ``[loop]`` table.
     options : SolverOptions
@@ -337,7 +337,7 @@ def simulate_sampled(
         law, s0 = controller.law, controller._s
         actuator = controller.actuator if actuator == Actuator() else actuator
         nsub = lo.substeps or controller.substeps_for(h)
-        observer = controller.observer if lo.observer == "held" else lo.observer
+        observer = controller.observer if lo.observer == DEFAULT_OBSERVER else lo.observer
     else:
         law = controller
         cs0 = law.init_state() if state0 is None else state0
