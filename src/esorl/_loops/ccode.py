@@ -268,14 +268,24 @@ def generate(
         + [
             f"#define {key} {_c(val)}\n"
             for key, val in [
-                ("K_EPS", eps), ("K_SAT_EPS", float(eso.sat_eps)), ("K_MF", float(nom.Mf)),
-                ("K_MG", float(nom.Mg)), ("K_NOM_SAT_EPS", float(nom.sat_eps)),
-                ("K_R", float(cost.R)), ("K_LV1", float(k.lambda_v1)),
-                ("K_LV2", float(k.lambda_v2)), ("K_LC1", float(k.lambda_c1)),
-                ("K_LC2", float(k.lambda_c2)), ("K_GAMMA", float(k.gamma)),
-                ("K_BETA", float(k.beta)), ("K_GB", float(k.gamma_bound)),
-                ("K_PI_RATE", float(lr.pi_rate)), ("K_PI_KAPPA", float(lr.pi_discount_rate)),
-                ("K_PI_MARGIN", _pi_margin()), ("K_U_MAX", act.u_max), ("K_DU_MAX", act.du_max),
+                ("K_EPS", eps),
+                ("K_SAT_EPS", float(eso.sat_eps)),
+                ("K_MF", float(nom.Mf)),
+                ("K_MG", float(nom.Mg)),
+                ("K_NOM_SAT_EPS", float(nom.sat_eps)),
+                ("K_R", float(cost.R)),
+                ("K_LV1", float(k.lambda_v1)),
+                ("K_LV2", float(k.lambda_v2)),
+                ("K_LC1", float(k.lambda_c1)),
+                ("K_LC2", float(k.lambda_c2)),
+                ("K_GAMMA", float(k.gamma)),
+                ("K_BETA", float(k.beta)),
+                ("K_GB", float(k.gamma_bound)),
+                ("K_PI_RATE", float(lr.pi_rate)),
+                ("K_PI_KAPPA", float(lr.pi_discount_rate)),
+                ("K_PI_MARGIN", _pi_margin()),
+                ("K_U_MAX", act.u_max),
+                ("K_DU_MAX", act.du_max),
                 ("K_DT_MAX", dt_max),
             ]
         ]  # fmt: skip

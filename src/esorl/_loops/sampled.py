@@ -26,7 +26,8 @@ of :mod:`esorl._core.discrete_observer` in current-estimator form. At t_k the pr
 the previous sample, ``x̂_k^- = Φ x̂_{k-1} + Γ (f0 + g0 u_{k-1})``, is corrected with y_k
 (``x̂_k = x̂_k^- + L_d (y_k - x̂^-_{k,1})``, no prediction and the gain L_d(dt) at the first
 step), u_k is computed from x̂_k, and the learning laws (15)-(17) are integrated over
-[t_k, t_k + dt] with x̄ = x̄_k held (RK4 sub-steps and the eq. 16 switch as above). The stored x̂ is then the a-posteriori estimate x̂_k.
+[t_k, t_k + dt] with x̄ = x̄_k held (RK4 sub-steps and the eq. 16 switch as above).
+The stored x̂ is then the a-posteriori estimate x̂_k.
 
 The applied input from outside (``Controller.step(y, dt, u_applied)``): ``u_applied`` is the u
 that was really applied over the previous sample (after an external saturation or safety layer).
