@@ -31,6 +31,7 @@ from typer.core import TyperGroup
 
 from esorl._base.errors import ConfigError
 from esorl._cli import compare as cli_compare
+from esorl._cli import export as cli_export
 from esorl._cli import inputs
 from esorl._cli import loop as cli_loop
 from esorl._cli import reproduce as cli_reproduce
@@ -336,7 +337,7 @@ def check(
         raise typer.Exit(1)
 
 
-for _commands in (cli_reproduce, cli_sweep, cli_compare, cli_loop, cli_zoo):
+for _commands in (cli_reproduce, cli_sweep, cli_compare, cli_loop, cli_zoo, cli_export):
     _commands.register(app)  # each module of esorl._cli defines register(app)
 
 

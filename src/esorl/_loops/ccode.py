@@ -410,3 +410,43 @@ def write(gen: Generated, out: Path) -> list[Path]:
         p.write_text(text, encoding="utf-8")
         paths.append(p)
     return paths
+
+
+def read_weights(path: Path, l: int) -> np.ndarray:
+    """Θc from a run's ``summary.json`` (its ``theta_c``) or any JSON object with ``theta_c``."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        raise V.fail("--weights", str(path), f"a readable JSON file ({err})") from None
+    if not isinstance(data, dict) or "theta_c" not in data:
+        raise V.fail("--weights", str(path), "a run's summary.json (a JSON object with theta_c)")
+    return V.vector("--weights theta_c", data["theta_c"], l, what="one weight per basis function")
+
+
+def export(
+    source: str | Path | dict[str, Any],
+    out: Path,
+    *,
+    frozen: bool = False,
+    weights: Path | None = None,
+    observer: str | None = None,
+) -> tuple[Generated, list[Path]]:
+    """``esorl export FILE --out DIR --target c``: write the controller's C code to ``out``.
+
+    The experiment's ``[loop]`` table sets the actuator, the sub-steps and (unless ``observer``
+    is given) the observer scheme; ``frozen`` exports the policy with fixed weights Θc, the
+    initial ones or those of ``weights`` (a run's ``summary.json``). Returns the generated code
+    and the files written (esorl_ctrl.h, .c, .json and the ctypes loader esorl_ctrl.py).
+    """
+    from esorl._config.load import load_experiment
+
+    exp = load_experiment(source)
+    if weights is not None and not frozen:
+        raise V.fail("--weights", str(weights), "--frozen too (the weights of a fixed policy)")
+    tc = None if weights is None else read_weights(weights, exp.controller.learner.size)
+    lo = exp.loop
+    gen = generate(
+        exp.controller, exp.state0, exp.config, observer=observer or lo.observer,
+        actuator=lo.actuator, substeps=lo.substeps, frozen=frozen, theta_c=tc,
+    )  # fmt: skip
+    return gen, write(gen, Path(out))
