@@ -36,7 +36,7 @@ def continuous(example1):
 
 @pytest.fixture(scope="module")
 def sampled(example1):
-    def run(h, noise=Noise(), actuator=Actuator()):
+    def run(h, noise=Noise(), actuator=Actuator(), observer="discrete"):
         return simulate_sampled(
             example1.plant,
             example1.controller,
@@ -45,7 +45,7 @@ def sampled(example1):
             h,
             T_SHORT,
             state0=example1.state0,
-            loop=LoopOptions(noise=noise, actuator=actuator),
+            loop=LoopOptions(noise=noise, actuator=actuator, observer=observer),
         )
 
     return run
@@ -158,16 +158,22 @@ def test_actuator_limits_and_the_eso_sees_the_saturated_u(example1):
 
 
 def test_sampled_loop_converges_to_the_continuous_loop(sampled, continuous):
-    """max_t |x_h - x_cont| shrinks as h -> 0 (h = 5, 2.5, 1.25 ms; ε = 0.02: poles at -50)."""
-    diffs = []
-    for h in (5e-3, 2.5e-3, 1.25e-3):
-        r = sampled(h)
-        assert r.ok
-        assert np.allclose(r.series["t"], continuous.series["t"])
-        diffs.append(float(np.abs(r.series["x"] - continuous.series["x"]).max()))
-    assert diffs[0] > diffs[1] > diffs[2]
-    assert diffs[2] < 1e-2
-    assert diffs[0] / diffs[1] > 1.8 and diffs[1] / diffs[2] > 1.8  # at least first order
+    """max_t |x_h - x_cont| shrinks as h -> 0 (h = 5, 2.5, 1.25 ms; ε = 0.02: poles at -50): at
+    first order with the held ESO (measured 0.095, 0.023, 0.0061), and with the discrete ESO
+    (the default) it is smaller at every h (0.011, 0.0066, 0.0048)."""
+    diffs = {}
+    for observer in ("held", "discrete"):
+        d = diffs[observer] = []
+        for h in (5e-3, 2.5e-3, 1.25e-3):
+            r = sampled(h, observer=observer)
+            assert r.ok
+            assert np.allclose(r.series["t"], continuous.series["t"])
+            d.append(float(np.abs(r.series["x"] - continuous.series["x"]).max()))
+        assert d[0] > d[1] > d[2]
+        assert d[2] < 1e-2
+    held, disc = diffs["held"], diffs["discrete"]
+    assert held[0] / held[1] > 1.8 and held[1] / held[2] > 1.8  # at least first order
+    assert all(a < b for a, b in zip(disc, held, strict=True))
 
 
 def test_noise_is_seeded_white_or_band_limited(sampled):

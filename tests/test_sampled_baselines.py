@@ -78,7 +78,7 @@ def test_adrc_steps_are_the_exact_held_observer_and_the_discrete_current_estimat
     the corrected estimate."""
     b0, k = _adrc_gains_by_hand()
     h, y0, y1 = 1e-3, 1.5, 1.4
-    held = sampled_baseline(example1, "adrc")
+    held = sampled_baseline(example1, "adrc", observer="held")
     assert held.measures == "y" and held.observer == "held"
     u0 = held.step(y0, h)
     assert u0 == 0.0  # x̂(0) = 0
