@@ -14,7 +14,9 @@ scheduling).
 
 Printed per plant: the backend, deadline misses, the step time (median, p99, max, µs), the tick's
 start lateness and the whole cycle (receive + step + send) past t_k (p99, max), and whether the
-loop worked: the final |x| and J = ∫ Q(x) + R u² dt reported by the plant.
+loop worked: the final |x| and J = ∫ Q(x) + R u² dt reported by the plant, and whether the plant's
+final state equals, bit for bit, that of the same loop run offline in one process (same
+controller, same integration, no clock): "ok" needs both that and max |x(T)| < 0.05.
 """
 
 from __future__ import annotations
@@ -33,8 +35,9 @@ ROOT = Path(__file__).resolve().parents[1]
 H = 1e-3
 
 
-def plant_process(file: str, fd: int) -> None:
-    """The plant: x, z integrated by RK4 over each sample with the received u held."""
+def make_plant(file: str):
+    """The true plant of ``file`` as ``rhs(t, v, u)`` of v = (x, z, J) in plain Python floats, and
+    v(0): f, g, the zero dynamics and ω(t) lambdified by sympy to ``math`` functions."""
     import sympy as sp
 
     from esorl._base.expressions import parse, symbol_names
@@ -79,16 +82,22 @@ def plant_process(file: str, fd: int) -> None:
         dx = [*x[1:], f(*a) + g(*a) * u]
         return [*dx, *(fn(*a) for fn in fz), Q(x) + R * u * u]
 
-    v = [*map(float, exp.x0), *map(float, exp.z0), 0.0]
+    return rhs, [*map(float, exp.x0), *map(float, exp.z0), 0.0]
+
+
+def plant_process(file: str, fd: int) -> None:
+    """The plant process: x, z integrated by RK4 over each sample with the received u held."""
+    rhs, v = make_plant(file)
     sock = socket.socket(fileno=fd)
-    t = 0.0
+    t, k = 0.0, 0
     sock.send(struct.pack("<d", v[0]))
     while True:
         u, h = struct.unpack("<dd", sock.recv(16))
         if math.isnan(h):
             break
         v = advance(rhs, v, u, t, h)
-        t += h
+        k += 1
+        t = k * h
         sock.send(struct.pack("<d", v[0]))
     sock.send(struct.pack(f"<{len(v)}d", *v))
 
@@ -165,11 +174,18 @@ def controller_loop(file: str, seconds: float) -> dict:
     n = int(ctrl.law.n)
     us = lambda xs, q: _pct(xs, q) / 1e3  # noqa: E731
     xT = max(abs(x) for x in v[:n])
+    # the same loop offline, in this process, without the clock: the same numbers bit for bit
+    # (the exchange only moved them between processes; no sample was skipped)
+    ref = esorl.Controller.from_toml(file)
+    rhs, w = make_plant(file)
+    for k in range(K):
+        w = advance(rhs, w, ref.step(w[0], H), k * H, H)
     return {
         "file": Path(file).stem, "backend": ctrl.backend, "K": K, "misses": misses,
         "step": (us(steps, 50), us(steps, 99), max(steps) / 1e3),
         "late": (us(late, 99), max(late) / 1e3), "cycle": (us(cycle, 99), max(cycle) / 1e3),
-        "xT": xT, "J": v[-1], "ok": math.isfinite(v[-1]) and xT < 0.05,
+        "xT": xT, "J": v[-1], "same": list(v) == list(w),
+        "ok": math.isfinite(v[-1]) and xT < 0.05 and list(v) == list(w),
     }  # fmt: skip
 
 
@@ -185,16 +201,16 @@ def main() -> int:
     print(f"1 kHz for {seconds:g} s; cores: {os.cpu_count()}; load: {os.getloadavg()}")
     print(
         "| plant | backend | ticks | deadline misses | step median / p99 / max (µs) | "
-        "start late p99 / max (µs) | cycle p99 / max (µs) | max |x(T)| | J | loop |"
+        "start late p99 / max (µs) | cycle p99 / max (µs) | max |x(T)| | J | = offline | loop |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for f in files:
         r = controller_loop(f, seconds)
         s, lt, cy = r["step"], r["late"], r["cycle"]
         print(
             f"| {r['file']} | {r['backend']} | {r['K']} | {r['misses']} | {s[0]:.1f} / "
             f"{s[1]:.1f} / {s[2]:.0f} | {lt[0]:.1f} / {lt[1]:.0f} | {cy[0]:.1f} / {cy[1]:.0f} | "
-            f"{r['xT']:.2e} | {r['J']:.4g} | {'ok' if r['ok'] else 'FAILED'} |",
+            f"{r['xT']:.2e} | {r['J']:.6g} | {r['same']} | {'ok' if r['ok'] else 'FAILED'} |",
             flush=True,
         )
     return 0

@@ -49,7 +49,7 @@ def main() -> None:
     xs = np.asarray(xs)
     st = ctrl.state
     tail = xs[int(0.9 * len(xs)) :]
-    print(f"t = {env.t:.3f} s, terminated = {terminated}")
+    print(f"t = {env.t:.3f} s, terminated = {terminated}; {ctrl.observer} ESO, {ctrl.backend} step")
     print(f"return (= -J with the applied u) = {ret:.6f}")
     print(f"x(t_final) = {xs[-1]}, max|x| over the last 10% = {np.abs(tail).max(axis=0)}")
     print(f"theta_c = {st.theta_c}  (ideal [1.5, 2, 1])")

@@ -232,6 +232,22 @@ def test_discrete_eso_keeps_example1_in_X_at_50_ms(example1):
     assert (2.5 > sample_limit("discrete", 3)) == any("ω_o·h = 2.5" in w for w in r.warnings)
 
 
+@pytest.mark.parametrize("h", [0.01, 0.05])
+def test_a_sample_time_alone_gives_the_discrete_eso_and_the_continuous_cost(
+    example1, example1_run, h
+):
+    """Issue 27: `esorl run FILE --sample-time H` with nothing else set (run_sampled with the
+    experiment's defaults) uses the discrete ESO; on Example 1 over 20 s it ends "ok" with J
+    within 2 % of the continuous loop's at h = 10 and 50 ms (measured 0.987 and 1.011 of 15.451,
+    benchmarks/bench_sampled_default.py), where the held ESO ran away at 50 ms (issue 27)."""
+    assert example1.loop.observer == "discrete"
+    r = esorl.run_sampled(example1, sample_time=h)
+    assert r.meta["observer"] == "discrete"
+    J, Jc = float(r.summary()["J"]), float(example1_run.summary()["J"])
+    assert r.status == "ok"
+    assert abs(J / Jc - 1.0) <= 0.02
+
+
 def test_stiff_stable_plant_names_the_per_sample_step_budget(example1):
     """Issue 13: a stiff but stable plant (zero dynamics z' = -1e5 z: Tsit5 needs more than 256 steps per
     10 ms sample) used up the old hard-coded 256-step budget and read 'diverged at t = 0 s'. The
