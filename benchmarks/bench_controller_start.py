@@ -3,7 +3,9 @@ first step <= 1 s): cold (traces and compiles), from the persistent compile cach
 loads the executable: ``ESORL_EXPORT_CACHE=0``), and from both caches (loads the trace kept by
 :mod:`esorl._base.export_cache` and the executable).
 
-Run ``python benchmarks/bench_controller_start.py [held|discrete|gym|gym-nan ...] [--repeats K]``
+Run ``python benchmarks/bench_controller_start.py [held|discrete|held-jax|discrete-jax|gym|gym-nan
+...] [--repeats K]`` (``held``, ``discrete``: the Controller's default backend, the C step where a
+compiler is found, whose library the cache keeps too, esorl._loops.cstep; ``-jax``: the JAX step)
 (``gym-nan``: the PlantEnv with ``EQX_ON_ERROR=nan``; in equinox's default mode, ``raise``, the
 plant's diffrax solve holds a host callback, so neither cache can keep it and its first step
 traces and compiles). Each repeat uses two
@@ -34,7 +36,8 @@ if sys.argv[3] == "gym":
     env.reset(seed=0)
     step = lambda k: env.step([0.1 * k])
 else:
-    ctrl = esorl.Controller.from_toml(sys.argv[2], observer=sys.argv[3])
+    obs, _, backend = sys.argv[3].partition("-")
+    ctrl = esorl.Controller.from_toml(sys.argv[2], observer=obs, backend=backend or "auto")
     step = lambda k: ctrl.step(1.5 - 0.01 * k, 1e-3 * (1 + k))
 t1, c1 = time.perf_counter(), time.process_time()
 step(0)
@@ -47,8 +50,8 @@ print(json.dumps(dict(build=t1 - t0, first=t2 - t1, first_cpu=c2 - c1, second=t3
 
 def child(cache: str, what: str, export: bool) -> dict:
     env = {**os.environ, "ESORL_EXPORT_CACHE": "1" if export else "0"}
-    if what.endswith("-nan"):  # equinox's checks as NaN: no host callback, so the step is cached
-        env["EQX_ON_ERROR"], what = "nan", what.removesuffix("-nan")
+    if what == "gym-nan":  # equinox's checks as NaN: no host callback, so the step is cached
+        env["EQX_ON_ERROR"], what = "nan", "gym"
     out = subprocess.run(
         [sys.executable, "-c", CHILD, cache, str(ROOT / "examples" / "example1.toml"), what],
         capture_output=True, text=True, check=True, env=env,
@@ -61,7 +64,7 @@ def main() -> int:
     repeats = int(sys.argv[sys.argv.index("--repeats") + 1]) if "--repeats" in sys.argv else 1
     if "--repeats" in sys.argv:
         args = [a for a in args if a != str(repeats)]
-    whats = args or ["held", "discrete", "gym", "gym-nan"]
+    whats = args or ["held", "discrete", "held-jax", "discrete-jax", "gym", "gym-nan"]
     rows: dict[tuple[str, str], list[dict]] = {}
     for _ in range(repeats):
         for what in whats:

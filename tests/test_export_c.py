@@ -264,3 +264,21 @@ def test_what_the_generator_cannot_express_is_named(example1, tmp_path):
     assert ctrl.backend == "jax" and "experiment file" in ctrl.backend_note
     with pytest.raises(esorl.ConfigError, match="backend"):
         Controller(example1.controller, example1.state0, backend="c")
+
+
+def test_a_c_controller_checkpoint_continues_bit_for_bit(example1, tmp_path):
+    """Controller.save/load on the C backend: saved at step 40, reloaded from the file alone and
+    stepped 40 more times, it returns the same u's and state (==) as the uninterrupted one."""
+    ys = [1.5 - 0.004 * k for k in range(80)]
+    a = Controller.from_toml(_config(example1))
+    assert a.backend == "c"
+    for y in ys[:40]:
+        a.step(y, H)
+    a.save(tmp_path / "c.npz")
+    b = Controller.load(tmp_path / "c.npz")
+    assert b.backend == "c" and b.t == a.t
+    ua = [a.step(y, H) for y in ys[40:]]
+    ub = [b.step(y, H) for y in ys[40:]]
+    assert ua == ub
+    assert np.array_equal(a.state.theta_c, b.state.theta_c)
+    assert np.array_equal(a.state.Gamma, b.state.Gamma)

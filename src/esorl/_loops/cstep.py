@@ -12,8 +12,9 @@ loader's source, the compiler (path, size and modification time), the expression
 experiment file, every number of the control law (:func:`esorl._base.checkpoint.law_fingerprint`),
 the initial state and the settings (law, observer scheme, actuator, sub-steps, frozen weights).
 
-The directory: ``c/`` next to the export cache (:mod:`esorl._base.export_cache`) when it is on,
-else under :func:`esorl._base.runtime.default_cache_dir`; where neither is writable (or
+The directory: ``c/`` in the compile cache's directory (:func:`esorl.enable_compile_cache`, next
+to the export cache of :mod:`esorl._base.export_cache`) when one is on, else under
+:func:`esorl._base.runtime.default_cache_dir`; where neither is writable (or
 ``ESORL_CACHE_DIR=off``), a temporary directory of this process. Libraries are compiled to a
 temporary name and renamed (atomic), so concurrent processes leave one complete file.
 """
@@ -60,7 +61,13 @@ def cache_directory() -> Path:
     from esorl._base import export_cache
 
     exp = export_cache.directory()
-    base = exp.parent if exp is not None else default_cache_dir()
+    if exp is not None:
+        base: Path | None = exp.parent
+    else:
+        import jax
+
+        jc = getattr(jax.config, "jax_compilation_cache_dir", None)  # enable_compile_cache
+        base = Path(jc) if jc else default_cache_dir()
     if base is not None:
         d = base / "c"
         try:
