@@ -156,7 +156,18 @@ def state_vector(s: Any, t: float) -> list[float]:
     """A :class:`~esorl._loops.sampled.StepState` and t as the C state vector (set_state)."""
     c = s.ctrl
     alpha = np.ravel(np.asarray(c.alpha, dtype=float))
-    parts = [np.ravel(np.asarray(a, dtype=float)) for a in (c.xhat, c.theta_v, c.theta_c, c.Gamma)]
+    parts = [np.ravel(np.asarray(a, dtype=float)) for a in c[:4]]
     vec = np.concatenate([*parts, alpha[:1] if alpha.size else np.zeros(1)])
     extra = [float(bool(s.active)), float(s.u), float(s.t_gamma), float(s.h_prev), float(t)]
     return [*vec.tolist(), *extra]
+
+
+def initial_vector(state0: ControllerState, gamma_bound: float) -> list[float]:
+    """The C state vector of :func:`esorl._loops.sampled.initial_step_state` at t = 0, in NumPy:
+    the eq. (16) indicator on while ‖Γ(0)‖ < ς1, u = 0, no freeze time, no previous sample."""
+    G = np.asarray(state0.Gamma, dtype=float)
+    active = bool(np.linalg.eigvalsh(0.5 * (G + G.T))[-1] < gamma_bound)
+    alpha = np.ravel(np.asarray(state0.alpha, dtype=float))
+    parts = [np.ravel(np.asarray(a, dtype=float)) for a in state0[:4]]
+    vec = np.concatenate([*parts, alpha[:1] if alpha.size else np.zeros(1)])
+    return [*vec.tolist(), float(active), 0.0, float("inf"), 0.0, 0.0]

@@ -586,9 +586,14 @@ class Controller(SampledShell):
     def reset(self) -> None:
         """Back to the initial state and t = 0."""
         self._jt = 0.0
-        if self._clib is not None:
-            self._clib.reset()
-        self._reset_to(initial_step_state(self.state0, float(self.law.learner.gains.gamma_bound)))
+        gb = float(self.law.learner.gains.gamma_bound)
+        if self._clib is None:
+            self._reset_to(initial_step_state(self.state0, gb))
+            return
+        # the C step: the state vector from NumPy (no JAX operation on the way to the first step)
+        self._clib.reset()
+        self._clib.set_state(cstep.initial_vector(self.state0, gb))
+        self._prev = None
 
     def _call(self, s, m, t, dt, k, last, hold):  # type: ignore[no-untyped-def]
         return _controller_step_jit(self.law, s, m, t, dt, self.actuator, k, self.observer, last,
