@@ -171,7 +171,7 @@ def test_frozen_weights_from_a_summary_and_the_cli(example1, tmp_path):
 
 def test_a_standalone_c_program_and_the_loader_without_esorl(example1, exported, tmp_path):
     """The export is usable outside Python and outside esorl: a C99 program compiled with
-    ``-std=c99 -pedantic -Wall -Werror`` against the header steps it (and gets ESORL_BAD_Y for a
+    ``-std=c99 -pedantic -Wall -Wextra -Werror`` against the header steps it (and gets ESORL_BAD_Y for a
     NaN measurement, the state unchanged), and the ctypes loader runs under ``python -S`` (no
     site-packages: no esorl, no NumPy), giving the same u bit for bit."""
     exp, d, lib = exported(_config(example1))
@@ -187,9 +187,8 @@ def test_a_standalone_c_program_and_the_loader_without_esorl(example1, exported,
     cc = compiler()
     exe = tmp_path / "main"
     subprocess.run(
-        [cc, "-std=c99", "-pedantic", "-Wall", "-Werror", "-Wno-unused-function",
-         "-Wno-unused-const-variable", "-O2", f"-I{d}", "-o", str(exe), str(main),
-         str(d / "esorl_ctrl.c"), "-lm"],
+        [cc, "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", f"-I{d}", "-o",
+         str(exe), str(main), str(d / "esorl_ctrl.c"), "-lm"],
         check=True, capture_output=True, text=True,
     )  # fmt: skip
     u, status, same, t = subprocess.run([str(exe)], capture_output=True, text=True).stdout.split()

@@ -253,16 +253,17 @@ def generate(
     active0 = bool(float(gamma_norm(jnp.asarray(state0.Gamma))) < float(k.gamma_bound))
     nsub = 0 if substeps is None else int(substeps)
     dt_max = MAX_SUBSTEPS * eps / 5.0
+    disc, pi, learn = observer == "discrete", name == "pi", not frozen
     consts = "".join(
-        [
-            _array("K_LGAIN", L),
+        [  # each array only where the template's branches use it (clean under -Wall -Wextra)
+            _array("K_LGAIN", L) if disc else "",
             _array("K_LEPS", L / eps ** np.arange(1, m + 1)),
             _array("K_MBOUND", np.asarray(eso.M, dtype=float)),
             _array("K_POINTS", np.asarray(lr.points, dtype=float)),
-            _array("K_OMEGA", omega),
-            _array("K_R2", r2),
-            _array("K_ACK_D", D - np.eye(m)),
-            _array("K_ACK_V", v),
+            _array("K_OMEGA", omega) if learn else "",
+            _array("K_R2", r2) if pi and learn else "",
+            _array("K_ACK_D", D - np.eye(m)) if disc else "",
+            _array("K_ACK_V", v) if disc else "",
             _array("K_STATE0", s0),
         ]
         + [

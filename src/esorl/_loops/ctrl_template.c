@@ -26,6 +26,7 @@ static double dot(const double *a, const double *b, int n) {
   return s;
 }
 
+#if !ESORL_FROZEN
 /* x' A x (A row-major n x n) */
 static double quad(const double *x, const double *A, int n) {
   double s = 0.0;
@@ -37,6 +38,9 @@ static double quad(const double *x, const double *A, int n) {
   return s;
 }
 
+#endif
+
+#if (ESORL_LAW_PI && !ESORL_FROZEN) || ESORL_DISCRETE
 /* Solve A x = b in place (A n x n row-major, destroyed; b becomes x): LU with partial pivoting.
  * Returns 0, or 1 for an exactly singular pivot. */
 static int lu_solve(double *A, double *b, int n, int nrhs) {
@@ -70,6 +74,9 @@ static int lu_solve(double *A, double *b, int n, int nrhs) {
   return 0;
 }
 
+#endif
+
+#if !ESORL_FROZEN
 /* The largest eigenvalue of the symmetric part of G (L x L): cyclic Jacobi rotations. */
 static double gamma_norm(const double *G) {
   enum { n = ESORL_L };
@@ -106,6 +113,7 @@ static double gamma_norm(const double *G) {
   for (int i = 1; i < n; ++i) mx = A[i * n + i] > mx ? A[i * n + i] : mx;
   return mx;
 }
+#endif
 
 /* ---------------------------------------------------------------- saturation, eq. (28) */
 static double s_sat(double nu, double eps) {
@@ -146,6 +154,7 @@ static void point_data_at(const double *x, point_data *d) {
   d->q = esorl_Q(x);
 }
 
+#if !ESORL_FROZEN
 static void terms_at(const point_data *d, const double *tv, const double *tc, const double *G,
                      point_terms *t) {
   double s = dot(d->b, tc, ESORL_L);
@@ -157,11 +166,14 @@ static void terms_at(const point_data *d, const double *tv, const double *tc, co
   t->u0 = u0;
 }
 
+#endif
+
 /* the data points' constants of eq. (15)-(17) (Learner.with_grid_cache), once at init */
 static void grid_init(esorl_ctrl_t *c) {
   for (int i = 0; i < ESORL_NP; ++i) point_data_at(K_POINTS + i * ESORL_N, &c->grid[i]);
 }
 
+#if !ESORL_FROZEN
 /* w_i: N omega_i (the paper's 1 without point weights) */
 #define WEIGHT(i) (ESORL_HAS_WEIGHTS ? (double)ESORL_NP * K_OMEGA[i] : 1.0)
 
@@ -275,6 +287,7 @@ static void learning_derivative(const esorl_ctrl_t *c, const double *xb, const d
   ds[IX_A] = 0.0;
 }
 #endif
+#endif /* !ESORL_FROZEN */
 
 /* ---------------------------------------------------------------- the controller ODE */
 /* ds/dt with y and u held; hold_xhat: the discrete scheme (only the learning laws run) */
