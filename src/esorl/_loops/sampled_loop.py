@@ -334,6 +334,12 @@ def simulate_sampled(
     ckp = checkpoint or Checkpointing()
     noise, actuator = lo.noise, lo.actuator
     if isinstance(controller, Controller):
+        if controller.frozen:
+            raise V.fail(
+                "controller", "a Controller with frozen weights",
+                "a learning one (the sampled loop runs the learning laws; step a frozen "
+                "Controller yourself)",
+            )  # fmt: skip
         law, s0 = controller.law, controller._s
         actuator = controller.actuator if actuator == Actuator() else actuator
         nsub = lo.substeps or controller.substeps_for(h)
