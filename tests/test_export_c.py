@@ -14,6 +14,7 @@ import copy
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +32,7 @@ from esorl._loops.sampled import initial_step_state, step
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler")
 
 H, T = 1e-3, 20.0
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def _config(example1, law="paper"):
@@ -204,6 +206,29 @@ def test_a_standalone_c_program_and_the_loader_without_esorl(example1, exported,
     ).stdout.split()
     assert out[1:] == ["False", "False"]
     assert float(out[0]) == float(u)
+
+
+@pytest.mark.parametrize("file", ["example1", "zoo/n4_flexible_fast"])
+def test_every_variant_compiles_clean_as_c99(file, tmp_path):
+    """Each law, observer scheme and frozen/learning variant of Example 1 and of a 4th-order plant
+    with zero dynamics is C99 without a warning (-std=c99 -pedantic -Wall -Wextra -Werror)."""
+    from esorl._config.load import read_config
+
+    cfg = read_config(EXAMPLES / f"{file}.toml")[0]
+    for law in ("paper", "pi"):
+        cfg["learning"]["law"] = law
+        exp = esorl.load_experiment(cfg)
+        for observer in ("discrete", "held"):
+            for frozen in (False, True):
+                gen = ccode.generate(
+                    exp.controller, exp.state0, cfg, observer=observer, frozen=frozen
+                )
+                d = tmp_path / f"{law}_{observer}_{frozen}"
+                ccode.write(gen, d)
+                cmd = [compiler(), "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-c",
+                       "-o", str(d / "x.o"), str(d / "esorl_ctrl.c")]  # fmt: skip
+                done = subprocess.run(cmd, capture_output=True, text=True)
+                assert done.returncode == 0, (law, observer, frozen, done.stderr[-2000:])
 
 
 def test_bad_input_leaves_the_state_untouched(example1, exported):
