@@ -504,7 +504,7 @@ class SampledCompareLoop(SampledLoop):
         assert self.baseline is not None
         return self.baseline.control(t, s)
 
-    def sample(self, c: Carry, k: Array) -> tuple[Carry, tuple[Array, Array, Array]]:
+    def sample(self, c: Carry, k: Array) -> tuple[Carry, tuple[Array, Array, Array, Array]]:
         """One sample period starting at t_k = k h (pure)."""
         bl = self.baseline
         assert bl is not None
@@ -530,7 +530,8 @@ class SampledCompareLoop(SampledLoop):
             self.plant_max_steps, rate=rate,
         )  # fmt: skip
         y = m if bl.measures == "y" else m[0]
-        return self.advance(c, cs, x1, z1, J1, result, nz, t + h), (u, u_cmd, y)
+        out = (u, u_cmd, y, self.estimate(c.cs, cs))
+        return self.advance(c, cs, x1, z1, J1, result, nz, t + h), out
 
 
 def compare_loop(

@@ -79,7 +79,8 @@ CAUSE_BUDGET, CAUSE_SOLVER, CAUSE_BOUND = 1, 2, 3
 
 
 class Record(NamedTuple):
-    """What is saved at the start of each save interval (``u``: the applied control)."""
+    """What is saved at the start of each save interval (``u``: the applied control; ``ctrl``
+    the controller at t_k as u_k was computed from it, :meth:`SampledLoop.estimate`)."""
 
     t: Array
     x: Array
@@ -188,23 +189,27 @@ class SampledLoop(AbstractLoop):
         out = jax.tree_util.tree_map(lambda n_, o_: jnp.where(ok, n_, o_), new, c)
         return out._replace(alive=ok, cause=cause)
 
-    def sample(self, c: Carry, k: Array) -> tuple[Carry, tuple[Array, Array, Array]]:
-        """One sample period starting at t_k = k h (pure)."""
+    def sample(self, c: Carry, k: Array) -> tuple[Carry, tuple[Array, Array, Array, Array]]:
+        """One sample period starting at t_k = k h (pure): the carry after it and (u_k, the
+        commanded u, y_k, x̂_k)."""
         h = self.h
         t = k * h
         law = self.controller
         nz = self.noise_at(c, k)
         y = self.plant.output(c.x) + nz
         cs, u, u_cmd = step(law, c.cs, y, t, h, self.actuator, self.substeps, self.observer)
-        if self.observer == "discrete":  # û0 from x̂_k (corrected with y_k) and Θc(t_k)
-            u0 = law.policy(c.cs.ctrl._replace(xhat=cs.ctrl.xhat))
-        else:
-            u0 = law.policy(c.cs.ctrl)
+        xhat_k = self.estimate(c.cs, cs)
+        u0 = law.policy(c.cs.ctrl._replace(xhat=xhat_k))  # û0 from x̂_k and Θc(t_k)
         x1, z1, J1, result = hold_plant_result(
             self.plant, law.learner.cost, c.x, c.z, c.J, u, jnp.stack([u, u0]), t, h, self.rtol,
             self.atol, self.plant_max_steps,
         )  # fmt: skip
-        return self.advance(c, cs, x1, z1, J1, result, nz, t + h), (u, u_cmd, y)
+        return self.advance(c, cs, x1, z1, J1, result, nz, t + h), (u, u_cmd, y, xhat_k)
+
+    def estimate(self, before: StepState, after: StepState) -> Array:
+        """x̂_k, the estimate at t_k that u_k was computed from: for the discrete ESO the one
+        corrected with y_k (the state after the step), for the held one the state before it."""
+        return after.ctrl.xhat if self.observer == "discrete" else before.ctrl.xhat
 
 
 def _empty_records(loop: SampledLoop, c: Carry, cap: int) -> Record:
@@ -248,8 +253,10 @@ def _run_chunk(loop: SampledLoop, c: Carry, k0: Array, n_outer: Array, m: Array,
             return cc2, first
 
         zero = jnp.zeros(())
-        c2, (u, u_cmd, y) = jax.lax.fori_loop(0, m, inner, (c, (zero, zero, zero)))
-        rec = Record(k * loop.h, c.x, c.z, c.J, c.cs.ctrl, u, u_cmd, y)
+        first0 = (zero, zero, zero, c.cs.ctrl.xhat)
+        c2, (u, u_cmd, y, xhat_k) = jax.lax.fori_loop(0, m, inner, (c, first0))
+        # the controller at t_k as u_k saw it: x̂_k (for the discrete ESO corrected with y_k)
+        rec = Record(k * loop.h, c.x, c.z, c.J, c.cs.ctrl._replace(xhat=xhat_k), u, u_cmd, y)
         buf = jax.tree_util.tree_map(lambda b, v: b.at[j].set(v), buf, rec)
         return c2, buf
 
