@@ -1,7 +1,7 @@
 """A real-time loop at 1 kHz (issue 27): the plant in another process, the controller paced by the
 clock, y and u exchanged over a local (Unix-domain) socket every millisecond.
 
-Run ``python benchmarks/bench_realtime.py [--seconds S] [FILE ...]`` (default 60 s each of
+Run ``python benchmarks/bench_realtime.py [--seconds S] [--rt] [FILE ...]`` (default 60 s each of
 examples/example1.toml and examples/zoo/n4_nonlinear.toml, a 4th-order plant). The plant process
 integrates the experiment's true plant (eq. 1: f, g, the zero dynamics, ω(t), printed to C by
 sympy, RK4 with 4 sub-steps a sample) over each sample with the received u held, and sends
@@ -9,8 +9,8 @@ y = x1 at the next sample time. The controller process is ``esorl.Controller.fro
 (its default: the discrete ESO, the C step when a compiler is found). Every tick t_k = t_0 + k h:
 sleep, then spin, until t_k; receive y_k; ``u = ctrl.step(y_k, h)``; send u_k. A deadline miss is
 a tick whose u_k was sent after t_k + h. The garbage collector is frozen and off during the loop
-(as a real-time Python loop would run); nothing else is tuned (no CPU pinning, no real-time
-scheduling).
+(as a real-time Python loop would run); nothing else is tuned (no CPU pinning), and with ``--rt``
+both processes ask for real-time scheduling (SCHED_FIFO, priority 50; it needs the privilege).
 
 Printed per plant: the backend, deadline misses (and the cycles that by themselves took over
 1 ms: a miss also follows every earlier overrun until the loop has caught up), the step time
@@ -121,8 +121,19 @@ void plant_advance(double *v, double u, double t, double h) {{
     return dll.plant_advance, v
 
 
-def plant_process(file: str, fd: int, workdir: str) -> None:
+def realtime_priority() -> str:
+    """SCHED_FIFO (priority 50) for this process where permitted (``--rt``): what it got."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        return "SCHED_FIFO 50"
+    except (AttributeError, OSError) as err:
+        return f"default scheduling (SCHED_FIFO refused: {err})"
+
+
+def plant_process(file: str, fd: int, workdir: str, rt: bool = False) -> None:
     """The plant process: x, z integrated by RK4 over each sample with the received u held."""
+    if rt:
+        realtime_priority()
     advance, v = make_plant(file, workdir)
     sock = socket.socket(fileno=fd)
     t, k = 0.0, 0
@@ -143,7 +154,7 @@ def _pct(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(q / 100 * len(s)))]
 
 
-def controller_loop(file: str, seconds: float) -> dict:
+def controller_loop(file: str, seconds: float, rt: bool = False) -> dict:
     import esorl
 
     ctrl = esorl.Controller.from_toml(file)
@@ -151,8 +162,10 @@ def controller_loop(file: str, seconds: float) -> dict:
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
     work = tempfile.mkdtemp(prefix="esorl-rt-")
     child = subprocess.Popen(
-        [sys.executable, __file__, "--plant", file, str(b.fileno()), work], pass_fds=[b.fileno()]
+        [sys.executable, __file__, "--plant", file, str(b.fileno()), work, *(["--rt"] * rt)],
+        pass_fds=[b.fileno()],
     )
+    sched = realtime_priority() if rt else "default scheduling"
     b.close()
     y = struct.unpack("<d", a.recv(8))[0]  # the plant is up: y_0
     K = int(round(seconds / H))
@@ -186,6 +199,8 @@ def controller_loop(file: str, seconds: float) -> dict:
             busy += end - start > period
     finally:
         gc.enable()
+        if rt and sched.startswith("SCHED_FIFO"):  # the offline loop below runs flat out
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     recv(8)  # y_K
     send(pack("<dd", 0.0, math.nan))
     data = recv(8 * 64)
@@ -204,7 +219,7 @@ def controller_loop(file: str, seconds: float) -> dict:
         "file": Path(file).stem, "backend": ctrl.backend, "K": K, "misses": misses,
         "step": (us(steps, 50), us(steps, 99), max(steps) / 1e3),
         "late": (us(late, 99), max(late) / 1e3), "cycle": (us(cycle, 99), max(cycle) / 1e3),
-        "xT": xT, "J": v[-1], "same": list(v) == list(w), "busy": busy,
+        "xT": xT, "J": v[-1], "same": list(v) == list(w), "busy": busy, "sched": sched,
         "ok": math.isfinite(v[-1]) and xT < 0.05 and list(v) == list(w),
     }  # fmt: skip
 
@@ -212,13 +227,14 @@ def controller_loop(file: str, seconds: float) -> dict:
 def main() -> int:
     if "--plant" in sys.argv:
         i = sys.argv.index("--plant")
-        plant_process(sys.argv[i + 1], int(sys.argv[i + 2]), sys.argv[i + 3])
+        plant_process(sys.argv[i + 1], int(sys.argv[i + 2]), sys.argv[i + 3], "--rt" in sys.argv)
         return 0
     seconds = float(sys.argv[sys.argv.index("--seconds") + 1]) if "--seconds" in sys.argv else 60
     files = [a for a in sys.argv[1:] if a.endswith(".toml")] or [
         str(ROOT / "examples" / "example1.toml"), str(ROOT / "examples/zoo/n4_nonlinear.toml")
     ]  # fmt: skip
     print(f"1 kHz for {seconds:g} s; cores: {os.cpu_count()}; load: {os.getloadavg()}")
+    sched_note = []
     print(
         "| plant | backend | ticks | deadline misses (cycles over 1 ms) | "
         "step median / p99 / max (µs) | "
@@ -226,7 +242,7 @@ def main() -> int:
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for f in files:
-        r = controller_loop(f, seconds)
+        r = controller_loop(f, seconds, "--rt" in sys.argv)
         s, lt, cy = r["step"], r["late"], r["cycle"]
         print(
             f"| {r['file']} | {r['backend']} | {r['K']} | {r['misses']} ({r['busy']}) | "
@@ -235,6 +251,8 @@ def main() -> int:
             f"{r['xT']:.2e} | {r['J']:.6g} | {r['same']} | {'ok' if r['ok'] else 'FAILED'} |",
             flush=True,
         )
+        sched_note.append(f"{r['file']}: {r['sched']}")
+    print("scheduling: " + "; ".join(sched_note))
     return 0
 
 
