@@ -45,10 +45,13 @@ import numpy as np
 
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
+from esorl._base.expressions import parse, symbol_names
 from esorl._base.options import Actuator
+from esorl._config.experiment import _constants
+from esorl._config.load import load_experiment
 from esorl._core import discrete_observer as dso
 from esorl._core.controller import ControlLaw, ControllerState
-from esorl._core.learning import gamma_norm
+from esorl._core.learning import PI_LYAPUNOV_MARGIN, gamma_norm
 
 TEMPLATE = Path(__file__).with_name("ctrl_template.c")
 LOADER = Path(__file__).with_name("ctrl_loader.py")
@@ -108,9 +111,6 @@ def expressions(config: dict[str, Any] | None, n: int) -> dict[str, Any]:
             "expected one built from an experiment file (Controller.from_toml), whose f0, g0, Q "
             "and basis are expressions the C generator can print"
         )
-    from esorl._base.expressions import parse, symbol_names
-    from esorl._config.experiment import _constants
-
     xs = symbol_names("x", n)
     P = config.get("plant", {})
     zs = symbol_names("z", len(P.get("zero_dynamics", []) or []))
@@ -326,8 +326,6 @@ def generate(
 
 
 def _pi_margin() -> float:
-    from esorl._core.learning import PI_LYAPUNOV_MARGIN
-
     return float(PI_LYAPUNOV_MARGIN)
 
 
@@ -439,8 +437,6 @@ def export(
     initial ones or those of ``weights`` (a run's ``summary.json``). Returns the generated code
     and the files written (esorl_ctrl.h, .c, .json and the ctypes loader esorl_ctrl.py).
     """
-    from esorl._config.load import load_experiment
-
     exp = load_experiment(source)
     if weights is not None and not frozen:
         raise V.fail("--weights", str(weights), "--frozen too (the weights of a fixed policy)")

@@ -32,11 +32,14 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from esorl._base import checkpoint as ck
+from esorl._base import export_cache
 from esorl._base.options import Actuator
 from esorl._base.runtime import default_cache_dir
+from esorl._config.experiment import _expression_fields
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._loops import ccode
 from esorl._loops.ctrl_loader import FLAGS, EsorlController, compiler
@@ -58,14 +61,10 @@ def _tempdir() -> Path:
 
 def cache_directory() -> Path:
     """Where compiled controllers are kept (module notes)."""
-    from esorl._base import export_cache
-
     exp = export_cache.directory()
     if exp is not None:
         base: Path | None = exp.parent
     else:
-        import jax
-
         jc = getattr(jax.config, "jax_compilation_cache_dir", None)  # enable_compile_cache
         base = Path(jc) if jc else default_cache_dir()
     if base is not None:
@@ -89,8 +88,6 @@ def key(
     cc: str,
 ) -> str:  # fmt: skip
     """The cache key of a controller's library (module notes)."""
-    from esorl._config.experiment import _expression_fields
-
     h = hashlib.sha256(b"ESORL-C-1\n")
     for p in (ccode.TEMPLATE, Path(ccode.__file__), ccode.LOADER):
         h.update(p.read_bytes())
