@@ -107,7 +107,10 @@ def compile_library(source_dir: Path, out: Path, cc: str) -> Path:
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     cmd = [cc, *FLAGS, "-o", str(tmp), str(source_dir / "esorl_ctrl.c"), "-lm"]
     try:
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        try:
+            done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        except subprocess.TimeoutExpired:
+            raise Unavailable(f"the C compiler ({cc}) took over 300 s") from None
         if done.returncode != 0:
             raise Unavailable(f"the C compiler failed ({cc}): {done.stderr.strip()[-400:]}")
         os.replace(tmp, out)

@@ -524,7 +524,7 @@ class Controller(SampledShell):
                     substeps=self.substeps, frozen=frozen,
                 )  # fmt: skip
                 self.backend, self.backend_note = "c", "the compiled C step (esorl._loops.cstep)"
-            except (cstep.Unavailable, ExportError) as err:
+            except (cstep.Unavailable, ExportError, OSError) as err:  # (OSError: dlopen, disk)
                 if backend == "c":
                     raise V.fail("backend", backend, f"a C step that builds ({err})") from None
                 self.backend_note = f"the JAX step: no C step ({err})"
