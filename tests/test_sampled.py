@@ -36,7 +36,7 @@ def continuous(example1):
 
 @pytest.fixture(scope="module")
 def sampled(example1):
-    def run(h, noise=Noise(), actuator=Actuator()):
+    def run(h, noise=Noise(), actuator=Actuator(), observer="discrete"):
         return simulate_sampled(
             example1.plant,
             example1.controller,
@@ -45,7 +45,7 @@ def sampled(example1):
             h,
             T_SHORT,
             state0=example1.state0,
-            loop=LoopOptions(noise=noise, actuator=actuator),
+            loop=LoopOptions(noise=noise, actuator=actuator, observer=observer),
         )
 
     return run
@@ -158,16 +158,22 @@ def test_actuator_limits_and_the_eso_sees_the_saturated_u(example1):
 
 
 def test_sampled_loop_converges_to_the_continuous_loop(sampled, continuous):
-    """max_t |x_h - x_cont| shrinks as h -> 0 (h = 5, 2.5, 1.25 ms; ε = 0.02: poles at -50)."""
-    diffs = []
-    for h in (5e-3, 2.5e-3, 1.25e-3):
-        r = sampled(h)
-        assert r.ok
-        assert np.allclose(r.series["t"], continuous.series["t"])
-        diffs.append(float(np.abs(r.series["x"] - continuous.series["x"]).max()))
-    assert diffs[0] > diffs[1] > diffs[2]
-    assert diffs[2] < 1e-2
-    assert diffs[0] / diffs[1] > 1.8 and diffs[1] / diffs[2] > 1.8  # at least first order
+    """max_t |x_h - x_cont| shrinks as h -> 0 (h = 5, 2.5, 1.25 ms; ε = 0.02: poles at -50): at
+    first order with the held ESO (measured 0.095, 0.023, 0.0061), and with the discrete ESO
+    (the default) it is smaller at every h (0.011, 0.0066, 0.0048)."""
+    diffs = {}
+    for observer in ("held", "discrete"):
+        d = diffs[observer] = []
+        for h in (5e-3, 2.5e-3, 1.25e-3):
+            r = sampled(h, observer=observer)
+            assert r.ok
+            assert np.allclose(r.series["t"], continuous.series["t"])
+            d.append(float(np.abs(r.series["x"] - continuous.series["x"]).max()))
+        assert d[0] > d[1] > d[2]
+        assert d[2] < 1e-2
+    held, disc = diffs["held"], diffs["discrete"]
+    assert held[0] / held[1] > 1.8 and held[1] / held[2] > 1.8  # at least first order
+    assert all(a < b for a, b in zip(disc, held, strict=True))
 
 
 def test_noise_is_seeded_white_or_band_limited(sampled):
@@ -224,6 +230,22 @@ def test_discrete_eso_keeps_example1_in_X_at_50_ms(example1):
     from esorl._core.discrete_observer import sample_limit
 
     assert (2.5 > sample_limit("discrete", 3)) == any("ω_o·h = 2.5" in w for w in r.warnings)
+
+
+@pytest.mark.parametrize("h", [0.01, 0.05])
+def test_a_sample_time_alone_gives_the_discrete_eso_and_the_continuous_cost(
+    example1, example1_run, h
+):
+    """Issue 27: `esorl run FILE --sample-time H` with nothing else set (run_sampled with the
+    experiment's defaults) uses the discrete ESO; on Example 1 over 20 s it ends "ok" with J
+    within 2 % of the continuous loop's at h = 10 and 50 ms (measured 0.987 and 1.011 of 15.451,
+    benchmarks/bench_sampled_default.py), where the held ESO ran away at 50 ms (issue 27)."""
+    assert example1.loop.observer == "discrete"
+    r = esorl.run_sampled(example1, sample_time=h)
+    assert r.meta["observer"] == "discrete"
+    J, Jc = float(r.summary()["J"]), float(example1_run.summary()["J"])
+    assert r.status == "ok"
+    assert abs(J / Jc - 1.0) <= 0.02
 
 
 def test_stiff_stable_plant_names_the_per_sample_step_budget(example1):

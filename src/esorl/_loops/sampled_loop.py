@@ -34,7 +34,7 @@ from jax import Array
 
 from esorl._base import checkpoint as ck
 from esorl._base import validate as V
-from esorl._base.options import Actuator, LoopOptions, SolverOptions
+from esorl._base.options import DEFAULT_OBSERVER, Actuator, LoopOptions, SolverOptions
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.discrete_observer import sample_time_warning
 from esorl._loops.interface import AbstractLoop, law_monitors
@@ -79,7 +79,8 @@ CAUSE_BUDGET, CAUSE_SOLVER, CAUSE_BOUND = 1, 2, 3
 
 
 class Record(NamedTuple):
-    """What is saved at the start of each save interval (``u``: the applied control)."""
+    """What is saved at the start of each save interval (``u``: the applied control; ``ctrl``
+    the controller at t_k as u_k was computed from it, :meth:`SampledLoop.estimate`)."""
 
     t: Array
     x: Array
@@ -149,7 +150,7 @@ class SampledLoop(AbstractLoop):
     substeps: Array  # traced (an int64 scalar): any sub-step count runs the same compiled loop
     rtol: float = eqx.field(static=True)
     atol: float = eqx.field(static=True)
-    observer: str = eqx.field(static=True, default="held")
+    observer: str = eqx.field(static=True, default=DEFAULT_OBSERVER)
     plant_max_steps: int = eqx.field(static=True, default=4096)
 
     def control(self, t: Array, s: LoopState) -> Array:
@@ -188,23 +189,27 @@ class SampledLoop(AbstractLoop):
         out = jax.tree_util.tree_map(lambda n_, o_: jnp.where(ok, n_, o_), new, c)
         return out._replace(alive=ok, cause=cause)
 
-    def sample(self, c: Carry, k: Array) -> tuple[Carry, tuple[Array, Array, Array]]:
-        """One sample period starting at t_k = k h (pure)."""
+    def sample(self, c: Carry, k: Array) -> tuple[Carry, tuple[Array, Array, Array, Array]]:
+        """One sample period starting at t_k = k h (pure): the carry after it and (u_k, the
+        commanded u, y_k, x̂_k)."""
         h = self.h
         t = k * h
         law = self.controller
         nz = self.noise_at(c, k)
         y = self.plant.output(c.x) + nz
         cs, u, u_cmd = step(law, c.cs, y, t, h, self.actuator, self.substeps, self.observer)
-        if self.observer == "discrete":  # û0 from x̂_k (corrected with y_k) and Θc(t_k)
-            u0 = law.policy(c.cs.ctrl._replace(xhat=cs.ctrl.xhat))
-        else:
-            u0 = law.policy(c.cs.ctrl)
+        xhat_k = self.estimate(c.cs, cs)
+        u0 = law.policy(c.cs.ctrl._replace(xhat=xhat_k))  # û0 from x̂_k and Θc(t_k)
         x1, z1, J1, result = hold_plant_result(
             self.plant, law.learner.cost, c.x, c.z, c.J, u, jnp.stack([u, u0]), t, h, self.rtol,
             self.atol, self.plant_max_steps,
         )  # fmt: skip
-        return self.advance(c, cs, x1, z1, J1, result, nz, t + h), (u, u_cmd, y)
+        return self.advance(c, cs, x1, z1, J1, result, nz, t + h), (u, u_cmd, y, xhat_k)
+
+    def estimate(self, before: StepState, after: StepState) -> Array:
+        """x̂_k, the estimate at t_k that u_k was computed from: for the discrete ESO the one
+        corrected with y_k (the state after the step), for the held one the state before it."""
+        return after.ctrl.xhat if self.observer == "discrete" else before.ctrl.xhat
 
 
 def _empty_records(loop: SampledLoop, c: Carry, cap: int) -> Record:
@@ -248,8 +253,10 @@ def _run_chunk(loop: SampledLoop, c: Carry, k0: Array, n_outer: Array, m: Array,
             return cc2, first
 
         zero = jnp.zeros(())
-        c2, (u, u_cmd, y) = jax.lax.fori_loop(0, m, inner, (c, (zero, zero, zero)))
-        rec = Record(k * loop.h, c.x, c.z, c.J, c.cs.ctrl, u, u_cmd, y)
+        first0 = (zero, zero, zero, c.cs.ctrl.xhat)
+        c2, (u, u_cmd, y, xhat_k) = jax.lax.fori_loop(0, m, inner, (c, first0))
+        # the controller at t_k as u_k saw it: x̂_k (for the discrete ESO corrected with y_k)
+        rec = Record(k * loop.h, c.x, c.z, c.J, c.cs.ctrl._replace(xhat=xhat_k), u, u_cmd, y)
         buf = jax.tree_util.tree_map(lambda b, v: b.at[j].set(v), buf, rec)
         return c2, buf
 
@@ -307,8 +314,8 @@ def simulate_sampled(
         Initial controller state of a law.
     loop : LoopOptions, optional
         Sub-steps (default: enough for h/substeps <= ε/5), measurement noise on y and actuator
-        limits (default none), the observer scheme (``"held"``, default, or ``"discrete"``: the
-        exact discrete ESO, :mod:`esorl._core.discrete_observer`) and the plant solver's step
+        limits (default none), the observer scheme (``"discrete"``, default: the exact discrete
+        ESO, :mod:`esorl._core.discrete_observer`; or ``"held"``) and the plant solver's step
         budget per sample ``plant_max_steps`` (default 4096; a run that uses it up stops with a
         status that names it): the ``[loop]`` table.
     options : SolverOptions
@@ -334,10 +341,16 @@ def simulate_sampled(
     ckp = checkpoint or Checkpointing()
     noise, actuator = lo.noise, lo.actuator
     if isinstance(controller, Controller):
+        if controller.frozen:
+            raise V.fail(
+                "controller", "a Controller with frozen weights",
+                "a learning one (the sampled loop runs the learning laws; step a frozen "
+                "Controller yourself)",
+            )  # fmt: skip
         law, s0 = controller.law, controller._s
         actuator = controller.actuator if actuator == Actuator() else actuator
         nsub = lo.substeps or controller.substeps_for(h)
-        observer = controller.observer if lo.observer == "held" else lo.observer
+        observer = controller.observer if lo.observer == DEFAULT_OBSERVER else lo.observer
     else:
         law = controller
         cs0 = law.init_state() if state0 is None else state0
