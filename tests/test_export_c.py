@@ -139,6 +139,38 @@ def test_the_c_controller_follows_the_jax_controller_step_by_step(example1, law,
     assert c.t == j.t
 
 
+def test_a_preconditioned_law_runs_in_c_as_in_jax(tmp_path):
+    """``[learning] precondition``: the law's basis is φ̃_j = φ_j / s_j (Section "remedy" of
+    docs/learning.md) and its weights Θ̃ = s Θ; the C step writes φ̃ (not the file's φ) and
+    follows the JAX step, and the controller reports Θ in the original basis both ways; a frozen
+    export given Θ in the original basis (a run's summary.json) holds Θ̃ = s Θ."""
+    text = (
+        (EXAMPLES / "example2.toml")
+        .read_text()
+        .replace("Gamma0 = 100", "Gamma0 = 100\nprecondition = true")
+    )
+    file = tmp_path / "ex2_pre.toml"
+    file.write_text(text)
+    c = Controller.from_toml(file, backend="c")
+    j = Controller.from_toml(file, backend="jax")
+    assert (c.backend, j.backend) == ("c", "jax") and c.weight_scale is not None
+    d = 0.0
+    for k in range(300):
+        y = float(0.8 * math.sin(3e-3 * k))
+        d = max(d, abs(c.step(y, H) - j.step(y, H)))
+    assert d < 1e-9
+    assert np.abs(c.state.theta_c - j.state.theta_c).max() < 1e-10
+    exp = esorl.load_experiment(file)
+    theta = np.arange(1.0, 7.0)  # weights in the original basis
+    gen = ccode.generate(exp.controller, exp.state0, exp.config, frozen=True, theta_c=theta)
+    ccode.write(gen, tmp_path / "frozen")
+    frozen = build(tmp_path / "frozen")
+    scale = np.asarray(exp.remedy["scale"])
+    m, l = exp.controller.n + 1, exp.controller.learner.size
+    held = np.asarray(EsorlController(frozen).get_state()[m + l : m + 2 * l])
+    assert np.allclose(held, scale * theta, rtol=1e-15)
+
+
 def _s(nu, eps):
     """s(ν) of Section III-A, written out."""
     a = abs(nu)

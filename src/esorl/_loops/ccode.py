@@ -43,12 +43,14 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from esorl._base import outputs
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._base.expressions import parse, symbol_names
 from esorl._base.options import Actuator
 from esorl._config.experiment import _constants
 from esorl._config.load import load_experiment
+from esorl._config.remedy import ScaledPhi
 from esorl._core import discrete_observer as dso
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import PI_LYAPUNOV_MARGIN, gamma_norm
@@ -195,7 +197,8 @@ def generate(
         Fixed weights: no learning on the target, u = û0(x̄, Θc) - x̄_{n+1}/g0(x̄) with Θc fixed.
     theta_c : array, optional
         The fixed actor weights of a frozen export (default: the initial Θc), e.g. a run's
-        ``summary.json`` ``theta_c``.
+        ``summary.json`` ``theta_c``, in the original basis (with ``[learning] precondition`` the
+        law's basis is φ̃_j = φ_j / s_j and they are scaled to Θ̃_j = s_j Θ_j).
     """
     import sympy as sp
 
@@ -212,6 +215,11 @@ def generate(
     n, l, m = law.n, lr.size, law.n + 1
     N = int(lr.points.shape[0])
     ex = expressions(config, n)
+    if isinstance(lr.basis.phi, ScaledPhi):  # [learning] precondition: the law's φ̃_j = φ_j / s_j
+        ex["basis"] = [
+            e / sp.Float(repr(float(sj)), 17)
+            for e, sj in zip(ex["basis"], lr.basis.phi.scale, strict=False)
+        ]
     if len(ex["basis"]) != l:
         raise ExportError(
             f"[learning] basis: got {len(ex['basis'])} expressions; the law has l = {l}"
@@ -241,6 +249,8 @@ def generate(
     tc = np.asarray(state0.theta_c, dtype=float)
     if theta_c is not None:
         tc = V.vector("theta_c", theta_c, l, what="one actor weight per basis function")
+        if isinstance(lr.basis.phi, ScaledPhi):  # given in the original basis: Θ̃_j = s_j Θ_j
+            tc = tc * np.asarray(lr.basis.phi.scale, dtype=float)
     alpha = np.asarray(state0.alpha, dtype=float).ravel()
     s0 = np.concatenate(
         [np.asarray(state0.xhat, float), np.asarray(state0.theta_v, float), tc,
@@ -396,7 +406,8 @@ void esorl_ctrl_set_state(esorl_ctrl_t *c, const double *in);
 
 
 def write(gen: Generated, out: Path) -> list[Path]:
-    """Write esorl_ctrl.h, esorl_ctrl.c, esorl_ctrl.json and the ctypes loader esorl_ctrl.py."""
+    """Write esorl_ctrl.h, esorl_ctrl.c, esorl_ctrl.json and the ctypes loader esorl_ctrl.py, each
+    file all-or-nothing (:mod:`esorl._base.outputs`)."""
     out.mkdir(parents=True, exist_ok=True)
     files = {
         "esorl_ctrl.h": gen.header,
@@ -404,12 +415,7 @@ def write(gen: Generated, out: Path) -> list[Path]:
         "esorl_ctrl.json": json.dumps(gen.meta, indent=2) + "\n",
         "esorl_ctrl.py": LOADER.read_text(encoding="utf-8"),
     }
-    paths = []
-    for fname, text in files.items():
-        p = out / fname
-        p.write_text(text, encoding="utf-8")
-        paths.append(p)
-    return paths
+    return [outputs.write_text(out / fname, text) for fname, text in files.items()]
 
 
 def read_weights(path: Path, l: int) -> np.ndarray:
