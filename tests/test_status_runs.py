@@ -225,8 +225,12 @@ def test_the_assessment_is_one_function_for_runs_and_members(unstable):
     exp = esorl.load_experiment(UNSTABLE)
     loop = ClosedLoop(exp.plant, exp.controller)
     s = unstable.series
-    v = assess(loop, "ok", s["t"], s["x"], exp.set_box, s["theta_v"][-1], s["theta_c"][-1])
+    v = assess(
+        loop, "ok", s["t"], s["x"], exp.set_box, s["theta_v"][-1], s["theta_c"][-1], z=s["z"],
+        xhat=s["xhat"], u=s["u"], theta_ref=exp.theta_ref,
+    )  # fmt: skip
     assert v.status == unstable.status and v.warnings == unstable.warnings
+    assert [f.as_dict() for f in v.failures] == unstable.failures
 
 
 # --- strict JSON ------------------------------------------------------------------------------
@@ -367,7 +371,10 @@ def test_example1_without_M_warns_of_the_peaking_with_its_numbers():
     res = esorl.run(esorl.load_experiment(_example1(0.5, observer={"M": None})))
     s = res.summary()
     assert s["status"] == "ok"
-    assert len(s["warnings"]) == 2 and s["warnings"][0].startswith("x left X and came back")
+    assert len(s["warnings"]) == 3 and s["warnings"][0].startswith("x left X and came back")
+    # a 0.5 s run has not learned yet: with [reference] the miss is a warning (issue 26, item 4)
+    assert s["warnings"][2].startswith("the learned weights miss the reference: ")
+    assert s["theta_err_rel"] > 0.01 and not s["converged"] and not s["weights_converged"]
     peak = s["warnings"][1]
     assert peak.startswith("the ESO's peaking reaches the plant: max|x_2 - x̂_2| = ")
     assert "max|x| = 19 at t = " in peak and "max|u| = 829 at t = " in peak

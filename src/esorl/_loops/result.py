@@ -21,8 +21,16 @@ from jax import Array
 from esorl._base.export_cache import cached_jit
 from esorl._base.options import SolverOptions
 from esorl._loops.interface import AbstractLoop
-from esorl._loops.status import CHECK_KEYS, assess, converged, set_excursions, solver_status
+from esorl._loops.status import (
+    CHECK_KEYS,
+    assess,
+    converged,
+    set_excursions,
+    solver_failure,
+    weights_converged,
+)
 from esorl._loops.types import LoopState, RawSolution
+from esorl._loops.verdicts import Failure
 
 #: Time series stored in the NPZ file (name -> description).
 SERIES = {
@@ -170,6 +178,8 @@ class SimulationResult:
     meta: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     checks: dict[str, Any] = field(default_factory=dict)
+    #: the failures as data (``summary.json``'s ``failures``: kind, t, value, ...)
+    failures: list[dict[str, Any]] = field(default_factory=list)
 
     def __getattr__(self, key: str) -> np.ndarray:
         series = self.__dict__.get("series", {})
@@ -187,7 +197,7 @@ class SimulationResult:
         loop: AbstractLoop,
         series: dict[str, np.ndarray],
         *,
-        status: str,
+        status: str | Failure | None,
         t_end: float,
         t_final: float,
         wall_s: float,
@@ -196,18 +206,22 @@ class SimulationResult:
         theta_ref: Any = None,
         set_box: Any = None,
         name: str = "run",
+        measurement: float = 0.0,
     ) -> SimulationResult:
         """A result from the series of a run of ``loop`` (:func:`loop_series`) and its outcome.
 
-        ``status``: the solver's (:func:`~esorl._loops.status.solver_status`); the result's status
-        adds the checks of :func:`~esorl._loops.status.assess` (the set X, the learned policy).
-        ``t_gamma``: the time Γ froze (eq. 16), ``inf`` if it never did.
+        ``status``: the solver's (:func:`~esorl._loops.status.solver_failure`, None: finished, or
+        its words); the result's status adds the checks of :func:`~esorl._loops.status.assess`
+        (the set X, the observer's health, the learned policy). ``t_gamma``: the time Γ froze
+        (eq. 16), ``inf`` if it never did. ``measurement``: a bound on the error of the measured
+        ``y_meas`` (a sampled loop's noise and hold), for the observer's health.
         """
         lr = loop.controller.learner
         box = None if set_box is None else np.asarray(set_box, dtype=float)
         verdict = assess(
             loop, status, series["t"], series["x"], box, series["theta_v"][-1],
             series["theta_c"][-1], z=series["z"], xhat=series["xhat"], u=series.get("u"),
+            y=series.get("y_meas"), measurement=measurement, theta_ref=theta_ref,
         )  # fmt: skip
         return cls(
             series=series,
@@ -224,6 +238,7 @@ class SimulationResult:
             name=name,
             warnings=verdict.warnings,
             checks=verdict.checks,
+            failures=[f.as_dict() for f in verdict.failures],
         )
 
     @classmethod
@@ -245,7 +260,7 @@ class SimulationResult:
         valid = ts <= t_end + 1e-12
         series = loop_series(loop, ts, zero_after_stop(raw.ys, valid), int(valid.sum()))
         return cls.from_series(
-            loop, series, status=solver_status(loop, raw, t_end, t_final, opts), t_end=t_end,
+            loop, series, status=solver_failure(loop, raw, t_end, t_final, opts), t_end=t_end,
             t_final=t_final, wall_s=wall_s, n_steps=int(raw.num_steps),
             t_gamma=float(raw.t_gamma), theta_ref=theta_ref, set_box=set_box, name=name,
         )  # fmt: skip
@@ -304,6 +319,7 @@ class SimulationResult:
         out: dict[str, Any] = {
             "name": self.name,
             "status": self.status,
+            "failures": [dict(f) for f in self.failures],
             "warnings": list(self.warnings),
             "t_final": self.t_final,
             "t_end": self.t_end,
@@ -314,6 +330,7 @@ class SimulationResult:
             "theta_err_rel": None if err is None else float(err[-1] / self._ref_scale()),
             "t_converged_1pct": self.convergence_time(0.01),
             "converged": self.converged(),
+            "weights_converged": self.weights_converged(),
             "basis": list(self.basis_names),
             "x_final": s["x"][-1].tolist(),
             "x_absmax_last_10pct": np.abs(s["x"][last]).max(axis=0).tolist(),
@@ -337,12 +354,19 @@ class SimulationResult:
         out.update(self.meta)
         return out
 
-    def converged(self) -> bool:
-        """Learned: both checks of the policy hold and Θc is within 1 % of Θ* (without a
-        reference: the grid Bellman error is small), see :func:`esorl._loops.status.converged`."""
+    def _err_rel(self) -> float | None:
         err = self.theta_error()
-        rel = None if err is None else float(err[-1] / self._ref_scale())
-        return converged(self.checks, rel)
+        return None if err is None else float(err[-1] / self._ref_scale())
+
+    def converged(self) -> bool:
+        """The run worked: the status is ``"ok"`` and the weights converged
+        (:meth:`weights_converged`), see :func:`esorl._loops.status.converged`."""
+        return converged(self.checks, self._err_rel(), self.status)
+
+    def weights_converged(self) -> bool:
+        """The learning's own verdict: both checks of the policy hold and Θc is within 1 % of Θ*
+        (without a reference: the grid Bellman error is small), whatever the status."""
+        return weights_converged(self.checks, self._err_rel())
 
     # --- persistence -------------------------------------------------------------------------
     def save(self, directory: str | Path) -> Path:
@@ -392,6 +416,7 @@ class SimulationResult:
             meta={k: v for k, v in summ.items() if k not in known and k not in cls._computed()},
             warnings=list(summ.get("warnings", [])),
             checks={k: summ.get(k) for k in CHECK_KEYS},
+            failures=list(summ.get("failures", [])),
         )
 
     @staticmethod
@@ -407,6 +432,8 @@ class SimulationResult:
             "x_left_set_at",
             "warnings",
             "converged",
+            "weights_converged",
+            "failures",
             *CHECK_KEYS,
             "u_absmax",
             "a4_min",

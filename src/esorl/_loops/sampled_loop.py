@@ -37,6 +37,7 @@ from esorl._base import validate as V
 from esorl._base.options import Actuator, LoopOptions, SolverOptions
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.discrete_observer import sample_time_warning
+from esorl._core.observer_bounds import NOISE_SIGMAS
 from esorl._loops.interface import AbstractLoop, law_monitors
 from esorl._loops.plants import PlantLike
 from esorl._loops.result import SimulationResult, loop_series
@@ -50,6 +51,7 @@ from esorl._loops.sampled import (
 from esorl._loops.sampled_checkpoint import Checkpointing, load_loop, save_loop
 from esorl._loops.simulate import initial_loop_state
 from esorl._loops.types import LoopState
+from esorl._loops.verdicts import Failure, Kind
 
 #: Save intervals per compiled call when no checkpoints are written.
 CHUNK = 128
@@ -412,17 +414,34 @@ def _final_record(loop: SampledLoop, c: Carry, t: float) -> Record:
     return Record(jnp.asarray(t), c.x, c.z, c.J, c.cs.ctrl, u, u_cmd, loop.plant.output(c.x))
 
 
-def _stopped(loop: SampledLoop, cause: int, t_end: float) -> str:
-    """The status of a sampled run that stopped at ``t_end``, naming the cause."""
+def stop_failure(loop: SampledLoop, cause: int, t_end: float) -> Failure:
+    """The failure of a sampled run that stopped at ``t_end``, naming the cause."""
     if cause == CAUSE_BUDGET:
-        return (
+        text = (
             f"plant solver stopped at t = {t_end:.4g} s (sampled loop): the step budget of "
             f"{loop.plant_max_steps} steps per sample was used up in the sample starting there "
             f"(a stiff plant or too long a sample: raise [loop] plant_max_steps)"
         )
+        return Failure(Kind.PLANT_SOLVER_STOPPED, text, t_end, None,
+                       {"plant_max_steps": loop.plant_max_steps})  # fmt: skip
     if cause == CAUSE_SOLVER:
-        return f"plant solver failed at t = {t_end:.4g} s (sampled loop)"
-    return f"diverged at t = {t_end:.4g} s (sampled loop)"
+        text = f"plant solver failed at t = {t_end:.4g} s (sampled loop)"
+        return Failure(Kind.PLANT_SOLVER_FAILED, text, t_end)
+    return Failure(Kind.DIVERGED, f"diverged at t = {t_end:.4g} s (sampled loop)", t_end)
+
+
+def _stopped(loop: SampledLoop, cause: int, t_end: float) -> str:
+    """The status words of :func:`stop_failure`."""
+    return stop_failure(loop, cause, t_end).text
+
+
+def measurement_bound(loop: SampledLoop, y: np.ndarray) -> float:
+    """A bound on the error of the measured y_k as the observer sees it: the noise (5σ, white
+    or band-limited alike) and the hold (y_k held over a sample while x_1 moves: the largest
+    change of y between two saved samples, noise included)."""
+    dy = np.abs(np.diff(np.asarray(y, dtype=float).reshape(-1)))
+    dy = dy[np.isfinite(dy)]
+    return NOISE_SIGMAS * float(loop.noise_std) + (float(dy.max()) if dy.size else 0.0)
 
 
 def _result(
@@ -438,9 +457,10 @@ def _result(
     series = loop_series(loop, rec.t, ys, k, us=rec.u)
     series.update({"u_cmd": np.asarray(rec.u_cmd)[:k], "y_meas": np.asarray(rec.y)[:k]})
     res = SimulationResult.from_series(
-        loop, series, status="ok" if alive else _stopped(loop, int(carry.cause), t_end),
+        loop, series, status=None if alive else stop_failure(loop, int(carry.cause), t_end),
         t_end=t_end, t_final=T, wall_s=wall, n_steps=K, t_gamma=float(carry.cs.t_gamma),
         theta_ref=theta_ref, set_box=set_box, name=name,
+        measurement=measurement_bound(loop, series["y_meas"]),
     )  # fmt: skip
     res.meta.update({k_: v for k_, v in settings.items() if k_ != "law_fingerprint"})
     too_long = sample_time_warning(loop.controller.eso, float(loop.h), loop.observer)

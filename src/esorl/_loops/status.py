@@ -58,17 +58,23 @@ from esorl._base.export_cache import cached_jit
 from esorl._base.options import SolverOptions
 from esorl._core.learning import Learner
 from esorl._loops.interface import AbstractLoop
+from esorl._loops.observer_health import observer_health, observer_limits
 from esorl._loops.types import SOLVER_RESULTS, RawSolution, watched, watched_names
-
-#: The last part of a run (fraction of its saved time span) in which the state must be inside X,
-#: as at the end, to count as back in X after an excursion.
-TAIL = 0.1
+from esorl._loops.verdicts import (
+    A4_REL_TOL,
+    TAIL,
+    Failure,
+    Kind,
+    a4_zero,
+    kind_of_text,
+    model_violations,
+    outside_set,
+    set_violation,
+    status_text,
+)
 
 #: Relative tolerance of ``converged``: on the weights (of max|Θ*|) or on the Bellman error.
 CONVERGED_REL_TOL = 0.01
-
-#: λmin(Σ μ_i μ_iᵀ) <= A4_REL_TOL · λmax counts as A4 = 0 (eq. 30): singular to rounding.
-A4_REL_TOL = 1e-12
 
 #: The keys :func:`assess` adds to a summary (besides ``status``, ``warnings``, ``converged``).
 CHECK_KEYS = (
@@ -79,6 +85,8 @@ CHECK_KEYS = (
     "policy_max_real_eig",
     "policy_stabilising",
     "bellman_rms_rel_final",
+    "innovation_bound",
+    "innovation_max_tail",
 )
 
 _ROOT_FIND = "the root find locating the {event} did not converge (diffrax: {name})"
@@ -97,10 +105,11 @@ def _float(v: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def solver_status(
+def solver_failure(
     loop: AbstractLoop, raw: RawSolution, t_end: float, t_final: float, opts: SolverOptions
-) -> str:
-    """``"ok"``, ``"diverged at t = … s: x1 = …"`` or ``"solver stopped at t = … s …: cause"``.
+) -> Failure | None:
+    """None (the solve finished), or the failure ``"diverged at t = … s: x1 = …"`` or
+    ``"solver stopped at t = … s …: cause"``.
 
     The cause of a stop is diffrax's ``sol.result`` (:attr:`RawSolution.result`), in words.
     """
@@ -113,12 +122,15 @@ def solver_status(
         bad = [i for i, v in enumerate(flat) if not abs(v) < lim]
         shown = ", ".join(f"{names[i]} = {flat[i]:.3g}" for i in bad[:4])
         more = f" (+{len(bad) - 4} more)" if len(bad) > 4 else ""
-        return (
-            f"diverged at t = {t_end:.4g} s: {shown}{more} "
-            f"(|value| > divergence_bound = {opts.divergence_bound:g} or not finite)"
+        head = f"diverged at t = {t_end:.4g} s"
+        tail = (
+            f"{shown}{more} (|value| > divergence_bound = {opts.divergence_bound:g} or not finite)"
         )
+        value = _float(flat[bad[0]]) if bad else None
+        data = {"state": names[bad[0]]} if bad else {}
+        return Failure(Kind.DIVERGED, f"{head}: {tail}", t_end, value, data, (head, tail))
     if bool(raw.result_ok):
-        return "ok"
+        return None
     code = int(raw.result)
     name = SOLVER_RESULTS[code] if code < len(SOLVER_RESULTS) else "unnamed result"
     event = (
@@ -129,7 +141,30 @@ def solver_status(
     cause = _CAUSES.get(name, "diffrax: {name}").format(
         name=name, event=event, max_steps=opts.max_steps, steps=int(raw.num_steps)
     )
-    return f"solver stopped at t = {t_end:.4g} s before t_final = {t_final:g} s: {cause}"
+    head = f"solver stopped at t = {t_end:.4g} s before t_final = {t_final:g} s"
+    return Failure(
+        Kind.SOLVER_STOPPED, f"{head}: {cause}", t_end, None, {"result": name}, (head, cause)
+    )
+
+
+def solver_status(
+    loop: AbstractLoop, raw: RawSolution, t_end: float, t_final: float, opts: SolverOptions
+) -> str:
+    """``"ok"`` or the words of :func:`solver_failure`."""
+    f = solver_failure(loop, raw, t_end, t_final, opts)
+    return "ok" if f is None else f.text
+
+
+def as_failure(solver: str | Failure | None) -> Failure | None:
+    """A solver's outcome as a :class:`Failure` (a status text: of the kind it starts with)."""
+    if solver is None or isinstance(solver, Failure):
+        return solver
+    if solver == "ok":
+        return None
+    kind = kind_of_text(solver)
+    k = next((m for m in Kind if m.value == kind), Kind.SOLVER_STOPPED)
+    head, sep, tail = solver.partition(": ")
+    return Failure(k, solver, None, None, {}, (head, tail) if sep else ())
 
 
 # --- non-finite values of the model ----------------------------------------------------------
@@ -189,23 +224,12 @@ def nonfinite_cause(loop: AbstractLoop, t_stop: float, x: Any, z: Any, window: f
 class TrajectoryChecks:
     """The model along the saved trajectory: control authority and the bounds M_f, M_g."""
 
-    failures: list[str]
+    failures: list[Failure]
     warnings: list[str]
 
 
 def _vec(a: np.ndarray) -> str:
     return "[" + ", ".join(f"{v:.3g}" for v in np.asarray(a).reshape(-1)) + "]"
-
-
-def model_violations(g: Any, f0: Any, g0: Any, Mf: Any, Mg: Any, xp: Any = np) -> tuple[Any, ...]:
-    """The model checks of :func:`trajectory_checks` per sample, as boolean masks: g0 = 0; the
-    plant's g zero or of the other sign than g0 (g0 != 0); |f0| > M_f or f0 not finite; |g0| >
-    M_g or g0 not finite. ``xp``: NumPy (host verdicts) or ``jax.numpy`` (inside a solve)."""
-    zero_g0 = xp.isfinite(g0) & (g0 == 0.0)
-    wrong = xp.isfinite(g) & xp.isfinite(g0) & (g * g0 <= 0.0) & ~zero_g0
-    over_f0 = ~xp.isfinite(f0) | (xp.abs(f0) > Mf)
-    over_g0 = ~xp.isfinite(g0) | (xp.abs(g0) > Mg)
-    return zero_g0, wrong, over_f0, over_g0
 
 
 def trajectory_checks(
@@ -230,9 +254,7 @@ def trajectory_checks(
     if z is None:
         z = np.zeros((t.size, loop.plant.p))
     nom = loop.controller.learner.nominal
-    inside = (
-        np.isfinite(x).all(axis=1) & (x >= box[:, 0]).all(axis=1) & (x <= box[:, 1]).all(axis=1)
-    )
+    inside = ~outside_set(x, box)
     if not inside.any():
         return TrajectoryChecks([], [])
     # evaluated at every saved time (one compiled shape, see compile_checks), judged inside X
@@ -241,26 +263,35 @@ def trajectory_checks(
     _, _, g_all, f0_all, g0_all = (np.asarray(a, dtype=float).reshape(-1) for a in terms)
     ti, xi = t[inside], x[inside]
     g, f0, g0 = g_all[inside], f0_all[inside], g0_all[inside]
-    failures, warnings = [], []
+    failures: list[Failure] = []
+    warnings: list[str] = []
     Mf, Mg = float(nom.Mf), float(nom.Mg)
     with np.errstate(invalid="ignore"):
         zero_g0, wrong, over_f0, over_g0 = model_violations(g, f0, g0, Mf, Mg)
     wrong = wrong & plant_g
     if zero_g0.any():
         k = int(np.argmax(zero_g0))
-        failures.append(
+        text = (
             f"no control authority: the nominal g0 = 0 at t = {ti[k]:.4g} s, x = {_vec(xi[k])} "
             "(x in X; u = û0 - x̄_{n+1}/g0 of eq. 27 divides by it)"
         )
+        failures.append(
+            Failure(Kind.NO_CONTROL_AUTHORITY, text, float(ti[k]), 0.0,
+                    {"quantity": "g0", "x": xi[k].tolist()})
+        )  # fmt: skip
     elif wrong.any():
         k = int(np.argmax(wrong))
         how = "zero" if g[k] == 0.0 else "of the other sign"
-        failures.append(
+        text = (
             f"no control authority: the plant's g = {g[k]:.3g} ({how}) while g0 = {g0[k]:.3g} "
             f"at t = {ti[k]:.4g} s, x = {_vec(xi[k])} (x in X): u acts "
             f"{'not at all' if g[k] == 0.0 else 'the wrong way'}: |g - g0| >= |g0| there, so "
             "A3 (eq. 29, k_g < 1) fails"
         )
+        failures.append(
+            Failure(Kind.NO_CONTROL_AUTHORITY, text, float(ti[k]), float(g[k]),
+                    {"quantity": "g", "g0": float(g0[k]), "x": xi[k].tolist()})
+        )  # fmt: skip
     for name, val, bound, over in (("f0", f0, Mf, over_f0), ("g0", g0, Mg, over_g0)):
         if over.any():
             k = int(np.argmax(np.where(np.isfinite(val), np.abs(val), np.inf)))
@@ -335,13 +366,16 @@ class SetExcursions:
         """Start of the final excursion when the state did not come back, else None."""
         return None if self.back else float(self.t[self.excursions[-1].start])
 
+    def _worst(self, k: int, box: np.ndarray) -> int:
+        return int(np.argmax(set_violation(self.x[k], box)))
+
     def _at(self, k: int, box: np.ndarray) -> str:
-        viol = np.maximum(box[:, 0] - self.x[k], self.x[k] - box[:, 1]) / _widths(box)
-        j = int(np.argmax(viol))
+        j = self._worst(k, box)
         return f"x{j + 1} = {self.x[k, j]:.3g}"
 
-    def failure(self, box: np.ndarray) -> str | None:
-        """``"left X at t = 7.76 s: x4 = 1.02 …"`` when the state did not come back."""
+    def failure_record(self, box: np.ndarray) -> Failure | None:
+        """The failure ``"left X at t = 7.76 s: x4 = 1.02 …"`` when the state did not come
+        back (``t``: when it left, ``value``: the component most outside then)."""
         if self.back:
             return None
         e = self.excursions[-1]
@@ -351,7 +385,17 @@ class SetExcursions:
             if e.stop == self.t.size
             else f"outside X during the last {TAIL:.0%} of the run"
         )
-        return f"left X at t = {self.t[e.start]:.4g} s: {self._at(e.start, box)} ({where})"
+        text = f"left X at t = {self.t[e.start]:.4g} s: {self._at(e.start, box)} ({where})"
+        j = self._worst(e.start, box)
+        je = self._worst(k_end, box)
+        data = {"state": f"x{j + 1}", "t_last": float(self.t[k_end]),
+                "x_last": _float(self.x[k_end, je]), "state_last": f"x{je + 1}"}  # fmt: skip
+        return Failure(Kind.LEFT_X, text, float(self.t[e.start]), _float(self.x[e.start, j]), data)
+
+    def failure(self, box: np.ndarray) -> str | None:
+        """The words of :meth:`failure_record`, or None."""
+        f = self.failure_record(box)
+        return None if f is None else f.text
 
     def warning(self) -> str | None:
         """The excursions the state came back from, with their times and worst values."""
@@ -375,11 +419,6 @@ class SetExcursions:
         )
 
 
-def _widths(box: np.ndarray) -> np.ndarray:
-    w = box[:, 1] - box[:, 0]
-    return np.where(w > 0, w, 1.0)
-
-
 def set_excursions(t: np.ndarray, x: np.ndarray, box: Any) -> SetExcursions:
     """The excursions of the saved x(t) out of ``box`` ((n, 2) bounds) and whether x came back.
 
@@ -389,8 +428,8 @@ def set_excursions(t: np.ndarray, x: np.ndarray, box: Any) -> SetExcursions:
     b = np.asarray(box, dtype=float)
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
-    viol = np.maximum(b[:, 0] - x, x - b[:, 1]) / _widths(b)  # > 0 outside, (T, n)
-    out = (viol > 0).any(axis=1) | ~np.isfinite(x).all(axis=1)
+    viol = set_violation(x, b)  # > 0 outside, (T, n)
+    out = outside_set(x, b)
     viol = np.where(np.isfinite(viol), viol, np.inf)
     edges = np.diff(np.concatenate([[0], out.astype(np.int8), [0]]))
     starts, stops = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
@@ -473,14 +512,19 @@ def policy_checks(learner: Learner, theta_v: Any, theta_c: Any) -> PolicyChecks:
     return policy_from_terms(np.asarray(learner.points), *(np.asarray(a) for a in terms))
 
 
+def _away(pts: np.ndarray) -> np.ndarray:
+    """The data points other than the origin (V̂ is judged there)."""
+    scale = max(float(np.abs(pts).max()), 1e-300)
+    return np.linalg.norm(pts, axis=1) > 1e-12 * scale
+
+
 def policy_from_terms(
     pts: np.ndarray, v: np.ndarray, a_cl: np.ndarray, rms: Any, q: Any
 ) -> PolicyChecks:
     """:class:`PolicyChecks` from the terms of :func:`policy_checks` (V̂ at the data points
     ``pts``, A_cl, the grid Bellman RMS, rms Q), computed elsewhere (a batch computes them inside
     its compiled solve, for finite weights)."""
-    scale = max(float(np.abs(pts).max()), 1e-300)
-    away = np.linalg.norm(pts, axis=1) > 1e-12 * scale
+    away = _away(pts)
     v_min = v_arg = None
     if away.any() and np.isfinite(v[away]).all():
         i = int(np.argmin(np.where(away, v, np.inf)))
@@ -529,7 +573,7 @@ def trajectory_terms(loop: AbstractLoop, t: Any, x: Any, z: Any = None) -> tuple
     return tuple(np.asarray(a).reshape((B, T) + np.shape(a)[1:]) for a in out)
 
 
-def a4_failure(learner: Learner, theta_c: Any, eig: Any = None) -> str | None:
+def a4_failure(learner: Learner, theta_c: Any, eig: Any = None) -> Failure | None:
     """A4 (eq. 30) is zero at Θc: λmin(Σ μ_i μ_iᵀ) <= :data:`A4_REL_TOL` · λmax (or λmax = 0).
 
     Then Σ μ_i μ_iᵀ/ρ_i is singular too: fewer data points than weights (rank <= N < l), or a
@@ -541,37 +585,53 @@ def a4_failure(learner: Learner, theta_c: Any, eig: Any = None) -> str | None:
     if not np.isfinite(tc).all():
         return None
     eig = np.asarray(_mu_eigenvalues(learner, tc) if eig is None else eig)
-    if not np.isfinite(eig).all():
+    if not bool(a4_zero(eig)):
         return None
     lo, hi = float(eig[0]), float(eig[-1])
-    if hi > 0.0 and lo > A4_REL_TOL * hi:
-        return None
     n_pts, l = int(learner.points.shape[0]), int(learner.size)
     why = (
         f"N = {n_pts} data point{'s' if n_pts != 1 else ''} for l = {l} weights, rank <= N < l"
         if n_pts < l
         else f"N = {n_pts} data points, l = {l} weights"
     )
-    return (
+    text = (
         f"A4 fails (eq. 30): λmin(Σ μ_i μ_iᵀ) = {lo:.3g} <= {A4_REL_TOL:g} · λmax = {hi:.3g} at "
         f"the final weights ({why}): some direction of Θ is not excited and not learned"
     )
+    return Failure(Kind.A4_FAILS, text, None, lo, {"lambda_max": hi, "points": n_pts, "l": l})
 
 
 # --- the verdict ----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Assessment:
-    """The status of a run, its warnings and the check fields of its summary (``CHECK_KEYS``)."""
+    """The status of a run, its warnings and the check fields of its summary (``CHECK_KEYS``).
+
+    ``failures``: the failures as data (:class:`~esorl._loops.verdicts.Failure`); ``status`` is
+    their words (``"ok"`` for none, :func:`~esorl._loops.verdicts.status_text`).
+    """
 
     status: str
     warnings: list[str] = field(default_factory=list)
     checks: dict[str, Any] = field(default_factory=dict)
     left_set_at: float | None = None  # first time x left X (None: never, or no set)
+    failures: tuple[Failure, ...] = ()
+
+    @classmethod
+    def of(
+        cls, failures: list[Failure], warnings: list[str], checks: dict[str, Any],
+        left_set_at: float | None = None,
+    ) -> Assessment:  # fmt: skip
+        """The assessment of these failures (the status made from them)."""
+        return cls(status_text(failures), warnings, checks, left_set_at, tuple(failures))
+
+
+#: A sampled loop's stops of its plant solver: a state that left X before is named first.
+_PLANT_STOPS = (Kind.PLANT_SOLVER_STOPPED, Kind.PLANT_SOLVER_FAILED)
 
 
 def assess(
     loop: AbstractLoop,
-    solver: str,
+    solver: str | Failure | None,
     t: np.ndarray,
     x: np.ndarray,
     set_box: Any,
@@ -582,8 +642,12 @@ def assess(
     z: Any = None,
     xhat: Any = None,
     u: Any = None,
+    y: Any = None,
+    measurement: float = 0.0,
+    observer: tuple[Any, Any, Any, Any] | None = None,
     terms: tuple[Any, ...] | None = None,
     a4_eig: Any = None,
+    theta_ref: Any = None,
 ) -> Assessment:
     """The status of a run (see the module docstring for the rules).
 
@@ -591,8 +655,9 @@ def assess(
     ----------
     loop : AbstractLoop
         The loop that ran (its learner gives the basis, the data points and the nominal model).
-    solver : str
-        :func:`solver_status` (or a sampled loop's own).
+    solver : str, Failure or None
+        :func:`solver_failure` (None: the solve finished), or its words (:func:`solver_status`,
+        ``"ok"``), or a sampled loop's own.
     t, x : array
         Saved times and plant states up to the stop.
     set_box : array or None
@@ -606,12 +671,23 @@ def assess(
         (control authority) and a stop of the solver is named with its non-finite cause. Without
         them (p > 0) g0 alone is checked.
     xhat, u : array, optional
-        Saved ESO states (T, n+1) and controls (T,): the peaking warning (``u`` for its peak).
+        Saved ESO states (T, n+1) and controls (T,): the observer's health
+        (:mod:`esorl._loops.observer_health`) and the peaking warning (``u`` for its peak).
+    y, measurement : optional
+        The measured output at the saved times (default x_1: the continuous loop's y) and a
+        bound on its measurement error (noise, a sampled loop's hold), for the observer's health.
+    observer : tuple, optional
+        ``(t, y - x̂_1, x̂_{n+1}, ObserverLimits)`` at the saved times up to the stop, instead of
+        ``xhat`` (a summary batch keeps only these of x̂, and may judge the rest on ``t[:1]``).
     terms, a4_eig : optional
         The model terms at ``t, x`` and the A4 eigenvalues at ``theta_c``, when a batch computed
         them for all its members (:func:`block_terms`); the same verdict either way.
+    theta_ref : array, optional
+        The reference Θ*: a final max|Θc - Θ*| above 1 % of max|Θ*| is a warning
+        (:func:`reference_warning`).
     """
-    failures = [] if solver == "ok" else [solver]
+    first = as_failure(solver)
+    failures: list[Failure] = [] if first is None else [first]
     warnings: list[str] = []
     checks: dict[str, Any] = dict.fromkeys(CHECK_KEYS)
     left = None
@@ -619,20 +695,22 @@ def assess(
     x = np.asarray(x, dtype=float)
     p = loop.plant.p
     zz = np.asarray(z, dtype=float) if z is not None else np.zeros((t.size, 0)) if p == 0 else None
-    if solver != "ok" and t.size and zz is not None:
+    if first is not None and t.size and zz is not None:
         window = float(t[-1] - t[-2]) if t.size > 1 else 1e-3
         cause = nonfinite_cause(loop, float(t[-1]), x[-1], zz[-1], window)
         if cause is not None:
-            head, sep, tail = solver.partition(": ")
-            failures[0] = f"{head}: {cause}, so {tail}" if sep else f"{solver}: {cause}"
+            failures[0] = first.with_cause(cause)
     if set_box is not None and np.size(t):
         ex = set_excursions(t, x, set_box)
         box = np.asarray(set_box, dtype=float)
         left = ex.first_exit_t
         checks["x_returned_to_set"] = ex.back
         checks["x_left_set_final_at"] = ex.final_exit_t
-        if (msg := ex.failure(box)) is not None:
-            failures.append(msg)
+        if (fail := ex.failure_record(box)) is not None:
+            if first is not None and first.kind in _PLANT_STOPS:
+                failures.insert(0, fail)  # the state ran away: said before the solver's budget
+            else:
+                failures.append(fail)
         if (msg := ex.warning()) is not None:
             warnings.append(msg)
         if ex.excursions and xhat is not None:
@@ -642,6 +720,19 @@ def assess(
         tc = trajectory_checks(loop, t, x, zz, box, plant_g=zz is not None, terms=terms)
         failures += tc.failures
         warnings += tc.warnings
+    if observer is None and xhat is not None and np.size(t) > 1:
+        xh = np.asarray(xhat, dtype=float)
+        yy = x[:, 0] if y is None else np.asarray(y, dtype=float).reshape(-1)
+        lim = observer_limits(loop.controller.eso, set_box, xh[0], measurement)
+        observer = (t, yy - xh[:, 0], xh[:, -1], lim)
+    if observer is not None:
+        health = observer_health(*observer)
+        checks["innovation_bound"] = _float(health.limits.bound)
+        checks["innovation_max_tail"] = health.innovation_max_tail
+        if health.failure is not None:
+            failures.append(health.failure)
+        if health.warning is not None:
+            warnings.append(health.warning)
     pc = policy_checks(loop.controller.learner, theta_v, theta_c) if policy is None else policy
     checks.update(
         v_positive_on_grid=pc.v_positive,
@@ -651,18 +742,34 @@ def assess(
         bellman_rms_rel_final=pc.bellman_rms_rel,
     )
     if pc.stabilising is False:
-        failures.append(
+        text = (
             f"learned policy not stabilising: max Re λ = {pc.max_real_eig:+.3g} "
             "(nominal closed loop at x = 0)"
         )
-    if (msg := a4_failure(loop.controller.learner, theta_c, a4_eig)) is not None:
-        failures.append(msg)
+        failures.append(Failure(Kind.POLICY_NOT_STABILISING, text, None, pc.max_real_eig))
+    if (fail := a4_failure(loop.controller.learner, theta_c, a4_eig)) is not None:
+        failures.append(fail)
     if pc.v_positive is False:
         warnings.append(
             f"V̂ = Θcᵀφ not positive on the data points: min {pc.v_min:.3g} at x = "
             f"[{', '.join(f'{a:.3g}' for a in pc.v_argmin or [])}]"
         )
-    return Assessment("; ".join(failures) or "ok", warnings, checks, left)
+    if (msg := reference_warning(theta_error_rel(theta_c, theta_ref))) is not None:
+        warnings.append(msg)
+    return Assessment.of(failures, warnings, checks, left)
+
+
+def theta_error_rel(theta_c: Any, theta_ref: Any) -> Any:
+    """max_j |Θc_j - Θ*_j| / max|Θ*| (over the last axis; None without a reference; the
+    absolute error when Θ* = 0)."""
+    if theta_ref is None:
+        return None
+    ref = np.asarray(theta_ref, dtype=float)
+    scale = float(np.abs(ref).max())
+    with np.errstate(invalid="ignore", over="ignore"):
+        err = np.abs(np.asarray(theta_c, dtype=float) - ref).max(axis=-1)
+    rel = err / scale if scale > 0 else err
+    return float(rel) if np.ndim(rel) == 0 else rel
 
 
 def clean_verdicts(
@@ -676,6 +783,8 @@ def clean_verdicts(
     terms: tuple[Any, ...],
     a4_eig: Any,
     left_set: Any = None,
+    observer: tuple[Any, Any, Any] | None = None,
+    theta_ref: Any = None,
 ) -> list[Assessment | None]:
     """The verdicts of a block of B members that pass every check, decided for all at once.
 
@@ -715,6 +824,12 @@ def clean_verdicts(
         The A4 eigenvalues at each member's Θc (:func:`block_terms`), ascending.
     left_set : array (B,) of bool, optional
         x outside X at some saved time (a member that did is not decided here).
+    observer : tuple, optional
+        Per member: whether the innovation stayed within its bound after the start-up peaking
+        (and x̂_{n+1} within its own, :func:`~esorl._loops.observer_health.observer_quiet`),
+        the bound and max |y - x̂_1| over the last 10 % (members not quiet are not decided).
+    theta_ref : array, optional
+        Θ*: members whose final weights miss it by more than 1 % are not decided (a warning).
     """
     ok = np.asarray(solver_ok, dtype=bool).reshape(-1).copy()
     B = ok.size
@@ -727,9 +842,7 @@ def clean_verdicts(
     if set_box is not None:  # set_excursions and trajectory_checks at the one sample x0
         box = np.asarray(set_box, dtype=float)
         x = np.asarray(x0, dtype=float).reshape(B, -1)
-        viol = np.maximum(box[:, 0] - x, x - box[:, 1]) / _widths(box)
-        ok &= ~((viol > 0).any(axis=1) | ~np.isfinite(x).all(axis=1))
-        ok &= np.isfinite(x).all(axis=1) & (x >= box[:, 0]).all(axis=1) & (x <= box[:, 1]).all(1)
+        ok &= ~outside_set(x, box)
         cols = [np.asarray(a, dtype=float).reshape(B, -1) for a in terms[2:5]]
         if any(c.shape[1] != 1 for c in cols):  # not one value per member: judge one by one
             return [None] * B
@@ -747,8 +860,7 @@ def clean_verdicts(
     v, a_cl, rms, q = (np.asarray(a, dtype=float) for a in policy)
     v = v.reshape(B, -1)
     rms, q = rms.reshape(B), q.reshape(B)
-    scale = max(float(np.abs(pts).max()), 1e-300)
-    away = np.linalg.norm(pts, axis=1) > 1e-12 * scale
+    away = _away(pts)
     if not away.any():
         return [None] * B
     ok &= np.isfinite(v[:, away]).all(axis=1)
@@ -766,9 +878,13 @@ def clean_verdicts(
         rel = np.where(q > 0, rms / q, rms)
     # a4_failure over the member axis
     e = np.asarray(a4_eig, dtype=float).reshape(B, -1)
-    lo, hi = e[:, 0], e[:, -1]
     with np.errstate(invalid="ignore", over="ignore"):
-        ok &= np.isfinite(e).all(axis=1) & (hi > 0.0) & (lo > A4_REL_TOL * hi)
+        ok &= np.isfinite(e).all(axis=1) & ~a4_zero(e)
+    if observer is not None:  # observer_health: no innovation above its bound after the peaking
+        ok &= np.asarray(observer[0], dtype=bool).reshape(-1)
+    if theta_ref is not None:  # reference_warning
+        with np.errstate(invalid="ignore"):
+            ok &= np.asarray(theta_error_rel(tc, theta_ref)) <= CONVERGED_REL_TOL
     back = True if set_box is not None else None
     out: list[Assessment | None] = [None] * B
     for i in np.nonzero(ok)[0].tolist():
@@ -781,14 +897,17 @@ def clean_verdicts(
             "policy_max_real_eig": float(eig[i]),
             "policy_stabilising": True,
             "bellman_rms_rel_final": r if math.isfinite(r) else None,
+            "innovation_bound": None if observer is None else _float(observer[1][i]),
+            "innovation_max_tail": None if observer is None else _float(observer[2][i]),
         }
         out[i] = Assessment("ok", [], checks, None)
     return out
 
 
-def converged(checks: dict[str, Any], theta_err_rel: float | None) -> bool:
-    """Both checks of the learned policy hold and the weights (with a reference: max|Θc - Θ*| <=
-    1 % of max|Θ*|) or the grid Bellman error (without one: RMS <= 1 % of rms Q(x^i)) are small."""
+def weights_converged(checks: dict[str, Any], theta_err_rel: float | None) -> bool:
+    """The learning's own verdict: both checks of the learned policy hold and the weights (with a
+    reference: max|Θc - Θ*| <= 1 % of max|Θ*|) or the grid Bellman error (without one: RMS <= 1 %
+    of rms Q(x^i)) are small."""
     if not (checks.get("v_positive_on_grid") and checks.get("policy_stabilising")):
         return False
     if theta_err_rel is not None:
@@ -797,22 +916,26 @@ def converged(checks: dict[str, Any], theta_err_rel: float | None) -> bool:
     return rel is not None and bool(rel <= CONVERGED_REL_TOL)
 
 
+def converged(checks: dict[str, Any], theta_err_rel: float | None, status: str = "ok") -> bool:
+    """The run worked: :func:`weights_converged` and the status is ``"ok"`` (a run that
+    diverged, left X or lost its observer is not converged, whatever its weights)."""
+    return status == "ok" and weights_converged(checks, theta_err_rel)
+
+
+def reference_warning(theta_err_rel: float | None) -> str | None:
+    """With a reference Θ*: the final max|Θc - Θ*| above 1 % of max|Θ*|, as a warning."""
+    if theta_err_rel is None or theta_err_rel <= CONVERGED_REL_TOL:
+        return None
+    if not math.isfinite(theta_err_rel):
+        return "the final weights are not finite: no distance to the reference Θ*"
+    return (
+        f"the learned weights miss the reference: max|Θc - Θ*| = {theta_err_rel:.3g} · max|Θ*| "
+        f"at the end (more than {CONVERGED_REL_TOL:g}; [reference])"
+    )
+
+
 def status_kind(status: str) -> str:
-    """The kinds of failure in a status, without times and values (``"left X; diverged"``)."""
-    kinds = []
-    for part in status.split("; "):
-        for kind in (
-            "ok",
-            "diverged",
-            "solver stopped",
-            "left X",
-            "learned policy not stabilising",
-            "no control authority",
-            "A4 fails",
-        ):
-            if part.startswith(kind):
-                kinds.append(kind)
-                break
-        else:
-            kinds.append(part)
-    return "; ".join(kinds)
+    """The kinds of failure in a status text, without times and values (``"left X; diverged"``):
+    for a table read back without its ``failure_kinds`` column (:class:`~esorl._loops.verdicts.
+    Kind`)."""
+    return "; ".join(kind_of_text(part) for part in status.split("; "))

@@ -46,6 +46,7 @@ from esorl._base.options import (
 )
 from esorl._core.observer import is_hurwitz
 from esorl._core.plant import Plant
+from esorl._loops.observer_health import ObserverLimits, observer_limits, observer_quiet
 from esorl._loops.plants import PlantVariant
 from esorl._loops.result import SimulationResult
 from esorl._loops.simulate import (
@@ -65,12 +66,13 @@ from esorl._loops.status import (
     block_terms,
     clean_verdicts,
     converged,
-    model_violations,
     policy_from_terms,
-    solver_status,
+    solver_failure,
     trajectory_terms,
+    weights_converged,
 )
 from esorl._loops.types import LoopState, RawSolution
+from esorl._loops.verdicts import TAIL, failure_kinds, model_violations, outside_set
 
 #: Member keys that can vary inside one batch (TOML-style names) -> short description.
 KEYS: dict[str, str] = {
@@ -281,24 +283,36 @@ class BatchResult:
         loop = self._member_loop(i)
         t_end = float(raw.t_end)
         k = self._last_saved(i)
-        solver = solver_status(loop, raw, t_end, self.t_final, self.options)
+        solver = solver_failure(loop, raw, t_end, self.t_final, self.options)
         c = raw.ys.ctrl
         return assess(
             loop, solver, self.ts[: k + 1], raw.ys.x[: k + 1], self.set_box, c.theta_v[k],
-            c.theta_c[k], z=raw.ys.z[: k + 1], xhat=c.xhat[: k + 1],
+            c.theta_c[k], z=raw.ys.z[: k + 1], xhat=c.xhat[: k + 1], theta_ref=self.theta_ref,
         )  # fmt: skip
 
-    def converged(self) -> list[bool]:
-        """Per member, :func:`esorl._loops.status.converged` on its checks and its error at the
-        last saved time, as :meth:`esorl.SimulationResult.converged`."""
-        out = []
-        for i, v in enumerate(self.verdicts()):
+    def _errors(self) -> list[float | None]:
+        """max|Θc - Θ*| / max|Θ*| at each member's last saved time (None without Θ*)."""
+        out: list[float | None] = []
+        for i in range(self.size):
             err = None
             if self.theta_ref is not None:
                 tc = np.asarray(self.raw.ys.ctrl.theta_c[i, self._last_saved(i)])
                 err = float(np.abs(tc - self.theta_ref).max() / np.abs(self.theta_ref).max())
-            out.append(converged(v.checks, err))
+            out.append(err)
         return out
+
+    def converged(self) -> list[bool]:
+        """Per member, :func:`esorl._loops.status.converged` (weights converged and status
+        ``"ok"``) on its checks and its error at the last saved time, as
+        :meth:`esorl.SimulationResult.converged`."""
+        return [converged(v.checks, e, v.status)
+                for v, e in zip(self.verdicts(), self._errors(), strict=True)]  # fmt: skip
+
+    def weights_converged(self) -> list[bool]:
+        """Per member, the learning's own verdict (:func:`esorl._loops.status.
+        weights_converged`), whatever the status."""
+        return [weights_converged(v.checks, e)
+                for v, e in zip(self.verdicts(), self._errors(), strict=True)]  # fmt: skip
 
     def theta_c(self) -> np.ndarray:
         """Final actor weights Θc(t_end), shape (B, l)."""
@@ -343,7 +357,7 @@ class BatchResult:
             _columns(
                 self.members,
                 self.verdicts(),
-                self.converged(),
+                self._errors(),
                 np.asarray(self.raw.t_end),
                 self.theta_c(),
                 self.theta_error_rel(),
@@ -609,7 +623,7 @@ def memory_estimate(exp, members: int, save_dt: float, t_final: float | None = N
 def _columns(
     members: Mapping[str, np.ndarray],
     verdicts: list[Assessment],
-    conv: list[bool],
+    errs: list[float | None],
     t_end: np.ndarray,
     theta_c: np.ndarray,
     err: np.ndarray | None,
@@ -620,7 +634,11 @@ def _columns(
     t_gamma: np.ndarray,
     n_steps: np.ndarray,
 ) -> dict[str, Any]:
-    """The columns of a batch's table (:meth:`BatchResult.table`, :meth:`BatchSummary.table`)."""
+    """The columns of a batch's table (:meth:`BatchResult.table`, :meth:`BatchSummary.table`).
+
+    ``errs``: each member's max|Θc - Θ*| / max|Θ*| at its last saved time (None without Θ*),
+    for ``converged`` (the run worked), ``weights_converged`` and the reference's warning.
+    """
     cols: dict[str, Any] = {}
     for key, v in members.items():
         v = np.asarray(v)
@@ -630,7 +648,11 @@ def _columns(
             for j in range(v.shape[1]):
                 cols[f"{key}[{j}]"] = v[:, j]
     cols["status"] = [v.status for v in verdicts]
-    cols["converged"] = conv
+    cols["failure_kinds"] = [failure_kinds(v.failures) for v in verdicts]
+    cols["converged"] = [converged(v.checks, e, v.status)
+                         for v, e in zip(verdicts, errs, strict=True)]  # fmt: skip
+    cols["weights_converged"] = [weights_converged(v.checks, e)
+                                 for v, e in zip(verdicts, errs, strict=True)]  # fmt: skip
     cols["x_left_set_at"] = [np.nan if v.left_set_at is None else v.left_set_at for v in verdicts]
     for key in ("x_returned_to_set", "policy_stabilising", "policy_max_real_eig",
                 "v_positive_on_grid", "v_min_on_grid"):  # fmt: skip
@@ -686,6 +708,8 @@ class _Summary(NamedTuple):
     x: Array  # saved x(t), (T, n)
     z: Array  # saved z(t), (T, p)
     xhat: Array  # saved x̂(t), (T, n+1), for the peaking warning; (0, n+1) when it cannot fire
+    innov: Array  # the innovation y - x̂_1 at the saved times (T,), for the observer's health
+    xhat_ext: Array  # x̂_{n+1} at the saved times (T,)
 
 
 def _one_summary(
@@ -705,10 +729,7 @@ def _one_summary(
     if box is None:
         left = flag = jnp.asarray(False)
     else:
-        width = jnp.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
-        viol = jnp.maximum(box[:, 0] - x, x - box[:, 1]) / width
-        out = jnp.any(viol > 0, axis=1) | ~jnp.all(jnp.isfinite(x), axis=1)
-        left = jnp.any(out & valid)
+        left = jnp.any(outside_set(x, box, jnp) & valid)
         flag = _model_flag(lp, ts, x, z, box, valid)
     if ref is None:
         t_conv = jnp.asarray(jnp.nan)
@@ -722,7 +743,8 @@ def _one_summary(
     return _Summary(
         raw.y_end, raw.t_end, raw.t_gamma, raw.diverged, raw.result_ok, raw.num_steps,
         raw.result, u_absmax, tv, tc, policy, left, flag, t_conv, x, z,
-        c.xhat if keep_xhat else c.xhat[:0],
+        c.xhat if keep_xhat else c.xhat[:0], jnp.where(valid, x[:, 0] - c.xhat[:, 0], 0.0),
+        c.xhat[:, -1],
     )  # fmt: skip
 
 
@@ -734,11 +756,7 @@ def _model_flag(lp: ClosedLoop, ts: Array, x: Array, z: Array, box: Array, valid
     nom = lp.controller.learner.nominal
     _, _, g, f0, g0 = (a.reshape(-1) for a in _model_terms(lp, ts, x, z))
     bad = model_violations(g, f0, g0, nom.Mf, nom.Mg, xp=jnp)
-    inside = (
-        jnp.all(jnp.isfinite(x), axis=1)
-        & jnp.all(x >= box[:, 0], axis=1)
-        & jnp.all(x <= box[:, 1], axis=1)
-    )
+    inside = ~outside_set(x, box, jnp)
     return jnp.any((bad[0] | bad[1] | bad[2] | bad[3]) & inside & valid)
 
 
@@ -782,7 +800,7 @@ def grid_fixed(keys: Any) -> bool:
 #: peaking warning): a study that varies one judges each member with its own loop.
 VERDICT_KEYS = (
     "nominal.Mf", "nominal.Mg", "nominal.sat_eps", "cost.R", "plant.disturbance_scale",
-    "observer.M",
+    "observer.M", "observer.eps", "observer.L",
 )  # fmt: skip
 
 
@@ -897,6 +915,7 @@ def _summary_rows(
     ts: np.ndarray,
     vectorised: bool = True,
     member_loops: list[ClosedLoop] | None = None,
+    xhat0: np.ndarray | None = None,
 ) -> tuple[dict[str, Any], list[Assessment]]:
     """Verdicts and columns of one block's ``n`` members (the first ``n`` rows of ``s``).
 
@@ -908,7 +927,8 @@ def _summary_rows(
     :meth:`BatchResult.verdicts` does, and every member's model terms and A4 eigenvalues come
     from its loop; otherwise all are judged with ``base.loop``. (Which members are clean does
     not depend on the loop: their model checks along the whole trajectory ran in the solve with
-    each member's own loop, ``model_flag``.)
+    each member's own loop, ``model_flag``.) ``xhat0``: each member's x̂(0) (default the
+    base's), for the start-up peaking of the observer's health.
     """
     if member_loops is not None:
         # the model terms and A4 eigenvalues of each member with its own loop: one call on the
@@ -937,10 +957,24 @@ def _summary_rows(
         terms = tuple(np.asarray(a)[:n] for a in terms_b)
         eigs = np.asarray(eigs_b)[:n]
     s = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], s)
+    if xhat0 is None:
+        xhat0 = np.broadcast_to(np.asarray(base.y0.ctrl.xhat), (n, *np.shape(base.y0.ctrl.xhat)))
+    lims = [
+        observer_limits((base.loop if member_loops is None else member_loops[i]).controller.eso,
+                        base.set_box, xhat0[i])
+        for i in range(n)
+    ]  # fmt: skip
+    obs = (
+        observer_quiet(ts, s.innov, s.xhat_ext, np.array([m.bound for m in lims]),
+                       np.array([m.t_peak for m in lims]), np.array([m.M_ext for m in lims])),
+        [m.bound for m in lims],
+        _innovation_tail(ts, s, n),
+    )  # fmt: skip
     if vectorised:
         verdicts = clean_verdicts(
             base.loop, ~s.diverged & s.result_ok, base.set_box, s.x[:, 0, :], s.theta_v_last,
             s.theta_c_last, s.policy, terms, eigs, left_set=s.left_set | s.model_flag,
+            observer=obs, theta_ref=base.theta_ref,
         )  # fmt: skip
     else:
         verdicts = [None] * n
@@ -962,20 +996,20 @@ def _summary_rows(
             traj[i] = tuple(a[j] for a in got)
     for i in rest:
         own = None if member_loops is None else member_loops[i]
-        verdicts[i] = _summary_verdict(s, i, base, ts, pts, terms, eigs, traj.get(i), own)
+        verdicts[i] = _summary_verdict(s, i, base, ts, pts, terms, eigs, traj.get(i), own,
+                                       lims[i])  # fmt: skip
     ref = base.theta_ref
     errs: list[float | None] = [None] * n
     if ref is not None:
         errs = (np.abs(s.theta_c_last - ref).max(axis=1) / np.abs(ref).max()).tolist()
     done: list[Assessment] = verdicts  # type: ignore[assignment]
-    conv = [converged(v.checks, e) for v, e in zip(done, errs, strict=True)]
     tc_end = np.asarray(s.y_end.ctrl.theta_c)
     err_end = t_conv = None
     if ref is not None:
         err_end = np.abs(tc_end - ref).max(axis=1) / np.abs(ref).max()
         t_conv = np.asarray(s.t_conv, dtype=float)
     cols = _columns(
-        {k: np.asarray(v)[:n] for k, v in shown.items()}, done, conv, s.t_end, tc_end,
+        {k: np.asarray(v)[:n] for k, v in shown.items()}, done, errs, s.t_end, tc_end,
         err_end, t_conv, np.asarray(s.y_end.J), s.u_absmax, np.asarray(s.y_end.x), s.t_gamma,
         s.num_steps,
     )  # fmt: skip
@@ -985,6 +1019,7 @@ def _summary_rows(
 def _summary_verdict(
     s: Any, i: int, base: BatchResult, ts: np.ndarray, pts: np.ndarray, terms: tuple[Any, ...],
     eigs: np.ndarray, traj: tuple[np.ndarray, ...] | None = None, loop: ClosedLoop | None = None,
+    limits: ObserverLimits | None = None,
 ) -> Assessment:  # fmt: skip
     """Member ``i`` of a summary block through :func:`esorl._loops.status.assess` (``traj``:
     the model terms along its saved x(t), :func:`esorl._loops.status.trajectory_terms`; None:
@@ -997,7 +1032,7 @@ def _summary_verdict(
         s.num_steps[i], s.result[i],
     )  # fmt: skip
     t_end = float(s.t_end[i])
-    solver = solver_status(loop, raw_i, t_end, base.t_final, base.options)
+    solver = solver_failure(loop, raw_i, t_end, base.t_final, base.options)
     tv, tc = s.theta_v_last[i], s.theta_c_last[i]
     if np.isfinite(tv).all() and np.isfinite(tc).all():
         pc = policy_from_terms(pts, *(a[i] for a in s.policy))
@@ -1017,8 +1052,27 @@ def _summary_verdict(
         # false): the first sample says as much as all of them
         t_i, x_i, z_i = ts[:1], s.x[i, :1], None
         terms_i = tuple(a[i : i + 1] for a in terms)
+    k_obs = int((ts <= t_end + 1e-12).sum())
+    observer = None
+    if limits is not None:
+        observer = (ts[:k_obs], s.innov[i, :k_obs], s.xhat_ext[i, :k_obs], limits)
     return assess(loop, solver, t_i, x_i, base.set_box, tv, tc, policy=pc, terms=terms_i,
-                  a4_eig=eigs[i], z=z_i, xhat=xhat_i)  # fmt: skip
+                  a4_eig=eigs[i], z=z_i, xhat=xhat_i, observer=observer,
+                  theta_ref=base.theta_ref)  # fmt: skip
+
+
+def _innovation_tail(ts: np.ndarray, s: Any, n: int) -> list[float | None]:
+    """max |y - x̂_1| over the last 10 % of each member's saved run (``innovation_max_tail``)."""
+    out: list[float | None] = []
+    for i in range(n):
+        k = int((ts <= float(s.t_end[i]) + 1e-12).sum())
+        t = ts[:k]
+        if k < 2:
+            out.append(None)
+            continue
+        a = np.abs(s.innov[i, :k][t >= t[0] + (1.0 - TAIL) * (t[-1] - t[0])])
+        out.append(float(np.where(np.isfinite(a), a, np.inf).max()))
+    return out
 
 
 def _whole_trajectory(s: Any, i: int) -> bool:
@@ -1165,7 +1219,10 @@ def simulate_summary(
                     vi = {k: jnp.asarray(np.asarray(vals[k])[lo + i]) for k in keys}
                     made[row] = _member(loop, y0, vi)[0]
                 own.append(made[row])
-        cols, _ = _summary_rows(cur, part, n, base, ts, member_loops=own)
+        xh0 = None
+        if "initial.xhat" in vals:
+            xh0 = np.asarray(vals["initial.xhat"])[lo : lo + n]
+        cols, _ = _summary_rows(cur, part, n, base, ts, member_loops=own, xhat0=xh0)
         frame = pd.DataFrame({"member": np.arange(lo, lo + n), **cols})
         if parquet is not None:
             tab = pa.Table.from_pandas(frame, preserve_index=False)

@@ -1,0 +1,149 @@
+"""The observer's health, from what a real controller has: the innovation y - x̂_1 and x̂_{n+1}.
+
+The ESO theory bounds the innovation of an observer that tracks the state and the total
+uncertainty (:func:`esorl._core.observer_bounds.innovation_bound`, derived in
+``docs/observer-health.md``): ``|y - x̂_1| <= 2 ε^n ‖f‖_1 M_{n+1}`` (+ the measurement error's
+share) once the start-up transient has decayed (:func:`~esorl._core.observer_bounds.
+peaking_time`). The rules, as the set X's (:mod:`esorl._loops.status`):
+
+- **failure** (``Kind.OBSERVER_LOST``): the innovation is above the bound at a saved time of the
+  last :data:`~esorl._loops.verdicts.TAIL` (10 %) of the run, or x̂_{n+1} is beyond
+  2 M_{n+1} there: the observer has lost the state or the total uncertainty, and the control
+  u = û0 - x̄_{n+1}/g0 (eq. 27) cancels a wrong value. The time is the start of the sustained
+  violation (no gap longer than a quarter of the tail between violations from then on);
+- **warning**: the innovation was above the bound after the start-up peaking but is within it
+  over the last 10 % (a transient the observer recovered from);
+- nothing during the start-up peaking (t <= the peaking time).
+
+Without M_{n+1} (no bound on the total uncertainty) the bound is infinite and nothing is judged.
+The rule is :func:`esorl._loops.verdicts.innovation_exceeds` (NumPy or jax.numpy arrays).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from esorl._core.observer_bounds import INNOVATION_MARGIN, innovation_bound, peaking_time
+from esorl._loops.verdicts import TAIL, Failure, Kind, innovation_exceeds
+
+
+def xhat_ext_exceeds(xhat_ext: Any, M_ext: Any, xp: Any = np) -> Any:
+    """x̂_{n+1} beyond 2 M_{n+1} (or not finite), per sample: the estimate of the total
+    uncertainty far outside the bound the total uncertainty has (eq. 28)."""
+    return ~(xp.abs(xhat_ext) <= INNOVATION_MARGIN * M_ext)
+
+
+@dataclass(frozen=True)
+class ObserverLimits:
+    """The innovation bound and the end of the start-up peaking for one ESO and start."""
+
+    bound: float
+    t_peak: float
+    M_ext: float
+
+
+@functools.lru_cache(maxsize=256)
+def _limits(
+    L: tuple[float, ...], eps: float, M_ext: float, e0: tuple[float, ...], meas: float
+) -> ObserverLimits:
+    bound = innovation_bound(L, eps, M_ext, measurement=meas)
+    if not math.isfinite(bound):
+        return ObserverLimits(bound, 0.0, M_ext)
+    return ObserverLimits(bound, peaking_time(L, eps, e0, 0.5 * bound), M_ext)
+
+
+def observer_limits(eso: Any, box: Any, xhat0: Any, measurement: float = 0.0) -> ObserverLimits:
+    """:class:`ObserverLimits` of ``eso`` (L, ε, M) started from ``xhat0``: the initial errors
+    are bounded by sup_X |x_i| + |x̂_i(0)| and M_{n+1} + |x̂_{n+1}(0)| (without X: |x̂_i(0)|);
+    ``measurement``: a bound on the measurement error (noise, hold)."""
+    L = tuple(float(v) for v in np.asarray(eso.L, dtype=float).reshape(-1))
+    M = np.asarray(eso.M, dtype=float).reshape(-1)
+    xh0 = np.abs(np.asarray(xhat0, dtype=float).reshape(-1))
+    sup = np.abs(np.asarray(box, dtype=float)).max(axis=1) if box is not None else xh0[:-1] * 0
+    e0 = np.concatenate([sup + xh0[:-1], [M[-1] + xh0[-1]]])
+    e0 = np.where(np.isfinite(e0), e0, 0.0)
+    return _limits(L, float(eso.eps), float(M[-1]), tuple(e0.tolist()), float(measurement))
+
+
+@dataclass(frozen=True)
+class ObserverHealth:
+    """The verdict on the observer of one run (:func:`observer_health`)."""
+
+    failure: Failure | None
+    warning: str | None
+    innovation_max_tail: float | None  # max |y - x̂_1| over the last TAIL of the run
+    limits: ObserverLimits
+
+
+def _start_of_sustained(t: np.ndarray, bad: np.ndarray, gap: float) -> int:
+    """Index of the first violation after which no two violations are more than ``gap`` apart
+    and the last one is within ``gap`` of the end."""
+    idx = np.nonzero(bad)[0]
+    if idx.size == 0:
+        return -1
+    jumps = np.nonzero(np.diff(t[idx]) > gap)[0]
+    return int(idx[jumps[-1] + 1]) if jumps.size else int(idx[0])
+
+
+def observer_health(t: Any, nu: Any, xhat_ext: Any, limits: ObserverLimits) -> ObserverHealth:
+    """Judge the saved innovation ``nu`` = y - x̂_1 and ``xhat_ext`` = x̂_{n+1} (module notes)."""
+    t = np.asarray(t, dtype=float).reshape(-1)
+    nu = np.asarray(nu, dtype=float).reshape(-1)
+    xe = np.asarray(xhat_ext, dtype=float).reshape(-1)
+    b = limits.bound
+    if not math.isfinite(b) or t.size < 2:
+        return ObserverHealth(None, None, None, limits)
+    span = t[-1] - t[0]
+    tail = t >= t[0] + (1.0 - TAIL) * span
+    after = t > t[0] + limits.t_peak
+    with np.errstate(invalid="ignore"):
+        bad = innovation_exceeds(nu, b) & after
+        big = xhat_ext_exceeds(xe, limits.M_ext) & after
+    a = np.abs(nu[tail])
+    nmax = float(np.where(np.isfinite(a), a, np.inf).max()) if a.size else None
+    if (bad & tail).any() or (big & tail).any():
+        k = _start_of_sustained(t, bad | big, 0.25 * TAIL * span)
+        kt = int(np.argmax(np.where(tail, np.where(np.isfinite(nu), np.abs(nu), np.inf), -1.0)))
+        xmax = float(np.abs(xe[tail]).max())
+        m = limits.M_ext
+        text = (
+            f"observer lost track at t = {t[k]:.4g} s: |y - x̂1| = {abs(nu[kt]):.3g} at t = "
+            f"{t[kt]:.4g} s against a bound of {b:.3g} (2 ε^n ‖f‖_1 M_{{n+1}}, "
+            f"docs/observer-health.md), |x̂_{{n+1}}| up to {xmax:.3g} (M_{{n+1}} = {m:g}) over "
+            f"the last {TAIL:.0%} of the run"
+        )
+        data = {"bound": b, "t_worst": float(t[kt]), "xhat_ext_absmax_tail": xmax, "M_ext": m}
+        return ObserverHealth(
+            Failure(Kind.OBSERVER_LOST, text, float(t[k]), abs(float(nu[kt])), data),
+            None, nmax, limits,
+        )  # fmt: skip
+    warning = None
+    if bad.any():
+        k = int(np.argmax(np.where(bad, np.abs(nu), -1.0)))
+        first = int(np.argmax(bad))
+        last = int(np.nonzero(bad)[0][-1])
+        warning = (
+            f"the observer's innovation |y - x̂1| exceeded its bound {b:.3g} during t = "
+            f"{t[first]:.4g}-{t[last]:.4g} s (up to {abs(nu[k]):.3g} at t = {t[k]:.4g} s; "
+            f"the start-up peaking ends at t = {t[0] + limits.t_peak:.3g} s) and is within it "
+            f"over the last {TAIL:.0%} of the run"
+        )
+    return ObserverHealth(None, warning, nmax, limits)
+
+
+def observer_quiet(
+    t: Any, nu: Any, xhat_ext: Any, bound: Any, t_peak: Any, M_ext: Any, xp: Any = np
+) -> Any:
+    """Per member, nothing for :func:`observer_health` to say: no innovation above its bound and
+    x̂_{n+1} within 2 M_{n+1} after the start-up peaking (``nu``, ``xhat_ext`` (B, T); ``bound``,
+    ``t_peak``, ``M_ext`` (B,); ``t`` (T,)). Such a member's verdict has no observer line."""
+    after = t[None, :] > t[0] + t_peak[:, None]
+    bad = innovation_exceeds(nu, bound[:, None], xp) | xhat_ext_exceeds(
+        xhat_ext, M_ext[:, None], xp
+    )
+    return ~xp.any(bad & after & xp.isfinite(bound)[:, None], axis=1)
