@@ -103,14 +103,15 @@ def innovation_bound(L: ArrayLike, eps: float, M_ext: float, *, measurement: flo
     return out
 
 
-def peaking_time(L: ArrayLike, eps: float, e0: ArrayLike, bound: float) -> float:
-    """The time after which the start-up transient of the innovation, from initial errors at most
-    ``e0`` (|x_i(0) - x̂_i(0)|, i = 1..n+1), stays below ``bound``: the first t with
-    Σ_i |[e^{Eτ}]_{1i}| ε^{i-1} e0_i <= bound for all later τ = t/ε (the scaled error
+def peaking_time(L: ArrayLike, eps: float, e0: ArrayLike, bound: float, row: int = 0) -> float:
+    """The time after which the start-up transient of the observer error e_r = x_r - x̂_r
+    (``row`` r - 1; default the innovation e_1), from initial errors at most ``e0``
+    (|x_i(0) - x̂_i(0)|, i = 1..n+1), stays below ``bound``: the first t with
+    Σ_i |[e^{Eτ}]_{ri}| ε^{i-r} e0_i <= bound for all later τ = t/ε (the scaled error
     η_i = e_i/ε^{n+1-i} obeys ε η̇ = E η + ...)."""
     Lv = np.asarray(L, dtype=float).reshape(-1)
     m = Lv.size
-    e = np.asarray(e0, dtype=float).reshape(-1) * float(eps) ** np.arange(m)
+    e = np.asarray(e0, dtype=float).reshape(-1) * float(eps) ** (np.arange(m) - row)
     E = np.diag(np.ones(m - 1), 1)
     E[:, 0] = -Lv
     lam = np.linalg.eigvals(E)
@@ -118,14 +119,14 @@ def peaking_time(L: ArrayLike, eps: float, e0: ArrayLike, bound: float) -> float
     fast = float(np.abs(lam).max())
     h = 0.002 / fast
     steps = int(min(2**22, 2 ** math.ceil(math.log2((40.0 + 4 * m) / slow / h))))
-    hE = h * E.T  # rows of e^{Eτ}: the first row evolves with Eᵀ
+    hE = h * E.T  # a row of e^{Eτ} evolves with Eᵀ
     Phi = np.eye(m) + hE + hE @ hE / 2 + hE @ hE @ hE / 6 + hE @ hE @ hE @ hE / 24
     V = np.zeros((m, 1))
-    V[0, 0] = 1.0
+    V[row, 0] = 1.0
     P = Phi
     while V.shape[1] < steps:
         V = np.concatenate([V, P @ V], axis=1)
         P = P @ P
-    env = np.abs(V).T @ e  # Σ_i |[e^{Eτ}]_{1i}| ε^{i-1} e0_i at τ = k h
+    env = np.abs(V).T @ e  # Σ_i |[e^{Eτ}]_{ri}| ε^{i-r} e0_i at τ = k h
     above = np.nonzero(~(env <= bound))[0]
     return 0.0 if above.size == 0 else float((above[-1] + 1) * h * eps)

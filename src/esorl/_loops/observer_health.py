@@ -24,7 +24,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -43,8 +43,9 @@ class ObserverLimits:
     """The innovation bound and the end of the start-up peaking for one ESO and start."""
 
     bound: float
-    t_peak: float
+    t_peak: float  # the innovation's start-up transient is below bound/2 from then on
     M_ext: float
+    t_peak_ext: float = 0.0  # x̂_{n+1}'s (its error below M_{n+1}) from then on
 
 
 @functools.lru_cache(maxsize=256)
@@ -54,7 +55,10 @@ def _limits(
     bound = innovation_bound(L, eps, M_ext, measurement=meas)
     if not math.isfinite(bound):
         return ObserverLimits(bound, 0.0, M_ext)
-    return ObserverLimits(bound, peaking_time(L, eps, e0, 0.5 * bound), M_ext)
+    return ObserverLimits(
+        bound, peaking_time(L, eps, e0, 0.5 * bound), M_ext,
+        peaking_time(L, eps, e0, M_ext, row=len(L) - 1),
+    )  # fmt: skip
 
 
 def observer_limits(eso: Any, box: Any, xhat0: Any, measurement: float = 0.0) -> ObserverLimits:
@@ -103,7 +107,7 @@ def observer_health(t: Any, nu: Any, xhat_ext: Any, limits: ObserverLimits) -> O
     after = t > t[0] + limits.t_peak
     with np.errstate(invalid="ignore"):
         bad = innovation_exceeds(nu, b) & after
-        big = xhat_ext_exceeds(xe, limits.M_ext) & after
+        big = xhat_ext_exceeds(xe, limits.M_ext) & (t > t[0] + limits.t_peak_ext)
     a = np.abs(nu[tail])
     nmax = float(np.where(np.isfinite(a), a, np.inf).max()) if a.size else None
     if (bad & tail).any() or (big & tail).any():
@@ -136,14 +140,71 @@ def observer_health(t: Any, nu: Any, xhat_ext: Any, limits: ObserverLimits) -> O
     return ObserverHealth(None, warning, nmax, limits)
 
 
-def observer_quiet(
-    t: Any, nu: Any, xhat_ext: Any, bound: Any, t_peak: Any, M_ext: Any, xp: Any = np
-) -> Any:
+def observer_quiet(t: Any, nu: Any, xhat_ext: Any, limits: list[ObserverLimits]) -> Any:
     """Per member, nothing for :func:`observer_health` to say: no innovation above its bound and
-    x̂_{n+1} within 2 M_{n+1} after the start-up peaking (``nu``, ``xhat_ext`` (B, T); ``bound``,
-    ``t_peak``, ``M_ext`` (B,); ``t`` (T,)). Such a member's verdict has no observer line."""
-    after = t[None, :] > t[0] + t_peak[:, None]
-    bad = innovation_exceeds(nu, bound[:, None], xp) | xhat_ext_exceeds(
-        xhat_ext, M_ext[:, None], xp
+    x̂_{n+1} within 2 M_{n+1} after the start-up peaking (``nu``, ``xhat_ext`` (B, T), ``t``
+    (T,), one :class:`ObserverLimits` per member). Such a member's verdict has no observer line."""
+    bound = np.array([m.bound for m in limits])
+    M_ext = np.array([m.M_ext for m in limits])
+    tp = np.array([m.t_peak for m in limits])
+    tpe = np.array([m.t_peak_ext for m in limits])
+    t = np.asarray(t, dtype=float)
+    with np.errstate(invalid="ignore"):
+        bad = innovation_exceeds(nu, bound[:, None]) & (t[None, :] > t[0] + tp[:, None])
+        big = xhat_ext_exceeds(xhat_ext, M_ext[:, None]) & (t[None, :] > t[0] + tpe[:, None])
+    return ~np.any((bad | big) & np.isfinite(bound)[:, None], axis=1)
+
+
+# --- online: one sample at a time (the Controller) ------------------------------------------------
+#: The online rule's windows, in units of the observer's time constant ε: the innovation above its
+#: bound for SUSTAIN_EPS·ε with no gap longer than GAP_EPS·ε is a lost observer.
+SUSTAIN_EPS = 50.0
+GAP_EPS = 12.5
+
+
+class HealthTrack(NamedTuple):
+    """What the online monitor keeps between samples (host floats): the start of the current
+    run of violations, the last violation, the worst |y - x̂_1| of the run and when."""
+
+    t_start: float = math.nan
+    t_last: float = math.nan
+    worst: float = 0.0
+    t_worst: float = math.nan
+
+
+def track_innovation(
+    track: HealthTrack, t: float, nu: float, xhat_ext: float, limits: ObserverLimits, eps: float
+) -> HealthTrack:
+    """The track after one sample at ``t`` with innovation ``nu`` = y_k - x̂_1 and x̂_{n+1}
+    (pure; the rule of :func:`observer_health` one sample at a time: nothing during the start-up
+    peaking, a run of violations broken by a gap longer than ``GAP_EPS`` ε starts anew)."""
+    bad = (t > limits.t_peak and bool(innovation_exceeds(nu, limits.bound))) or (
+        t > limits.t_peak_ext and bool(xhat_ext_exceeds(xhat_ext, limits.M_ext))
     )
-    return ~xp.any(bad & after & xp.isfinite(bound)[:, None], axis=1)
+    if not bad:
+        return track
+    fresh = not math.isfinite(track.t_last) or t - track.t_last > GAP_EPS * eps
+    a = abs(nu) if math.isfinite(nu) else math.inf
+    if fresh:
+        return HealthTrack(t, t, a, t)
+    if a > track.worst:
+        return HealthTrack(track.t_start, t, a, t)
+    return track._replace(t_last=t)
+
+
+def tracked_failure(
+    track: HealthTrack, t_now: float, limits: ObserverLimits, eps: float
+) -> Failure | None:
+    """The lost observer of an online track: violations for at least ``SUSTAIN_EPS`` ε, the
+    last within ``GAP_EPS`` ε of ``t_now``. None otherwise (a transient at most)."""
+    if not math.isfinite(track.t_start):
+        return None
+    if t_now - track.t_last > GAP_EPS * eps or track.t_last - track.t_start < SUSTAIN_EPS * eps:
+        return None
+    text = (
+        f"observer lost track at t = {track.t_start:.4g} s: |y - x̂1| = {track.worst:.3g} at "
+        f"t = {track.t_worst:.4g} s against a bound of {limits.bound:.3g} (2 ε^n ‖f‖_1 "
+        f"M_{{n+1}}, docs/observer-health.md)"
+    )
+    return Failure(Kind.OBSERVER_LOST, text, track.t_start, track.worst,
+                   {"bound": limits.bound, "t_worst": track.t_worst})  # fmt: skip

@@ -41,6 +41,7 @@ code; the persistent compile cache of :mod:`esorl._base.runtime` keeps it across
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +63,14 @@ from esorl._config.load import load_experiment
 from esorl._core import discrete_observer as dso
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import gamma_norm
+from esorl._loops.observer_health import (
+    HealthTrack,
+    ObserverLimits,
+    observer_limits,
+    track_innovation,
+    tracked_failure,
+)
+from esorl._loops.verdicts import Failure
 
 BISECTIONS = 60
 #: Most RK4 sub-steps one sample may take (bounds the work of one ``step``, and so ``dt``).
@@ -492,6 +501,7 @@ class Controller(SampledShell):
     def reset(self) -> None:
         """Back to the initial state and t = 0."""
         self._reset_to(initial_step_state(self.state0, float(self.law.learner.gains.gamma_bound)))
+        self._health = HealthTrack()
 
     def _call(self, s, m, t, dt, k, last, hold):  # type: ignore[no-untyped-def]
         return _controller_step_jit(self.law, s, m, t, dt, self.actuator, k, self.observer, last,
@@ -522,7 +532,25 @@ class Controller(SampledShell):
             state is then left as it was).
         """
         yv = V.scalar("y", y)
-        return self._advance(_host(yv), yv, dt, u_applied)
+        t, xh = self.t, np.asarray(self._s.ctrl.xhat)
+        u = self._advance(_host(yv), yv, dt, u_applied)
+        self._health = track_innovation(
+            self._health, t, yv - float(xh[0]), float(xh[-1]), self._observer_limits, self._eps
+        )  # the observer's health from y_k - x̂_1(t_k) (esorl._loops.observer_health)
+        return u
+
+    @functools.cached_property
+    def _observer_limits(self) -> ObserverLimits:
+        pts = np.asarray(self.law.learner.points)  # X as the data points' box
+        box = np.stack([pts.min(axis=0), pts.max(axis=0)], axis=1)
+        return observer_limits(self.law.eso, box, np.asarray(self.state0.xhat))
+
+    @property
+    def observer_health(self) -> Failure | None:
+        """None while the observer tracks; the failure ``"observer lost track at t = … s:
+        |y - x̂1| = … against a bound of …"`` once the innovation has stayed above the bound of
+        the ESO theory for 50 ε (:func:`esorl._loops.observer_health.tracked_failure`)."""
+        return tracked_failure(self._health, self.t, self._observer_limits, self._eps)
 
     def warmup(self) -> None:
         """Compile the step now (one compilation serves every y, dt, sub-step count and

@@ -435,13 +435,19 @@ def _stopped(loop: SampledLoop, cause: int, t_end: float) -> str:
     return stop_failure(loop, cause, t_end).text
 
 
-def measurement_bound(loop: SampledLoop, y: np.ndarray) -> float:
+def measurement_bound(loop: SampledLoop, t: np.ndarray, y: np.ndarray, box: Any) -> float:
     """A bound on the error of the measured y_k as the observer sees it: the noise (5σ, white
-    or band-limited alike) and the hold (y_k held over a sample while x_1 moves: the largest
-    change of y between two saved samples, noise included)."""
-    dy = np.abs(np.diff(np.asarray(y, dtype=float).reshape(-1)))
-    dy = dy[np.isfinite(dy)]
-    return NOISE_SIGMAS * float(loop.noise_std) + (float(dy.max()) if dy.size else 0.0)
+    or band-limited alike) and the hold (y_k held over a sample while x_1 moves: h sup_X |x_2|
+    for n >= 2; for n = 1, or without X, h times the fastest change of the saved y)."""
+    h = float(loop.h)
+    hold = 0.0
+    if box is not None and loop.plant.n >= 2:
+        hold = h * float(np.abs(np.asarray(box, dtype=float)[1]).max())
+    else:
+        dy = np.abs(np.diff(np.asarray(y, dtype=float).reshape(-1))) / np.maximum(np.diff(t), h)
+        dy = dy[np.isfinite(dy)]
+        hold = h * float(dy.max()) if dy.size else 0.0
+    return NOISE_SIGMAS * float(loop.noise_std) + hold
 
 
 def _result(
@@ -460,7 +466,7 @@ def _result(
         loop, series, status=None if alive else stop_failure(loop, int(carry.cause), t_end),
         t_end=t_end, t_final=T, wall_s=wall, n_steps=K, t_gamma=float(carry.cs.t_gamma),
         theta_ref=theta_ref, set_box=set_box, name=name,
-        measurement=measurement_bound(loop, series["y_meas"]),
+        measurement=measurement_bound(loop, series["t"], series["y_meas"], set_box),
     )  # fmt: skip
     res.meta.update({k_: v for k_, v in settings.items() if k_ != "law_fingerprint"})
     too_long = sample_time_warning(loop.controller.eso, float(loop.h), loop.observer)

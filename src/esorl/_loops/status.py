@@ -62,6 +62,7 @@ from esorl._loops.observer_health import observer_health, observer_limits
 from esorl._loops.types import SOLVER_RESULTS, RawSolution, watched, watched_names
 from esorl._loops.verdicts import (
     A4_REL_TOL,
+    PLANT_STOPS,
     TAIL,
     Failure,
     Kind,
@@ -625,10 +626,6 @@ class Assessment:
         return cls(status_text(failures), warnings, checks, left_set_at, tuple(failures))
 
 
-#: A sampled loop's stops of its plant solver: a state that left X before is named first.
-_PLANT_STOPS = (Kind.PLANT_SOLVER_STOPPED, Kind.PLANT_SOLVER_FAILED)
-
-
 def assess(
     loop: AbstractLoop,
     solver: str | Failure | None,
@@ -707,7 +704,7 @@ def assess(
         checks["x_returned_to_set"] = ex.back
         checks["x_left_set_final_at"] = ex.final_exit_t
         if (fail := ex.failure_record(box)) is not None:
-            if first is not None and first.kind in _PLANT_STOPS:
+            if first is not None and first.kind.value in PLANT_STOPS:
                 failures.insert(0, fail)  # the state ran away: said before the solver's budget
             else:
                 failures.append(fail)

@@ -82,6 +82,10 @@ class Failure:
         return {"kind": self.kind.name.lower(), "t": self.t, "value": self.value, **self.data}
 
 
+#: The words of a sampled loop's stops of its plant solver (a state that left X is named first).
+PLANT_STOPS = (Kind.PLANT_SOLVER_STOPPED.value, Kind.PLANT_SOLVER_FAILED.value)
+
+
 def status_text(failures: Iterable[Failure]) -> str:
     """``"ok"`` or the failures' words joined by ``"; "`` (the status of a run)."""
     return "; ".join(f.text for f in failures) or "ok"

@@ -965,8 +965,7 @@ def _summary_rows(
         for i in range(n)
     ]  # fmt: skip
     obs = (
-        observer_quiet(ts, s.innov, s.xhat_ext, np.array([m.bound for m in lims]),
-                       np.array([m.t_peak for m in lims]), np.array([m.M_ext for m in lims])),
+        observer_quiet(ts, s.innov, s.xhat_ext, lims),
         [m.bound for m in lims],
         _innovation_tail(ts, s, n),
     )  # fmt: skip

@@ -60,6 +60,7 @@ from esorl._loops.sampled_baselines import (
 from esorl._loops.simulate import SolverOptions, save_times, solve, step_budget
 from esorl._loops.status import set_excursions
 from esorl._loops.types import LoopState
+from esorl._loops.verdicts import PLANT_STOPS, kind_of_text
 from esorl._studies import compare_report, peers_history
 from esorl._studies.peers_history import LABEL as HISTORY_LABEL
 from esorl._studies.peers_history import HistoryOptions
@@ -403,12 +404,18 @@ def judged_on_set(status: str, series: dict[str, np.ndarray], box: Any) -> str:
     come back (:func:`esorl._loops.status.set_excursions`: outside X at the end or during the last
     10 % of the run) gets the cause, time and value instead, as ``esorl run`` reports it (``"left
     X at t = 4.1 s: x1 = -3.2 (still outside at t = 10 s: x1 = -2.2e4)"``). Runs that stopped
-    (diverged, solver) keep their status; a run without a saved x, or no X, is left alone."""
-    if status != "ok" or box is None or "x" not in series or "t" not in series:
+    (diverged, solver) keep their status, but a sampled run whose plant solver stopped after the
+    state left X is named as having left X first (``"left X at t = 0.45 s: … (still outside at
+    t = 3.1 s: x2 = 481); plant solver stopped …"``: the state ran away, and the step budget ran
+    out because of it); a run without a saved x, or no X, is left alone."""
+    plant_stop = kind_of_text(status.split("; ")[0]) in PLANT_STOPS
+    if (status != "ok" and not plant_stop) or box is None or "x" not in series or "t" not in series:
         return status
     b = np.asarray(box, dtype=float)
     fail = set_excursions(series["t"], series["x"], b).failure(b)
-    return status if fail is None else fail
+    if fail is None:
+        return status
+    return f"{fail}; {status}" if plant_stop else fail
 
 
 def _history_runs(

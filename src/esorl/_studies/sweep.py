@@ -453,11 +453,15 @@ def sweep_plots(table: Any, keys: list[str], out: Path) -> list[Path]:
 
 
 def summary(table: Any) -> dict[str, Any]:
-    """Counts of each kind of status (:func:`~esorl._loops.status.status_kind`: ``"ok"``,
-    ``"left X"``, ``"diverged"``, ...), of the converged members, and the spread of the final error
-    and convergence time."""
+    """Counts of each kind of status (the ``failure_kinds`` column, :class:`~esorl._loops.
+    verdicts.Kind`: ``"ok"``, ``"left X"``, ``"diverged"``, ...; of a table without it, read from
+    the status, :func:`~esorl._loops.status.status_kind`), of the converged members (the run
+    worked), and the spread of the final error and convergence time."""
     out: dict[str, Any] = {"members": int(len(table))}
-    kinds = table["status"].map(status_kind)
+    if "failure_kinds" in table.columns:
+        kinds = table["failure_kinds"]
+    else:
+        kinds = table["status"].map(status_kind)
     out["status"] = {str(k): int(v) for k, v in kinds.value_counts().items()}
     if "converged" in table.columns:
         out["converged"] = int(table["converged"].astype(bool).sum())

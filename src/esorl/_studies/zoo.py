@@ -29,7 +29,7 @@ from esorl._loops.result import dumps_strict
 
 #: Learning laws of ``[learning] law`` the zoo runs by default.
 LAWS = ("paper", "pi")
-#: A row "converged": final max|Θc - Θ*| <= TOL max|Θ*| at t_final.
+#: A row "converged": its status is "ok" and its final max|Θc - Θ*| <= TOL max|Θ*| at t_final.
 TOL = 0.01
 #: The goal of issue 12: within 1 % before GOAL_T s of simulated time, x inside X throughout.
 GOAL_T = 60.0
@@ -188,7 +188,11 @@ def run_row(
     t1 = summ.get("t_converged_1pct")
     left = summ.get("x_left_set_at")
     reached = summ["t_end"] >= summ["t_final"] * (1 - 1e-9)
-    converged = rel is not None and math.isfinite(rel) and rel <= TOL and reached
+    # the run worked (status "ok", issue 26) and its weights are within TOL of Θ*
+    converged = (
+        rel is not None and math.isfinite(rel) and rel <= TOL and reached
+        and summ["status"] == "ok"
+    )  # fmt: skip
     row.update(
         plant=exp.name,
         t_final=summ["t_final"],
