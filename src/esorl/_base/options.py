@@ -71,6 +71,15 @@ class Rule:
 _POS = Rule(low=0.0)
 _NONNEG = Rule(low=0.0, low_open=False)
 _BOUND = Rule(low=0.0, allow_inf=True)
+#: The saturation bounds M_f, M_g, M_i (Remark 1, eq. 28) esorl accepts: M s(v/M) divides by M,
+#: and a bound beyond [MIN_SAT_BOUND, MAX_SAT_BOUND] changes the numbers (v/M underflows to 0, or
+#: overflows, in float64 with denormals flushed: Mf = 1e308 zeroes f0, M = 1e308 the observer's
+#: outputs). inf means no bound.
+MIN_SAT_BOUND = 1e-100
+MAX_SAT_BOUND = 1e100
+_SAT_BOUND = Rule(
+    low=MIN_SAT_BOUND, high=MAX_SAT_BOUND, low_open=False, high_open=False, allow_inf=True
+)
 _UNIT = Rule(low=0.0, high=1.0)  # (0, 1)
 _COUNT = Rule(low=1, low_open=False, integer=True)
 
@@ -123,12 +132,12 @@ def _count(high: float) -> Rule:
 RULES: dict[str, Rule] = {
     "plant.n": _count(MAX_N),
     "plant.z_bound": Rule(low=0.0, high=1e12, low_open=False, high_open=False),
-    "nominal.Mf": _BOUND,
-    "nominal.Mg": _BOUND,
+    "nominal.Mf": _SAT_BOUND,
+    "nominal.Mg": _SAT_BOUND,
     "nominal.sat_eps": _UNIT,
     "cost.R": Rule(low=R_MIN, high=R_MAX, low_open=False, high_open=False),
     "observer.eps": _UNIT,
-    "observer.M": _BOUND,
+    "observer.M": _SAT_BOUND,
     "observer.sat_eps": _UNIT,
     "learning.lambda_v1": _GAIN,
     "learning.lambda_v2": _GAIN,

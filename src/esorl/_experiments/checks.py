@@ -16,6 +16,7 @@ from esorl._config.experiment import Experiment
 from esorl._core.observer import observer_matrix
 from esorl._core.points import HistoryStack, RandomPoints, check_segments
 from esorl._experiments.admissibility import admissibility_check
+from esorl._experiments.assumptions import assumption_checks
 from esorl._experiments.gain_conditions import gain_condition_checks
 from esorl._experiments.gain_ratio import control_gain_ratio, disturbance_range
 from esorl._experiments.report import Check, sample_box
@@ -196,6 +197,7 @@ def check_experiment(exp: Experiment) -> list[Check]:
         out.append(ref)
     out += gain_condition_checks(exp)
     out.append(admissibility_check(exp))
+    out += assumption_checks(exp)  # x(0), x̂(0), ε vs the solver, zero dynamics, M_{n+1}
     st = sample_time_check(exp)  # [loop] sample_time vs the observer scheme (issue 14)
     if st is not None:
         out.append(st)
