@@ -32,7 +32,7 @@ import numpy as np
 from esorl._config.experiment import Experiment
 from esorl._core.observer import observer_matrix
 from esorl._experiments.gain_ratio import z_samples
-from esorl._experiments.report import Check, sample_box
+from esorl._experiments.report import Check, Level, sample_box
 
 #: ‖z(t)‖ above Z_GROWTH · max(1, ‖z(0)‖) over the horizon, x held in X: not bounded (FAIL).
 Z_GROWTH = 100.0
@@ -67,7 +67,7 @@ def zero_dynamics_checks(exp: Experiment) -> list[Check]:
                          "Hurwitz", False, "not finite at x = 0, z = 0"))  # fmt: skip
     else:
         top = float(np.linalg.eigvals(J).real.max())
-        level = "pass" if top < 0 else ("warn" if top == 0 else "fail")
+        level: Level = "pass" if top < 0 else ("warn" if top == 0 else "fail")
         note = {
             "pass": "",
             "warn": "marginal: the linearisation does not decide; the sampled test below does",
@@ -160,10 +160,11 @@ def total_uncertainty_bound(exp: Experiment, theta_c: Any) -> tuple[float, np.nd
 def total_uncertainty_check(exp: Experiment) -> list[Check]:
     """M_{n+1} >= sup |x_{n+1}| for the initial and the learned policy (module notes)."""
     M = float(np.asarray(exp.controller.eso.M, dtype=float)[-1])
-    pols = [("Θc(0)", exp.state0.theta_c)]
+    pols: list[tuple[str, Any]] = [("Θc(0)", exp.state0.theta_c)]
     if exp.theta_ref is not None:
         pols.append(("Θ* ([reference])", exp.theta_ref))
     out = []
+    level: Level
     for label, th in pols:
         sup, at, at0 = total_uncertainty_bound(exp, th)
         if not math.isfinite(M):
