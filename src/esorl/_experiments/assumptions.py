@@ -4,9 +4,11 @@ Each function returns report lines (:class:`~esorl._experiments.report.Check`) w
 (docs/assumptions.md lists every assumption, a plant that violates it, and what the check and the
 run say):
 
-- :func:`zero_dynamics_checks`: ż = f_z(x, z, ω, t) (eq. 1, A1-A2: the zero dynamics are ISS with
-  respect to x, which the paper assumes): the linearisation ∂f_z/∂z at x = 0, z = 0, w = ω(0) is
-  Hurwitz (FAIL when an eigenvalue has a positive real part, WARN when the largest real part is
+- :func:`disturbance_check`: A1, ω and ω̇ bounded: sampled over [0, 2 t_final], finite, and not
+  growing (max |ω| over the second half at most :data:`W_GROWTH` times that over the first);
+- :func:`zero_dynamics_checks`: ż = f_z(x, z, ω, t) (eq. 1, A2: the zero dynamics are
+  bounded-input bounded-state with input (x, ω)): the linearisation ∂f_z/∂z at x = 0, z = 0,
+  w = ω(0) is Hurwitz (FAIL when an eigenvalue has a positive real part, WARN when the largest real part is
   0: the linearisation does not decide), and a sampled test: from z(0), with x held at each of a
   grid of points of X and w = ω(t), z stays bounded over the horizon (FAIL when ‖z‖ grows beyond
   :data:`Z_GROWTH` max(1, ‖z(0)‖) or is not finite);
@@ -37,6 +39,10 @@ from esorl._experiments.report import Check, Level, sample_box
 #: ‖z(t)‖ above Z_GROWTH · max(1, ‖z(0)‖) over the horizon, x held in X: not bounded (FAIL).
 Z_GROWTH = 100.0
 
+#: max |ω| (or |ω̇|) over [t_final, 2 t_final] above W_GROWTH times that over [0, t_final] (and
+#: above 1e-12): not bounded (FAIL).
+W_GROWTH = 2.0
+
 #: Steps of the fixed-step RK4 of the sampled zero-dynamics test over the horizon.
 Z_STEPS = 4000
 
@@ -49,6 +55,30 @@ def _vec(a: Any) -> str:
     return "[" + ", ".join(f"{v:.3g}" for v in np.asarray(a, dtype=float).reshape(-1)) + "]"
 
 
+# --- A1: the disturbance ------------------------------------------------------------------------
+def disturbance_check(exp: Experiment) -> Check:
+    """A1: ω and ω̇ bounded (module notes)."""
+    T = float(exp.t_final)
+    ts = jnp.linspace(0.0, 2 * T, 8001)
+    w = np.asarray(jax.vmap(exp.plant.disturbance)(ts))
+    dw = np.asarray(jax.vmap(jax.grad(lambda t: exp.plant.disturbance(t)))(ts))
+    first, second = slice(0, 4001), slice(4001, None)
+    bad = []
+    for name, v in (("ω", w), ("ω̇", dw)):
+        a1, a2 = float(np.abs(v[first]).max()), float(np.abs(v[second]).max())
+        if not (np.isfinite(v).all() and (a2 <= W_GROWTH * a1 or a2 <= 1e-12)):
+            bad.append(f"{name}: max {a1:.3g} on [0, {T:g}], {a2:.3g} on [{T:g}, {2 * T:g}]")
+    ok = not bad
+    return Check(
+        "A1: ω and ω̇ bounded",
+        f"max|ω| = {np.abs(w[first]).max():.4g}, max|ω̇| = {np.abs(dw[first]).max():.4g} on "
+        f"[0, {T:g}]",
+        f"finite, not growing (second half <= {W_GROWTH:g}x the first)",
+        ok,
+        "" if ok else "; ".join(bad) + ": the disturbance grows, so no compact W exists",
+    )
+
+
 # --- the zero dynamics ----------------------------------------------------------------------------
 def zero_dynamics_checks(exp: Experiment) -> list[Check]:
     """The linearisation of ż = f_z at the origin and the sampled boundedness test (module
@@ -56,7 +86,7 @@ def zero_dynamics_checks(exp: Experiment) -> list[Check]:
     plant = exp.plant
     p = plant.p
     if p == 0:
-        return [Check("zero dynamics", "none (p = 0)", "ISS (A1)", True, level="info")]
+        return [Check("zero dynamics", "none (p = 0)", "BIBS (A2)", True, level="info")]
     w0 = plant.disturbance(jnp.asarray(0.0))
     J = np.asarray(
         jax.jacfwd(lambda z: plant.fz(jnp.zeros(plant.n), z, w0, jnp.asarray(0.0)))(jnp.zeros(p))
@@ -71,9 +101,9 @@ def zero_dynamics_checks(exp: Experiment) -> list[Check]:
         note = {
             "pass": "",
             "warn": "marginal: the linearisation does not decide; the sampled test below does",
-            "fail": "z grows near the origin: the zero dynamics are not stable (A1)",
+            "fail": "z grows near the origin: the zero dynamics are not stable (A2)",
         }[level]
-        out.append(Check("zero dynamics: linearisation at 0 (A1)",
+        out.append(Check("zero dynamics: linearisation at 0 (A2)",
                          f"max Re λ(∂f_z/∂z) = {top + 0.0:.4g} at x = 0, z = 0, w = ω(0)",
                          "< 0 (Hurwitz)", top < 0, note, level))  # fmt: skip
     out.append(_zero_dynamics_sampled(exp))
@@ -113,15 +143,15 @@ def _zero_dynamics_sampled(exp: Experiment) -> Check:
     limit = Z_GROWTH * max(1.0, float(np.linalg.norm(z0)))
     ok = bool(np.isfinite(worst) and worst <= limit)
     return Check(
-        "zero dynamics: z bounded over X (A1, ISS)",
+        "zero dynamics: z bounded over X (A2, BIBS)",
         f"max ‖z(t)‖ = {worst:.4g} over t in [0, {T:g}] from z(0) = {_vec(z0)}, x held at "
         f"{X.shape[0]} points of X (worst x = {_vec(np.asarray(X[k]))})",
         f"<= {Z_GROWTH:g} max(1, ‖z(0)‖) = {limit:.4g}",
         ok,
         ""
         if ok
-        else "z grows without bound for x in X: the zero dynamics are not ISS, and the "
-        "run will leave X or diverge",
+        else "z grows without bound for x in X: the zero dynamics are not bounded-input "
+        "bounded-state (A2), and the run will leave X or diverge",
     )
 
 
@@ -264,6 +294,7 @@ def integrability_checks(exp: Experiment) -> list[Check]:
 def assumption_checks(exp: Experiment) -> list[Check]:
     """Every line of this module, in the report's order."""
     return [
+        disturbance_check(exp),
         *initial_state_checks(exp),
         *integrability_checks(exp),
         *zero_dynamics_checks(exp),
