@@ -8,10 +8,10 @@ run say):
   growing (max |ω| over the second half at most :data:`W_GROWTH` times that over the first);
 - :func:`zero_dynamics_checks`: ż = f_z(x, z, ω, t) (eq. 1, A2: the zero dynamics are
   bounded-input bounded-state with input (x, ω)): the linearisation ∂f_z/∂z at x = 0, z = 0,
-  w = ω(0) is Hurwitz (FAIL when an eigenvalue has a positive real part, WARN when the largest real part is
-  0: the linearisation does not decide), and a sampled test: from z(0), with x held at each of a
-  grid of points of X and w = ω(t), z stays bounded over the horizon (FAIL when ‖z‖ grows beyond
-  :data:`Z_GROWTH` max(1, ‖z(0)‖) or is not finite);
+  w = ω(0) is Hurwitz (FAIL when an eigenvalue has a positive real part, WARN when the largest
+  real part is 0: the linearisation does not decide), and a sampled test: from z(0), with x held
+  at each of a grid of points of X and w = ω(t), z stays bounded over the horizon (FAIL when ‖z‖
+  grows beyond :data:`Z_GROWTH` max(1, ‖z(0)‖) or is not finite);
 - :func:`total_uncertainty_check`: M_{n+1} against the total uncertainty x_{n+1} = Δf + Δg u
   (eq. 8) over X × Z × [0, t_final] with u = û0 - x_{n+1}/g0 (eq. 27 once x̄_{n+1} = x_{n+1}:
   x_{n+1} = (Δf + Δg û0) g0/g), for the initial policy Θc(0) and the learned one (Θ* when the
