@@ -174,7 +174,10 @@ def total_uncertainty_bound(exp: Experiment, theta_c: Any) -> tuple[float, np.nd
     box = np.asarray(exp.set_box, dtype=float)
     X = sample_box(box, max_points=2000)
     Z = z_samples(plant.p, exp.z_bound)
-    T = np.linspace(0.0, exp.t_final, 33)
+    dense = np.linspace(0.0, exp.t_final, 4001)  # and the times where ω is extreme
+    w = np.asarray(jax.vmap(plant.disturbance)(jnp.asarray(dense)))
+    T = np.unique(np.concatenate([np.linspace(0.0, exp.t_final, 33),
+                                  dense[[int(np.argmin(w)), int(np.argmax(w))]]]))  # fmt: skip
     xs = np.repeat(X, Z.shape[0] * T.size, axis=0)
     zs = np.tile(np.repeat(Z, T.size, axis=0), (X.shape[0], 1))
     ts = np.tile(T, X.shape[0] * Z.shape[0])
