@@ -118,6 +118,15 @@ def test_an_innovation_above_the_bound_to_the_end_is_a_lost_observer_with_time_a
     assert "against a bound of 0.001" in f.text
 
 
+def test_an_estimate_of_the_total_uncertainty_beyond_2_m_is_a_lost_total_uncertainty():
+    t = np.linspace(0, 10, 1001)
+    xe = np.where(t > 5.0, 4.5, 1.0)  # beyond 2 M = 4 over the tail, the innovation within
+    f = observer_health(t, np.full_like(t, 1e-4), xe, _limits()).failure
+    assert f is not None and f.kind is Kind.OBSERVER_LOST
+    assert f.text.startswith("observer lost the total uncertainty at t = 5.01 s: |x̂_{n+1}| up "
+                             "to 4.5 over the last 10% of the run, beyond 2 M_{n+1} = 4")  # fmt: skip
+
+
 def test_the_online_monitor_says_lost_only_for_a_sustained_violation():
     lim, eps = _limits(), 0.02
     tr = HealthTrack()

@@ -115,12 +115,21 @@ def observer_health(t: Any, nu: Any, xhat_ext: Any, limits: ObserverLimits) -> O
         kt = int(np.argmax(np.where(tail, np.where(np.isfinite(nu), np.abs(nu), np.inf), -1.0)))
         xmax = float(np.abs(xe[tail]).max())
         m = limits.M_ext
-        text = (
-            f"observer lost track at t = {t[k]:.4g} s: |y - x̂1| = {abs(nu[kt]):.3g} at t = "
-            f"{t[kt]:.4g} s against a bound of {b:.3g} (2 ε^n ‖f‖_1 M_{{n+1}}, "
-            f"docs/observer-health.md), |x̂_{{n+1}}| up to {xmax:.3g} (M_{{n+1}} = {m:g}) over "
-            f"the last {TAIL:.0%} of the run"
-        )
+        if (bad & tail).any():
+            text = (
+                f"observer lost track at t = {t[k]:.4g} s: |y - x̂1| = {abs(nu[kt]):.3g} at t = "
+                f"{t[kt]:.4g} s against a bound of {b:.3g} (2 ε^n ‖f‖_1 M_{{n+1}}, "
+                f"docs/observer-health.md), |x̂_{{n+1}}| up to {xmax:.3g} (M_{{n+1}} = {m:g}) "
+                f"over the last {TAIL:.0%} of the run"
+            )
+        else:
+            text = (
+                f"observer lost the total uncertainty at t = {t[k]:.4g} s: |x̂_{{n+1}}| up to "
+                f"{xmax:.3g} over the last {TAIL:.0%} of the run, beyond 2 M_{{n+1}} = "
+                f"{INNOVATION_MARGIN * m:g} (the total uncertainty exceeds its bound M_{{n+1}}, so "
+                f"x̄_{{n+1}} cannot cancel it, eq. 27-28; |y - x̂1| = {abs(nu[kt]):.3g} against a "
+                f"bound of {b:.3g})"
+            )
         data = {"bound": b, "t_worst": float(t[kt]), "xhat_ext_absmax_tail": xmax, "M_ext": m}
         return ObserverHealth(
             Failure(Kind.OBSERVER_LOST, text, float(t[k]), abs(float(nu[kt])), data),

@@ -45,7 +45,7 @@ class Kind(enum.Enum):
     PLANT_SOLVER_FAILED = "plant solver failed"
     LEFT_X = "left X"
     GREW = "x grew without bound"
-    OBSERVER_LOST = "observer lost track"
+    OBSERVER_LOST = "observer lost"
     POLICY_NOT_STABILISING = "learned policy not stabilising"
     NO_CONTROL_AUTHORITY = "no control authority"
     A4_FAILS = "A4 fails"
