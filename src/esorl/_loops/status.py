@@ -8,12 +8,22 @@ the weights at the last saved time. A summary batch
 check at once (:func:`clean_verdicts`: the same verdicts, over the member axis) and calls
 :func:`assess` for the others.
 
+The outcome is data: a tuple of :class:`~esorl._loops.verdicts.Failure` records (their
+:class:`~esorl._loops.verdicts.Kind`, time and value; ``summary.json``'s ``failures``), and the
+status their words (:func:`~esorl._loops.verdicts.status_text`), made only for output. Each rule
+is one function of :mod:`esorl._loops.verdicts` on NumPy or jax.numpy arrays, which every path
+calls (this module, :func:`clean_verdicts`, the reductions inside a summary batch's solve).
+
 Failures (each one makes the status say so; ``"ok"`` only when none holds, and ``esorl run`` then
 exits 1):
 
 - the solve diverged or stopped early (:func:`solver_status`; the cause diffrax reports);
 - the state left X and did not come back (:func:`set_excursions`): it is outside X at some saved
   time of the last :data:`TAIL` (10 %) of the run, or at the end;
+- the observer lost track (:mod:`esorl._loops.observer_health`): the innovation y - x̂_1 above
+  the bound of the ESO theory, or x̂_{n+1} beyond 2 M_{n+1}, over the last 10 % of the run
+  (docs/observer-health.md); a sampled run whose plant solver stopped after x left X names the
+  excursion first;
 - the learned policy does not stabilise the nominal model (:func:`policy_checks`): the nominal
   closed loop under û0(·, Θc) (eq. 23, 26) linearised at x = 0 is not Hurwitz;
 - no control authority (:func:`trajectory_checks`): at a saved time with x in X the plant's
@@ -34,12 +44,16 @@ for a moment at the start); the ESO's peaking not cut by an output bound M (obse
 given, and the estimation error x_i - x̂_i larger than X itself, with the peaks of |x| and |u|);
 f0 or g0 beyond its bound M_f, M_g (or not finite) at a state inside X, so the nominal model
 used is the saturated M_f s(f0/M_f) there (Remark 1, against Remark 8's M_f >= sup_X |f0|);
-V̂ = Θcᵀφ not positive on the data points.
+V̂ = Θcᵀφ not positive on the data points; the observer's innovation above its bound after the
+start-up peaking but not over the last 10 %; with a reference Θ*, a final max|Θc - Θ*| above
+1 % of max|Θ*| (:func:`reference_warning`).
 
-``converged`` (:func:`converged`) needs both checks of the learned policy (V̂ > 0 on the data points
-but the origin, Hurwitz nominal closed loop) and, with a reference Θ*, max|Θc - Θ*| <= 1 % of
-max|Θ*|; without one, a grid Bellman-error RMS (eq. 49) <= 1 % of the RMS of Q(x^i) over the data
-points (the Bellman error relative to the running cost it balances).
+``converged`` (:func:`converged`) means the run worked: the status is ``"ok"`` and the weights
+converged (:func:`weights_converged`, the learning's own verdict), which needs both checks of
+the learned policy (V̂ > 0 on the data points but the origin, Hurwitz nominal closed loop) and,
+with a reference Θ*, max|Θc - Θ*| <= 1 % of max|Θ*|; without one, a grid Bellman-error RMS
+(eq. 49) <= 1 % of the RMS of Q(x^i) over the data points (the Bellman error relative to the
+running cost it balances).
 """
 
 from __future__ import annotations
