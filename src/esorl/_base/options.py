@@ -56,11 +56,12 @@ class Rule:
         """One value per member (any shape): all obey the rule, else the first bad one is named
         (numbers only: a string or a bool among them is rejected, not converted)."""
         a = V.numeric_array(name, values, self.expected())
-        ok = np.isfinite(a) | (self.allow_inf & (a == np.inf))
+        inf = self.allow_inf & (a == np.inf)  # no limit: not held to the interval
+        ok = np.isfinite(a) | inf
         if self.low is not None:
-            ok &= (a > self.low) if self.low_open else (a >= self.low)
+            ok &= inf | ((a > self.low) if self.low_open else (a >= self.low))
         if self.high is not None:
-            ok &= (a < self.high) if self.high_open else (a <= self.high)
+            ok &= inf | ((a < self.high) if self.high_open else (a <= self.high))
         if self.integer:
             ok &= ~np.isfinite(a) | (a == np.round(a))
         if not ok.all():

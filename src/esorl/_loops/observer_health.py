@@ -10,7 +10,8 @@ peaking_time`). The rules, as the set X's (:mod:`esorl._loops.status`):
   last :data:`~esorl._loops.verdicts.TAIL` (10 %) of the run, or x̂_{n+1} is beyond
   2 M_{n+1} there: the observer has lost the state or the total uncertainty, and the control
   u = û0 - x̄_{n+1}/g0 (eq. 27) cancels a wrong value. The time is the start of the sustained
-  violation (no gap longer than a quarter of the tail between violations from then on);
+  violation (no gap longer than a quarter of the tail, or two saved samples, between violations
+  from then on);
 - **warning**: the innovation was above the bound after the start-up peaking but is within it
   over the last 10 % (a transient the observer recovered from);
 - nothing during the start-up peaking (t <= the peaking time).
@@ -111,7 +112,8 @@ def observer_health(t: Any, nu: Any, xhat_ext: Any, limits: ObserverLimits) -> O
     a = np.abs(nu[tail])
     nmax = float(np.where(np.isfinite(a), a, np.inf).max()) if a.size else None
     if (bad & tail).any() or (big & tail).any():
-        k = _start_of_sustained(t, bad | big, 0.25 * TAIL * span)
+        gap = max(0.25 * TAIL * span, 2.0 * float(np.median(np.diff(t))))  # two saved samples
+        k = _start_of_sustained(t, bad | big, gap)
         kt = int(np.argmax(np.where(tail, np.where(np.isfinite(nu), np.abs(nu), np.inf), -1.0)))
         xmax = float(np.abs(xe[tail]).max())
         m = limits.M_ext

@@ -136,11 +136,44 @@ def _member(
     return loop, y
 
 
-def _one(loop, y0, vals, ts, t_final, opts, max_steps, vectorised):
-    lp, y = _member(loop, y0, vals)
+class Study(eqx.Module):
+    """What every member of a batch shares, one frozen record passed to the compiled solves: the
+    base loop and its initial state, the save times and horizon, the solver options and step
+    budget, the devices and the members vectorised together (:func:`_over_members`)."""
+
+    loop: ClosedLoop
+    y0: LoopState
+    ts: Array
+    t_final: Array
+    opts: SolverOptions = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+    n_dev: int = eqx.field(static=True)
+    chunk: int = eqx.field(static=True)
+
+    @property
+    def vectorised(self) -> bool:
+        """Members advance together in a vmapped solve (``chunk > 1``)."""
+        return self.chunk > 1
+
+
+class Reductions(eqx.Module):
+    """What a summary block reduces each member's series to besides its final state
+    (:func:`_one_summary`): the set X, the reference Θ* and the tolerance of the convergence
+    time, and whether x̂(t) is kept (for the peaking warning)."""
+
+    box: Array | None
+    ref: Array | None
+    tol: float = eqx.field(static=True, default=0.01)
+    keep_xhat: bool = eqx.field(static=True, default=False)
+
+
+def _one(study: Study, vals: Mapping[str, Array]) -> tuple[RawSolution, Array]:
+    lp, y = _member(study.loop, study.y0, vals)
+    ts = study.ts
     # split_phases: the frozen phase's loop without the eigenvalue solve (bit for bit the same on
     # Example 1; steps a third cheaper, for a third more compile: paid once per batch)
-    raw = solve(lp, y, ts, t_final, opts, max_steps, batched=vectorised, split_phases=True)
+    raw = solve(lp, y, ts, study.t_final, study.opts, study.max_steps,
+                batched=study.vectorised, split_phases=True)  # fmt: skip
     valid = ts <= raw.t_end + 1e-12
     ctrl = jax.tree_util.tree_map(
         lambda a: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0), raw.ys.ctrl
@@ -166,14 +199,10 @@ def _map(member: Callable[[Any], Any], vs: dict[str, Array], chunk: int) -> Any:
     return out
 
 
-def _batch_impl(loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk):
+def _batch_impl(study: Study, vals: dict[str, Array]) -> Any:
     """All members: ``chunk`` of them at a time vectorised by vmap, the chunks one after another
     (``jax.lax.map``; ``chunk = 1``: every member alone, with its own solver loop)."""
-
-    def member(v):
-        return _one(loop, y0, v, ts, t_final, opts, max_steps, chunk > 1)
-
-    return _over_members(member, vals, n_dev, chunk)
+    return _over_members(lambda v: _one(study, v), vals, study.n_dev, study.chunk)
 
 
 def _over_members(member, vals, n_dev, chunk):
@@ -358,15 +387,17 @@ class BatchResult:
                 self.members,
                 self.verdicts(),
                 self._errors(),
-                np.asarray(self.raw.t_end),
-                self.theta_c(),
-                self.theta_error_rel(),
-                self.convergence_time(0.01),
-                np.asarray(self.raw.y_end.J),
-                self.u_absmax,
-                np.asarray(self.raw.y_end.x),
-                np.asarray(self.raw.t_gamma),
-                np.asarray(self.raw.num_steps),
+                Ends(
+                    t_end=np.asarray(self.raw.t_end),
+                    theta_c=self.theta_c(),
+                    err=self.theta_error_rel(),
+                    t_conv=self.convergence_time(0.01),
+                    J=np.asarray(self.raw.y_end.J),
+                    u_absmax=self.u_absmax,
+                    x_end=np.asarray(self.raw.y_end.x),
+                    t_gamma=np.asarray(self.raw.t_gamma),
+                    n_steps=np.asarray(self.raw.num_steps),
+                ),
             )
         )
 
@@ -529,6 +560,54 @@ def simulate_batch(
     BatchResult
         ``.table()`` (one row per member, ``status`` column), ``.result(i)``.
     """
+    su = _set_up(source, members, t_final=t_final, options=options, save_dt=save_dt,
+                 devices=devices, chunk=chunk, set_box=set_box)  # fmt: skip
+    B, study = su.B, su.study
+    feed = member_feed(su.vals, B + (-B) % study.n_dev, study.n_dev)
+    t0 = time.perf_counter()
+    raw, umax = _batch_jit(study, feed)
+    jax.block_until_ready((raw, umax))
+    wall = time.perf_counter() - t0
+    raw = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], raw)
+    return BatchResult(
+        members=su.shown,
+        ts=su.ts,
+        raw=raw,
+        u_absmax=np.asarray(umax)[:B],
+        t_final=su.T,
+        options=study.opts,
+        theta_ref=su.exp.theta_ref,
+        wall_s=wall,
+        loop=study.loop,
+        y0=study.y0,
+        n_devices=study.n_dev,
+        set_box=su.box,
+        _vals=su.vals,
+    )
+
+
+@dataclass(frozen=True)
+class _SetUp:
+    """What :func:`simulate_batch` and :func:`simulate_summary` both build from their arguments
+    (:func:`_set_up`): the validated members, the shared :class:`Study`, the save times and X."""
+
+    exp: Any
+    shown: dict[str, np.ndarray]  # the members' values as given (the table's columns)
+    vals: dict[str, np.ndarray]  # the values fed to the solve
+    B: int
+    T: float
+    ts: np.ndarray
+    box: np.ndarray | None
+    study: Study
+
+
+def _set_up(
+    source: Any, members: Mapping[str, Any], *, t_final: float | None,
+    options: SolverOptions | None, save_dt: float | None, devices: int | None, chunk: Any,
+    set_box: Any, per_call: int | None = None,
+) -> _SetUp:  # fmt: skip
+    """Validate a batch's arguments and build what its members share. ``per_call``: at most
+    this many members per compiled call (a summary's block; the devices are at most that)."""
     exp = _as_experiment(source)
     shown, vals = _prepare(exp, members)
     B = next(iter(shown.values())).shape[0]
@@ -537,39 +616,19 @@ def simulate_batch(
         opts = replace(opts, save_dt=V.positive("save_dt", save_dt))
     T = V.positive("t_final", exp.t_final if t_final is None else t_final)
     check_horizon(T, opts)  # saved samples, fixed steps: what fits the machine
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise V.fail("chunk", chunk, "an integer >= 1 (members per vmapped solve)")
     plant = exp.plant
     if "plant.disturbance_scale" in vals:
         plant = PlantVariant.scaled(plant, 1.0)
     loop = ClosedLoop(plant, exp.controller)
     y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
     ts = save_times(T, opts.save_dt)
-    n_dev = _devices(devices, B)
-    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
-        raise V.fail("chunk", chunk, "an integer >= 1 (members per vmapped solve)")
-    feed = member_feed(vals, B + (-B) % n_dev, n_dev)
-    t0 = time.perf_counter()
-    raw, umax = _batch_jit(
-        loop, y0, feed, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T), n_dev,
-        int(chunk),
-    )  # fmt: skip
-    jax.block_until_ready((raw, umax))
-    wall = time.perf_counter() - t0
-    raw = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], raw)
-    return BatchResult(
-        members=shown,
-        ts=ts,
-        raw=raw,
-        u_absmax=np.asarray(umax)[:B],
-        t_final=T,
-        options=opts,
-        theta_ref=exp.theta_ref,
-        wall_s=wall,
-        loop=loop,
-        y0=y0,
-        n_devices=n_dev,
-        set_box=_box(exp, set_box),
-        _vals=vals,
-    )
+    n_dev = _devices(devices, B if per_call is None else min(per_call, B))
+    study = Study(loop=loop, y0=y0, ts=jnp.asarray(ts), t_final=jnp.asarray(T), opts=opts,
+                  max_steps=step_budget(opts, T), n_dev=n_dev, chunk=int(chunk))  # fmt: skip
+    return _SetUp(exp=exp, shown=shown, vals=vals, B=B, T=T, ts=ts, box=_box(exp, set_box),
+                  study=study)  # fmt: skip
 
 
 def _box(exp: Any, set_box: Any) -> np.ndarray | None:
@@ -620,19 +679,25 @@ def memory_estimate(exp, members: int, save_dt: float, t_final: float | None = N
     return int(3 * members * (math.floor(T / save_dt) + 1) * state * 8)
 
 
+class Ends(NamedTuple):
+    """The members' end-of-run columns of a batch's table (:func:`_columns`), one row each."""
+
+    t_end: np.ndarray
+    theta_c: np.ndarray  # Θc(t_end), (B, l)
+    err: np.ndarray | None  # final max|Θc - Θ*| / max|Θ*|
+    t_conv: np.ndarray | None  # 1 % convergence time
+    J: np.ndarray  # (B,) or (B, 2): ∫ Q + R u², ∫ Q + R û0²
+    u_absmax: np.ndarray
+    x_end: np.ndarray
+    t_gamma: np.ndarray
+    n_steps: np.ndarray
+
+
 def _columns(
     members: Mapping[str, np.ndarray],
     verdicts: list[Assessment],
     errs: list[float | None],
-    t_end: np.ndarray,
-    theta_c: np.ndarray,
-    err: np.ndarray | None,
-    t_conv: np.ndarray | None,
-    J: np.ndarray,
-    u_absmax: np.ndarray,
-    x_end: np.ndarray,
-    t_gamma: np.ndarray,
-    n_steps: np.ndarray,
+    ends: Ends,
 ) -> dict[str, Any]:
     """The columns of a batch's table (:meth:`BatchResult.table`, :meth:`BatchSummary.table`).
 
@@ -658,6 +723,7 @@ def _columns(
                 "v_positive_on_grid", "v_min_on_grid"):  # fmt: skip
         cols[key] = [v.checks.get(key) for v in verdicts]
     cols["warnings"] = ["; ".join(v.warnings) for v in verdicts]
+    t_end, theta_c, err, t_conv, J, u_absmax, x_end, t_gamma, n_steps = ends
     cols["t_end"] = t_end
     for j in range(theta_c.shape[1]):
         cols[f"theta_c[{j}]"] = theta_c[:, j]
@@ -712,11 +778,10 @@ class _Summary(NamedTuple):
     xhat_ext: Array  # x̂_{n+1} at the saved times (T,)
 
 
-def _one_summary(
-    loop, y0, vals, ts, t_final, opts, max_steps, vectorised, box, ref, tol, keep_xhat=False
-):
-    raw, u_absmax = _one(loop, y0, vals, ts, t_final, opts, max_steps, vectorised)
-    lp, _ = _member(loop, y0, vals)
+def _one_summary(study: Study, red: Reductions, vals: Mapping[str, Array]) -> _Summary:
+    raw, u_absmax = _one(study, vals)
+    lp, _ = _member(study.loop, study.y0, vals)
+    ts, box, ref = study.ts, red.box, red.ref
     valid = ts <= raw.t_end + 1e-12
     k = jnp.maximum(jnp.sum(valid) - 1, 0)
     c = raw.ys.ctrl
@@ -735,16 +800,17 @@ def _one_summary(
         t_conv = jnp.asarray(jnp.nan)
     else:
         err = jnp.max(jnp.abs(c.theta_c - ref), axis=1)
-        bad = ~(err <= tol * jnp.max(jnp.abs(ref))) | ~valid
+        bad = ~(err <= red.tol * jnp.max(jnp.abs(ref))) | ~valid
         idx = jnp.arange(ts.shape[0])
         last_bad = jnp.max(jnp.where(bad, idx, -1))
         nxt = ts[jnp.minimum(last_bad + 1, ts.shape[0] - 1)]
         t_conv = jnp.where(last_bad < 0, ts[0], jnp.where(last_bad < ts.shape[0] - 1, nxt, jnp.nan))
     return _Summary(
-        raw.y_end, raw.t_end, raw.t_gamma, raw.diverged, raw.result_ok, raw.num_steps,
-        raw.result, u_absmax, tv, tc, policy, left, flag, t_conv, x, z,
-        c.xhat if keep_xhat else c.xhat[:0], jnp.where(valid, x[:, 0] - c.xhat[:, 0], 0.0),
-        c.xhat[:, -1],
+        y_end=raw.y_end, t_end=raw.t_end, t_gamma=raw.t_gamma, diverged=raw.diverged,
+        result_ok=raw.result_ok, num_steps=raw.num_steps, result=raw.result, u_absmax=u_absmax,
+        theta_v_last=tv, theta_c_last=tc, policy=policy, left_set=left, model_flag=flag,
+        t_conv=t_conv, x=x, z=z, xhat=c.xhat if red.keep_xhat else c.xhat[:0],
+        innov=jnp.where(valid, x[:, 0] - c.xhat[:, 0], 0.0), xhat_ext=c.xhat[:, -1],
     )  # fmt: skip
 
 
@@ -760,18 +826,10 @@ def _model_flag(lp: ClosedLoop, ts: Array, x: Array, z: Array, box: Array, valid
     return jnp.any((bad[0] | bad[1] | bad[2] | bad[3]) & inside & valid)
 
 
-def _summary_impl(
-    loop, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat=False
-):
-    """:func:`_batch_impl` with :func:`_one_summary` per member (``keep_xhat``: x̂(t) kept too, for
-    the peaking warning of the members that leave X)."""
-
-    def member(v):
-        return _one_summary(
-            loop, y0, v, ts, t_final, opts, max_steps, chunk > 1, box, ref, tol, keep_xhat
-        )
-
-    return _over_members(member, vals, n_dev, chunk)
+def _summary_impl(study: Study, red: Reductions, vals: dict[str, Array]) -> Any:
+    """:func:`_batch_impl` with :func:`_one_summary` per member (``red.keep_xhat``: x̂(t) kept
+    too, for the peaking warning of the members that leave X)."""
+    return _over_members(lambda v: _one_summary(study, red, v), vals, study.n_dev, study.chunk)
 
 
 _summary_jit = eqx.filter_jit(_summary_impl)
@@ -809,9 +867,7 @@ def verdict_keys(keys: Any) -> list[str]:
     return [str(k) for k in keys if str(k) in VERDICT_KEYS]
 
 
-def _specialised(
-    loop, y0, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat, fixed
-):
+def _specialised(study: Study, red: Reductions, fixed: bool) -> Callable[[dict[str, Array]], Any]:
     """:func:`_summary_impl` compiled for this study: everything but the members' values is a
     constant of the program (the loop, x(0) and the other defaults, the save times, the options),
     and, when ``fixed`` (:func:`grid_fixed`), the data grid's constants too, so XLA folds them
@@ -827,7 +883,9 @@ def _specialised(
     fresh process reads its trace from disk instead of tracing it again (Example 1: 3.3 s)."""
     # the key: the loop as given (its grid constants follow from it), so a study found again
     # neither recomputes them nor hashes them
-    rest = (y0, ts, t_final, opts, max_steps, n_dev, chunk, box, ref, tol, keep_xhat, fixed)
+    loop = study.loop
+    rest = (study.y0, study.ts, study.t_final, study.opts, study.max_steps, study.n_dev,
+            study.chunk, red, fixed)  # fmt: skip
     keep: tuple[Any, ...] = ()
     try:
         key: str | None = fingerprint((loop, *rest))
@@ -840,11 +898,10 @@ def _specialised(
     if key is not None and key in _SPECIALISED:
         _SPECIALISED.move_to_end(key)
         return _SPECIALISED[key][0]
-    base = _grid_cached(loop) if fixed else loop
+    const = eqx.tree_at(lambda st: st.loop, study, _grid_cached(loop)) if fixed else study
 
     def run(vals: dict[str, Array]) -> Any:
-        return _summary_impl(base, y0, vals, ts, t_final, opts, max_steps, n_dev, chunk, box,
-                             ref, tol, keep_xhat)  # fmt: skip
+        return _summary_impl(const, red, vals)
 
     fn = CachedJit(run) if key is not None and not keep else jax.jit(run)
     if key is not None:
@@ -911,7 +968,7 @@ def _summary_rows(
     s: Any,
     shown: Mapping[str, np.ndarray],
     n: int,
-    base: BatchResult,
+    judge: Judge,
     ts: np.ndarray,
     vectorised: bool = True,
     member_loops: list[ClosedLoop] | None = None,
@@ -925,7 +982,7 @@ def _summary_rows(
     ``member_loops``: each member's own loop, for a study that varies what the verdict judges
     (:func:`verdict_keys`): the members that are not clean are then judged with their loops, as
     :meth:`BatchResult.verdicts` does, and every member's model terms and A4 eigenvalues come
-    from its loop; otherwise all are judged with ``base.loop``. (Which members are clean does
+    from its loop; otherwise all are judged with ``judge.loop``. (Which members are clean does
     not depend on the loop: their model checks along the whole trajectory ran in the solve with
     each member's own loop, ``model_flag``.) ``xhat0``: each member's x̂(0) (default the
     base's), for the start-up peaking of the observer's health.
@@ -951,17 +1008,17 @@ def _summary_rows(
         # the model terms at each member's first saved state and the A4 eigenvalues at its
         # final Θc, for the whole (padded) block in one call: per member two calls (1.3 ms)
         terms_b, eigs_b = block_terms(
-            base.loop, jnp.full(s.x.shape[0], ts[0]), jnp.asarray(s.x)[:, 0, :],
+            judge.loop, jnp.full(s.x.shape[0], ts[0]), jnp.asarray(s.x)[:, 0, :],
             jnp.asarray(s.theta_c_last),
         )  # fmt: skip
         terms = tuple(np.asarray(a)[:n] for a in terms_b)
         eigs = np.asarray(eigs_b)[:n]
     s = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], s)
     if xhat0 is None:
-        xhat0 = np.broadcast_to(np.asarray(base.y0.ctrl.xhat), (n, *np.shape(base.y0.ctrl.xhat)))
+        xhat0 = np.broadcast_to(np.asarray(judge.y0.ctrl.xhat), (n, *np.shape(judge.y0.ctrl.xhat)))
     lims = [
-        observer_limits((base.loop if member_loops is None else member_loops[i]).controller.eso,
-                        base.set_box, xhat0[i])
+        observer_limits((judge.loop if member_loops is None else member_loops[i]).controller.eso,
+                        judge.set_box, xhat0[i])
         for i in range(n)
     ]  # fmt: skip
     obs = (
@@ -971,17 +1028,17 @@ def _summary_rows(
     )  # fmt: skip
     if vectorised:
         verdicts = clean_verdicts(
-            base.loop, ~s.diverged & s.result_ok, base.set_box, s.x[:, 0, :], s.theta_v_last,
+            judge.loop, ~s.diverged & s.result_ok, judge.set_box, s.x[:, 0, :], s.theta_v_last,
             s.theta_c_last, s.policy, terms, eigs, left_set=s.left_set | s.model_flag,
-            observer=obs, theta_ref=base.theta_ref,
+            observer=obs, theta_ref=judge.theta_ref,
         )  # fmt: skip
     else:
         verdicts = [None] * n
-    pts = np.asarray(base.loop.controller.learner.points)
+    pts = np.asarray(judge.loop.controller.learner.points)
     rest = [i for i in range(n) if verdicts[i] is None]
     traj: dict[int, tuple[np.ndarray, ...]] = {}
     left = (
-        [i for i in rest if base.set_box is not None and _whole_trajectory(s, i)]
+        [i for i in rest if judge.set_box is not None and _whole_trajectory(s, i)]
         if vectorised and member_loops is None  # (own loops: each member's terms in assess)
         else []
     )
@@ -990,14 +1047,14 @@ def _summary_rows(
         # (trajectory_checks judges every saved state of theirs), _TRAJ_CHUNK members per call
         part = left[c : c + _TRAJ_CHUNK]
         padded = part + [part[-1]] * (_TRAJ_CHUNK - len(part))
-        got = trajectory_terms(base.loop, ts, s.x[padded], s.z[padded])
+        got = trajectory_terms(judge.loop, ts, s.x[padded], s.z[padded])
         for j, i in enumerate(part):
             traj[i] = tuple(a[j] for a in got)
     for i in rest:
         own = None if member_loops is None else member_loops[i]
-        verdicts[i] = _summary_verdict(s, i, base, ts, pts, terms, eigs, traj.get(i), own,
+        verdicts[i] = _summary_verdict(s, i, judge, ts, pts, terms, eigs, traj.get(i), own,
                                        lims[i])  # fmt: skip
-    ref = base.theta_ref
+    ref = judge.theta_ref
     errs: list[float | None] = [None] * n
     if ref is not None:
         errs = (np.abs(s.theta_c_last - ref).max(axis=1) / np.abs(ref).max()).tolist()
@@ -1007,31 +1064,40 @@ def _summary_rows(
     if ref is not None:
         err_end = np.abs(tc_end - ref).max(axis=1) / np.abs(ref).max()
         t_conv = np.asarray(s.t_conv, dtype=float)
-    cols = _columns(
-        {k: np.asarray(v)[:n] for k, v in shown.items()}, done, errs, s.t_end, tc_end,
-        err_end, t_conv, np.asarray(s.y_end.J), s.u_absmax, np.asarray(s.y_end.x), s.t_gamma,
-        s.num_steps,
-    )  # fmt: skip
+    ends = Ends(
+        t_end=s.t_end,
+        theta_c=tc_end,
+        err=err_end,
+        t_conv=t_conv,
+        J=np.asarray(s.y_end.J),
+        u_absmax=s.u_absmax,
+        x_end=np.asarray(s.y_end.x),
+        t_gamma=s.t_gamma,
+        n_steps=s.num_steps,
+    )
+    cols = _columns({k: np.asarray(v)[:n] for k, v in shown.items()}, done, errs, ends)
     return cols, done
 
 
 def _summary_verdict(
-    s: Any, i: int, base: BatchResult, ts: np.ndarray, pts: np.ndarray, terms: tuple[Any, ...],
+    s: Any, i: int, judge: Judge, ts: np.ndarray, pts: np.ndarray, terms: tuple[Any, ...],
     eigs: np.ndarray, traj: tuple[np.ndarray, ...] | None = None, loop: ClosedLoop | None = None,
     limits: ObserverLimits | None = None,
 ) -> Assessment:  # fmt: skip
     """Member ``i`` of a summary block through :func:`esorl._loops.status.assess` (``traj``:
     the model terms along its saved x(t), :func:`esorl._loops.status.trajectory_terms`; None:
-    computed here, when it left X; ``loop``: the member's own loop, default ``base.loop``)."""
-    loop = base.loop if loop is None else loop
+    computed here, when it left X; ``loop``: the member's own loop, default ``judge.loop``)."""
+    loop = judge.loop if loop is None else loop
     # solver_status reads the final state only to name the diverged components
     y_i = _row(s.y_end, i) if bool(s.diverged[i]) else None
+    # no saved series: solver_failure reads only the end state, the flags and diffrax's result
     raw_i = RawSolution(
-        None, y_i, s.t_end[i], s.t_gamma[i], s.diverged[i], s.result_ok[i],  # type: ignore[arg-type]
-        s.num_steps[i], s.result[i],
+        ys=None, y_end=y_i, t_end=s.t_end[i], t_gamma=s.t_gamma[i],  # type: ignore[arg-type]
+        diverged=s.diverged[i], result_ok=s.result_ok[i], num_steps=s.num_steps[i],
+        result=s.result[i],
     )  # fmt: skip
     t_end = float(s.t_end[i])
-    solver = solver_failure(loop, raw_i, t_end, base.t_final, base.options)
+    solver = solver_failure(loop, raw_i, t_end, judge.t_final, judge.options)
     tv, tc = s.theta_v_last[i], s.theta_c_last[i]
     if np.isfinite(tv).all() and np.isfinite(tc).all():
         pc = policy_from_terms(pts, *(a[i] for a in s.policy))
@@ -1039,7 +1105,7 @@ def _summary_verdict(
         pc = PolicyChecks(None, None, None, None)  # as status.policy_checks
     xhat_i = None
     # without a set X only a stop's non-finite cause reads the trajectory (its last samples)
-    whole = _whole_trajectory(s, i) if base.set_box is not None else not bool(s.result_ok[i])
+    whole = _whole_trajectory(s, i) if judge.set_box is not None else not bool(s.result_ok[i])
     if whole:
         # as the full batch judges a member: every saved state up to the stop, with z (and x̂)
         k = int((ts <= t_end + 1e-12).sum()) - 1
@@ -1055,9 +1121,9 @@ def _summary_verdict(
     observer = None
     if limits is not None:
         observer = (ts[:k_obs], s.innov[i, :k_obs], s.xhat_ext[i, :k_obs], limits)
-    return assess(loop, solver, t_i, x_i, base.set_box, tv, tc, policy=pc, terms=terms_i,
+    return assess(loop, solver, t_i, x_i, judge.set_box, tv, tc, policy=pc, terms=terms_i,
                   a4_eig=eigs[i], z=z_i, xhat=xhat_i, observer=observer,
-                  theta_ref=base.theta_ref)  # fmt: skip
+                  theta_ref=judge.theta_ref)  # fmt: skip
 
 
 def _innovation_tail(ts: np.ndarray, s: Any, n: int) -> list[float | None]:
@@ -1144,69 +1210,40 @@ def simulate_summary(
     -------
     BatchSummary
     """
-    exp = _as_experiment(source)
-    shown, vals = _prepare(exp, members)
-    B = next(iter(shown.values())).shape[0]
     block = int(V.scalar("block", block, low=1, low_open=False, integer=True))
-    opts = options or exp.options
-    if save_dt is not None:
-        opts = replace(opts, save_dt=V.positive("save_dt", save_dt))
-    T = V.positive("t_final", exp.t_final if t_final is None else t_final)
-    check_horizon(T, opts)  # saved samples, fixed steps: what fits the machine
-    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
-        raise V.fail("chunk", chunk, "an integer >= 1 (members per vmapped solve)")
-    writer = None
-    if parquet is not None:
-        try:
-            import pyarrow as pa
-            import pyarrow.parquet as pq
-        except ImportError:
-            raise ConfigError(
-                f"parquet: got {str(parquet)!r}; expected pyarrow to be installed "
-                "(pip install esorl[table])"
-            ) from None
-    plant = exp.plant
-    if "plant.disturbance_scale" in vals:
-        plant = PlantVariant.scaled(plant, 1.0)
-    loop = ClosedLoop(plant, exp.controller)
-    y0 = initial_loop_state(exp.plant, exp.controller, exp.x0, exp.z0, exp.state0)
-    ts = save_times(T, opts.save_dt)
-    n_dev = _devices(devices, min(block, B))
-    size = summary_block_size(B, block, n_dev)
-    box = _box(exp, set_box)
-    base = BatchResult(
-        members={}, ts=ts, raw=None, u_absmax=np.zeros(0), t_final=T, options=opts,  # type: ignore[arg-type]
-        theta_ref=exp.theta_ref, wall_s=0.0, loop=loop, y0=y0, n_devices=n_dev, set_box=box,
-    )  # fmt: skip
-    ref = None if exp.theta_ref is None else jnp.asarray(exp.theta_ref)
-    jbox = None if box is None else jnp.asarray(box)
-    budget = step_budget(opts, T)
+    su = _set_up(source, members, t_final=t_final, options=options, save_dt=save_dt,
+                 devices=devices, chunk=chunk, set_box=set_box, per_call=block)  # fmt: skip
+    exp, shown, vals, B, study = su.exp, su.shown, su.vals, su.B, su.study
+    sink = None if parquet is None else _ParquetBlocks(parquet)
+    size = summary_block_size(B, block, study.n_dev)
+    judge = Judge(loop=study.loop, y0=study.y0, set_box=su.box, t_final=su.T,
+                  options=study.opts, theta_ref=exp.theta_ref)  # fmt: skip
     # x̂(t) is kept only where the peaking warning can fire: some ESO output bound M_i not given
     M = np.asarray(exp.controller.eso.M, dtype=float)
-    keep_xhat = box is not None and ("observer.M" in vals or not np.isfinite(M).all())
-    args = (jnp.asarray(ts), jnp.asarray(T), opts, budget, n_dev, int(chunk), jbox, ref, 0.01,
-            keep_xhat)  # fmt: skip
+    red = Reductions(
+        box=None if su.box is None else jnp.asarray(su.box),
+        ref=None if exp.theta_ref is None else jnp.asarray(exp.theta_ref),
+        tol=0.01,
+        keep_xhat=su.box is not None and ("observer.M" in vals or not np.isfinite(M).all()),
+    )
     if specialise:
-        solve_block = _specialised(loop, y0, *args, grid_fixed(vals))
+        solve_block = _specialised(study, red, grid_fixed(vals))
     else:
 
         def solve_block(feed: dict[str, Array]) -> Any:
-            return _summary_jit(loop, y0, feed, *args)
+            return _summary_jit(study, red, feed)
 
     def dispatch(lo: int) -> Any:
         hi = min(lo + size, B)
-        return solve_block(member_feed({k: v[lo:hi] for k, v in vals.items()}, size, n_dev))
+        return solve_block(member_feed({k: v[lo:hi] for k, v in vals.items()}, size, study.n_dev))
 
     import pandas as pd
 
-    frames, ends, walls = [], [], []
-    done = [0]
-
     keys = verdict_keys(vals)
+    rows = _Rows(B, progress)
 
     def finish(cur: Any, lo: int) -> tuple[int, Any, Any]:
         """Block ``lo``'s rows (and its Parquet row group), on the worker thread."""
-        nonlocal writer
         n = min(size, B - lo)
         part = {k: np.asarray(v)[lo : lo + n] for k, v in shown.items()}
         own = None
@@ -1216,32 +1253,22 @@ def simulate_summary(
                 row = tuple(np.asarray(vals[k])[lo + i].tobytes() for k in keys)
                 if row not in made:
                     vi = {k: jnp.asarray(np.asarray(vals[k])[lo + i]) for k in keys}
-                    made[row] = _member(loop, y0, vi)[0]
+                    made[row] = _member(study.loop, study.y0, vi)[0]
                 own.append(made[row])
         xh0 = None
         if "initial.xhat" in vals:
             xh0 = np.asarray(vals["initial.xhat"])[lo : lo + n]
-        cols, _ = _summary_rows(cur, part, n, base, ts, member_loops=own, xhat0=xh0)
+        cols, _ = _summary_rows(cur, part, n, judge, su.ts, member_loops=own, xhat0=xh0)
         frame = pd.DataFrame({"member": np.arange(lo, lo + n), **cols})
-        if parquet is not None:
-            tab = pa.Table.from_pandas(frame, preserve_index=False)
-            if writer is None:
-                writer = pq.ParquetWriter(str(parquet), tab.schema)
-            writer.write_table(tab.cast(writer.schema))
+        if sink is not None:
+            sink.write(frame)
         return n, frame, jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], cur.y_end)
-
-    def collect(res: tuple[int, Any, Any]) -> None:
-        n, frame, end = res
-        frames.append(frame)
-        ends.append(end)
-        done[0] += n
-        if progress is not None:
-            progress(done[0], B)
 
     # A block's rows are built on a worker thread while the caller's thread runs the next
     # block's solve (the compiled call waits for its result, without the GIL).
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="esorl-summary-rows")
     pending = None
+    walls = []
     t0 = last = time.perf_counter()
     starts = list(range(0, B, size))
     try:
@@ -1252,16 +1279,73 @@ def simulate_summary(
             walls.append(now - last)
             last = now
             if pending is not None:
-                collect(pending.result())
+                rows.add(*pending.result())
             pending = pool.submit(finish, cur, lo)
             del cur
         assert pending is not None
-        collect(pending.result())
+        rows.add(*pending.result())
     finally:
         pool.shutdown(wait=True)
-        if writer is not None:
-            writer.close()
+        if sink is not None:
+            sink.close()
     wall = time.perf_counter() - t0
-    frame = pd.concat(frames, ignore_index=True).drop(columns="member")
-    y_end = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *ends)
+    frame = pd.concat(rows.frames, ignore_index=True).drop(columns="member")
+    y_end = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *rows.ends)
     return BatchSummary(frame, y_end, wall, len(starts), walls, parquet)
+
+
+@dataclass(frozen=True)
+class Judge:
+    """What the verdict of a summary's member reads besides its own arrays (:func:`_summary_rows`):
+    the base loop and initial state, the set X, the horizon, the solver options, Θ*."""
+
+    loop: ClosedLoop
+    y0: LoopState
+    set_box: np.ndarray | None
+    t_final: float
+    options: SolverOptions
+    theta_ref: np.ndarray | None
+
+
+class _ParquetBlocks:
+    """A summary's table streamed to a Parquet file, one row group per block (the file opened
+    with the first block's schema); needs pyarrow (``pip install esorl[table]``)."""
+
+    def __init__(self, path: Any) -> None:
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise ConfigError(
+                f"parquet: got {str(path)!r}; expected pyarrow to be installed "
+                "(pip install esorl[table])"
+            ) from None
+        self.path, self._pa, self._pq = path, pa, pq
+        self._writer: Any = None
+
+    def write(self, frame: Any) -> None:
+        tab = self._pa.Table.from_pandas(frame, preserve_index=False)
+        if self._writer is None:
+            self._writer = self._pq.ParquetWriter(str(self.path), tab.schema)
+        self._writer.write_table(tab.cast(self._writer.schema))
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+
+
+class _Rows:
+    """The blocks' tables and final states as they finish, in order, with the progress call."""
+
+    def __init__(self, total: int, progress: Callable[[int, int], None] | None) -> None:
+        self.total, self.progress = total, progress
+        self.frames: list[Any] = []
+        self.ends: list[Any] = []
+        self.done = 0
+
+    def add(self, n: int, frame: Any, end: Any) -> None:
+        self.frames.append(frame)
+        self.ends.append(end)
+        self.done += n
+        if self.progress is not None:
+            self.progress(self.done, self.total)
