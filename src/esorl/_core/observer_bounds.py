@@ -43,27 +43,33 @@ def _companion(L: np.ndarray) -> np.ndarray:
     return A
 
 
-def _impulse(L: ArrayLike, C: np.ndarray) -> tuple[np.ndarray, float]:
-    """Samples of C e^{Aτ} B (B = e_m) on a grid long enough for the slowest pole to decay to
-    1e-16, with its step: the impulse response of (C·[1, σ, ..., σ^{m-1}]) / p(σ)."""
-    Lv = np.asarray(L, dtype=float).reshape(-1)
-    A = _companion(Lv)
+def _propagate(A: np.ndarray, v0: np.ndarray) -> tuple[np.ndarray, float]:
+    """Samples of e^{Aτ} v0, columns at τ = k h, h = 0.002/ρ(A) (RK4's transition matrix,
+    doubled: [V, Φ^k V]), long enough for the slowest eigenvalue of the Hurwitz A to decay to
+    about e^{-40}; and h."""
     lam = np.linalg.eigvals(A)
     slow = float(-lam.real.max())
     if not slow > 0:
-        raise ValueError(f"L = {Lv.tolist()}: E is not Hurwitz")
-    fast = float(np.abs(lam).max())
-    m = Lv.size
-    h = 0.002 / fast
+        raise ValueError(f"{A.tolist()} is not Hurwitz")
+    m = A.shape[0]
+    h = 0.002 / float(np.abs(lam).max())
     steps = int(min(2**22, 2 ** math.ceil(math.log2((40.0 + 4 * m) / slow / h))))
     hA = h * A
-    Phi = np.eye(m) + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24  # RK4
-    V = np.zeros((m, 1))
-    V[-1, 0] = 1.0
-    P = Phi
-    while V.shape[1] < steps:  # [B, ΦB, ..., Φ^{k-1}B] doubled: [V, Φ^k V]
+    P = np.eye(m) + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24  # RK4
+    V = np.asarray(v0, dtype=float).reshape(m, 1)
+    while V.shape[1] < steps:
         V = np.concatenate([V, P @ V], axis=1)
         P = P @ P
+    return V, h
+
+
+def _impulse(L: ArrayLike, C: np.ndarray) -> tuple[np.ndarray, float]:
+    """Samples of C e^{Aτ} B (B = e_m), the impulse response of (C·[1, σ, ..., σ^{m-1}]) / p(σ),
+    and their step."""
+    Lv = np.asarray(L, dtype=float).reshape(-1)
+    B = np.zeros(Lv.size)
+    B[-1] = 1.0
+    V, h = _propagate(_companion(Lv), B)
     return C @ V, h
 
 
@@ -114,19 +120,9 @@ def peaking_time(L: ArrayLike, eps: float, e0: ArrayLike, bound: float, row: int
     e = np.asarray(e0, dtype=float).reshape(-1) * float(eps) ** (np.arange(m) - row)
     E = np.diag(np.ones(m - 1), 1)
     E[:, 0] = -Lv
-    lam = np.linalg.eigvals(E)
-    slow = float(-lam.real.max())
-    fast = float(np.abs(lam).max())
-    h = 0.002 / fast
-    steps = int(min(2**22, 2 ** math.ceil(math.log2((40.0 + 4 * m) / slow / h))))
-    hE = h * E.T  # a row of e^{Eτ} evolves with Eᵀ
-    Phi = np.eye(m) + hE + hE @ hE / 2 + hE @ hE @ hE / 6 + hE @ hE @ hE @ hE / 24
-    V = np.zeros((m, 1))
-    V[row, 0] = 1.0
-    P = Phi
-    while V.shape[1] < steps:
-        V = np.concatenate([V, P @ V], axis=1)
-        P = P @ P
+    start = np.zeros(m)
+    start[row] = 1.0
+    V, h = _propagate(E.T, start)  # a row of e^{Eτ} evolves with Eᵀ
     env = np.abs(V).T @ e  # Σ_i |[e^{Eτ}]_{ri}| ε^{i-r} e0_i at τ = k h
     above = np.nonzero(~(env <= bound))[0]
     return 0.0 if above.size == 0 else float((above[-1] + 1) * h * eps)
