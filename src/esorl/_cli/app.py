@@ -40,8 +40,9 @@ from esorl._cli import zoo as cli_zoo
 #: The exit codes of every command.
 EXIT_CODES = {
     0: "ok (esorl check: no check FAILs)",
-    1: "the run failed: its status says why (diverged, left X, the solver stopped, no control "
-    "authority, A4 = 0, policy not stabilising); everything it computed is written all the same. "
+    1: "the run failed: its status says why (diverged, left X, the solver stopped, the observer "
+    "lost track, no control authority, A4 = 0, policy not stabilising); everything it computed is "
+    "written all the same. "
     "esorl check: a check FAILs",
     2: "bad input: the experiment file, an option or a path (a configuration error, the message "
     "names the parameter, the value and what was expected)",
@@ -174,9 +175,10 @@ def run(
     stepped every h) when a sample time is given here or in the loop table of the file.
 
     Exit code 0: status "ok"; 1: the run failed (diverged, the solver stopped, the state left X
-    and did not come back, no control authority, A4 = 0, the learned policy does not stabilise
-    the nominal model), everything it computed written all the same; 2: bad input (the
-    configuration, an option, the output path: checked before the run); 3: an internal error.
+    and did not come back, the observer lost track, no control authority, A4 = 0, the learned
+    policy does not stabilise the nominal model), everything it computed written all the same;
+    2: bad input (the configuration, an option, the output path: checked before the run); 3: an
+    internal error.
     """
     from esorl._experiments.run import check_run, run_sampled
     from esorl._experiments.run import run as run_experiment
@@ -244,7 +246,8 @@ def _print_summary(s: dict, out: Path) -> None:
     )
     t = Table(title=f"{escape(s['name'])}: [{colour}]{verdict}[/]", show_header=False)
     t.add_row("status", f"[{colour}]{escape(s['status'])}[/]")
-    for key in ("converged", "policy_stabilising", "v_positive_on_grid", "x_returned_to_set"):
+    for key in ("converged", "weights_converged", "policy_stabilising", "v_positive_on_grid",
+                "x_returned_to_set"):  # fmt: skip
         v = s.get(key)
         t.add_row(key, str(v) if v is not False else f"[red]{v}[/]")
     for key in (

@@ -104,6 +104,12 @@ CHECK_KEYS = (
     "innovation_max_tail",
 )
 
+#: The check keys a batch's table shows as columns (:func:`esorl._studies.batch._columns`).
+TABLE_KEYS = (
+    "x_returned_to_set", "policy_stabilising", "policy_max_real_eig", "v_positive_on_grid",
+    "v_min_on_grid",
+)  # fmt: skip
+
 _ROOT_FIND = "the root find locating the {event} did not converge (diffrax: {name})"
 _CAUSES = {
     "max_steps_reached": "the step budget max_steps = {max_steps} was used up ({steps} steps)",
@@ -900,7 +906,8 @@ def clean_verdicts(
     out: list[Assessment | None] = [None] * B
     for i in np.nonzero(ok)[0].tolist():
         r = float(rel[i])
-        checks = {
+        checks = dict.fromkeys(CHECK_KEYS)
+        checks.update({
             "x_returned_to_set": back,
             "x_left_set_final_at": None,
             "v_positive_on_grid": True,
@@ -910,7 +917,7 @@ def clean_verdicts(
             "bellman_rms_rel_final": r if math.isfinite(r) else None,
             "innovation_bound": None if observer is None else _float(observer[1][i]),
             "innovation_max_tail": None if observer is None else _float(observer[2][i]),
-        }
+        })  # fmt: skip
         out[i] = Assessment("ok", [], checks, None)
     return out
 

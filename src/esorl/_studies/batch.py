@@ -58,6 +58,7 @@ from esorl._loops.simulate import (
     step_budget,
 )
 from esorl._loops.status import (
+    TABLE_KEYS,
     Assessment,
     PolicyChecks,
     _model_terms,
@@ -719,8 +720,7 @@ def _columns(
     cols["weights_converged"] = [weights_converged(v.checks, e)
                                  for v, e in zip(verdicts, errs, strict=True)]  # fmt: skip
     cols["x_left_set_at"] = [np.nan if v.left_set_at is None else v.left_set_at for v in verdicts]
-    for key in ("x_returned_to_set", "policy_stabilising", "policy_max_real_eig",
-                "v_positive_on_grid", "v_min_on_grid"):  # fmt: skip
+    for key in TABLE_KEYS:
         cols[key] = [v.checks.get(key) for v in verdicts]
     cols["warnings"] = ["; ".join(v.warnings) for v in verdicts]
     t_end, theta_c, err, t_conv, J, u_absmax, x_end, t_gamma, n_steps = ends
