@@ -202,3 +202,18 @@ def test_the_sampled_loop_and_the_batches_judge_the_observer_alike():
         assert summ.status[i] == full.status[i]
         assert "observer lost track" in full.status[i]
     assert list(summ.table()["failure_kinds"]) == list(full.table()["failure_kinds"])
+
+
+def test_the_controller_monitors_its_observer_one_sample_at_a_time():
+    """At rest (y = 0 from x̂(0) = 0) the innovation is 0: healthy. A measured output swinging
+    ±1 at 3 Hz needs a total uncertainty of about (6π)² = 355 > 2 M_3 = 4: lost, with its time."""
+    ctrl = esorl.Controller.from_toml(EXAMPLES / "example1.toml")
+    for _ in range(200):
+        ctrl.step(0.0, 0.01)
+    assert ctrl.observer_health is None
+    ctrl.reset()
+    for k in range(300):
+        ctrl.step(math.sin(6 * math.pi * 0.01 * k), 0.01)
+    f = ctrl.observer_health
+    assert f is not None and f.kind is Kind.OBSERVER_LOST and f.t < 1.0
+    assert f.text.startswith("observer lost track at t = ")
