@@ -39,12 +39,17 @@ def xhat_ext_exceeds(xhat_ext: Any, M_ext: Any, xp: Any = np) -> Any:
     return ~(xp.abs(xhat_ext) <= INNOVATION_MARGIN * M_ext)
 
 
+#: The start-up peaking lasts until the transient's envelope stays below this fraction of the
+#: bound (then the forced part, up to the bound itself, dominates).
+PEAKING_FRACTION = 0.05
+
+
 @dataclass(frozen=True)
 class ObserverLimits:
     """The innovation bound and the end of the start-up peaking for one ESO and start."""
 
     bound: float
-    t_peak: float  # the innovation's start-up transient is below bound/2 from then on
+    t_peak: float  # the innovation's start-up transient is below 5 % of the bound from then on
     M_ext: float
     t_peak_ext: float = 0.0  # x̂_{n+1}'s (its error below M_{n+1}) from then on
 
@@ -57,7 +62,7 @@ def _limits(
     if not math.isfinite(bound):
         return ObserverLimits(bound, 0.0, M_ext)
     return ObserverLimits(
-        bound, peaking_time(L, eps, e0, 0.5 * bound), M_ext,
+        bound, peaking_time(L, eps, e0, PEAKING_FRACTION * bound), M_ext,
         peaking_time(L, eps, e0, M_ext, row=len(L) - 1),
     )  # fmt: skip
 
