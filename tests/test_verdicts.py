@@ -69,3 +69,28 @@ def test_the_status_is_the_words_of_the_failures_and_their_kinds_are_data():
     named = stop.with_cause("the plant's f is not finite")
     assert named.text == "solver stopped at t = 1 s: the plant's f is not finite, so budget"
     assert named.kind is Kind.SOLVER_STOPPED and named.data["cause"].startswith("the plant's f")
+
+
+def test_a_sampled_run_that_runs_away_is_named_before_its_plant_solver_stops():
+    """Issue 26, item 5: x from [1, 1] to [400, 400] in 1 s, then the plant solver's budget."""
+    from conftest import EXAMPLES
+
+    import esorl
+    from esorl._loops.simulate import ClosedLoop
+    from esorl._loops.status import assess
+
+    exp = esorl.load_experiment(EXAMPLES / "example1.toml")
+    loop = ClosedLoop(exp.plant, exp.controller)
+    t = np.linspace(0.0, 1.0, 11)
+    x = np.linspace([1.0, 1.0], [400.0, 400.0], 11)
+    stop = Failure(Kind.PLANT_SOLVER_STOPPED, "plant solver stopped at t = 1 s (sampled loop): "
+                   "the step budget ...", 1.0)  # fmt: skip
+    th = np.asarray(exp.theta_ref)
+    v = assess(loop, stop, t, x, exp.set_box, th, th)
+    assert [f.kind for f in v.failures][:2] == [Kind.LEFT_X, Kind.PLANT_SOLVER_STOPPED]
+    assert v.status.startswith(
+        "left X at t = 0.1 s: x1 = 40.9 (still outside at t = 1 s: x1 = 400)"
+    )
+    v = assess(loop, stop, t, x, None, th, th)  # no X: the growth is named
+    assert [f.kind for f in v.failures][:2] == [Kind.GREW, Kind.PLANT_SOLVER_STOPPED]
+    assert v.status.startswith("x grew without bound: ‖x‖ = 566 at t = 1 s (1.41 at t = 0 s)")

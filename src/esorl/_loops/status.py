@@ -176,6 +176,24 @@ def solver_status(
     return "ok" if f is None else f.text
 
 
+#: ‖x‖ at the end of a stopped run above GROWTH · max(1, ‖x(0)‖): the state grew without bound.
+GROWTH = 100.0
+
+
+def growth_failure(t: np.ndarray, x: np.ndarray) -> Failure | None:
+    """``"x grew without bound: ‖x‖ = 481 at t = 3.1 s (0.5 at t = 0)"``, when ‖x‖ at the last
+    saved time exceeds :data:`GROWTH` max(1, ‖x(0)‖) (or is not finite): a sampled run whose
+    plant solver then stopped ran away first (without a set X to say it left)."""
+    n0 = float(np.linalg.norm(x[0]))
+    n1 = float(np.linalg.norm(x[-1]))
+    if n1 <= GROWTH * max(1.0, n0):
+        return None
+    text = (
+        f"x grew without bound: ‖x‖ = {n1:.3g} at t = {t[-1]:.4g} s ({n0:.3g} at t = {t[0]:.4g} s)"
+    )
+    return Failure(Kind.GREW, text, float(t[-1]), _float(n1), {"x0_norm": n0})
+
+
 def as_failure(solver: str | Failure | None) -> Failure | None:
     """A solver's outcome as a :class:`Failure` (a status text: of the kind it starts with)."""
     if solver is None or isinstance(solver, Failure):
@@ -737,6 +755,9 @@ def assess(
         tc = trajectory_checks(loop, t, x, zz, box, plant_g=zz is not None, terms=terms)
         failures += tc.failures
         warnings += tc.warnings
+    if first is not None and first.kind.value in PLANT_STOPS and left is None and t.size > 1:
+        if (grew := growth_failure(t, x)) is not None:
+            failures.insert(0, grew)  # the state ran away: said before the solver's budget
     if observer is None and xhat is not None and np.size(t) > 1:
         xh = np.asarray(xhat, dtype=float)
         yy = x[:, 0] if y is None else np.asarray(y, dtype=float).reshape(-1)
