@@ -143,3 +143,12 @@ def test_example1_and_example2_pass_every_failing_assumption_line():
     for name in ("example1.toml", "example2.toml"):
         lines = A.assumption_checks(esorl.load_experiment(EXAMPLES / name))
         assert not [c for c in lines if c.level == "fail"], name
+
+
+def test_the_run_of_unstable_zero_dynamics_is_not_ok():
+    """ż = 0.3 z + 0.2 x1 (the A2 row of docs/assumptions.md): x leaves X (at 2.71 s in the
+    20 s run), so a 4 s run fails with the set X named."""
+    exp = _ex1((ZD, 'zero_dynamics = ["0.3*z1 + 0.2*x1"]'), ("t_final = 20", "t_final = 4"))
+    s = esorl.run(exp).summary()
+    assert s["status"].startswith("left X at t = ") and not s["converged"]
+    assert "left_x" in [f["kind"] for f in s["failures"]]
