@@ -16,6 +16,10 @@ peaking_time`). The rules, as the set X's (:mod:`esorl._loops.status`):
   over the last 10 % (a transient the observer recovered from);
 - nothing during the start-up peaking (t <= the peaking time).
 
+With measurement noise only the innovation is judged (its bound includes the noise's share):
+x̂_{n+1} carries the noise amplified by s^n/p(εs), the ESO's n-fold differentiation of y, which
+the output bound M_{n+1} of eq. 28 is there to cut.
+
 Without M_{n+1} (no bound on the total uncertainty) the bound is infinite and nothing is judged.
 The rule is :func:`esorl._loops.verdicts.innovation_exceeds` (NumPy or jax.numpy arrays).
 """
@@ -51,33 +55,38 @@ class ObserverLimits:
     bound: float
     t_peak: float  # the innovation's start-up transient is below 5 % of the bound from then on
     M_ext: float
-    t_peak_ext: float = 0.0  # x̂_{n+1}'s (its error below M_{n+1}) from then on
+    t_peak_ext: float = 0.0  # x̂_{n+1}'s (its error below M_{n+1}) from then on (inf: noisy y)
 
 
 @functools.lru_cache(maxsize=256)
 def _limits(
-    L: tuple[float, ...], eps: float, M_ext: float, e0: tuple[float, ...], meas: float
-) -> ObserverLimits:
+    L: tuple[float, ...], eps: float, M_ext: float, e0: tuple[float, ...], meas: float,
+    noisy: bool,
+) -> ObserverLimits:  # fmt: skip
     bound = innovation_bound(L, eps, M_ext, measurement=meas)
     if not math.isfinite(bound):
         return ObserverLimits(bound, 0.0, M_ext)
-    return ObserverLimits(
-        bound, peaking_time(L, eps, e0, PEAKING_FRACTION * bound), M_ext,
-        peaking_time(L, eps, e0, M_ext, row=len(L) - 1),
-    )  # fmt: skip
+    # with measurement noise x̂_{n+1} carries it amplified by s^n/p(εs) (the ESO differentiates
+    # y n times): its bound is not judged, the innovation's (with the noise's share) is
+    t_ext = math.inf if noisy else peaking_time(L, eps, e0, M_ext, row=len(L) - 1)
+    return ObserverLimits(bound, peaking_time(L, eps, e0, PEAKING_FRACTION * bound), M_ext, t_ext)
 
 
-def observer_limits(eso: Any, box: Any, xhat0: Any, measurement: float = 0.0) -> ObserverLimits:
+def observer_limits(
+    eso: Any, box: Any, xhat0: Any, measurement: float = 0.0, noisy: bool = False
+) -> ObserverLimits:
     """:class:`ObserverLimits` of ``eso`` (L, ε, M) started from ``xhat0``: the initial errors
     are bounded by sup_X |x_i| + |x̂_i(0)| and M_{n+1} + |x̂_{n+1}(0)| (without X: |x̂_i(0)|);
-    ``measurement``: a bound on the measurement error (noise, hold)."""
+    ``measurement``: a bound on the measurement error (noise, hold); ``noisy``: y carries
+    measurement noise (x̂_{n+1}'s bound is then not judged)."""
     L = tuple(float(v) for v in np.asarray(eso.L, dtype=float).reshape(-1))
     M = np.asarray(eso.M, dtype=float).reshape(-1)
     xh0 = np.abs(np.asarray(xhat0, dtype=float).reshape(-1))
     sup = np.abs(np.asarray(box, dtype=float)).max(axis=1) if box is not None else xh0[:-1] * 0
     e0 = np.concatenate([sup + xh0[:-1], [M[-1] + xh0[-1]]])
     e0 = np.where(np.isfinite(e0), e0, 0.0)
-    return _limits(L, float(eso.eps), float(M[-1]), tuple(e0.tolist()), float(measurement))
+    return _limits(L, float(eso.eps), float(M[-1]), tuple(e0.tolist()), float(measurement),
+                   bool(noisy))  # fmt: skip
 
 
 @dataclass(frozen=True)

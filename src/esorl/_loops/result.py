@@ -207,6 +207,7 @@ class SimulationResult:
         set_box: Any = None,
         name: str = "run",
         measurement: float = 0.0,
+        noisy: bool = False,
     ) -> SimulationResult:
         """A result from the series of a run of ``loop`` (:func:`loop_series`) and its outcome.
 
@@ -214,14 +215,15 @@ class SimulationResult:
         its words); the result's status adds the checks of :func:`~esorl._loops.status.assess`
         (the set X, the observer's health, the learned policy). ``t_gamma``: the time Γ froze
         (eq. 16), ``inf`` if it never did. ``measurement``: a bound on the error of the measured
-        ``y_meas`` (a sampled loop's noise and hold), for the observer's health.
+        ``y_meas`` (a sampled loop's noise and hold), ``noisy`` whether it carries noise, for the
+        observer's health.
         """
         lr = loop.controller.learner
         box = None if set_box is None else np.asarray(set_box, dtype=float)
         verdict = assess(
             loop, status, series["t"], series["x"], box, series["theta_v"][-1],
             series["theta_c"][-1], z=series["z"], xhat=series["xhat"], u=series.get("u"),
-            y=series.get("y_meas"), measurement=measurement, theta_ref=theta_ref,
+            y=series.get("y_meas"), measurement=measurement, noisy=noisy, theta_ref=theta_ref,
         )  # fmt: skip
         return cls(
             series=series,

@@ -63,6 +63,7 @@ from esorl._config.load import load_experiment
 from esorl._core import discrete_observer as dso
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import gamma_norm
+from esorl._core.observer_bounds import NOISE_SIGMAS
 from esorl._loops.observer_health import (
     HealthTrack,
     ObserverLimits,
@@ -539,17 +540,25 @@ class Controller(SampledShell):
         )  # the observer's health from y_k - x̂_1(t_k) (esorl._loops.observer_health)
         return u
 
+    #: The standard deviation of the measurement noise on y, for the observer's health (0: none;
+    #: set it before the first step): the innovation's bound gains its share and x̂_{n+1}'s is
+    #: not judged (docs/observer-health.md).
+    measurement_noise_std: float = 0.0
+
     @functools.cached_property
     def _observer_limits(self) -> ObserverLimits:
         pts = np.asarray(self.law.learner.points)  # X as the data points' box
         box = np.stack([pts.min(axis=0), pts.max(axis=0)], axis=1)
-        return observer_limits(self.law.eso, box, np.asarray(self.state0.xhat))
+        sigma = float(self.measurement_noise_std)
+        return observer_limits(self.law.eso, box, np.asarray(self.state0.xhat),
+                               NOISE_SIGMAS * sigma, noisy=sigma > 0)  # fmt: skip
 
     @property
     def observer_health(self) -> Failure | None:
         """None while the observer tracks; the failure ``"observer lost track at t = … s:
         |y - x̂1| = … against a bound of …"`` once the innovation has stayed above the bound of
-        the ESO theory for 50 ε (:func:`esorl._loops.observer_health.tracked_failure`)."""
+        the ESO theory for 50 ε (:func:`esorl._loops.observer_health.tracked_failure`; the data
+        points' box stands for X, :attr:`measurement_noise_std` for the noise)."""
         return tracked_failure(self._health, self.t, self._observer_limits, self._eps)
 
     def warmup(self) -> None:

@@ -467,6 +467,7 @@ def _result(
         t_end=t_end, t_final=T, wall_s=wall, n_steps=K, t_gamma=float(carry.cs.t_gamma),
         theta_ref=theta_ref, set_box=set_box, name=name,
         measurement=measurement_bound(loop, series["t"], series["y_meas"], set_box),
+        noisy=float(loop.noise_std) > 0,
     )  # fmt: skip
     res.meta.update({k_: v for k_, v in settings.items() if k_ != "law_fingerprint"})
     too_long = sample_time_warning(loop.controller.eso, float(loop.h), loop.observer)

@@ -679,6 +679,7 @@ def assess(
     u: Any = None,
     y: Any = None,
     measurement: float = 0.0,
+    noisy: bool = False,
     observer: tuple[Any, Any, Any, Any] | None = None,
     terms: tuple[Any, ...] | None = None,
     a4_eig: Any = None,
@@ -708,9 +709,10 @@ def assess(
     xhat, u : array, optional
         Saved ESO states (T, n+1) and controls (T,): the observer's health
         (:mod:`esorl._loops.observer_health`) and the peaking warning (``u`` for its peak).
-    y, measurement : optional
-        The measured output at the saved times (default x_1: the continuous loop's y) and a
-        bound on its measurement error (noise, a sampled loop's hold), for the observer's health.
+    y, measurement, noisy : optional
+        The measured output at the saved times (default x_1: the continuous loop's y), a bound on
+        its measurement error (noise, a sampled loop's hold) and whether it carries noise, for
+        the observer's health.
     observer : tuple, optional
         ``(t, y - x̂_1, x̂_{n+1}, ObserverLimits)`` at the saved times up to the stop, instead of
         ``xhat`` (a summary batch keeps only these of x̂, and may judge the rest on ``t[:1]``).
@@ -761,7 +763,7 @@ def assess(
     if observer is None and xhat is not None and np.size(t) > 1:
         xh = np.asarray(xhat, dtype=float)
         yy = x[:, 0] if y is None else np.asarray(y, dtype=float).reshape(-1)
-        lim = observer_limits(loop.controller.eso, set_box, xh[0], measurement)
+        lim = observer_limits(loop.controller.eso, set_box, xh[0], measurement, noisy)
         observer = (t, yy - xh[:, 0], xh[:, -1], lim)
     if observer is not None:
         health = observer_health(*observer)
