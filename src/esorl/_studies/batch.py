@@ -1016,11 +1016,14 @@ def _summary_rows(
     s = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], s)
     if xhat0 is None:
         xhat0 = np.broadcast_to(np.asarray(judge.y0.ctrl.xhat), (n, *np.shape(judge.y0.ctrl.xhat)))
-    lims = [
-        observer_limits((judge.loop if member_loops is None else member_loops[i]).controller.eso,
-                        judge.set_box, xhat0[i])
-        for i in range(n)
-    ]  # fmt: skip
+    made: dict[tuple[int, bytes], ObserverLimits] = {}  # one per distinct loop and x̂(0)
+    lims = []
+    for i in range(n):
+        lp = judge.loop if member_loops is None else member_loops[i]
+        key = (id(lp), np.asarray(xhat0[i]).tobytes())
+        if key not in made:
+            made[key] = observer_limits(lp.controller.eso, judge.set_box, xhat0[i])
+        lims.append(made[key])
     obs = (
         observer_quiet(ts, s.innov, s.xhat_ext, lims),
         [m.bound for m in lims],
@@ -1127,17 +1130,17 @@ def _summary_verdict(
 
 
 def _innovation_tail(ts: np.ndarray, s: Any, n: int) -> list[float | None]:
-    """max |y - x̂_1| over the last 10 % of each member's saved run (``innovation_max_tail``)."""
-    out: list[float | None] = []
-    for i in range(n):
-        k = int((ts <= float(s.t_end[i]) + 1e-12).sum())
-        t = ts[:k]
-        if k < 2:
-            out.append(None)
-            continue
-        a = np.abs(s.innov[i, :k][t >= t[0] + (1.0 - TAIL) * (t[-1] - t[0])])
-        out.append(float(np.where(np.isfinite(a), a, np.inf).max()))
-    return out
+    """max |y - x̂_1| over the last 10 % of each member's saved run (``innovation_max_tail``),
+    as :func:`esorl._loops.observer_health.observer_health` reads it, for the block at once."""
+    k = (ts[None, :] <= np.asarray(s.t_end[:n], dtype=float)[:, None] + 1e-12).sum(axis=1)
+    last = ts[np.maximum(k - 1, 0)]
+    tail = (ts[None, :] >= ts[0] + (1.0 - TAIL) * (last - ts[0])[:, None]) & (
+        np.arange(ts.size)[None, :] < k[:, None]
+    )
+    a = np.abs(np.asarray(s.innov[:n], dtype=float))
+    a = np.where(np.isfinite(a), a, np.inf)
+    top = np.where(tail, a, -np.inf).max(axis=1)
+    return [float(v) if k_ >= 2 else None for v, k_ in zip(top, k, strict=True)]
 
 
 def _whole_trajectory(s: Any, i: int) -> bool:
