@@ -398,6 +398,9 @@ double esorl_ctrl_step(esorl_ctrl_t *c, double y, double dt, double u_applied);
 int esorl_ctrl_status(const esorl_ctrl_t *c);
 size_t esorl_ctrl_sizeof(void);
 int esorl_ctrl_nstate(void);
+/* where c->t and c->s (x_hat first) lie in the struct: a caller may read them in place */
+size_t esorl_ctrl_offset_t(void);
+size_t esorl_ctrl_offset_s(void);
 /* out/in: the state vector s, then active, u, t_gamma, h_prev, t (ESORL_NS + 5 doubles) */
 void esorl_ctrl_get_state(const esorl_ctrl_t *c, double *out);
 void esorl_ctrl_set_state(esorl_ctrl_t *c, const double *in);

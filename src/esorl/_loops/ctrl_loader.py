@@ -91,6 +91,13 @@ class EsorlController:
         self._ptr = ctypes.addressof(self._buf)
         self._status = ctypes.c_int.from_buffer(self._buf)  # the struct's first member
         self._vec = (ctypes.c_double * (self.nstate + EXTRA))()
+        # c->t and c->s read in place (no call, no copy): t_view.value, xhat_view[i]
+        for name in ("esorl_ctrl_offset_t", "esorl_ctrl_offset_s"):
+            getattr(lib, name).restype = ctypes.c_size_t
+        self.t_view = ctypes.c_double.from_buffer(self._buf, int(lib.esorl_ctrl_offset_t()))
+        self.xhat_view = (ctypes.c_double * self.nstate).from_buffer(
+            self._buf, int(lib.esorl_ctrl_offset_s())
+        )
         self._raw_step = lib.esorl_ctrl_step
         self.reset()
 

@@ -661,3 +661,5 @@ void esorl_ctrl_set_state(esorl_ctrl_t *c, const double *in) {
 }
 
 int esorl_ctrl_nstate(void) { return ESORL_NS; }
+size_t esorl_ctrl_offset_t(void) { return offsetof(esorl_ctrl_t, t); }
+size_t esorl_ctrl_offset_s(void) { return offsetof(esorl_ctrl_t, s); }

@@ -44,6 +44,7 @@ code; the persistent compile cache of :mod:`esorl._base.runtime` keeps it across
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,8 +67,17 @@ from esorl._config.load import load_experiment
 from esorl._core import discrete_observer as dso
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import gamma_norm
+from esorl._core.observer_bounds import NOISE_SIGMAS
 from esorl._loops import cstep
 from esorl._loops.ccode import ExportError
+from esorl._loops.observer_health import (
+    HealthTrack,
+    ObserverLimits,
+    observer_limits,
+    track_innovation,
+    tracked_failure,
+)
+from esorl._loops.verdicts import Failure
 
 BISECTIONS = 60
 #: The observer scheme of a sampled controller when none is given (``[loop] observer``).
@@ -610,6 +620,7 @@ class Controller(SampledShell):
     def reset(self) -> None:
         """Back to the initial state and t = 0."""
         self._jt = 0.0
+        self._health = HealthTrack()
         gb = float(self.law.learner.gains.gamma_bound)
         if self._clib is None:
             self._reset_to(initial_step_state(self.state0, gb))
@@ -649,7 +660,10 @@ class Controller(SampledShell):
         """
         c = self._clib
         if c is not None:
+            # t_k, x̂_1(t_k) and x̂_{n+1}(t_k) read from the C struct (no copy of the state)
+            t, x1, xe = c.t_view.value, c.xhat_view[0], c.xhat_view[self.law.n]
             if u_applied is None and isinstance(y, float) and isinstance(dt, float):
+                yv = y
                 u = c._raw_step(c._ptr, y, dt, _NAN)  # the fast path: one C call
                 if c._status.value:
                     self._c_refused(c._status.value, y, dt, None)
@@ -662,7 +676,12 @@ class Controller(SampledShell):
                     self._c_refused(c._status.value, yv, dtv, u_applied)
         else:
             yv = V.scalar("y", y)
+            t, xh = self.t, np.asarray(self._s.ctrl.xhat)
+            x1, xe = float(xh[0]), float(xh[-1])
             u = self._advance(_host(yv), yv, dt, u_applied)
+        self._health = track_innovation(
+            self._health, t, yv - x1, xe, self._observer_limits, self._eps
+        )  # the observer's health from y_k - x̂_1(t_k) (esorl._loops.observer_health)
         if self.on_step is not None:
             self.on_step(self, y, u)
         return u
@@ -674,6 +693,27 @@ class Controller(SampledShell):
         if u_applied is not None:
             V.scalar("u_applied", u_applied)
         self._check(jnp.asarray(False), "y, dt", (y, dt))
+
+    #: The standard deviation of the measurement noise on y, for the observer's health (0: none;
+    #: set it before the first step): the innovation's bound gains its share and x̂_{n+1}'s is
+    #: not judged (docs/observer-health.md).
+    measurement_noise_std: float = 0.0
+
+    @functools.cached_property
+    def _observer_limits(self) -> ObserverLimits:
+        pts = np.asarray(self.law.learner.points)  # X as the data points' box
+        box = np.stack([pts.min(axis=0), pts.max(axis=0)], axis=1)
+        sigma = float(self.measurement_noise_std)
+        return observer_limits(self.law.eso, box, np.asarray(self.state0.xhat),
+                               NOISE_SIGMAS * sigma, noisy=sigma > 0)  # fmt: skip
+
+    @property
+    def observer_health(self) -> Failure | None:
+        """None while the observer tracks; the failure ``"observer lost track at t = … s:
+        |y - x̂1| = … against a bound of …"`` once the innovation has stayed above the bound of
+        the ESO theory for 50 ε (:func:`esorl._loops.observer_health.tracked_failure`; the data
+        points' box stands for X, :attr:`measurement_noise_std` for the noise)."""
+        return tracked_failure(self._health, self.t, self._observer_limits, self._eps)
 
     def warmup(self) -> None:
         """Compile the step now (one compilation serves every y, dt, sub-step count and
