@@ -10,6 +10,7 @@ only for k < 9); the matrix exponential of SciPy for the start-up transient.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -192,8 +193,11 @@ def test_the_cli_exits_1_for_a_lost_observer(tmp_path):
 
 def test_the_sampled_loop_and_the_batches_judge_the_observer_alike():
     exp = esorl.load_experiment(_gain_error(10.0, 3.0))
-    res = esorl.run_sampled(exp, sample_time=0.01)
-    assert "observer lost track" in res.status
+    res = esorl.run_sampled(exp, sample_time=0.01)  # the discrete ESO (the sampled default)
+    # it corrects x̂ with y_k, so |y - x̂1| stays small (0.008 < 0.05) while x̂3 runs off
+    assert res.status.startswith("observer lost the total uncertainty"), res.status
+    held = dataclasses.replace(exp, loop=dataclasses.replace(exp.loop, observer="held"))
+    assert "observer lost track" in esorl.run_sampled(held, sample_time=0.01).status
     members = {"initial.x": [[1.5, 1.5], [1.0, -1.0]]}
     full = esorl.simulate_batch(exp, members)
     summ = esorl.simulate_summary(exp, members)
