@@ -92,9 +92,9 @@ def test_the_policy_evaluation_of_the_optimal_actor_is_the_optimal_critic(chain)
     """At Θc = Θ* the least-squares critic (α = 0) is Θ* itself: CARE is its fixed point."""
     lr = load_experiment(chain).controller.learner
     star = _chain_theta_star()
-    crit = np.asarray(lr.pi_critic(np.zeros(4), star, 2000.0 * np.eye(10), 0.0))
+    crit = np.asarray(lr.law.critic(lr, np.zeros(4), star, 2000.0 * np.eye(10), 0.0))
     assert np.abs(crit - star).max() < 1e-8
-    alpha, _ = lr.pi_discount(np.zeros(4), star, 2000.0 * np.eye(10))
+    alpha, _ = lr.law.discount(lr, np.zeros(4), star, 2000.0 * np.eye(10))
     assert float(alpha) == 0.0  # an admissible actor needs no discount
 
 
@@ -102,7 +102,7 @@ def test_example1_with_7_terms_converges_from_the_papers_start():
     """Θ(0) = 0.5 is not admissible (the discount starts > 0), yet the weights reach V*."""
     exp = load_experiment(_config("example1_basis7.toml", law="pi"))
     lr, s0 = exp.controller.learner, exp.state0
-    alpha, _ = lr.pi_discount(np.zeros(2), s0.theta_c, s0.Gamma)
+    alpha, _ = lr.law.discount(lr, np.zeros(2), s0.theta_c, s0.Gamma)
     assert float(alpha) > 0.0
     res = esorl.run(exp, t_final=6.0)
     assert res.status == "ok", res.status
@@ -131,8 +131,8 @@ def test_n1_quartic_converges_from_its_only_locally_admissible_start():
     exp = load_experiment(_config("zoo/n1_quartic.toml", law="pi"))
     lr, s0 = exp.controller.learner, exp.state0
     xbar0 = exp.controller.xbar(s0)[:-1]
-    a_pos, _ = lr.pi_discount(xbar0, s0.theta_c, s0.Gamma)
-    ell, _ = lr.pi_lyapunov(s0.theta_c, s0.Gamma, a_pos)
+    a_pos, _ = lr.law.discount(lr, xbar0, s0.theta_c, s0.Gamma)
+    ell, _ = lr.law.lyapunov(lr, s0.theta_c, s0.Gamma, a_pos)
     assert 0.0 < float(a_pos) < 1.0 and float(ell) < 0.0
     x = np.linspace(-1.5, 1.5, 7)
     x = x[x != 0]

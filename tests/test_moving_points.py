@@ -140,11 +140,11 @@ def test_zero_weights_drop_the_points_from_every_sum_of_the_laws(example1, law):
         float(alone.grid_bellman_rms(tv, tc)), rel=1e-12
     )
     if law == "pi":
-        assert float(weighted.pi_alpha0(xb, tc, G)) == pytest.approx(
-            float(alone.pi_alpha0(xb, tc, G)), rel=1e-10, abs=1e-12
+        assert float(weighted.law.alpha0(weighted, xb, tc, G)) == pytest.approx(
+            float(alone.law.alpha0(alone, xb, tc, G)), rel=1e-10, abs=1e-12
         )
-        assert float(weighted.discount_derivative(tc, G, alpha)) == pytest.approx(
-            float(alone.discount_derivative(tc, G, alpha)), rel=1e-10, abs=1e-12
+        assert float(weighted.extra_derivative(tc, G, alpha)) == pytest.approx(
+            float(alone.extra_derivative(tc, G, alpha)), rel=1e-10, abs=1e-12
         )
 
 

@@ -64,11 +64,14 @@ def test_basis7_ideal_weights_solve_the_hjb_on_the_grid():
 
 
 def test_reproduce_writes_report_and_figures(tmp_path):
-    """``esorl reproduce`` machinery on one light case: rows for both variants, figures, JSON."""
+    """``esorl reproduce`` machinery on one light case: rows for the three variants (the paper's
+    law stated explicitly, the remedy, law "pi"), figures, JSON; the 2x2 grid violates A4 under
+    every law (eq. 30: its A4 quantity is zero to rounding)."""
     out = reproduce(tmp_path, [("example1 2x2", "example1_grid2.toml", 1.0, {})])
     rep = json.loads((tmp_path / "report.json").read_text())
-    assert [r["variant"] for r in rep["rows"]] == ["paper", "remedy"]
+    assert [r["variant"] for r in rep["rows"]] == ["paper", "remedy", "pi"]
     assert (tmp_path / "report.md").is_file()
     assert (tmp_path / "fig01_block_diagram.png").is_file()
     assert (tmp_path / "fig08_a4_paper.png").is_file()
     assert out["rows"][0]["a4_min"] == pytest.approx(0.0, abs=1e-12)
+    assert out["rows"][2]["a4_min"] == pytest.approx(0.0, abs=1e-12)

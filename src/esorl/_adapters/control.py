@@ -87,7 +87,7 @@ def controller_system(law: ControlLaw, *, name: str = "controller") -> ct.Nonlin
         + [f"theta_v{i}" for i in range(l)]
         + [f"theta_c{i}" for i in range(l)]
         + [f"Gamma{i}_{j}" for i in range(l) for j in range(l)]
-        + (["alpha"] if law.learner.law == "pi" else [])
+        + ["alpha"] * law.learner.law.extra_size
     )
     return ct.nlsys(upd, out, inputs=["y"], outputs=["u"], states=states, name=name)
 

@@ -1,4 +1,4 @@
-"""``esorl reproduce --out DIR``: every experiment of Section IV, paper settings and remedy."""
+"""``esorl reproduce --out DIR``: every experiment of Section IV (paper, remedy, law pi)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,8 @@ def register(app: typer.Typer) -> None:
     def reproduce(
         out: Path = typer.Option(Path("reproduction"), "--out", help="output directory"),
     ) -> None:
-        """Run all experiments of the paper (paper settings and the remedy, side by side), write
+        """Run all experiments of the paper (the paper's settings, the remedy and law pi, side by
+        side), write
         Figs 1, 3, 4, 6-14, report.md and report.json into OUT.
 
         Exit code 0: done; 2: OUT is not a writable directory (checked before the work); 3: an

@@ -62,7 +62,7 @@ from esorl._base.options import (
 )
 from esorl._core.basis import Basis, check_points, grid
 from esorl._core.controller import ControlLaw, ControllerState
-from esorl._core.learning import LAWS, PI_DISCOUNTS, LearningGains
+from esorl._core.learning import DEFAULT_LAW, LAWS, LearningGains, make_law
 from esorl._core.observer import ESO, gains_from_poles
 from esorl._core.plant import Cost, NominalModel, Plant
 from esorl._core.points import (
@@ -305,13 +305,14 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         sched = schedule(Lr["grid"], n) if _moving(Lr["grid"]) else None
         gains = LearningGains(**{k: Lr[k] for k in GAIN_KEYS if k in Lr})
 
-        law = Lr.get("law", "paper")
-        if law not in LAWS:
-            raise V.fail("law", law, " or ".join(repr(k) for k in LAWS))
+        law_name = Lr.get("law", DEFAULT_LAW)
+        if law_name not in LAWS:
+            raise V.fail("law", law_name, " or ".join(repr(k) for k in LAWS))
         pi_rate = check("learning.pi_rate", Lr.get("pi_rate", 5.0), "pi_rate")
+        law = make_law(law_name, pi_rate)
 
     with V.context("[nominal]"):
-        controller = ControlLaw(nominal, cost, eso, basis, points, gains, law=law, pi_rate=pi_rate)
+        controller = ControlLaw(nominal, cost, eso, basis, points, gains, law=law)
 
     with V.context("[learning]"):
         l = basis.size
@@ -330,9 +331,9 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         if xhat0 is not None:
             with V.context("[initial]"):
                 xhat0 = V.vector("xhat", xhat0, n + 1, what="x̂_1..x̂_{n+1}")
-        # law "pi" on a history stack: the empty stack certifies nothing, so α(0) is the largest
-        # discount (the gate lowers it as the stored states allow, esorl._loops.segmented)
-        alpha0 = PI_DISCOUNTS[-1] if law == "pi" and isinstance(sched, HistoryStack) else None
+        # a history stack: the empty stack certifies nothing (law "pi": α(0) is the largest
+        # discount, which the gate lowers as the stored states allow, esorl._loops.segmented)
+        alpha0 = law.extra_without_data() if isinstance(sched, HistoryStack) else None
         state0 = controller.init_state(xhat0, theta0, theta_c0, Lr.get("Gamma0", 100.0), alpha0)
 
     with V.context("[initial]"):

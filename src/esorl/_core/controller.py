@@ -17,7 +17,7 @@ from jax import Array
 from esorl._base import validate as V
 from esorl._base.options import check_gamma0
 from esorl._core.basis import Basis
-from esorl._core.learning import Learner, LearningGains
+from esorl._core.learning import DEFAULT_LAW, AbstractLaw, Learner, LearningGains
 from esorl._core.observer import ESO
 from esorl._core.plant import Cost, NominalModel
 
@@ -54,9 +54,9 @@ class ControlLaw(eqx.Module):
         Data points x^i (for example :func:`esorl.grid`).
     gains : LearningGains
         Adaptation gains.
-    law, pi_rate : str, float
-        The learning law (``"paper"``: eq. 15-17; ``"pi"``: policy iteration) and the rate k of
-        the latter's actor (see :class:`~esorl.Learner`).
+    law, pi_rate : str or AbstractLaw, float
+        The learning law (``"pi"``, the default: policy iteration; ``"paper"``: eq. 15-17; or a
+        law object) and the rate k of the former's actor (see :class:`~esorl.Learner`).
     """
 
     eso: ESO
@@ -70,7 +70,7 @@ class ControlLaw(eqx.Module):
         basis: Basis,
         points: Array | np.ndarray,
         gains: LearningGains | None = None,
-        law: str = "paper",
+        law: str | AbstractLaw = DEFAULT_LAW,
         pi_rate: float = 5.0,
     ):
         if eso.order != nominal.n + 1:
@@ -100,8 +100,9 @@ class ControlLaw(eqx.Module):
         """Initial state. Scalars broadcast (``Gamma=100`` means Γ(0) = 100 I).
 
         ``theta_c`` defaults to ``theta_v`` (Θ_c(0) = Θ_v(0), as in the paper). ``alpha``, the
-        discount α(0) of the law ``"pi"``, defaults to :meth:`~esorl.Learner.pi_alpha0` at x̄(0)
-        and Θ_c(0); the paper's law has no discount state.
+        law's own state (the discount α(0) of the law ``"pi"``), defaults to the law's
+        ``initial_extra`` at x̄(0) and Θ_c(0) (:meth:`esorl.PiLaw.alpha0`); the paper's law has
+        no state of its own.
         """
         l = self.learner.size
         m = self.n + 1
@@ -114,15 +115,16 @@ class ControlLaw(eqx.Module):
             G = V.positive_definite("Gamma0", V.matrix("Gamma0", Gamma, (l, l)))
         check_gamma0(np.linalg.eigvalsh(G)[-1], self.learner.gains.gamma_bound)
         s = ControllerState(jnp.asarray(xh), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G))
-        if self.learner.law != "pi":
+        lr = self.learner
+        if lr.law.extra_size == 0:
             if alpha is not None:
-                raise V.fail("alpha", alpha, "no discount: only the law 'pi' has one")
+                raise V.fail("alpha", alpha, f"no discount: the law {lr.law.name!r} has none")
             return s
         if alpha is None:
-            a = _pi_alpha0(self.learner, self.eso.output(s.xhat)[:-1], s.theta_c, s.Gamma)
+            a = lr.law.initial_extra(lr, self.eso.output(s.xhat)[:-1], s.theta_c, s.Gamma)
         else:
             a = jnp.asarray(V.scalar("alpha", alpha, low=0.0, low_open=False))
-        return s._replace(alpha=jnp.reshape(a, (1,)))
+        return s._replace(alpha=jnp.reshape(a, (lr.law.extra_size,)))
 
     def xbar(self, state: ControllerState) -> Array:
         """Saturated ESO output x̄ (eq. 28), n+1 components."""
@@ -156,20 +158,13 @@ class ControlLaw(eqx.Module):
         )
         xb = self.xbar(state)[:-1]
         lr = self.learner
-        if lr.law == "pi":
-            alpha = jnp.asarray(state.alpha)
-            dv, dG, dc = lr.pi_derivative(
-                xb, state.theta_v, state.theta_c, state.Gamma, gamma_active, alpha
-            )
-            d_alpha = lr.discount_derivative(state.theta_c, state.Gamma, alpha)
-            return ControllerState(d_xhat, dv, dc, dG, d_alpha)
-        dv, dG, dc = lr.derivative(xb, state.theta_v, state.theta_c, state.Gamma, gamma_active)
-        return ControllerState(d_xhat, dv, dc, dG, jnp.zeros_like(state.alpha))
-
-
-@eqx.filter_jit
-def _pi_alpha0(learner: Learner, xbar: Array, theta_c: Array, Gamma: Array) -> Array:
-    return learner.pi_alpha0(xbar, theta_c, Gamma)
+        extra = jnp.asarray(state.alpha)
+        has = lr.law.extra_size > 0
+        dv, dG, dc = lr.derivative(
+            xb, state.theta_v, state.theta_c, state.Gamma, gamma_active, extra if has else None
+        )
+        d_extra = lr.extra_derivative(state.theta_c, state.Gamma, extra)
+        return ControllerState(d_xhat, dv, dc, dG, d_extra)
 
 
 def _weights(name: str, value: Any, l: int) -> np.ndarray:

@@ -14,7 +14,6 @@ from __future__ import annotations
 from typing import Any
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -103,7 +102,7 @@ def rate_checks(exp: Experiment) -> list[Check]:
 
 def learning_checks(exp: Experiment) -> list[Check]:
     """:func:`rate_checks` and the other equilibria (:func:`equilibrium_checks`); for the law
-    ``"pi"``, what tells whether it can start instead (:func:`pi_start_check`). With a history
+    ``"pi"``, what tells whether it can start instead (its ``start_report``). With a history
     stack the data points do not exist before the run (the stack starts empty), so the rates and
     equilibria of the grid terms are not known: one info line says so."""
     sched = exp.points_schedule
@@ -120,53 +119,9 @@ def learning_checks(exp: Experiment) -> list[Check]:
                 level="info",
             )
         ]
-    if exp.controller.learner.law == "pi":
-        return [pi_start_check(exp)]
-    return rate_checks(exp) + equilibrium_checks(exp)
-
-
-def pi_start_check(exp: Experiment) -> Check:
-    """The start of the law ``"pi"``: the discount α(0) of the controller state
-    (:meth:`~esorl.Learner.pi_alpha0`: the critic positive on the data points and the actor's own
-    V̂_c(0) an α-discounted Lyapunov function with margin ℓ0), the critic's positivity margin there
-    and whether the gate of the discount law is open (α = 0: the initial actor is admissible,
-    plain policy iteration).
-
-    Linearised, this law has the rate k (``pi_rate``) at every equilibrium, so rates tell nothing
-    about it (docs/learning.md); what matters is whether the start can be certified.
-    """
     lr, s0 = exp.controller.learner, exp.state0
     xbar = exp.controller.xbar(s0)[:-1]
-    a = float(np.reshape(np.asarray(s0.alpha), -1)[0])
-    crit = lr.pi_critic(xbar, s0.theta_c, s0.Gamma, jnp.asarray(a))
-    phi = np.asarray(jax.vmap(lr.basis.phi)(lr.points))
-    r2 = np.sum(np.asarray(lr.points) ** 2, axis=1)
-    margin = float(np.min(np.where(r2 > 0, phi @ np.asarray(crit) - 0.01 * r2, np.inf)))
-    ell, pos = (float(v) for v in lr.pi_lyapunov(s0.theta_c, s0.Gamma, jnp.asarray(a)))
-    gate = float(lr.pi_gate(s0.theta_c, s0.Gamma, jnp.asarray(a)))
-    ok = margin > 0
-    if a == 0.0:
-        meaning = "α(0) = 0: the initial actor's evaluation is positive on the grid, plain policy "
-        meaning += "iteration"
-    else:
-        meaning = (
-            f"the initial actor needs the discount α = {a:.3g}; α only falls (dα/dt = -κ s α), "
-            "while the actor's V̂c is an α-discounted Lyapunov function of its policy on the data "
-            f"points (gate s = {gate:.2g} at the start"
-            + (
-                ""
-                if gate > 0
-                else "; it opens once policy iteration at α(0) has improved the actor"
-            )
-            + "). Linearised rates are k = pi_rate at every equilibrium of this law and say "
-            "nothing about convergence (docs/learning.md)."
-        )
-    return Check(
-        "law pi: discount at the start (critic positive, actor Lyapunov on the data points)",
-        f"α(0) = {a:.3g}, min over x^i of Θv*ᵀφ - 0.01|x|² = {margin:.3g}, "
-        f"Lyapunov margin ℓ = {ell:.3g} (pos = {pos:.3g})",
-        "a positive critic for some α (α = 0: Θc(0) admissible)",
-        ok,
-        meaning,
-        "pass" if ok and a == 0.0 else ("warn" if ok else "fail"),
-    )
+    report = lr.law.start_report(lr, xbar, s0.theta_c, s0.Gamma, jnp.asarray(s0.alpha))
+    if report is not None:  # the law says what matters at its start (law "pi": the discount)
+        return [Check(*report)]
+    return rate_checks(exp) + equilibrium_checks(exp)

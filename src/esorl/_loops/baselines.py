@@ -195,11 +195,7 @@ class NoObserverLoop(BaselineLoop):
     def law_derivative(self, t, m, c, u, active):
         lr = self.controller.learner
         dv, dG, dc = lr.derivative(m, c.theta_v, c.theta_c, c.Gamma, active, c.alpha)
-        da = (
-            lr.discount_derivative(c.theta_c, c.Gamma, c.alpha)
-            if lr.law == "pi"
-            else jnp.zeros_like(c.alpha)
-        )
+        da = lr.extra_derivative(c.theta_c, c.Gamma, c.alpha)
         return ControllerState(jnp.zeros_like(c.xhat), dv, dc, dG, da)
 
 

@@ -1,9 +1,10 @@
 """The paper's figures of Section IV (Figs. 1, 3, 4, 6-14) from the runs of ``esorl reproduce``.
 
 :func:`write_figures` draws every figure that the available runs allow, from the runs keyed by
-``(case, variant)`` (the case names of :data:`esorl._studies.reproduce.CASES`, variants ``paper``
-and ``remedy``). Like :mod:`esorl._loops.plots` (whose protocol :class:`~esorl._loops.plots.RunLike`
-describes a run), this module imports no esorl module above the loops.
+``(case, variant)`` (the case names of :data:`esorl._studies.reproduce.CASES`, variants
+``paper``, ``remedy`` and ``pi``; the 7-term basis and Example 2 are drawn for all three). Like
+:mod:`esorl._loops.plots` (whose protocol :class:`~esorl._loops.plots.RunLike` describes a run),
+this module imports no esorl module above the loops.
 """
 
 from __future__ import annotations
@@ -157,6 +158,10 @@ def _a4(path: Path, runs: Mapping[str, RunLike]) -> None:
     plt.close(fig)
 
 
+#: The variants of ``esorl reproduce`` drawn beside each other for the 7-term basis and Example 2.
+ALL_VARIANTS = ("paper", "remedy", "pi")
+
+
 def write_figures(out: Path, results: Mapping[tuple[str, str], RunLike]) -> list[str]:
     """Every figure of the paper that the available runs allow.
 
@@ -166,7 +171,7 @@ def write_figures(out: Path, results: Mapping[tuple[str, str], RunLike]) -> list
         Directory (existing) of the PNG files.
     results : mapping
         ``(case, variant) -> run``, cases as in :data:`esorl._studies.reproduce.CASES`
-        (``"example1 5x5"``, ..., ``"example2"``), variants ``"paper"`` and ``"remedy"``.
+        (``"example1 5x5"``, ..., ``"example2"``), variants ``"paper"``, ``"remedy"`` and ``"pi"``.
 
     Returns
     -------
@@ -206,12 +211,12 @@ def write_figures(out: Path, results: Mapping[tuple[str, str], RunLike]) -> list
         ("example1 basis7", "fig09_states_basis7", "fig10_weights_basis7"),
         ("example1 basis7, quadratic start", "fig09b_states_basis7_q", "fig10b_weights_basis7_q"),
     ):
-        runs = pick(case)
+        runs = pick(case, ALL_VARIANTS)
         for v, r in runs.items():
             _states(name(f"{fig9}_{v}.png"), r, f"Fig. 9: x, 7-term basis ({case}, {v})")
         if runs:
             _weights(name(f"{fig10}.png"), runs, f"Fig. 10: Θc, 7-term basis ({case})")
-    runs = pick("example2")
+    runs = pick("example2", ALL_VARIANTS)
     for v, r in runs.items():
         _states(name(f"fig12_states_ex2_{v}.png"), r, f"Fig. 12: x and x̄ (Ex. 2, {v})")
         _control(name(f"fig13_control_ex2_{v}.png"), r, f"Fig. 13: u (Ex. 2, {v})")

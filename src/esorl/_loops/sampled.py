@@ -602,9 +602,9 @@ def read_state(
     def a(name, shape):
         return ck.need(arrays, path, name, shape)
 
-    pi = law.learner.law == "pi"
-    shapes = [(m,), (l,), (l,), (l, l)] + ([(1,)] if pi else [])  # "pi" also stores α
-    fields = ControllerState._fields[: 5 if pi else 4]
+    extra = law.learner.law.extra_size  # the law's own state (α of law "pi")
+    shapes = [(m,), (l,), (l,), (l, l)] + ([(extra,)] if extra else [])
+    fields = ControllerState._fields[: 5 if extra else 4]
     state0 = ControllerState(
         *(jnp.asarray(a(f"state0.{k}", sh)) for k, sh in zip(fields, shapes, strict=True))
     )

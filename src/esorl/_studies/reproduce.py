@@ -1,7 +1,9 @@
-"""Reproduce every experiment of Section IV, with the paper's settings and with the remedy.
+"""Reproduce every experiment of Section IV: the paper's settings, the remedy and law ``"pi"``.
 
-:func:`reproduce` runs the example TOML files (``examples/``) twice each, as written (the paper's
-laws) and with ``[learning] precondition = true`` (:mod:`esorl._config.remedy`), writes the paper's
+:func:`reproduce` runs the example TOML files (``examples/``) three times each (:data:`VARIANTS`):
+as written with the paper's laws, ``law = "paper"`` stated explicitly (``paper``); with
+``[learning] precondition = true`` (:mod:`esorl._config.remedy`, ``remedy``); and with the law
+``"pi"`` (policy iteration, docs/learning.md, ``pi``: esorl's default). It writes the paper's
 figures (Figs 1, 3, 4, 6-14), ``report.md`` and ``report.json``. :func:`basis7_evidence` is the
 analysis of Example 1 with the 7-term basis (admissibility of the initial policy, the stall point).
 
@@ -55,12 +57,24 @@ CASES: list[tuple[str, str, float, dict[str, Any]]] = [
 ]
 
 
-def _config(file: str, learning: dict[str, Any], precondition: bool) -> dict[str, Any]:
+#: The variants of every case: (name, [learning] law, precondition). The paper's rows name the
+#: paper's law explicitly (the default of a file without a law line is ``"pi"``).
+VARIANTS: tuple[tuple[str, str, bool], ...] = (
+    ("paper", "paper", False),
+    ("remedy", "paper", True),
+    ("pi", "pi", False),
+)
+
+
+def _config(
+    file: str, learning: dict[str, Any], precondition: bool, law: str = "paper"
+) -> dict[str, Any]:
     cfg = tomllib.loads((EXAMPLES / file).read_text())
     cfg["learning"].update(copy.deepcopy(learning))
     if "theta0" in learning:
         cfg["learning"].pop("theta_c0", None)
     cfg["learning"]["precondition"] = precondition
+    cfg["learning"]["law"] = law
     return cfg
 
 
@@ -88,7 +102,9 @@ def row(name: str, variant: str, exp: Experiment, res: SimulationResult) -> dict
         "lambda_v2": float(exp.controller.learner.gains.lambda_v2),
         "wall_s": s["wall_s"],
     }
-    if ref is not None and exp.remedy is None:
+    if exp.controller.learner.law.name != "paper":
+        pass  # the rates of eq. 15-17 (law "pi": k at every equilibrium, docs/learning.md)
+    elif ref is not None and exp.remedy is None:
         r = rates(exp.controller.learner, ref)
         out["rate_at_ideal"] = {"slowest": r.slowest, "fastest": r.fastest}
     elif exp.remedy is not None and exp.theta_ref is not None:
@@ -190,8 +206,8 @@ def reproduce(out: str | Path, cases: list[tuple[str, str, float, dict[str, Any]
     results: dict[tuple[str, str], SimulationResult] = {}
     exps: dict[tuple[str, str], Experiment] = {}
     for name, file, horizon, learning in cases or CASES:
-        for variant, pre in (("paper", False), ("remedy", True)):
-            exp = load_experiment(_config(file, learning, pre))
+        for variant, law, pre in VARIANTS:
+            exp = load_experiment(_config(file, learning, pre, law))
             res = run(exp, t_final=horizon)
             results[(name, variant)] = res
             exps[(name, variant)] = exp

@@ -1,7 +1,8 @@
 """The report of ``esorl reproduce``: ``report.json``, ``report.md`` and the findings.
 
 The rows come from :func:`esorl._studies.reproduce.row` (one per experiment of Section IV and
-variant, ``paper`` or ``remedy``); this module formats them and depends on no other esorl module.
+variant, ``paper``, ``remedy`` or ``pi``); this module formats them and depends on no other
+esorl module.
 """
 
 from __future__ import annotations
@@ -43,8 +44,10 @@ def write_report(out: Path, rows: list[dict[str, Any]], extra: dict[str, Any]) -
     lines = [
         "# esorl reproduce: Section IV of the paper",
         "",
-        "Each experiment with the paper's settings (`paper`) and with `[learning] precondition ="
-        " true` (`remedy`, see docs/reproduction.md). Weights in the original basis; "
+        'Each experiment with the paper\'s settings (`paper`: `law = "paper"`, eq. 15-17), '
+        "with `[learning] precondition = true` (`remedy`, see docs/reproduction.md) and with "
+        '`law = "pi"` (`pi`: policy iteration, esorl\'s default, see docs/learning.md). '
+        "Weights in the original basis; "
         "t(<1 %) is the time after which max|Θc-Θ*| <= 1 % of max|Θ*| for the rest of the run "
         "(— = never). min A4 is in the basis the law uses (normalised for `remedy`).",
         "",
