@@ -51,3 +51,47 @@ def test_bad_grid_and_basis_inputs_are_named():
         ConfigError, match=r"Basis\.phi: got 'output of shape \(\)'; expected a vector"
     ):
         Basis(lambda x: x[0] ** 2, 2)
+
+
+# --- polynomial families (Basis.polynomial, [learning] basis = { kind = "polynomial", ... }) ---
+
+
+def test_the_quadratic_family_of_two_states_is_example_1s_basis_in_its_order():
+    b = Basis.polynomial(2)
+    assert b.names == ("x_1^2", "x_1 x_2", "x_2^2")
+    x = jnp.array([0.3, -0.7])
+    np.testing.assert_allclose(np.asarray(b(x)), [0.3**2, 0.3 * -0.7, 0.7**2], rtol=1e-15)
+
+
+def test_family_sizes_are_the_number_of_monomials_of_each_degree():
+    """C(n + d - 1, d) monomials of degree d in n states: 21 + 126 for n = 6, degrees [2, 4]."""
+    from math import comb
+
+    assert Basis.polynomial(6, [2, 4]).size == comb(7, 2) + comb(9, 4) == 147
+    assert Basis.polynomial(3, [2, 4, 6]).size == comb(4, 2) + comb(6, 4) + comb(8, 6)
+    quartic = Basis.polynomial(2, [2, 4])
+    assert quartic.names[3:] == ("x_1^4", "x_1^3 x_2", "x_1^2 x_2^2", "x_1 x_2^3", "x_2^4")
+
+
+def test_a_family_restricted_to_states_or_even_exponents():
+    assert Basis.polynomial(3, [2], states=[1, 3]).names == ("x_1^2", "x_1 x_3", "x_3^2")
+    even = Basis.polynomial(2, [2, 4], even=True)
+    assert even.names == ("x_1^2", "x_2^2", "x_1^4", "x_1^2 x_2^2", "x_2^4")
+    x = jnp.array([1.5, -2.0])
+    np.testing.assert_allclose(np.asarray(even(x)), [2.25, 4.0, 1.5**4, 9.0, 16.0], rtol=1e-15)
+    # φ_x of x1^3 x2 by hand: [3 x1^2 x2, x1^3]
+    J = np.asarray(Basis.polynomial(2, [4]).jacobian(x))
+    np.testing.assert_allclose(J[1], [3 * 1.5**2 * -2.0, 1.5**3], rtol=1e-15)
+
+
+def test_bad_families_are_named():
+    with pytest.raises(ConfigError, match=r"basis.degrees: got 0; expected a whole number"):
+        Basis.polynomial(2, [0])
+    with pytest.raises(ConfigError, match=r"basis.degrees: got \[2, 2\]; expected distinct"):
+        Basis.polynomial(2, [2, 2])
+    with pytest.raises(ConfigError, match=r"basis.states: got 4; expected a whole number in"):
+        Basis.polynomial(3, [2], states=[4])
+    with pytest.raises(ConfigError, match=r"even = true needs even degrees"):
+        Basis.polynomial(2, [3], even=True)
+    with pytest.raises(ConfigError, match=r"basis \(its size l.*got 609; expected"):
+        Basis.polynomial(6, [2, 4, 6])  # 21 + 126 + 462 > 500

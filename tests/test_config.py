@@ -4,6 +4,7 @@ import copy
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from esorl import ConfigError, ExpressionError, load_experiment
@@ -188,3 +189,29 @@ def test_context_labels():
     with pytest.raises(ConfigError, match=r"^\[nominal\] nominals\.g0: bad$"):
         with V.context("[nominal]"):  # only the table's own name followed by a dot
             raise ConfigError("nominals.g0: bad")
+
+
+def test_a_basis_family_in_the_file_is_the_explicit_list_with_math_names():
+    """``basis = { kind = "polynomial", degrees = [2] }`` is Example 1's explicit basis: the same
+    φ at any x, the same run start, names as math text; unknown keys and kinds are named."""
+    import copy
+    import tomllib
+
+    from esorl._config.experiment import build
+
+    cfg = tomllib.loads((EXAMPLES / "example1.toml").read_text())
+    listed = build(copy.deepcopy(cfg))
+    cfg["learning"]["basis"] = {"kind": "polynomial", "degrees": [2]}
+    fam = build(copy.deepcopy(cfg))
+    assert fam.controller.learner.basis.names == ("x_1^2", "x_1 x_2", "x_2^2")
+    x = np.array([0.3, -0.7])
+    np.testing.assert_array_equal(
+        np.asarray(fam.controller.learner.basis.phi(x)),
+        np.asarray(listed.controller.learner.basis.phi(x)),
+    )
+    cfg["learning"]["basis"] = {"kind": "polynomial", "degree": [2]}
+    with pytest.raises(ConfigError, match=r"\[learning\] basis: unknown key 'degree'"):
+        build(copy.deepcopy(cfg))
+    cfg["learning"]["basis"] = {"kind": "chebyshev", "degrees": [2]}
+    with pytest.raises(ConfigError, match=r'\[learning\] basis: got .*kind = "polynomial"'):
+        build(copy.deepcopy(cfg))

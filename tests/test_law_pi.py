@@ -200,3 +200,32 @@ def test_esorl_check_reports_the_discount_the_start_needs_not_rates():
     assert row.level == "pass" and row.value.startswith("α(0) = 0,")
     (row,) = learning_checks(load_experiment(_config("example1_basis7.toml", law="pi")))
     assert row.level == "warn" and not row.value.startswith("α(0) = 0,")
+
+
+# --- the default law: "pi" wherever a file or a caller does not name one ---------------------
+
+
+def test_a_file_without_a_law_line_gets_law_pi_and_the_papers_files_name_theirs(chain):
+    """The chain with no ``law`` line and the quadratic family reaches SciPy's CARE weights (in
+    the family's order x1², x1x2, x1x3, ...) within 1 % in 4 s; Learner and ControlLaw default to
+    law "pi"; every file that reproduces the paper names law "paper"."""
+    from esorl._core.learning import Learner, PaperLaw, PiLaw
+
+    cfg = copy.deepcopy(chain)
+    del cfg["learning"]["law"]
+    cfg["learning"]["basis"] = {"kind": "polynomial", "degrees": [2]}
+    exp = load_experiment(cfg)
+    lr = exp.controller.learner
+    assert isinstance(lr.law, PiLaw)
+    res = esorl.run(exp)
+    order = [(i, j) for i in range(4) for j in range(i, 4)]  # the family's (graded lex) order
+    by_pair = dict(zip(PAIRS, _chain_theta_star(), strict=True))
+    star = np.array([by_pair[p] for p in order])
+    assert res.status == "ok", res.status
+    assert _rel_err(res.series["theta_c"][-1], star) < 0.01
+    bare = Learner(lr.nominal, lr.cost, lr.basis, lr.points, lr.gains)
+    assert isinstance(bare.law, PiLaw) and bare.law_name == "pi"
+    for f in [*sorted((ROOT / "examples").glob("example*.toml")), ROOT / "examples/chain4.toml"]:
+        assert tomllib.loads(f.read_text())["learning"]["law"] == "paper", f
+    assert isinstance(load_experiment(ROOT / "examples/example1.toml").controller.learner.law,
+                      PaperLaw)  # fmt: skip

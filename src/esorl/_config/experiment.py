@@ -61,6 +61,7 @@ from esorl._base.options import (
     check_memory,
 )
 from esorl._core.basis import Basis, check_points, grid
+from esorl._core.basis import family as basis_family
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import DEFAULT_LAW, LAWS, LearningGains, make_law
 from esorl._core.observer import ESO, gains_from_poles
@@ -289,6 +290,9 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
 
     with V.context("[learning]"):
         basis_src = V.required("[learning]", Lr, "basis")
+        family_names = None
+        if isinstance(basis_src, dict):  # a family: every monomial of the degrees
+            basis_src, family_names = basis_family(basis_src, n)
         if not isinstance(basis_src, list) or not basis_src:
             raise V.fail("basis", basis_src, "a non-empty list of expressions in " + ", ".join(xs))
         check_count("learning.basis_size", len(basis_src), "basis (its size l)")
@@ -299,7 +303,9 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
             _distinct_functions(b_e, basis_src)
             b_fn = to_jax(b_e, xs, [f"basis[{i}]" for i in range(len(b_e))])
         built["basis"] = b_fn
-        names = _labels("basis_names", Lr.get("basis_names", [str(e) for e in basis_src]))
+        names = _labels(
+            "basis_names", Lr.get("basis_names", family_names or [str(e) for e in basis_src])
+        )
         basis = Basis(StateFn(b_fn), n, names)
         points, box = _grid(V.required("[learning]", Lr, "grid"), n)
         sched = schedule(Lr["grid"], n) if _moving(Lr["grid"]) else None

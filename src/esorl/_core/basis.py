@@ -1,8 +1,10 @@
-"""The critic/actor basis φ(x) (eq. 25-26) and the data points x^i of eq. (49) (Remark 8)."""
+"""The critic/actor basis φ(x) (eq. 25-26), its polynomial families, and the data points x^i of
+eq. (49) (Remark 8)."""
 
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Sequence
 
 import equinox as eqx
@@ -13,6 +15,7 @@ from jax import Array
 from numpy.typing import ArrayLike
 
 from esorl._base import validate as V
+from esorl._base.options import check_count
 
 
 class Basis(eqx.Module):
@@ -58,6 +61,147 @@ class Basis(eqx.Module):
     def jacobian(self, x: Array) -> Array:
         """φ_x(x) = ∂φ/∂x, shape (l, n), by forward-mode autodiff."""
         return jax.jacfwd(self.phi)(x)
+
+    @classmethod
+    def polynomial(
+        cls,
+        n: int,
+        degrees: Sequence[int] = (2,),
+        states: Sequence[int] | None = None,
+        even: bool = False,
+    ) -> Basis:
+        """Every monomial of x_1..x_n of the total degrees ``degrees`` (:func:`monomials`: the
+        order, ``states`` and ``even``), named as math text (``x_1^2 x_2``).
+
+        ``Basis.polynomial(2)`` is Example 1's [x1², x1x2, x2²]; ``Basis.polynomial(2, [2, 4])``
+        adds the 5 quartic terms. The TOML's ``basis = { kind = "polynomial", degrees = [2, 4] }``
+        is the same family.
+        """
+        n = int(V.scalar("Basis.n", n, low=1, low_open=False, integer=True))
+        exps = monomials(n, degrees, states, even)
+        idx = [tuple(i for i, e in enumerate(ex) for _ in range(e)) for ex in exps]
+
+        def phi(x: Array) -> Array:
+            return jnp.stack([_product(x, ix) for ix in idx])
+
+        return cls(phi, n, [monomial_name(ex) for ex in exps])
+
+
+#: The largest total degree of a polynomial basis family.
+MAX_DEGREE = 12
+
+
+def monomials(
+    n: int,
+    degrees: Sequence[int] = (2,),
+    states: Sequence[int] | None = None,
+    even: bool = False,
+) -> list[tuple[int, ...]]:
+    """The exponents (e_1..e_n) of every monomial x_1^e_1 ... x_n^e_n of the total degrees
+    ``degrees``, in the documented order: by degree as given, within one degree graded
+    lexicographically (x_1 first: x1², x1x2, x1x3, x2², x2x3, x3² for n = 3, degree 2, the
+    order of ``itertools.combinations_with_replacement``).
+
+    Parameters
+    ----------
+    n : int
+        The number of states.
+    degrees : sequence of int
+        Total degrees, each in 1..:data:`MAX_DEGREE`, distinct (e.g. ``[2, 4]``).
+    states : sequence of int, optional
+        The states (1-based) the monomials are made of; the others do not appear (default: all).
+    even : bool
+        Only monomials whose every exponent is even (x1², x1²x2², x2⁴: a V that is even in each
+        state separately, as for a plant symmetric in each state).
+    """
+    degs = _degrees(degrees)
+    if states is None:
+        use = list(range(n))
+    else:
+        if not isinstance(states, list | tuple) or not states:
+            raise V.fail("basis.states", states, f"a non-empty list of states in 1..{n}")
+        for k in states:
+            V.scalar(
+                "basis.states", k, low=1, high=n, low_open=False, high_open=False, integer=True
+            )
+        if len(set(int(k) for k in states)) != len(states):
+            raise V.fail("basis.states", list(states), "distinct states")
+        use = sorted(int(k) - 1 for k in states)
+    size = sum(math.comb(len(use) + d - 1, d) for d in degs)
+    check_count("learning.basis_size", size, "basis (its size l: every monomial of the degrees)")
+    out = []
+    for d in degs:
+        for combo in itertools.combinations_with_replacement(use, d):
+            e = [0] * n
+            for i in combo:
+                e[i] += 1
+            if not even or all(v % 2 == 0 for v in e):
+                out.append(tuple(e))
+    if not out:
+        raise V.fail(
+            "basis",
+            {"degrees": degs, "states": states, "even": even},
+            "a family with at least one monomial (even = true needs even degrees)",
+        )
+    return out
+
+
+def _degrees(degrees: object) -> list[int]:
+    if not isinstance(degrees, list | tuple) or not degrees:
+        raise V.fail("basis.degrees", degrees, f"a non-empty list of degrees in 1..{MAX_DEGREE}")
+    out = [
+        int(
+            V.scalar(
+                "basis.degrees",
+                d,
+                low=1,
+                high=MAX_DEGREE,
+                low_open=False,
+                high_open=False,
+                integer=True,
+            )
+        )
+        for d in degrees
+    ]
+    if len(set(out)) != len(out):
+        raise V.fail("basis.degrees", list(degrees), "distinct degrees")
+    return out
+
+
+def monomial_name(e: Sequence[int]) -> str:
+    """Math text of x_1^e_1 ... x_n^e_n: ``x_1^2 x_2``, ``x_1 x_3``."""
+    return " ".join(f"x_{i + 1}" + (f"^{k}" if k > 1 else "") for i, k in enumerate(e) if k)
+
+
+def monomial_expression(e: Sequence[int]) -> str:
+    """The TOML expression of x_1^e_1 ... x_n^e_n: ``x1**2*x2``."""
+    return "*".join(f"x{i + 1}" + (f"**{k}" if k > 1 else "") for i, k in enumerate(e) if k)
+
+
+def family(spec: object, n: int) -> tuple[list[str], list[str]]:
+    """The TOML's ``basis = { kind = "polynomial", degrees = [...], states = [...], even = ... }``
+    as expressions (``x1**2*x2``) and math-text names (``x_1^2 x_2``), in the order of
+    :func:`monomials`."""
+    if not isinstance(spec, dict) or spec.get("kind") != "polynomial":
+        raise V.fail(
+            "basis",
+            spec,
+            'a list of expressions or { kind = "polynomial", degrees = [2, 4] } (optional: '
+            "states = [1, 2], even = true)",
+        )
+    V.keys("basis", spec, ("kind", "degrees", "states", "even"))
+    even = spec.get("even", False)
+    if not isinstance(even, bool):
+        raise V.fail("basis.even", even, "true or false")
+    exps = monomials(n, V.required("basis", spec, "degrees"), spec.get("states"), even)
+    return [monomial_expression(e) for e in exps], [monomial_name(e) for e in exps]
+
+
+def _product(x: Array, idx: tuple[int, ...]) -> Array:
+    out = x[idx[0]]
+    for i in idx[1:]:
+        out = out * x[i]
+    return out
 
 
 def grid(box: ArrayLike, points: int | ArrayLike) -> np.ndarray:
