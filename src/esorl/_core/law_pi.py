@@ -26,6 +26,23 @@ from esorl._core.law import AbstractLaw, LawReport
 PI_DISCOUNTS = (0.0, 0.25, 1.0, 4.0, 16.0, 64.0)
 #: ℓ0, the margin of the discounted Lyapunov test of the law ``"pi"`` (:meth:`PiLaw.gate`).
 PI_LYAPUNOV_MARGIN = 0.5
+#: η, the relative margin of the positivity tests of the law ``"pi"``: V̂(x^i) > η V̄ ‖x^i‖² with
+#: V̄ = mean |V̂(x^j)| / mean ‖x^j‖² over the data points x^j ≠ 0 (:func:`positivity_floor`).
+#: Relative to V̂ itself, so that scaling Q and R by c (which scales V* and Θ by c) changes no
+#: test; 1e-3 is below min_i V*(x^i)/‖x^i‖² / V̄ of every plant measured (0.0026 for the 8th-order
+#: integrator chain with Q = I, R = 1 on a 3^8 grid; 0.023 for the pendulum arm of issue 25).
+PI_POSITIVITY_MARGIN = 1e-3
+
+
+def positivity_floor(V: Array, r2: Array) -> Array:
+    """η V̄ ‖x^i‖², the floor V̂(x^i) must exceed at the data points (η =
+    :data:`PI_POSITIVITY_MARGIN`, V̄ = mean |V̂| / mean ‖x‖² over the points with ‖x^i‖² > 0; 0 at
+    the others). ``V``: shape (N,) or (k, N), one floor per row. Homogeneous of degree 1 in V̂:
+    scaling the cost by c scales V̂ and the floor alike."""
+    nz = r2 > 0
+    v_bar = jnp.sum(jnp.where(nz, jnp.abs(V), 0.0), axis=-1, keepdims=True)
+    r2_bar = jnp.maximum(jnp.sum(jnp.where(nz, r2, 0.0)), 1e-300)
+    return PI_POSITIVITY_MARGIN * jnp.maximum(v_bar, 1e-300) / r2_bar * r2
 
 
 class PiParts(NamedTuple):
@@ -115,20 +132,22 @@ class PiLaw(AbstractLaw):
     ) -> tuple[Array, Array]:
         """The smallest discount α whose critic is positive on the data points, and that critic.
 
-        Positive means Θ_v*ᵀφ(x^i) > 0.01 ‖x^i‖² at every x^i ≠ 0; its margin m(α) is the smallest
-        Θ_v*ᵀφ(x^i) - 0.01 ‖x^i‖². m is evaluated at the discounts of :data:`PI_DISCOUNTS`;
-        between the last negative and the first positive one, α is where the straight line
-        through the two margins crosses zero. If no listed α gives a positive critic, the largest
-        is used. A positive critic is necessary for a meaningful evaluation, not sufficient (the
-        least-squares evaluation of a policy that does not stabilise the nominal model can be
-        positive on the data points): :meth:`alpha0` also asks the actor's own V̂ to be a
-        discounted Lyapunov function.
+        Positive means Θ_v*ᵀφ(x^i) > η V̄ ‖x^i‖² at every x^i ≠ 0 (:func:`positivity_floor`:
+        relative to the critic's own size, so the test does not depend on the scale of the
+        cost); its margin m(α) is the smallest Θ_v*ᵀφ(x^i) - η V̄ ‖x^i‖². m is evaluated at the
+        discounts of :data:`PI_DISCOUNTS`; between the last negative and the first positive
+        one, α is where the straight line through the two margins crosses zero. If no listed α
+        gives a positive critic, the largest is used. A positive critic is necessary for a
+        meaningful evaluation, not sufficient (the least-squares evaluation of a policy that does
+        not stabilise the nominal model can be positive on the data points): :meth:`alpha0` also
+        asks the actor's own V̂ to be a discounted Lyapunov function.
         """
         alphas = jnp.asarray(PI_DISCOUNTS)
         crit = jax.vmap(lambda a: self.critic(lr, xbar, theta_c, Gamma, a))(alphas)
         phi = jax.vmap(lr.basis.phi)(lr.points)
         r2 = lr.point_r2()
-        margin = jnp.min(jnp.where(r2 > 0, crit @ phi.T - 0.01 * r2, jnp.inf), axis=1)
+        V = crit @ phi.T
+        margin = jnp.min(jnp.where(r2 > 0, V - positivity_floor(V, r2), jnp.inf), axis=1)
         ok = margin > 0
         k = jnp.argmax(ok)  # the first positive one
         lo, hi = jnp.maximum(k - 1, 0), k
@@ -156,7 +175,8 @@ class PiLaw(AbstractLaw):
 
         Returns ``(ell, pos)``: ℓ = min_i (α V̂_c(x^i) - dV̂_c/dt(x^i)) / r_i over the data points
         x^i ≠ 0, with dV̂_c/dt = Θ_cᵀμ_i along the nominal closed loop under û0(·, Θ_c) and
-        r_i = Q(x^i) + R û0(x^i, Θ_c)², and pos = min_i V̂_c(x^i) / (0.01 ‖x^i‖²). Where pos > 1
+        r_i = Q(x^i) + R û0(x^i, Θ_c)², and pos = min_i V̂_c(x^i) / (η V̄_c ‖x^i‖²)
+        (:func:`positivity_floor`). Both are invariant to the scale of the cost. Where pos > 1
         and ℓ > 0, dV̂_c/dt <= α V̂_c - ℓ r at the data points, so (where that holds along the
         trajectories) the discounted cost of the actor is at most V̂_c/ℓ: its evaluation at α is
         finite and of the size of V̂_c. At an exact fixed point of the discounted policy
@@ -165,14 +185,15 @@ class PiLaw(AbstractLaw):
         V, Vdot, r, r2 = self.margins(lr, theta_c, Gamma)
         nz = r2 > 0
         ell = jnp.min(jnp.where(nz, (alpha * V - Vdot) / r, jnp.inf))
-        pos = jnp.min(jnp.where(nz, V / (0.01 * jnp.where(nz, r2, 1.0)), jnp.inf))
+        floor = jnp.where(nz, positivity_floor(V, r2), 1.0)
+        pos = jnp.min(jnp.where(nz, V / floor, jnp.inf))
         return ell, pos
 
     def gate(self, lr: LearningData, theta_c: Array, Gamma: Array, alpha: Array) -> Array:
         """The gate s in [0, 1] of the discount law: s = clip(min(ℓ/ℓ0, pos - 1), 0, 1) with
         ℓ, pos of :meth:`lyapunov` and ℓ0 = :data:`PI_LYAPUNOV_MARGIN`. Fully open (1) once
-        V̂_c is a discounted Lyapunov function with margin ℓ0 and V̂_c >= 0.02 ‖x‖² at the data
-        points; shut (0) when either fails."""
+        V̂_c is a discounted Lyapunov function with margin ℓ0 and V̂_c >= 2 η V̄_c ‖x‖² at the
+        data points; shut (0) when either fails."""
         ell, pos = self.lyapunov(lr, theta_c, Gamma, alpha)
         return jnp.clip(jnp.minimum(ell / PI_LYAPUNOV_MARGIN, pos - 1.0), 0.0, 1.0)
 
@@ -254,8 +275,11 @@ class PiLaw(AbstractLaw):
         a = float(np.reshape(np.asarray(extra), -1)[0])
         crit = self.critic(lr, xbar, theta_c, Gamma, jnp.asarray(a))
         phi = np.asarray(jax.vmap(lr.basis.phi)(lr.points))
-        r2 = np.sum(np.asarray(lr.points) ** 2, axis=1)
-        margin = float(np.min(np.where(r2 > 0, phi @ np.asarray(crit) - 0.01 * r2, np.inf)))
+        r2 = np.asarray(lr.point_r2())
+        V = phi @ np.asarray(crit)
+        floor = np.asarray(positivity_floor(jnp.asarray(V), jnp.asarray(r2)))
+        margin = float(np.min(np.where(r2 > 0, V - floor, np.inf)))
+        scale = float(np.max(np.where(r2 > 0, floor, 0.0))) / PI_POSITIVITY_MARGIN
         ell, pos = (float(v) for v in self.lyapunov(lr, theta_c, Gamma, jnp.asarray(a)))
         gate = float(self.gate(lr, theta_c, Gamma, jnp.asarray(a)))
         ok = margin > 0
@@ -277,7 +301,8 @@ class PiLaw(AbstractLaw):
             )
         return LawReport(
             "law pi: discount at the start (critic positive, actor Lyapunov on the data points)",
-            f"α(0) = {a:.3g}, min over x^i of Θv*ᵀφ - 0.01|x|² = {margin:.3g}, "
+            f"α(0) = {a:.3g}, min over x^i of Θv*ᵀφ - η V̄|x|² = {margin:.3g} "
+            f"({margin / max(scale, 1e-300):.3g} of max V̄|x|², η = {PI_POSITIVITY_MARGIN:g}), "
             f"Lyapunov margin ℓ = {ell:.3g} (pos = {pos:.3g})",
             "a positive critic for some α (α = 0: Θc(0) admissible)",
             ok,
