@@ -283,10 +283,17 @@ def _print_summary(s: dict, out: Path) -> None:
 def check(
     file: Path = typer.Argument(..., help="Experiment TOML file."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
+    basis_scan: bool = typer.Option(
+        False,
+        "--basis-scan",
+        help="Also fit the polynomial families of degrees [2], [2, 4], [2, 4, 6].",
+    ),
 ) -> None:
     """Report, before the run, whether the learning can work: A3 (eq. 29), A4 (eq. 30), the ESO
     bounds, the gain conditions of eq. 47, the initial policy's admissibility, the learning rates
-    and (linear nominal model, quadratic basis) the other equilibria of the learning.
+    and (linear nominal model, quadratic basis) the other equilibria of the learning, and whether
+    the basis fits V* (the HJB residual policy iteration reaches on validation points; with
+    --basis-scan, for each polynomial family too).
 
     Exit code 0: no line FAILs (pass, warn and info lines only); 1: at least one FAILs (a
     hypothesis of Theorem 1 that can be checked is violated: the run cannot be trusted), with
@@ -294,9 +301,10 @@ def check(
     """
     from esorl._experiments.checks import check_experiment
     from esorl._experiments.diagnostics import learning_checks
+    from esorl._experiments.fit import fit_checks
 
     exp = _load(file)
-    report = check_experiment(exp) + learning_checks(exp)
+    report = check_experiment(exp) + learning_checks(exp) + fit_checks(exp, basis_scan)
     failed = [c for c in report if c.level == "fail"]
     if as_json:
         console.print_json(json.dumps([c.as_dict() for c in report], allow_nan=False))

@@ -3,6 +3,7 @@ eq. (49) (Remark 8)."""
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Callable, Sequence
@@ -78,13 +79,8 @@ class Basis(eqx.Module):
         is the same family.
         """
         n = int(V.scalar("Basis.n", n, low=1, low_open=False, integer=True))
-        exps = monomials(n, degrees, states, even)
-        idx = [tuple(i for i, e in enumerate(ex) for _ in range(e)) for ex in exps]
-
-        def phi(x: Array) -> Array:
-            return jnp.stack([_product(x, ix) for ix in idx])
-
-        return cls(phi, n, [monomial_name(ex) for ex in exps])
+        exps = tuple(monomials(n, degrees, states, even))
+        return _polynomial(cls, n, exps)
 
 
 #: The largest total degree of a polynomial basis family.
@@ -195,6 +191,18 @@ def family(spec: object, n: int) -> tuple[list[str], list[str]]:
         raise V.fail("basis.even", even, "true or false")
     exps = monomials(n, V.required("basis", spec, "degrees"), spec.get("states"), even)
     return [monomial_expression(e) for e in exps], [monomial_name(e) for e in exps]
+
+
+@functools.lru_cache(maxsize=64)
+def _polynomial(cls: type[Basis], n: int, exps: tuple[tuple[int, ...], ...]) -> Basis:
+    """The basis of the monomials ``exps``, one object per family (so that compiled functions of
+    it are traced once per process)."""
+    idx = [tuple(i for i, e in enumerate(ex) for _ in range(e)) for ex in exps]
+
+    def phi(x: Array) -> Array:
+        return jnp.stack([_product(x, ix) for ix in idx])
+
+    return cls(phi, n, [monomial_name(ex) for ex in exps])
 
 
 def _product(x: Array, idx: tuple[int, ...]) -> Array:

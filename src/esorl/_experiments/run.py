@@ -23,6 +23,7 @@ from esorl._base.options import (
 )
 from esorl._config.experiment import Experiment
 from esorl._core.points import check_segments
+from esorl._experiments.fit import run_fit
 from esorl._loops.result import SimulationResult
 from esorl._loops.segmented import simulate_segmented
 from esorl._loops.simulate import simulate
@@ -31,6 +32,11 @@ from esorl._loops.simulate import simulate
 def _in_original_basis(exp: Experiment, result: SimulationResult) -> SimulationResult:
     if exp.theta0_lqr_fit is not None:
         result.meta["theta0_lqr_fit_residual"] = exp.theta0_lqr_fit
+    # does the basis fit? the HJB residual at the final weights (esorl._experiments.fit)
+    rel, warning = run_fit(exp, result.series["theta_c"][-1])
+    result.meta["hjb_residual_rel"] = rel
+    if warning is not None:
+        result.warnings.append(warning)
     return result if exp.remedy is None else result.to_original_basis(exp.remedy["scale"])
 
 
