@@ -5,7 +5,8 @@ Run ``python benchmarks/bench_scaling.py`` (several minutes: one compile per con
 minutes): linear chains of order n = 2..8 with a quadratic basis and N = l..10⁴ Sobol points, XLA's
 flop count and temporary memory of one right-hand side, its time, the solve's time per step and
 memory, and the growth exponents in N and l; ``--quad`` the before/after of ρ_i at l = 36
-(``esorl._base.products.QUAD_DOT_FROM_L``).
+(``esorl._base.products.QUAD_DOT_FROM_L``); ``--large`` issue 25's row: law "pi" with l = 147
+(n = 6, basis degrees [2, 4]) over a 20 s run, against l = 21 (degrees [2]) in the same process.
 Times the compiled solve alone (``esorl._loops.simulate.solve``: both phases, events) with the
 compile
 split into trace/lower and XLA compile, and reports time per step, since the step count changes
@@ -361,8 +362,47 @@ def quad_ab(rounds: int = 3) -> str:
     )
 
 
+def large_basis(N: int = 320, t_final: float = 20.0) -> str:
+    """Law "pi" on the order-6 chain with the polynomial family of degrees [2, 4] (l = 147) and N
+    Sobol points, a whole ``esorl.run`` of ``t_final`` s (compile included: what a user waits
+    for), against degrees [2] (l = 21) run the same way in the same process."""
+    rows = []
+    for degrees in ([2], [2, 4]):
+        cfg = chain_config(6, N, "pi", t_final)
+        cfg["learning"]["basis"] = {"kind": "polynomial", "degrees": degrees}
+        cfg["learning"]["theta0"] = "lqr"
+        cfg.pop("reference", None)
+        exp = load_experiment(cfg)
+        t0 = time.perf_counter()
+        res = esorl.run(exp)
+        wall = time.perf_counter() - t0
+        s = res.summary()
+        rows.append((exp.controller.learner.size, N, wall, s["n_steps"], s["status"]))
+        print(rows[-1], flush=True)
+    base = rows[0][2]
+    lines = [
+        f"Law pi, order-6 chain, {t_final:g} s, N = {N} Sobol points, theta0 = lqr; wall = the "
+        "whole esorl.run (compile, solve, checks); ratio against l = 21 in the same process.",
+        "",
+        "| l | N | wall [s] | ratio | steps | per step [ms] | status |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for l, n_pts, wall, steps, status in rows:
+        lines.append(
+            f"| {l} | {n_pts} | {wall:.1f} | {wall / base:.2f} | {steps} | "
+            f"{wall / max(steps, 1) * 1e3:.2f} | {status[:40]} |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     from _report import machine, write_section
+
+    if "--large" in sys.argv:  # issue 25: l = 147
+        text = f"Machine: {machine()}\n\n" + large_basis()
+        print(text)
+        write_section("bench_scaling_large", "## Law pi with l = 147 (issue 25)\n\n" + text)
+        return
 
     if "--quad" in sys.argv:  # before/after of Products.quad at l = 36
         text = f"Machine: {machine()}\n\n" + quad_ab()
