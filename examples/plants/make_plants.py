@@ -1,4 +1,4 @@
-"""Build the ten plants of issue 25 (examples/plants/*.toml) with ground truth computed outside esorl.
+"""Build the ten plants of issue 25 (examples/plants/*.toml), ground truth computed outside esorl.
 
 Run ``python examples/plants/make_plants.py`` (NumPy, SciPy, sympy; esorl is not imported). The
 construction and the checks are those of the plant zoo (``examples/zoo/make_zoo.py``, imported:
@@ -57,7 +57,7 @@ def plants() -> list:
     q = zoo.quad_str
     common = dict(kind="converse", t_final=20.0, eps=0.01)
     specs = [
-        (S(name="p2_quartic", title="n = 2: V* with x1^4 (converse HJB), g = 1.5 g0, fast disturbance",
+        (S(name="p2_quartic", title="n = 2: V* with x1^4 (converse HJB), g = 1.5 g0, fast ω",
            n=2, box=[[-1.5, 1.5], [-1.5, 1.5]], points=5, basis=family(2, [2, 4]),
            V=q(P2) + " + 0.25*x1**4", psi="-2*x1 - 3*x2 - x1**3", g0="1.5 + 0.5*cos(x1)", R=1.0,
            f="f0 + 0.3*sin(x1) + w", g="1.5*g0", disturbance="0.3*sin(8*t)", x0=[1.0, -0.5],
@@ -82,7 +82,8 @@ def plants() -> list:
            theta0=0.5, comment="quartic V*, g = 1.3 g0", **common), [2, 4], 64),
         (S(name="p3_mixed", title="n = 3: V* with x1^2 x2^2 (converse HJB)",
            n=3, box=[[-1.0, 1.0]] * 3, points=3, basis=family(3, [2, 4]),
-           V=q(P3) + " + 0.1*x1**2*x2**2", psi="-6*x1 - 11*x2 - 6*x3", g0="1.5 + 0.5*cos(x3)", R=1.0,
+           V=q(P3) + " + 0.1*x1**2*x2**2", psi="-6*x1 - 11*x2 - 6*x3", R=1.0,
+           g0="1.5 + 0.5*cos(x3)",
            f="f0 + 0.3*x1*x3 + w", g="2*g0", disturbance="0.2*sin(7*t)", x0=[0.4, 0.2, 0.0],
            theta0="lqr", comment="mixed quartic term, g = 2 g0", **common), [2, 4], 64),
         (S(name="p4_quartic", title="n = 4: V* with x1^4 (converse HJB)",
@@ -93,13 +94,15 @@ def plants() -> list:
          [2, 4], 160),
         (S(name="p4_mixed", title="n = 4: V* with x1^2 x2^2 (converse HJB)",
            n=4, box=[[-1.0, 1.0]] * 4, points=3, basis=family(4, [2, 4]),
-           V=q(P4) + " + 0.3*x1**2*x2**2", psi="-24*x1 - 50*x2 - 35*x3 - 10*x4", g0="2 + 0.5*tanh(x2)",
+           V=q(P4) + " + 0.3*x1**2*x2**2", psi="-24*x1 - 50*x2 - 35*x3 - 10*x4",
+           g0="2 + 0.5*tanh(x2)",
            R=1.0, f="f0 + 0.2*x1**2 + w", g="0.8*g0", disturbance="0.2*sin(6*t)",
            x0=[0.3, 0.2, 0.0, 0.0], theta0=0.5, comment="mixed quartic term, g = 0.8 g0",
            **common), [2, 4], 160),
         (S(name="p5_quartic", title="n = 5: V* with x1^4 (converse HJB)",
            n=5, box=[[-1.0, 1.0]] * 5, points=3, basis=family(5, [2, 4]),
-           V=q(P5) + " + 0.2*x1**4", psi="-x1 - 5*x2 - 10*x3 - 10*x4 - 5*x5", g0="2 + 0.3*sin(x1)", R=1.0,
+           V=q(P5) + " + 0.2*x1**4", psi="-x1 - 5*x2 - 10*x3 - 10*x4 - 5*x5", R=1.0,
+           g0="2 + 0.3*sin(x1)",
            f="f0 + 0.2*sin(x1) + w", g="1.2*g0", disturbance="0.2*sin(3*t)",
            x0=[0.4, 0.0, 0.0, 0.0, 0.0], theta0="lqr", comment="quartic V*, n = 5", **common),
          [2, 4], 256),
