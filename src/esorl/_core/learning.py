@@ -70,16 +70,9 @@ class Learner(LearningData):
 
     Parameters
     ----------
-    nominal : NominalModel
-        Known f0, g0 used to extrapolate the Bellman error (simulation of experience).
-    cost : Cost
-        Q(x) and R.
-    basis : Basis
-        φ(x), l functions.
-    points : array, shape (N, n)
-        The data points x^i of eq. (49).
-    gains : LearningGains
-        λ_v1, λ_v2, λ_c1, λ_c2, γ, β, ς1.
+    nominal, cost, basis, points, gains
+        As for :class:`~esorl._core.bellman.LearningData`: f0, g0; Q, R; φ; the data points x^i
+        of eq. (49), shape (N, n); λ_v1, λ_v2, λ_c1, λ_c2, γ, β, ς1.
     law : str or AbstractLaw
         ``"pi"`` (the default): least-squares policy iteration in continuous time
         (:class:`PiLaw`); ``"paper"``: the critic and actor laws (15)-(17) (:class:`PaperLaw`);
@@ -122,17 +115,9 @@ class Learner(LearningData):
         gamma_active: Array | bool | None = None,
         alpha: Array | None = None,
     ) -> tuple[Array, Array, Array]:
-        """``(dΘ_v/dt, dΓ/dt, dΘ_c/dt)`` of the learning law at the ESO output x̄.
-
-        Parameters
-        ----------
-        gamma_active : bool or array, optional
-            The indicator 1{‖Γ‖ <= ς1} of eq. (16). ``None`` evaluates it from Γ literally; the
-            closed-loop simulation passes it explicitly to treat the switch as an event.
-        alpha : array, optional
-            The law's own state (the discount of the law ``"pi"``; ``None``: chosen by the law
-            from the current weights); unused by eq. 15-17.
-        """
+        """``(dΘ_v/dt, dΓ/dt, dΘ_c/dt)`` of the learning law at the ESO output x̄
+        (:meth:`~esorl._core.law.AbstractLaw.derivative`; ``gamma_active``: the indicator of eq.
+        16, ``None``: from Γ; ``alpha``: the law's own state, the discount of law ``"pi"``)."""
         return self.law.derivative(self, xbar, theta_v, theta_c, Gamma, gamma_active, alpha)
 
     def extra_derivative(self, theta_c: Array, Gamma: Array, alpha: Array) -> Array:

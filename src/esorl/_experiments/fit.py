@@ -295,13 +295,22 @@ def _over(f: Fit) -> bool:
 
 def run_fit(exp: Experiment, theta_c: Any) -> tuple[float | None, str | None]:
     """``hjb_residual_rel`` of a finished run (its final Θc in the controller's basis, on the
-    validation set) and, above :data:`FIT_WARN`, the warning naming the family that fits
-    better (:func:`scan`)."""
+    validation set) and, above :data:`FIT_WARN`, a warning: where policy iteration in the same
+    basis reaches a residual below it, the weights are not at the basis's best; else the basis
+    does not represent V*, and the family that fits better is named (:func:`scan`)."""
     lr = exp.controller.learner
     val = validation_points(exp.set_box, lr.size, np.asarray(lr.points))
     rel = hjb_residual_rel(lr, theta_c, val)
     if rel is None or rel <= FIT_WARN or exp.points_schedule is not None:
         return rel, None
+    own = fit_basis(exp)
+    if own.residual_rel is not None and own.residual_rel <= FIT_WARN:
+        return rel, (
+            f"the HJB residual at the final weights is {100 * rel:.3g} % of Q's RMS on "
+            f"{len(val)} validation points (> {100 * FIT_WARN:g} %), while policy iteration in "
+            f"this basis reaches {100 * own.residual_rel:.3g} %: the basis fits, the weights are "
+            "not at its best"
+        )
     better = better_family(scan(exp), rel)
     hint = (
         "; no polynomial family of degrees [2], [2, 4], [2, 4, 6] does better on these data points"

@@ -1,0 +1,68 @@
+"""What ``esorl check`` costs, and the share of the fit certificate (issue 25, item 7).
+
+    python benchmarks/bench_check.py [FILE ...]   (default: Example 1 and zoo/n4_nonlinear)
+
+Each file is checked in fresh processes (``esorl check FILE``, the compile and export caches as
+the command uses them): once to fill the caches, then ``REPEATS`` times warm; and, in one process
+per file, the parts timed separately: loading, ``check_experiment`` (A3, A4, E, eq. 47,
+admissibility), ``learning_checks`` (rates, equilibria, the law's start) and ``fit_checks`` (the
+basis fit of :mod:`esorl._experiments.fit`), each warm (second call), with its ratio to the whole.
+Targets of issue 25: at most 3 s (Example 1) and 10 s (n4_nonlinear), warm, quiet machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+FILES = [ROOT / "examples/example1.toml", ROOT / "examples/zoo/n4_nonlinear.toml"]
+REPEATS = 3
+ESORL = str(Path(sys.executable).with_name("esorl"))
+
+PARTS = """
+import json, sys, time
+from esorl._base.runtime import enable_compile_cache
+enable_compile_cache()
+import esorl
+from esorl._experiments.checks import check_experiment
+from esorl._experiments.diagnostics import learning_checks
+from esorl._experiments.fit import fit_checks
+t = time.perf_counter()
+exp = esorl.load_experiment(sys.argv[1])
+out = {"load": time.perf_counter() - t}
+for name, f in (("check_experiment", check_experiment), ("learning_checks", learning_checks),
+                ("fit_checks", fit_checks)):
+    f(exp)  # warm: the second call is timed
+    t = time.perf_counter(); f(exp); out[name] = time.perf_counter() - t
+print(json.dumps(out))
+"""
+
+
+def main() -> None:
+    files = [Path(a) for a in sys.argv[1:]] or FILES
+    for f in files:
+        subprocess.run([ESORL, "check", str(f)], capture_output=True, check=False)  # fill caches
+        walls = []
+        for _ in range(REPEATS):
+            t = time.perf_counter()
+            subprocess.run([ESORL, "check", str(f)], capture_output=True, check=False)
+            walls.append(time.perf_counter() - t)
+        res = subprocess.run(
+            [sys.executable, "-c", PARTS, str(f)],
+            capture_output=True, text=True, check=True, env={**os.environ, "EQX_ON_ERROR": "nan"},
+        )  # fmt: skip
+        parts = json.loads(res.stdout.strip().splitlines()[-1])
+        total = sum(parts.values())
+        shares = ", ".join(f"{k} {v:.2f} s ({v / total:.0%})" for k, v in parts.items())
+        print(f"{f.name}: esorl check warm median {statistics.median(walls):.2f} s "
+              f"(of {REPEATS}); in one process, warm: {shares}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
