@@ -90,3 +90,22 @@ def test_a_run_reports_the_residual_at_its_final_weights_and_warns_above_5_perce
     cfg["learning"]["theta0"] = tomllib.loads(QUARTIC.read_text())["reference"]["theta"]
     good = esorl.run(load_experiment(cfg), t_final=0.5).summary()
     assert good["hjb_residual_rel"] < 1e-6 and not any("HJB" in w for w in good["warnings"])
+
+
+def test_esorl_check_has_the_fit_line_and_the_basis_scan():
+    """``esorl check --basis-scan``: Example 1's known basis fits (its V* is quadratic), and the
+    scan's degree [2] family is the same basis; exit code 0."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from esorl._cli.app import app
+
+    res = CliRunner().invoke(app, ["check", str(ROOT / "examples/example1.toml"), "--basis-scan",
+                                   "--json"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    rows = {c["name"]: c for c in json.loads(res.output)}
+    fit = rows["basis fit: HJB residual after policy iteration on the data points"]
+    assert fit["level"] == "pass" and fit["ok"]
+    assert rows["basis scan: degrees [2]"]["ok"]
+    assert float(rows["basis scan: degrees [2]"]["value"].split(" %")[0]) < 1e-8

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -35,11 +35,13 @@ from esorl._core.basis import Basis
 from esorl._core.bellman import LearningData
 from esorl._core.law_pi import PiLaw
 from esorl._core.learning import Learner
+from esorl._core.points import sobol
 from esorl._core.reference import lqr_weights
 from esorl._experiments.report import Check
 
-#: The seed of the scrambled Sobol validation set.
-FIT_SEED = 0
+#: The seed of the scrambled Sobol validation set (not 0, the default of a file's Sobol data points,
+#: which would make the validation points the data points).
+FIT_SEED = 25
 #: The validation set holds at least this many points (and at least 4·l).
 MIN_VALIDATION = 64
 #: A residual above this fraction of Q's RMS is a warning (a family that fits better is named).
@@ -69,12 +71,8 @@ class Fit:
 def validation_points(box: np.ndarray, size: int, data: np.ndarray | None = None) -> np.ndarray:
     """A scrambled Sobol set (seed :data:`FIT_SEED`) in the box X of 2^m >= max(4 l,
     :data:`MIN_VALIDATION`) points, without the points within 1e-9 of a data point."""
-    from scipy.stats import qmc
-
     b = np.asarray(box, dtype=float)
-    m = max(4 * size, MIN_VALIDATION)
-    u = qmc.Sobol(d=b.shape[0], scramble=True, seed=FIT_SEED).random_base2(math.ceil(math.log2(m)))
-    pts = b[:, 0] + u * (b[:, 1] - b[:, 0])
+    pts = sobol(b, 2 ** math.ceil(math.log2(max(4 * size, MIN_VALIDATION))), FIT_SEED)
     if data is not None and len(data):
         scale = np.maximum(b[:, 1] - b[:, 0], 1e-300)
         d = np.abs((pts[:, None, :] - np.asarray(data)[None, :, :]) / scale).max(axis=2)
@@ -82,13 +80,21 @@ def validation_points(box: np.ndarray, size: int, data: np.ndarray | None = None
     return pts
 
 
-@cached_jit  # filter_jit, its trace kept by the export cache
-def _residuals(lr: LearningData, theta: Array, pts: Array) -> tuple[Array, Array]:
+def _rms(lr: LearningData, theta: Array, pts: Array) -> tuple[Array, Array]:
     """RMS of δ(x, Θ, Θ) (eq. 7: the HJB residual at V̂ = Θᵀφ, û0(·, Θ)) and of Q over ``pts``."""
     zero = jnp.zeros((lr.size, lr.size))
     d = jax.vmap(lambda x: lr.terms(x, theta, theta, zero).delta)(pts)
     q = jax.vmap(lr.cost.Q)(pts)
     return jnp.sqrt(jnp.mean(d * d)), jnp.sqrt(jnp.mean(q * q))
+
+
+_residuals = cached_jit(_rms)  # filter_jit, its trace kept by the export cache
+
+
+def _ratio(rms_d: float, rms_q: float) -> float | None:
+    if not np.isfinite(rms_d):
+        return None
+    return rms_d / rms_q if rms_q > 0 else rms_d
 
 
 def hjb_residual_rel(lr: LearningData, theta: Any, pts: np.ndarray) -> float | None:
@@ -98,57 +104,59 @@ def hjb_residual_rel(lr: LearningData, theta: Any, pts: np.ndarray) -> float | N
     if not np.isfinite(th).all():
         return None
     rms_d, rms_q = (float(v) for v in _residuals(lr, jnp.asarray(th), jnp.asarray(pts)))
-    if not np.isfinite(rms_d):
-        return None
-    return rms_d / rms_q if rms_q > 0 else rms_d
+    return _ratio(rms_d, rms_q)
 
 
-@cached_jit  # filter_jit, its trace kept by the export cache
-def _pi_step(
-    law: PiLaw, lr: LearningData, theta: Array, Gamma: Array, alpha: Array
-) -> tuple[Array, Array]:
-    """One policy-iteration step at x̄ = 0: Θv*(Θ, α) and the gate of the discount law there."""
+class _Iteration(NamedTuple):
+    theta: Array
+    alpha: Array
+    k: Array
+    step: Array
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache: one program per basis
+def _fit_program(
+    lr: LearningData, theta0: Array, Gamma: Array, pts: Array
+) -> tuple[Array, Array, Array, Array, Array, Array, Array]:
+    """A4's range at Θ(0), the whole policy iteration (:func:`policy_iteration`) and the
+    residuals of :func:`hjb_residual_rel` where it ends, in one compiled program."""
+    law = PiLaw()
     zero = jnp.zeros(lr.nominal.n)
-    new = law.critic(lr, zero, theta, Gamma, alpha)
-    return new, law.gate(lr, new, Gamma, alpha)
-
-
-@cached_jit  # filter_jit, its trace kept by the export cache
-def _alpha0(law: PiLaw, lr: LearningData, theta: Array, Gamma: Array) -> Array:
-    return law.alpha0(lr, jnp.zeros(lr.nominal.n), theta, Gamma)
-
-
-@cached_jit  # filter_jit, its trace kept by the export cache
-def _a4_range(lr: LearningData, theta: Array, Gamma: Array) -> tuple[Array, Array]:
-    """λmin and λmax of (1/N) Σ μ_i μ_iᵀ/ρ_i at Θ (A4 of eq. 30)."""
-    gi = lr.grid_terms(jnp.zeros(lr.size), theta, Gamma)
+    gi = lr.grid_terms(jnp.zeros(lr.size), theta0, Gamma)
     S = jnp.einsum("ni,nj->ij", gi.mu / gi.rho[:, None], gi.mu) / lr.points.shape[0]
     ev = jnp.linalg.eigvalsh(0.5 * (S + S.T))
-    return ev[0], ev[-1]
+
+    def going(c: _Iteration) -> Array:
+        small = c.step <= STEP_TOL * jnp.maximum(jnp.max(jnp.abs(c.theta)), 1e-300)
+        done = (c.alpha == 0.0) & small
+        return (c.k < MAX_ITERATIONS) & ~done & jnp.isfinite(c.step)
+
+    def step(c: _Iteration) -> _Iteration:
+        new = law.critic(lr, zero, c.theta, Gamma, c.alpha)
+        s = law.gate(lr, new, Gamma, c.alpha)
+        a = c.alpha * (1.0 - 0.9 * s)
+        a = jnp.where(a < 1e-12, 0.0, a)
+        return _Iteration(new, a, c.k + 1, jnp.max(jnp.abs(new - c.theta)))
+
+    start = _Iteration(
+        theta0, law.alpha0(lr, zero, theta0, Gamma), jnp.asarray(0), jnp.asarray(1e300)
+    )
+    end = jax.lax.while_loop(going, step, start)
+    rms_d, rms_q = _rms(lr, end.theta, pts)
+    return ev[0], ev[-1], end.theta, end.k, end.alpha, rms_d, rms_q
 
 
 def policy_iteration(lr: LearningData, theta0: np.ndarray) -> tuple[np.ndarray, int, float]:
-    """Offline policy iteration on the data points from ``theta0`` (module notes), Γ = ς1 I.
+    """Offline policy iteration on the data points from ``theta0`` (module notes), Γ = ς1 I:
+    Θ ← Θv*(Θ, α) (the critic of :class:`~esorl._core.law_pi.PiLaw` at x̄ = 0), α ← α (1 - 0.9 s)
+    with the gate s of the discount law (0 below 1e-12), from α(0) of the law; at most
+    :data:`MAX_ITERATIONS` steps, until α = 0 and max|ΔΘ| <= :data:`STEP_TOL` max|Θ|.
 
     Returns the weights where it ends, the number of steps and the final discount α.
     """
-    law = PiLaw()
     G = float(lr.gains.gamma_bound) * jnp.eye(lr.size)
-    theta = jnp.asarray(theta0, dtype=float)
-    alpha = _alpha0(law, lr, theta, G)
-    k = 0
-    while k < MAX_ITERATIONS:
-        k += 1
-        new, s = _pi_step(law, lr, theta, G, alpha)
-        step = float(jnp.max(jnp.abs(new - theta)))
-        theta = new
-        a = float(alpha) * (1.0 - 0.9 * float(s))
-        alpha = jnp.asarray(0.0 if a < 1e-12 else a)
-        if not np.isfinite(step):
-            break
-        if float(alpha) == 0.0 and step <= STEP_TOL * max(float(jnp.max(jnp.abs(theta))), 1e-300):
-            break
-    return np.asarray(theta), k, float(alpha)
+    out = _fit_program(lr, jnp.asarray(theta0, dtype=float), G, jnp.zeros((1, lr.nominal.n)))
+    return np.asarray(out[2]), int(out[3]), float(out[4])
 
 
 def _start(lr: LearningData, fallback: np.ndarray | None) -> np.ndarray:
@@ -177,18 +185,20 @@ def fit_basis(exp: Experiment, basis: Basis | None = None, label: str = "the fil
     lr = Learner(base.nominal, base.cost, basis, pts, base.gains, law="pi")
     if base.weights is not None:
         lr = lr.with_weights(base.weights)
-    start = _start(lr, fallback)
+    start = jnp.asarray(_start(lr, fallback), dtype=float)
     G = float(lr.gains.gamma_bound) * jnp.eye(l)
-    a4, top = (float(v) for v in _a4_range(lr, jnp.asarray(start), G))
+    val = validation_points(exp.set_box, l, pts)
+    a4, top, theta, k, alpha, rms_d, rms_q = _fit_program(lr, start, G, jnp.asarray(val))
+    a4, top = float(a4), float(top)
     if not a4 > 1e-9 * max(top, 1e-300):
         why = (
             f"not identifiable from these {N} data points: A4 (eq. 30) fails in this basis "
             f"(λmin = {a4:.2g}, {a4 / max(top, 1e-300):.1g} of λmax)"
         )
         return Fit(label, l, None, 0, 0, 0.0, None, why)
-    theta, k, alpha = policy_iteration(lr, start)
-    val = validation_points(exp.set_box, l, pts)
-    return Fit(label, l, hjb_residual_rel(lr, theta, val), len(val), k, alpha, theta)
+    th = np.asarray(theta)
+    rel = _ratio(float(rms_d), float(rms_q)) if np.isfinite(th).all() else None
+    return Fit(label, l, rel, len(val), int(k), float(alpha), th)
 
 
 def family_label(degrees: tuple[int, ...]) -> str:
