@@ -279,7 +279,8 @@ class PiLaw(AbstractLaw):
         V = phi @ np.asarray(crit)
         floor = np.asarray(positivity_floor(jnp.asarray(V), jnp.asarray(r2)))
         margin = float(np.min(np.where(r2 > 0, V - floor, np.inf)))
-        scale = float(np.max(np.where(r2 > 0, floor, 0.0))) / PI_POSITIVITY_MARGIN
+        nz = r2 > 0
+        v_bar = float(np.abs(V[nz]).mean() / max(r2[nz].mean(), 1e-300)) if nz.any() else 0.0
         ell, pos = (float(v) for v in self.lyapunov(lr, theta_c, Gamma, jnp.asarray(a)))
         gate = float(self.gate(lr, theta_c, Gamma, jnp.asarray(a)))
         ok = margin > 0
@@ -302,7 +303,7 @@ class PiLaw(AbstractLaw):
         return LawReport(
             "law pi: discount at the start (critic positive, actor Lyapunov on the data points)",
             f"α(0) = {a:.3g}, min over x^i of Θv*ᵀφ - η V̄|x|² = {margin:.3g} "
-            f"({margin / max(scale, 1e-300):.3g} of max V̄|x|², η = {PI_POSITIVITY_MARGIN:g}), "
+            f"(η = {PI_POSITIVITY_MARGIN:g}, V̄ = mean|V̂|/mean|x|² = {v_bar:.3g}), "
             f"Lyapunov margin ℓ = {ell:.3g} (pos = {pos:.3g})",
             "a positive critic for some α (α = 0: Θc(0) admissible)",
             ok,
