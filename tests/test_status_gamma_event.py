@@ -62,6 +62,7 @@ CHAIN = {
         "Gamma0": 100,
         "theta0": [0.5] * 10,
         "precondition": True,
+        "law": "paper",  # the remedy of eq. 15-17
     },  # fmt: skip
     "initial": {"x": [0.89, -0.75, 0.73, -0.88], "xhat": [0, 0, 0, 0, 0]},
     "simulation": {"t_final": 0.1},
@@ -127,6 +128,7 @@ def _scalar(t_final: float, **simulation) -> dict:
             "basis": ["x1**2"],
             "grid": {"box": [[-1, 1]], "points": 5},
             "theta0": [0.4],
+            "law": "paper",  # the Γ event of eq. 16 under eq. 15-17
         },  # fmt: skip
         "initial": {"x": [0.5], "xhat": [0.5, 0.0]},
         "simulation": {"t_final": t_final, **simulation},

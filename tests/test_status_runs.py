@@ -47,6 +47,7 @@ def scalar_plant(
             "gamma_bound": 2000,
             "Gamma0": 100,
             "theta0": [theta0],
+            "law": "paper",  # the verdicts below are of eq. 15-17's trajectories
         },  # fmt: skip
         "initial": {"x": [x0], "xhat": [x0, 0.0]},
         "simulation": {"t_final": t_final},
