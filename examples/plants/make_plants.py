@@ -97,7 +97,7 @@ def plants() -> list:
            V=q(P4) + " + 0.3*x1**2*x2**2", psi="-24*x1 - 50*x2 - 35*x3 - 10*x4",
            g0="2 + 0.5*tanh(x2)",
            R=1.0, f="f0 + 0.2*x1**2 + w", g="0.8*g0", disturbance="0.2*sin(6*t)",
-           x0=[0.3, 0.2, 0.0, 0.0], theta0=0.5, comment="mixed quartic term, g = 0.8 g0",
+           x0=[0.3, 0.2, 0.0, 0.0], theta0="lqr", comment="mixed quartic term, g = 0.8 g0",
            **common), [2, 4], 160),
         (S(name="p5_quartic", title="n = 5: V* with x1^4 (converse HJB)",
            n=5, box=[[-1.0, 1.0]] * 5, points=3, basis=family(5, [2, 4]),
