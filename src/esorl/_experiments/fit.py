@@ -305,9 +305,10 @@ def _over(f: Fit) -> bool:
 
 def run_fit(exp: Experiment, theta_c: Any) -> tuple[float | None, str | None]:
     """``hjb_residual_rel`` of a finished run (its final Θc in the controller's basis, on the
-    validation set) and, above :data:`FIT_WARN`, a warning: where policy iteration in the same
-    basis reaches a residual below it, the weights are not at the basis's best; else the basis
-    does not represent V*, and the family that fits better is named (:func:`scan`)."""
+    validation set) and, above :data:`FIT_WARN`, where policy iteration in the same basis does
+    not get below it either (the basis does not represent V*), a warning naming the family that
+    fits better (:func:`scan`). Where it does, the weights are not at the basis's best: no
+    warning, ``converged`` says so."""
     lr = exp.controller.learner
     val = validation_points(exp.set_box, lr.size, np.asarray(lr.points))
     rel = hjb_residual_rel(lr, theta_c, val)
@@ -315,12 +316,7 @@ def run_fit(exp: Experiment, theta_c: Any) -> tuple[float | None, str | None]:
         return rel, None
     own = fit_basis(exp)
     if own.residual_rel is not None and own.residual_rel <= FIT_WARN:
-        return rel, (
-            f"the HJB residual at the final weights is {100 * rel:.3g} % of Q's RMS on "
-            f"{len(val)} validation points (> {100 * FIT_WARN:g} %), while policy iteration in "
-            f"this basis reaches {100 * own.residual_rel:.3g} %: the basis fits, the weights are "
-            "not at its best"
-        )
+        return rel, None  # the basis fits: the weights are not at its best (``converged`` says)
     better = better_family(scan(exp), rel)
     hint = (
         "; no polynomial family of degrees [2], [2, 4], [2, 4, 6] does better on these data points"
