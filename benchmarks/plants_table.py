@@ -1,7 +1,8 @@
 """The ten plants of issue 25 (examples/plants/*.toml), each with law "pi" (the files name no
 law: esorl's default) and with the paper's law (eq. 15-17) beside it: one Markdown table.
 
-    python benchmarks/plants_table.py [--out plants_table.json] [--t-final 20] [names ...]
+    python benchmarks/plants_table.py [--out plants_table.json] [--t-final 20] [--theta0 0.5]
+        [names ...]
 
 Each row: the final max|Θc - Θ*| relative to max|Θ*| (Θ* from examples/plants/make_plants.py:
 the converse-HJB construction or SciPy's CARE, not esorl), the time after which it stays within
@@ -25,12 +26,14 @@ ROOT = Path(__file__).resolve().parents[1]
 PLANTS = ROOT / "examples" / "plants"
 
 
-def row(file: Path, law: str | None, t_final: float | None) -> dict:
+def row(file: Path, law: str | None, t_final: float | None, theta0: float | None = None) -> dict:
     cfg = tomllib.loads(file.read_text())
     assert "law" not in cfg["learning"], file  # the files name no law: the default
     cfg = copy.deepcopy(cfg)
     if law is not None:
         cfg["learning"]["law"] = law
+    if theta0 is not None:  # another start than the file's
+        cfg["learning"]["theta0"] = theta0
     exp = esorl.load_experiment(cfg)
     t0 = time.perf_counter()
     res = esorl.run(exp, **({} if t_final is None else {"t_final": t_final}))
@@ -38,6 +41,7 @@ def row(file: Path, law: str | None, t_final: float | None) -> dict:
     return {
         "plant": file.stem,
         "law": law or "default (pi)",
+        "theta0": cfg["learning"].get("theta0"),
         "n": exp.plant.n,
         "l": exp.controller.learner.size,
         "N": int(exp.controller.learner.points.shape[0]),
@@ -63,6 +67,7 @@ def main() -> None:
     ap.add_argument("names", nargs="*")
     ap.add_argument("--out", default="plants_table.json")
     ap.add_argument("--t-final", type=float, default=None)
+    ap.add_argument("--theta0", type=float, default=None, help="start all weights here")
     args = ap.parse_args()
     files = sorted(PLANTS.glob("*.toml"))
     if args.names:
@@ -70,7 +75,7 @@ def main() -> None:
     rows = []
     for f in files:
         for law in (None, "paper"):
-            r = row(f, law, args.t_final)
+            r = row(f, law, args.t_final, args.theta0)
             rows.append(r)
             print(json.dumps(r), flush=True)
             Path(args.out).write_text(json.dumps(rows, indent=1))
