@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from esorl._base.export_cache import cached_jit
 from esorl._core.learning import Learner
 
 
@@ -96,12 +97,12 @@ def jacobian(
     return np.asarray(_jacobian(lr, xb, w, jnp.asarray(Gamma)))
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
 def _a4(lr: Learner, theta_c: Array, G: Array) -> Array:
     return lr.a4(theta_c, G)
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache
 def _jacobian(lr: Learner, xb: Array, w: Array, G: Array) -> Array:
     """The Jacobian of the weight flow, compiled as one program (eagerly, every operation of the
     learning laws is compiled on its own: seconds on the first call)."""
