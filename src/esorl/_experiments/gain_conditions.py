@@ -103,7 +103,7 @@ def ingredients(exp: Experiment) -> dict[str, Any]:
 def gain_condition_checks(exp: Experiment) -> list[Check]:
     """The report lines: what eq. (47) is made of, then its three inequalities (the paper's law
     only: with another ``[learning] law`` one line says that eq. 47 does not apply)."""
-    law = getattr(exp.controller.learner, "law", "paper")
+    law = exp.controller.learner.law.name
     if law != "paper":
         return [
             Check(
