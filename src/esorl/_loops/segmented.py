@@ -15,11 +15,12 @@ at each save time.
 The law ``"pi"`` works with both: its discount α is a state of the loop, carried across the
 swaps (it only decreases, :meth:`esorl._core.law_pi.PiLaw.extra_derivative`); the certificate
 that gates it (:meth:`esorl._core.law_pi.PiLaw.gate`) is evaluated on the points in force, so it
-holds at the points of each segment, not uniformly over all draws — and for a stack that holds only a
-few states near the trajectory it constrains little (its empty slots are skipped). An empty stack
-certifies nothing, so a file with a history stack and the law ``"pi"`` starts from the largest
-discount, α(0) = max :data:`~esorl._core.learning.PI_DISCOUNTS` (``esorl._config.experiment``);
-the critic's least-squares solve keeps Θ_v* = Θ_c while the stack holds no informative state.
+holds at the points of each segment, not uniformly over all draws — and for a stack that holds
+only a few states near the trajectory it constrains little (its empty slots are skipped). An
+empty stack certifies nothing, so a file with a history stack and the law ``"pi"`` starts from the
+largest discount, α(0) = max :data:`~esorl._core.learning.PI_DISCOUNTS`
+(``esorl._config.experiment``); the critic's least-squares solve keeps Θ_v* = Θ_c while the stack
+holds no informative state.
 """
 
 from __future__ import annotations
