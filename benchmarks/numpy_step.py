@@ -21,6 +21,7 @@ import esorl
 from esorl._loops.ccode import expressions
 
 PI_DISCOUNTS_MARGIN = 0.5
+PI_POSITIVITY_MARGIN = 1e-3  # η of law "pi"'s positivity floor (esorl._core.law_pi)
 
 
 def _sat(v, M, eps):
@@ -41,7 +42,7 @@ class NumpyController:
     def __init__(self, exp: esorl.Experiment, observer: str = "discrete"):
         law = exp.controller
         lr = law.learner
-        self.law_name, self.observer = lr.law, observer
+        self.law_name, self.observer = lr.law_name, observer
         n, l = law.n, lr.size
         self.n, self.l, self.m = n, l, n + 1
         ex = expressions(exp.config, n)
@@ -68,7 +69,9 @@ class NumpyController:
         self.k = {key: float(getattr(k, key)) for key in
                   ("lambda_v1", "lambda_v2", "lambda_c1", "lambda_c2", "gamma", "beta",
                    "gamma_bound")}  # fmt: skip
-        self.pi_rate, self.kappa = float(lr.pi_rate), float(lr.pi_discount_rate)
+        pi = lr.law if lr.law_name == "pi" else None
+        self.pi_rate = float(pi.rate) if pi is not None else 0.0
+        self.kappa = float(pi.discount_rate) if pi is not None else 0.0
         P = np.asarray(lr.points, float)
         self.P, self.N = P, P.shape[0]
         self.r2 = np.sum(P**2, axis=1)
@@ -84,7 +87,7 @@ class NumpyController:
         self.s = np.concatenate([np.asarray(s0.xhat, float), np.asarray(s0.theta_v, float),
                                  np.asarray(s0.theta_c, float),
                                  np.asarray(s0.Gamma, float).ravel(),
-                                 np.asarray(s0.alpha, float).ravel()[:1] if lr.law == "pi"
+                                 np.asarray(s0.alpha, float).ravel()[:1] if lr.law_name == "pi"
                                  else np.zeros(1)])  # fmt: skip
         self.active = self.gnorm(self.s[self._G]) < self.k["gamma_bound"]
         self.u, self.t, self.h_prev = 0.0, 0.0, 0.0
@@ -163,7 +166,13 @@ class NumpyController:
             V, Vdot, r = self.gphi @ tc, mu_i @ tc, np.maximum(d_i, 1e-300)
             nz = self.r2 > 0
             ell = np.min(np.where(nz, (alpha * V - Vdot) / r, np.inf))
-            pos = np.min(np.where(nz, V / (0.01 * np.where(nz, self.r2, 1.0)), np.inf))
+            # the floor eta Vbar |x|^2 of law pi's positivity test (relative to V_c)
+            per_r2 = (
+                PI_POSITIVITY_MARGIN
+                * max(np.sum(np.abs(V[nz])), 1e-300)
+                / max(np.sum(self.r2[nz]), 1e-300)
+            )
+            pos = np.min(np.where(nz, V / (per_r2 * np.where(nz, self.r2, 1.0)), np.inf))
             gate = np.clip(min(ell / PI_DISCOUNTS_MARGIN, pos - 1.0), 0.0, 1.0)
             ds[-1] = -self.kappa * gate * alpha
         else:

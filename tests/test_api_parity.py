@@ -78,7 +78,7 @@ def _same_experiment(a: esorl.Experiment, b: esorl.Experiment, rtol: float = 0.0
     np.testing.assert_array_equal(a.set_box, b.set_box)
     np.testing.assert_allclose(a.theta_ref, b.theta_ref, rtol=rtol)
     assert (a.t_final, a.options, a.loop) == (b.t_final, b.options, b.loop)
-    assert a.controller.learner.law == b.controller.learner.law
+    assert a.controller.learner.law_name == b.controller.learner.law_name
     assert float(a.controller.nominal.sat_eps) == float(b.controller.nominal.sat_eps)
 
 

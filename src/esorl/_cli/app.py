@@ -194,12 +194,14 @@ def _load_quietly(path: Path):
     return load_experiment(path)
 
 
-def _report(exp: Any) -> list[Any]:
-    """The lines of ``esorl check``: the hypotheses, then the learning's diagnostics."""
+def _report(exp: Any, basis_scan: bool = False) -> list[Any]:
+    """The lines of ``esorl check``: the hypotheses, the learning's diagnostics, then whether the
+    basis fits V* (with ``basis_scan``, for each polynomial family too)."""
     from esorl._experiments.checks import check_experiment
     from esorl._experiments.diagnostics import learning_checks
+    from esorl._experiments.fit import fit_checks
 
-    return check_experiment(exp) + learning_checks(exp)
+    return check_experiment(exp) + learning_checks(exp) + fit_checks(exp, basis_scan)
 
 
 def _progress() -> Progress:
@@ -341,10 +343,17 @@ def _print_summary(s: dict, out: Path) -> None:
 def check(
     file: Path = typer.Argument(..., help="Experiment TOML file."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
+    basis_scan: bool = typer.Option(
+        False,
+        "--basis-scan",
+        help="Also fit the polynomial families of degrees [2], [2, 4], [2, 4, 6].",
+    ),
 ) -> None:
     """Report, before the run, whether the learning can work: A3 (eq. 29), A4 (eq. 30), the ESO
     bounds, the gain conditions of eq. 47, the initial policy's admissibility, the learning rates
-    and (linear nominal model, quadratic basis) the other equilibria of the learning.
+    and (linear nominal model, quadratic basis) the other equilibria of the learning, and whether
+    the basis fits V* (the HJB residual policy iteration reaches on validation points; with
+    --basis-scan, for each polynomial family too).
 
     Exit code 0: no line FAILs (pass, warn and info lines only); 1: at least one FAILs (a
     hypothesis of Theorem 1 that can be checked is violated: the run cannot be trusted), with
@@ -354,7 +363,7 @@ def check(
     """
     if as_json:
         try:
-            report = _report(_load_quietly(file))
+            report = _report(_load_quietly(file), basis_scan)
             text = json.dumps([c.as_dict() for c in report], allow_nan=False, indent=2)
         except Exception as err:  # every outcome is JSON: the bad file, the machine, a bug
             raise failures.json_failure(file, err, internal_error_log) from None
@@ -363,7 +372,7 @@ def check(
             raise typer.Exit(1)
         return
     exp = _load(file)
-    report = _report(exp)
+    report = _report(exp, basis_scan)
     failed = [c for c in report if c.level == "fail"]
     from esorl._cli.tables import SHOWN, check_report
 

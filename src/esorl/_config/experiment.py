@@ -60,8 +60,9 @@ from esorl._base.options import (
     check_memory,
 )
 from esorl._core.basis import Basis, check_points, grid
+from esorl._core.basis import family as basis_family
 from esorl._core.controller import ControlLaw, ControllerState
-from esorl._core.learning import LAWS, PI_DISCOUNTS, LearningGains
+from esorl._core.learning import DEFAULT_LAW, LAWS, LearningGains, make_law
 from esorl._core.observer import ESO, gains_from_poles
 from esorl._core.plant import Cost, NominalModel, Plant
 from esorl._core.points import (
@@ -292,6 +293,9 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
 
     with V.context("[learning]"):
         basis_src = V.required("[learning]", Lr, "basis")
+        family_names = None
+        if isinstance(basis_src, dict):  # a family: every monomial of the degrees
+            basis_src, family_names = basis_family(basis_src, n)
         if not isinstance(basis_src, list) or not basis_src:
             raise V.fail("basis", basis_src, "a non-empty list of expressions in " + ", ".join(xs))
         check_count("learning.basis_size", len(basis_src), "basis (its size l)")
@@ -302,19 +306,22 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
             _distinct_functions(b_e, basis_src)
             b_fn = to_jax(b_e, xs, [f"basis[{i}]" for i in range(len(b_e))])
         built["basis"] = b_fn
-        names = _labels("basis_names", Lr.get("basis_names", [str(e) for e in basis_src]))
+        names = _labels(
+            "basis_names", Lr.get("basis_names", family_names or [str(e) for e in basis_src])
+        )
         basis = Basis(StateFn(b_fn), n, names)
         points, box = _grid(V.required("[learning]", Lr, "grid"), n)
         sched = schedule(Lr["grid"], n) if _moving(Lr["grid"]) else None
         gains = LearningGains(**{k: Lr[k] for k in GAIN_KEYS if k in Lr})
 
-        law = Lr.get("law", "paper")
-        if law not in LAWS:
-            raise V.fail("law", law, " or ".join(repr(k) for k in LAWS))
+        law_name = Lr.get("law", DEFAULT_LAW)
+        if law_name not in LAWS:
+            raise V.fail("law", law_name, " or ".join(repr(k) for k in LAWS))
         pi_rate = check("learning.pi_rate", Lr.get("pi_rate", 5.0), "pi_rate")
+        law = make_law(law_name, pi_rate)
 
     with V.context("[nominal]"):
-        controller = ControlLaw(nominal, cost, eso, basis, points, gains, law=law, pi_rate=pi_rate)
+        controller = ControlLaw(nominal, cost, eso, basis, points, gains, law=law)
 
     with V.context("[learning]"):
         l = basis.size
@@ -325,9 +332,9 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         if xhat0 is not None:
             with V.context("[initial]"):
                 xhat0 = V.vector("xhat", xhat0, n + 1, what="x̂_1..x̂_{n+1}")
-        # law "pi" on a history stack: the empty stack certifies nothing, so α(0) is the largest
-        # discount (the gate lowers it as the stored states allow, esorl._loops.segmented)
-        alpha0 = PI_DISCOUNTS[-1] if law == "pi" and isinstance(sched, HistoryStack) else None
+        # a history stack: the empty stack certifies nothing (law "pi": α(0) is the largest
+        # discount, which the gate lowers as the stored states allow, esorl._loops.segmented)
+        alpha0 = law.extra_without_data() if isinstance(sched, HistoryStack) else None
         state0 = controller.init_state(xhat0, theta0, theta_c0, Lr.get("Gamma0", GAMMA0), alpha0)
 
     with V.context("[initial]"):

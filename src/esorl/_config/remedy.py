@@ -71,7 +71,7 @@ def _restart(law: ControlLaw, exp: Experiment, theta_v: Any, theta_c: Any) -> Co
     α(0) of law ``"pi"`` recomputed in the new basis (Γ is in the basis' coordinates), except on
     a history stack, whose α(0) is the largest discount in every basis."""
     st = exp.state0
-    keep = law.learner.law == "pi" and isinstance(exp.points_schedule, HistoryStack)
+    keep = law.learner.law_name == "pi" and isinstance(exp.points_schedule, HistoryStack)
     alpha = float(np.asarray(st.alpha)[0]) if keep else None
     return law.init_state(st.xhat, np.asarray(theta_v), np.asarray(theta_c), st.Gamma, alpha)
 

@@ -53,7 +53,8 @@ from esorl._config.load import load_experiment
 from esorl._config.remedy import ScaledPhi
 from esorl._core import discrete_observer as dso
 from esorl._core.controller import ControlLaw, ControllerState
-from esorl._core.learning import PI_LYAPUNOV_MARGIN, gamma_norm
+from esorl._core.law_pi import PI_POSITIVITY_MARGIN
+from esorl._core.learning import PI_LYAPUNOV_MARGIN, PiLaw, gamma_norm
 
 TEMPLATE = Path(__file__).with_name("ctrl_template.c")
 LOADER = Path(__file__).with_name("ctrl_loader.py")
@@ -205,7 +206,7 @@ def generate(
     if observer not in dso.SAMPLE_LIMITS:
         raise V.fail("observer", observer, "one of " + ", ".join(map(repr, dso.SAMPLE_LIMITS)))
     lr = law.learner
-    name = getattr(lr, "law", None)
+    name = lr.law_name
     if name not in LAW_SWITCH:
         raise ExportError(
             f"[learning] law: got {name!r}; the C generator writes the laws "
@@ -256,9 +257,10 @@ def generate(
         [np.asarray(state0.xhat, float), np.asarray(state0.theta_v, float), tc,
          np.asarray(state0.Gamma, float).ravel(), alpha[:1] if alpha.size else [0.0]]
     )  # fmt: skip
+    pil = lr.law if isinstance(lr.law, PiLaw) else PiLaw()  # law "paper": K_PI_* unused
     weights = lr.weights
     omega = np.asarray(lr.point_weights(), dtype=float)
-    r2 = np.asarray(lr._point_r2(), dtype=float)
+    r2 = np.asarray(lr.point_r2(), dtype=float)
     D, v = dso._scaled_constants(m)
     active0 = bool(float(gamma_norm(jnp.asarray(state0.Gamma))) < float(k.gamma_bound))
     nsub = 0 if substeps is None else int(substeps)
@@ -293,9 +295,10 @@ def generate(
                 ("K_GAMMA", float(k.gamma)),
                 ("K_BETA", float(k.beta)),
                 ("K_GB", float(k.gamma_bound)),
-                ("K_PI_RATE", float(lr.pi_rate)),
-                ("K_PI_KAPPA", float(lr.pi_discount_rate)),
+                ("K_PI_RATE", float(pil.rate)),
+                ("K_PI_KAPPA", float(pil.discount_rate)),
                 ("K_PI_MARGIN", _pi_margin()),
+                ("K_PI_ETA", float(PI_POSITIVITY_MARGIN)),
                 ("K_U_MAX", act.u_max),
                 ("K_DU_MAX", act.du_max),
                 ("K_DT_MAX", dt_max),

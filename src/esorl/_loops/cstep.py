@@ -95,7 +95,7 @@ def key(
     h.update(json.dumps(_expression_fields(config), sort_keys=True, default=str).encode())
     h.update(json.dumps(config.get("constants", {}), sort_keys=True, default=str).encode())
     h.update(ck.law_fingerprint(law).encode())
-    h.update(repr(getattr(law.learner, "law", None)).encode())
+    h.update(law.learner.law_name.encode())  # the law's numbers: law_fingerprint
     for a in state0:
         h.update(np.ascontiguousarray(np.asarray(a, dtype=float)).tobytes() + b";")
     h.update(json.dumps(settings, sort_keys=True, default=repr).encode())

@@ -238,15 +238,25 @@ static void learning_derivative(const esorl_ctrl_t *c, const double *xb, const d
   terms_at(&dt_, tv, tc, G, &tt);
   gamma_law(&tt, G, active, ds + IX_G);
   /* discount law: d alpha/dt = -kappa s alpha, s the gate of pi_lyapunov */
-  double ell = INFINITY, pos = INFINITY;
+  /* pos: V_c(x^i) against the floor eta Vbar |x^i|^2, Vbar = sum|V_c| / sum|x|^2 over x^i != 0
+     (positivity_floor: relative to V_c, so the test does not depend on the scale of the cost) */
+  double ell = INFINITY, pos = INFINITY, vsum = 0.0, r2sum = 0.0;
+  double Vc[ESORL_NP];
+  for (int i = 0; i < ESORL_NP; ++i) {
+    Vc[i] = dot(grid[i].phi, tc, ESORL_L);
+    if (K_R2[i] > 0) {
+      vsum += fabs(Vc[i]);
+      r2sum += K_R2[i];
+    }
+  }
+  double per_r2 = K_PI_ETA * fmax(vsum, 1e-300) / fmax(r2sum, 1e-300);
   for (int i = 0; i < ESORL_NP; ++i) {
     double r2 = K_R2[i];
     if (!(r2 > 0)) continue;
-    double V = dot(grid[i].phi, tc, ESORL_L);
     double Vdot = dot(gi_pi[i].mu, tc, ESORL_L);
     double r = fmax(gi_pi[i].delta, 1e-300);
-    ell = fmin(ell, (alpha * V - Vdot) / r);
-    pos = fmin(pos, V / (0.01 * r2));
+    ell = fmin(ell, (alpha * Vc[i] - Vdot) / r);
+    pos = fmin(pos, Vc[i] / (per_r2 * r2));
   }
   double gate = fmin(ell / K_PI_MARGIN, pos - 1.0);
   gate = gate < 0.0 ? 0.0 : (gate > 1.0 ? 1.0 : gate);

@@ -584,7 +584,7 @@ class Controller(SampledShell):
         v = self._clib.get_state()
         m, l = self.law.n + 1, self.law.learner.size
         ns = self._clib.nstate
-        alpha = v[ns - 1 : ns] if getattr(self.law.learner, "law", None) == "pi" else []
+        alpha = v[ns - 1 : ns] if self.law.learner.law.extra_size else []
         cs = ControllerState(
             jnp.asarray(v[:m]), jnp.asarray(v[m : m + l]), jnp.asarray(v[m + l : m + 2 * l]),
             jnp.asarray(np.reshape(v[m + 2 * l : m + 2 * l + l * l], (l, l))),
@@ -807,9 +807,9 @@ def read_state(
     def a(name, shape):
         return ck.need(arrays, path, name, shape)
 
-    pi = law.learner.law == "pi"
-    shapes = [(m,), (l,), (l,), (l, l)] + ([(1,)] if pi else [])  # "pi" also stores α
-    fields = ControllerState._fields[: 5 if pi else 4]
+    extra = law.learner.law.extra_size  # the law's own state (α of law "pi")
+    shapes = [(m,), (l,), (l,), (l, l)] + ([(extra,)] if extra else [])
+    fields = ControllerState._fields[: 5 if extra else 4]
     state0 = ControllerState(
         *(jnp.asarray(a(f"state0.{k}", sh)) for k, sh in zip(fields, shapes, strict=True))
     )
