@@ -323,6 +323,8 @@ def simulate_sampled(
         Write loop checkpoints (plant, controller, noise, series so far) and/or resume from one
         (:class:`~esorl._loops.sampled_checkpoint.Checkpointing`).
 
+    Notes
+    -----
     The series are those of :func:`esorl.simulate` at the start of each save interval (``u`` is the
     applied, saturated control; ``u_cmd`` the commanded one; ``y_meas`` the noisy measurement).
     """
