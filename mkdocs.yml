@@ -42,6 +42,9 @@ exclude_docs: |
 hooks:
   - docs/hooks/toml_reference.py  # the TOML reference, generated from the schema at build time
 
+extra_css:
+  - stylesheets/extra.css
+
 extra_javascript:
   - javascripts/mathjax.js
   # MathJax is loaded by the reader's browser; the build itself needs no network

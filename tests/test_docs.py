@@ -197,7 +197,6 @@ def test_the_walkthrough_files_load_and_agree():
     assert np.allclose(exp.theta_ref, _care_weights(), rtol=1e-9)
 
 
-@pytest.mark.slow
 def test_the_walkthrough_run_converges_to_the_care_weights():
     """The README's claims on its own plant: ok and converged, Θc = Θ* (SciPy's CARE) to 1e-9,
     and with M and x̂(0) added, no warning and a cost two orders of magnitude lower."""
@@ -217,3 +216,33 @@ def test_the_walkthrough_run_converges_to_the_care_weights():
     assert np.allclose(s2["theta_c"], _care_weights(), atol=1e-9)
     assert s2["J"] < s1["J"] / 100
     assert max(s2["x_absmax_last_10pct"]) < 0.02
+
+
+# --- the fast tier ------------------------------------------------------------------------------
+def test_every_entry_of_the_slow_list_names_a_test_that_exists():
+    """tests/slow_tests.txt (the slow tier) names test functions that are in their files, so a
+    renamed test cannot leave the list quietly and join the fast tier unmeasured."""
+    import ast
+
+    from conftest import slow_test_ids
+
+    defined: dict[str, set[str]] = {}
+    for node in sorted(slow_test_ids()):
+        path, _, name = node.partition("::")
+        name = name.split("[")[0].split("::")[-1]
+        if path not in defined:
+            tree = ast.parse((ROOT / path).read_text(encoding="utf-8"))
+            defined[path] = {
+                f.name
+                for f in ast.walk(tree)
+                if isinstance(f, ast.FunctionDef | ast.AsyncFunctionDef)
+            }
+        assert name in defined[path], f"tests/slow_tests.txt: {node} is not a test of {path}"
+
+
+def test_the_slow_marker_is_registered_and_documented():
+    text = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
+    assert re.search(r'markers = \[\s*"slow:', text)
+    assert '-m "not slow"' in _page("testing.md") and '-m "not slow"' in (
+        ROOT / "README.md"
+    ).read_text(encoding="utf-8")
