@@ -57,6 +57,8 @@ markdown_extensions:
   - pymdownx.arithmatex:  # LaTeX via MathJax
       generic: true
   - pymdownx.superfences
+  - pymdownx.betterem:  # an asterisk inside a word (Θ*, V*(x)) is not emphasis
+      smart_enable: all
   - pymdownx.details
   - toc:
       permalink: "¤"
