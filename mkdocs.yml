@@ -41,6 +41,7 @@ exclude_docs: |
 
 hooks:
   - docs/hooks/toml_reference.py  # the TOML reference, generated from the schema at build time
+  - docs/hooks/sphinx_roles.py  # the docstrings' :func:`...` roles shown as code
 
 extra_css:
   - stylesheets/extra.css
