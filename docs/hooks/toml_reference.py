@@ -79,6 +79,12 @@ def _option(record: str, key: str) -> Probe:
     return probe
 
 
+def _sweep_default(key: str) -> Any:
+    from esorl._base.options import SweepSpec
+
+    return inspect.signature(SweepSpec).parameters[key].default
+
+
 def _sweep(key: str) -> Probe:
     def probe(e: Any) -> str:
         from esorl._base.options import SweepSpec
@@ -192,6 +198,23 @@ def _const(text: str) -> Probe:
     return lambda e: text
 
 
+def _unbounded(attr: str) -> Probe:
+    def probe(e: Any) -> str:
+        _same(getattr(_learner(e).nominal, attr), math.inf, f"nominal.{attr} (no saturation)")
+        return "inf (no saturation)"
+
+    return probe
+
+
+def _none(read: Callable[[Any], Any], text: str, what: str) -> Probe:
+    def probe(e: Any) -> str:
+        if read(e) is not None:
+            raise AssertionError(f"the TOML reference's probe for {what} no longer holds")
+        return text
+
+    return probe
+
+
 #: One entry per key the loader accepts: (table, key) -> (default probe or REQUIRED, description).
 #: Top-level keys have the table "".
 ENTRIES: dict[tuple[str, str], tuple[Probe | str, str]] = {
@@ -223,11 +246,11 @@ ENTRIES: dict[tuple[str, str], tuple[Probe | str, str]] = {
     ("nominal", "f0"): (REQUIRED, "The known nominal f0(x) of eq. (2), in x1..xn only."),
     ("nominal", "g0"): (REQUIRED, "The known nominal g0(x) of eq. (2), nonzero on X."),
     ("nominal", "Mf"): (
-        _const("inf (no saturation)"),
+        _unbounded("Mf"),
         "Smooth saturation bound of f0 (Remark 1); choose M_f >= sup_X |f0| (Remark 8).",
     ),
     ("nominal", "Mg"): (
-        _const("inf (no saturation)"),
+        _unbounded("Mg"),
         "Smooth saturation bound of g0 (Remark 1); choose M_g >= sup_X |g0| (Remark 8).",
     ),
     ("nominal", "sat_eps"): (_sat_eps_nominal, "The width of s(ν) for the saturations of f0, g0."),
@@ -318,7 +341,7 @@ ENTRIES: dict[tuple[str, str], tuple[Probe | str, str]] = {
         "Absolute tolerance of the adaptive step.",
     ),
     ("simulation", "dt"): (
-        _const("none (adaptive)"),
+        _none(lambda e: e.options.dt, "none (adaptive)", "simulation.dt"),
         "A fixed step size instead of the adaptive one (required by `euler`).",
     ),
     ("simulation", "max_steps"): (_option("options", "max_steps"), "The solver's step budget."),
@@ -374,10 +397,16 @@ ENTRIES: dict[tuple[str, str], tuple[Probe | str, str]] = {
     ),
     ("sweep", "samples"): (_sweep("samples"), "Draws per combination of the listed values."),
     ("sweep", "seed"): (_sweep("seed"), "Seed of the draws."),
-    ("sweep", "t_final"): (_const("the experiment's `t_final`"), "The members' horizon."),
+    ("sweep", "t_final"): (
+        _none(lambda e: _sweep_default("t_final"), "the experiment's `t_final`", "sweep.t_final"),
+        "The members' horizon.",
+    ),
     ("sweep", "save_dt"): (_sweep("save_dt"), "Spacing of the members' saved series."),
     ("sweep", "backend"): (_sweep("backend"), '`"local"` or `"ray"`.'),
-    ("sweep", "devices"): (_const("one per core"), "XLA host devices the members are split over."),
+    ("sweep", "devices"): (
+        _none(lambda e: _sweep_default("devices"), "one per core", "sweep.devices"),
+        "XLA host devices the members are split over.",
+    ),
 }
 
 
