@@ -3,6 +3,11 @@
     python -m coverage run --source=src/esorl,src/esorl_cli -m pytest -m "not slow" -q
     python tests/fast_tier_coverage.py [.coverage]
 
+The tests that run the ``esorl`` command in a subprocess are measured only with coverage's
+subprocess support (a ``.pth`` file calling ``coverage.process_startup()`` and
+``COVERAGE_PROCESS_START`` naming a ``parallel = true`` configuration, then ``coverage
+combine``): docs/testing.md.
+
 Reads the coverage data of a test run and prints, for every module of ``src/esorl`` and
 ``src/esorl_cli``, the share of its statements that ran and whether the tier *touched* it: ran at
 least one line inside a function or method body (a line run only when the module is imported,
@@ -50,7 +55,8 @@ def main() -> int:
         statements = set(analysis[1]) if analysis else set()
         share = len(executed & statements) / len(statements) if statements else 1.0
         bodies = body_lines(path)
-        touched = bool(executed & bodies) or not bodies  # a module without functions: imported
+        # a module without functions (re-exports) is touched when it was imported at all
+        touched = bool(executed & bodies) if bodies else bool(executed)
         if not touched:
             untouched.append(str(rel))
         rows.append((str(rel), share, touched))

@@ -167,6 +167,22 @@ def test_every_public_name_is_on_the_api_page():
     assert not missing, f"docs/api.md lacks {missing}"
 
 
+@pytest.mark.parametrize(
+    "path, extra", [("esorl.gym", "gymnasium"), ("esorl.control_adapter", "control"),
+                    ("esorl.gymnax", "gymnax")],
+)  # fmt: skip
+def test_every_public_name_of_an_adapter_is_on_the_api_page(path, extra):
+    import importlib
+
+    pytest.importorskip(extra)
+    module = importlib.import_module(path)
+    text = _page("api.md")
+    missing = [
+        n for n in module.__all__ if f"::: {path}.{n}\n" not in text and f"`{path}.{n}`" not in text
+    ]
+    assert not missing, f"docs/api.md lacks {missing} of {path}"
+
+
 # --- the README's walk-through ----------------------------------------------------------------
 def _walkthrough(path: Path) -> dict:
     text = path.read_text(encoding="utf-8")
@@ -246,3 +262,22 @@ def test_the_slow_marker_is_registered_and_documented():
     assert '-m "not slow"' in _page("testing.md") and '-m "not slow"' in (
         ROOT / "README.md"
     ).read_text(encoding="utf-8")
+
+
+def test_the_command_s_help_points_at_a_readme_section_that_exists():
+    """`python -m esorl_cli --help` lists the exit codes and sends the reader to the README's
+    "Command line" section; the README has that section, with the same codes."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "esorl_cli", "--help"], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    text = " ".join(out.stdout.split())
+    m = re.search(r'Details in the README, section "([^"]+)"', text)
+    assert m is not None, text
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert f"\n## {m.group(1)}\n" in readme
+    for code in (0, 1, 2, 3):
+        assert f"{code} " in text and re.search(rf"^\| {code} \|", readme, re.M)
