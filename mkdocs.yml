@@ -91,14 +91,21 @@ nav:
   - Using esorl:
       - The method: method.md
       - Experiment files (TOML): toml.md
+      - Changes of the file format: toml-changes.md
       - Command line: cli.md
+      - Python: python.md
       - Learning laws: learning.md
       - Data points: points.md
+      - The assumptions esorl checks: assumptions.md
+      - The observer's health: observer-health.md
       - The plant zoo: zoo.md
+      - Ten plants of our own: plants.md
   - Results:
       - Reproducing the paper: reproduction.md
       - Comparison: comparison.md
       - Sampled loop and hardware: sampled.md
+      - The controller as C code: export.md
+      - Sweeps on a Ray cluster: cluster.md
       - Performance: performance.md
       - Reliability: reliability.md
   - API reference: api.md
