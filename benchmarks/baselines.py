@@ -1,9 +1,9 @@
 """Two baselines of the closed loop, written from the paper and independent of esorl's code.
 
-* :func:`simulate_numpy_rk4`: a straightforward NumPy implementation of plant (eq. 1), ESO
-  (eq. ``eso``) with saturated output (eq. 28), learning laws (eq. 15-17) and control (eq. 27),
-  integrated with fixed-step classical RK4 (dt = 1e-3). The switch of eq. (16) is located inside
-  the step where ‖Γ‖ crosses ς1 (bisection on the sub-step), then Γ stays frozen.
+* :func:`simulate_numpy_rk4`: a straightforward NumPy implementation of plant (eq. (1)), ESO
+  (eq. (eso)) with saturated output (eq. (28)), learning laws (eq. (15)-(17)) and control (eq.
+  (27)), integrated with fixed-step classical RK4 (dt = 1e-3). The switch of eq. (16) is located
+  inside the step where ‖Γ‖ crosses ς1 (bisection on the sub-step), then Γ stays frozen.
 * :func:`simulate_python_control`: the same right-hand side as a python-control ``nlsys``,
   simulated with ``input_output_response`` (SciPy RK45, rtol 1e-6, atol 1e-8); there the indicator
   of eq. (16) is evaluated literally in the right-hand side.
@@ -30,7 +30,7 @@ def s(nu: np.ndarray, eps: float) -> np.ndarray:
 
 
 def sat(v, M, eps):
-    """M s(v/M) (eq. 28)."""
+    """M s(v/M) (eq. (28))."""
     return M * s(np.asarray(v) / M, eps)
 
 
@@ -152,7 +152,7 @@ class ClosedLoopNumpy:
         return sat(pb["g0"](x), pb["Mg"], pb["eps"])
 
     def _point(self, x):
-        """The parts of eq. 15-17 that depend on the point only: φ_x, φ_x B, g0, f0, Q(x)."""
+        """The parts of eq. (15)-(17) that depend on the point only: φ_x, φ_x B, g0, f0, Q(x)."""
         pb = self.pb
         phix = pb["phi_x"](x)  # (..., l, n)
         q = np.einsum("...i,ij,...j->...", x, pb["Q"], x)
@@ -162,7 +162,7 @@ class ClosedLoopNumpy:
         """μ, δ, ρ, G Θc, û0 at points (precomputed by :meth:`_point`)."""
         pb = self.pb
         phix, b, g0, f0, q, chain = pt
-        u0 = -0.5 / pb["R"] * g0 * (b @ tc)  # eq. 26
+        u0 = -0.5 / pb["R"] * g0 * (b @ tc)  # eq. (26)
         # μ = φ_x [A x + B (f0 + g0 û0)]
         mu = phix[..., :-1] @ chain[..., None] if chain.shape[-1] else 0.0
         mu = (mu[..., 0] if chain.shape[-1] else 0.0) + b * (f0 + g0 * u0)[..., None]
@@ -179,7 +179,7 @@ class ClosedLoopNumpy:
         w = pb["w"](t)
         xb = sat(xh, pb["M"], pb["eps"])
         mu, delta, rho, g_tc, u0 = self._terms(self._point(xb[:n]), tv, tc, G)
-        u = u0 - xb[n] / self._g0(xb[:n])  # eq. 27
+        u = u0 - xb[n] / self._g0(xb[:n])  # eq. (27)
         dy = np.empty_like(y)
         dx = np.empty(n)
         dx[:-1] = x[1:]
@@ -191,7 +191,7 @@ class ClosedLoopNumpy:
         dxh = np.append(xh[1:], 0.0) + inj
         dxh[n - 1] += self._f0(xh[:n]) + self._g0(xh[:n]) * u
         dy[sl["xh"]] = dxh
-        # learning, eq. 15-17
+        # learning, eq. (15)-(17)
         N = pb["points"].shape[0]
         mi, di, ri, gi, _ = self._terms(self.grid, tv, tc, G)
         dtv = -pb["lv1"] * G @ (mu * delta / rho) - pb["lv2"] / N * G @ (

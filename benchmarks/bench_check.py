@@ -4,7 +4,7 @@
 
 Each file is checked in fresh processes (``esorl check FILE``, the compile and export caches as
 the command uses them): once to fill the caches, then ``REPEATS`` times warm; and, in one process
-per file, the parts timed separately: loading, ``check_experiment`` (A3, A4, E, eq. 47,
+per file, the parts timed separately: loading, ``check_experiment`` (A3, A4, E, eq. (47),
 admissibility), ``learning_checks`` (rates, equilibria, the law's start) and ``fit_checks`` (the
 basis fit of :mod:`esorl._experiments.fit`), each warm (second call), with its ratio to the whole.
 Targets of issue 25: at most 3 s (Example 1) and 10 s (n4_nonlinear), warm, quiet machine.

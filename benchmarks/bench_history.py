@@ -3,7 +3,7 @@
 Does the paper's "simulation of experience" on a grid chosen offline (Fig. 2b) beat concurrent
 learning with a recorded history stack (Fig. 2a) at the same number of points N? And random
 points redrawn every T_d? Each row runs the same experiment (same ESO, laws, gains, nominal-model
-extrapolation of eq. 49); only the data points differ:
+extrapolation of eq. (49)); only the data points differ:
 
 * ``grid``: the experiment's grid (Example 1: 5x5, N = 25; Example 2: 5x5x5, N = 125);
 * ``history svd`` / ``history fifo``: N states x̄ recorded every T_r (Chowdhary's rule / FIFO);
@@ -11,7 +11,7 @@ extrapolation of eq. 49); only the data points differ:
 
 Columns: t_1pct (the time after which max|Θc - Θ*| stays within 1 % of max|Θ*|; Example 1:
 Θ* = [1.5, 2, 1] analytic, Example 2: SciPy's CARE), the final relative error, the ultimate bound
-max|x| over the last 10 % of the horizon, A4 (eq. 30) at a few times and its smallest value after
+max|x| over the last 10 % of the horizon, A4 (eq. (30)) at a few times and its smallest value after
 the stack is full, and the wall time (noisy on the shared VM: not a result).
 
     python benchmarks/bench_history.py                      # Examples 1 and 2, 20 s

@@ -3,7 +3,7 @@ clock, y and u exchanged over a local (Unix-domain) socket every millisecond.
 
 Run ``python benchmarks/bench_realtime.py [--seconds S] [--rt] [FILE ...]`` (default 60 s each of
 examples/example1.toml and examples/zoo/n4_nonlinear.toml, a 4th-order plant). The plant process
-integrates the experiment's true plant (eq. 1: f, g, the zero dynamics, ω(t), printed to C by
+integrates the experiment's true plant (eq. (1): f, g, the zero dynamics, ω(t), printed to C by
 sympy, RK4 with 4 sub-steps a sample) over each sample with the received u held, and sends
 y = x1 at the next sample time. The controller process is ``esorl.Controller.from_toml``
 (its default: the discrete ESO, the C step when a compiler is found). Every tick t_k = t_0 + k h:

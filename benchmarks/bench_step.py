@@ -1,5 +1,5 @@
 """One ``Controller.step`` (issue 27): esorl's step against a plain NumPy transcription of the same
-full step (``numpy_step.py``: ESO, learning laws, RK4 sub-steps, the eq. 16 switch) and against
+full step (``numpy_step.py``: ESO, learning laws, RK4 sub-steps, the eq. (16) switch) and against
 the exported C step called through its ctypes loader (``esorl export``), in one process.
 
 Run ``python benchmarks/bench_step.py [--steps K] [--rounds R]``. Cases: Example 1 (paper's law

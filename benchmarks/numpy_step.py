@@ -5,8 +5,8 @@ for NumPy, without JAX and without esorl's code paths.
 
 One sample: u = eq. (27) from the state through the actuator model (none here), then ``k`` RK4
 sub-steps of the ESO (held scheme; the discrete scheme corrects x̂ first and holds it) and the
-learning laws (eq. 15-17, or the law "pi": least-squares policy evaluation, dΘc/dt = -k(Θc - Θv*),
-the discount law of α), with the eq. (16) switch located by 60 bisections.
+learning laws (eq. (15)-(17), or the law "pi": least-squares policy evaluation, dΘc/dt = -k(Θc -
+Θv*), the discount law of α), with the eq. (16) switch located by 60 bisections.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The ten plants of issue 25 (examples/plants/*.toml), each with law "pi" (the files name no
-law: esorl's default) and with the paper's law (eq. 15-17) beside it: one Markdown table.
+law: esorl's default) and with the paper's law (eq. (15)-(17)) beside it: one Markdown table.
 
     python benchmarks/plants_table.py [--out plants_table.json] [--t-final 20] [--theta0 0.5]
         [names ...]

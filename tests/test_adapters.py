@@ -24,7 +24,7 @@ def env(example1):
 
 
 def _f0_g0(x1, x2):
-    """Example 1's nominal model (eq. 55), written here again in NumPy."""
+    """Example 1's nominal model (eq. (55)), written here again in NumPy."""
     c = np.cos(2 * x1) + 2
     return -x1 - 1.5 * x2 + 0.5 * (x1 + x2) * c**2, c
 

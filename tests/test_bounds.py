@@ -326,7 +326,7 @@ def test_the_smolyak_size_is_counted_before_the_grid_is_built():
 
 
 def test_check_does_not_crash_at_the_corners_of_the_gain_ranges():
-    """λv1 = 1e6 (the upper bound) made ς0 underflow to 0 and eq. 47's λv2 bound divide by zero."""
+    """λv1 = 1e6 (the upper bound) made ς0 underflow to 0 and eq. (47)'s λv2 bound divide by zero."""
     from esorl import check_experiment
 
     rows = check_experiment(load_experiment(cfg_with(learning__lambda_v1=1e6)))

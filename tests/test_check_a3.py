@@ -1,4 +1,4 @@
-"""A3 (eq. 29) over the disturbance and over t: a g written with an explicit t is the same plant as
+"""A3 (eq. (29)) over the disturbance and over t: a g written with an explicit t is the same plant as
 one written through w = ω(t), and k_g must not depend on the writing.
 
 Hand derivation (Example 1, X = [-2, 2]², ω = 0.5 sin t): with g = cos 2x1 + 2 + a sin(x1) ω,
@@ -42,7 +42,7 @@ def test_a3_is_the_same_whether_g_is_written_through_t_or_through_w(a):
 def test_a3_fails_for_a_g_that_varies_too_much_in_time():
     """a = 3: k_g = 1.5 > 1 even though g(x, z, w, t = 0) = g0(x) (which is all A3 saw before)."""
     exp = _with_g("cos(2*x1) + 2 + 3*sin(x1)*0.5*sin(t)")
-    row = next(c for c in check_experiment(exp) if c.name == "A3: k_g (eq. 29)")
+    row = next(c for c in check_experiment(exp) if c.name == "A3: k_g (eq. (29))")
     assert float(row.value) == pytest.approx(1.5, rel=1e-6)
     assert not row.ok and row.level == "fail"
     assert "t in [0, 20]" in row.note

@@ -1,6 +1,6 @@
 """Eq. (47), the sufficient gain conditions of Theorem 1, checked with their numbers.
 
-Reference values are derived by hand from the paper's definitions (after eq. 46): for Example 1
+Reference values are derived by hand from the paper's definitions (after eq. (46)): for Example 1
 with the known basis φ = [x1², x1x2, x2²], φ_x B = ∂φ/∂x2 = [0, x1, 2x2], so
 ‖G(x)‖ = g0(x)² (x1² + 4x2²) / R, largest on X = [-2, 2]² at x = (0, ±2): 3² · 16 = 144.
 """
@@ -30,7 +30,7 @@ def test_chi1_and_the_other_ingredients_match_a_hand_derivation(example1):
 
 
 def test_the_papers_gains_violate_the_beta_condition_by_three_orders_of_magnitude(rows):
-    row = rows["eq. 47: β > ς1 χ1‖Θ‖ + ς1 λc1"]
+    row = rows["eq. (47): β > ς1 χ1‖Θ‖ + ς1 λc1"]
     # β = 100 against ς1 λc1 = 2000 · 100 = 2·10⁵ before the χ1 term is even added
     rhs = float(row.requirement.split(">")[1])
     assert rhs > 2e5 and rhs / 100.0 > 1e3
@@ -40,12 +40,12 @@ def test_the_papers_gains_violate_the_beta_condition_by_three_orders_of_magnitud
 
 
 def test_the_other_two_conditions_are_reported_with_their_numbers(rows):
-    d_lc1 = rows["eq. 47: λc1 > 3χ1‖Θ‖"]
+    d_lc1 = rows["eq. (47): λc1 > 3χ1‖Θ‖"]
     chi1 = 6 * 144 / (8 * np.sqrt(50.0))
     assert float(d_lc1.requirement.split(">")[1]) == pytest.approx(
         3 * chi1 * np.sqrt(7.25), rel=1e-3
     )
-    lv2 = rows["eq. 47: λv2 > 5λv1/(4cγς0)"]
+    lv2 = rows["eq. (47): λv2 > 5λv1/(4cγς0)"]
     assert lv2.value.startswith("λv2 = 5 vs ")
     assert all(r.level in ("pass", "warn") for r in rows.values())
 

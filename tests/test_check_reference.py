@@ -52,9 +52,9 @@ def test_the_check_command_shows_the_level_of_each_line():
     res = CliRunner().invoke(app, ["check", str(EXAMPLES / "example1.toml"), "--json"])
     assert res.exit_code == 0, res.output
     rows = {c["name"]: c for c in json.loads(res.output)}
-    beta = rows["eq. 47: β > ς1 χ1‖Θ‖ + ς1 λc1"]
+    beta = rows["eq. (47): β > ς1 χ1‖Θ‖ + ς1 λc1"]
     assert beta["level"] == "warn" and beta["ok"] is False
-    assert rows["A3: k_g (eq. 29)"]["level"] == "pass"
+    assert rows["A3: k_g (eq. (29))"]["level"] == "pass"
     assert {c["level"] for c in rows.values()} <= {"pass", "fail", "warn", "info"}
     table = CliRunner().invoke(app, ["check", str(EXAMPLES / "example1.toml")])
     assert table.exit_code == 0 and "warn" in table.output

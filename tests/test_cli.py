@@ -30,9 +30,9 @@ def test_check_reports_A3_and_A4_without_simulating():
     assert res.exit_code == 0, res.output
     report = {c["name"]: c for c in json.loads(res.output)}
     # k_g = max |sin(x1) ω| / min |g0| = 1 · 0.5 / 1 on X = [-2, 2]² (by hand)
-    kg = float(report["A3: k_g (eq. 29)"]["value"])
-    assert abs(kg - 0.5) < 1e-6 and report["A3: k_g (eq. 29)"]["ok"]
-    assert report["A4 at Θc(0), Γ(0) (eq. 30)"]["ok"]
+    kg = float(report["A3: k_g (eq. (29))"]["value"])
+    assert abs(kg - 0.5) < 1e-6 and report["A3: k_g (eq. (29))"]["ok"]
+    assert report["A4 at Θc(0), Γ(0) (eq. (30))"]["ok"]
 
 
 def test_a_bad_file_exits_with_a_clear_message(tmp_path):

@@ -29,7 +29,7 @@ def test_example2_ideal_weights_are_the_care_solution(example2):
 
 
 def test_critic_block_is_minus_gamma_times_the_a4_matrix(example1):
-    """∂(dΘv/dt)/∂Θv = -(λv2/N) Γ Σ μ_i μ_iᵀ/ρ_i (eq. 15, δ_i linear in Θv), hand-built here."""
+    """∂(dΘv/dt)/∂Θv = -(λv2/N) Γ Σ μ_i μ_iᵀ/ρ_i (eq. (15), δ_i linear in Θv), hand-built here."""
     lr = example1.controller.learner
     th = jnp.asarray([1.5, 2.0, 1.0])
     G = 2000.0 * jnp.eye(3)
@@ -39,7 +39,7 @@ def test_critic_block_is_minus_gamma_times_the_a4_matrix(example1):
     S = (mu / rho[:, None]).T @ mu
     expected = -float(lr.gains.lambda_v2) / len(mu) * 2000.0 * S
     np.testing.assert_allclose(J[:3, :3], expected, rtol=1e-10, atol=1e-12)
-    # the actor pulls towards the critic at rate λc1 + λc2 (eq. 17)
+    # the actor pulls towards the critic at rate λc1 + λc2 (eq. (17))
     assert np.allclose(np.diag(J[3:, 3:]), -100.1, atol=0.5)
 
 

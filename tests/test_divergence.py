@@ -23,7 +23,7 @@ def test_a_plant_whose_control_sign_is_wrong_diverges_and_is_reported(tmp_path):
     cfg["simulation"].update(t_final=10.0, divergence_bound=100.0)
     exp = load_experiment(cfg)
     checks = {c.name: c for c in esorl.check_experiment(exp)}
-    assert not checks["A3: k_g (eq. 29)"].ok
+    assert not checks["A3: k_g (eq. (29))"].ok
     r = esorl.run(exp)
     assert r.status.startswith("diverged at t = ")
     assert "x1" in r.status or "x2" in r.status or "xhat" in r.status

@@ -186,7 +186,7 @@ def test_check_exits_1_when_A3_fails(tmp_path, monkeypatch):
     out = _flat(res.output)
     assert res.exit_code == 1, out
     assert "is valid" not in out
-    assert f"{bad} loads, but 1 check FAIL: A3: k_g (eq. 29)" in out
-    row = re.search(r"A3: k_g \(eq\. 29\) │ ([0-9.e+]+) │ < 1 │ FAIL", out)
+    assert f"{bad} loads, but 1 check FAIL: A3: k_g (eq. (29))" in out
+    row = re.search(r"A3: k_g \(eq\. \(29\)\) │ ([0-9.e+]+) │ < 1 │ FAIL", out)
     assert row is not None, out
     assert math.isclose(float(row.group(1)), 1499, rel_tol=1e-3)

@@ -121,7 +121,7 @@ def test_exported_c_reproduces_the_jax_step_over_20_s_of_example1(example1, expo
 @pytest.mark.parametrize(("law", "observer"), [("paper", "held"), ("pi", "discrete")], ids=str)
 def test_the_c_controller_follows_the_jax_controller_step_by_step(example1, law, observer):
     """Controller(backend="c") against Controller(backend="jax"): varying dt, an external
-    u_applied every third sample (the held scheme redoes its last sample with it), the eq. 16
+    u_applied every third sample (the held scheme redoes its last sample with it), the eq. (16)
     switch inside a sample (t_gamma), and t."""
     ys = 1.5 + 0.01 * np.sin(np.arange(120) * 0.05)
     c = Controller.from_toml(_config(example1, law), observer=observer, backend="c")
@@ -183,7 +183,7 @@ def test_frozen_weights_from_a_summary_and_the_cli(example1, tmp_path):
     """``esorl export FILE --frozen --weights summary.json --build``: the policy is the file's
     Θc, which does not move, and every u is eq. (27) at the stored (corrected) estimate: with the
     ideal weights, û0 = -g0(x̄)(x̄1 + x̄2) (the analytic u0* of Example 1), so
-    u = -g0(x̄)(x̄1 + x̄2) - x̄3/g0(x̄), x̄ = 2 s(x̂/2) (eq. 28), written out here."""
+    u = -g0(x̄)(x̄1 + x̄2) - x̄3/g0(x̄), x̄ = 2 s(x̂/2) (eq. (28)), written out here."""
     summary = tmp_path / "summary.json"
     summary.write_text('{"theta_c": [1.5, 2.0, 1.0]}')
     out = tmp_path / "c"

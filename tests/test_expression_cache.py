@@ -40,7 +40,7 @@ def _entries(d: Path) -> list[Path]:
 
 
 def _f_by_hand(x1: float, x2: float, z1: float, w: float) -> float:
-    """Example 1's f (eq. 55), written out with math: the reference from outside the code."""
+    """Example 1's f (eq. (55)), written out with math: the reference from outside the code."""
     return -x1 - 2.5 * x2 + w + z1**2 + 0.5 * (x1 + x2) * (math.cos(2 * x1) + 2) ** 2
 
 

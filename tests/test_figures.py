@@ -120,9 +120,9 @@ def test_the_check_report_fits_an_80_column_terminal():
     from esorl._cli.tables import check_report
     from esorl._experiments.report import Check
 
-    note = ("sufficient, not necessary (Theorem 1, eq. 46-47): a violation does not predict a "
+    note = ("sufficient, not necessary (Theorem 1, eq. (46)-(47)): a violation does not predict a "
             "failure; χ1 = (λv1 sup_X‖G_t‖ + λv2 max_i‖G_i‖)/(8√(γς0)), sup‖G_t‖ = 144")  # fmt: skip
-    report = [Check("eq. 47: β > ς1 χ1‖Θ‖ + ς1 λc1", "β = 100 vs 2.823e+05", "β > 2.823e+05",
+    report = [Check("eq. (47): β > ς1 χ1‖Θ‖ + ς1 λc1", "β = 100 vs 2.823e+05", "β > 2.823e+05",
                     False, note, "warn"),
               Check("ε", "0.02", "0 < ε < 1", True)]  # fmt: skip
     con = Console(width=80, record=True, color_system=None)

@@ -1,4 +1,4 @@
-"""The learning law ``"pi"`` (policy iteration in continuous time) converges where eq. 15-17 do not.
+"""The learning law ``"pi"`` (policy iteration in continuous time) converges where eq. (15)-(17) do not.
 
 Ground truth from outside the code: SciPy's CARE for the linear nominal models (the 4th-order chain
 of issue 12, Example 2) and the analytic V* = 1.5 x1² + 2 x1 x2 + x2² of Example 1.
@@ -80,7 +80,7 @@ def test_the_chain_reaches_the_care_weights_within_1_percent_in_4_s(chain):
 
 
 def test_the_papers_law_leaves_the_care_weights_on_the_chain(chain):
-    """Eq. 15-17 from the same admissible start: after 4 s the weights are far from Θ* (they head
+    """Eq. (15)-(17) from the same admissible start: after 4 s the weights are far from Θ* (they head
     for an indefinite Riccati solution) although the grid Bellman error keeps falling."""
     cfg = copy.deepcopy(chain)
     cfg["learning"]["law"] = "paper"

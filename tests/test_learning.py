@@ -1,4 +1,4 @@
-"""Simulation-of-experience learning (eq. 7, 15-17, 30, 49) against references outside the code."""
+"""Simulation-of-experience learning (eq. (7), (15)-(17), (30), (49)) against references outside the code."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -23,7 +23,7 @@ BASIS = Basis(lambda x: jnp.array([x[0] ** 2, x[0] * x[1], x[1] ** 2]), 2)
 
 
 def learner(points):
-    return Learner(NOMINAL, COST, BASIS, points, LearningGains(), law="paper")  # eq. 15-17
+    return Learner(NOMINAL, COST, BASIS, points, LearningGains(), law="paper")  # eq. (15)-(17)
 
 
 def test_the_bellman_error_of_the_analytic_V_star_is_zero_on_the_grid():

@@ -61,9 +61,9 @@ def test_the_toml_builds_a_redrawn_set_and_esorl_check_reports_a4_of_the_first_a
     assert isinstance(sched, P.RandomPoints) and sched.redraw == 2.0
     np.testing.assert_array_equal(np.asarray(exp.controller.learner.points), sched.draw(0))
     rows = {c.name: c for c in esorl.check_experiment(exp)}
-    worst = rows["A4 at Θc(0), Γ(0) over the redrawn points (eq. 30)"]
+    worst = rows["A4 at Θc(0), Γ(0) over the redrawn points (eq. (30))"]
     assert worst.ok and "10 draws" in worst.note  # t_final = 20 s, T_d = 2 s
-    first = float(rows["A4 at Θc(0), Γ(0) (eq. 30), first draw"].value)
+    first = float(rows["A4 at Θc(0), Γ(0) (eq. (30)), first draw"].value)
     lr = exp.controller.learner
     vals = [
         float(Learner.a4(_on(lr, sched.draw(k)), exp.state0.theta_c, exp.state0.Gamma))
@@ -225,7 +225,7 @@ class _SameGrid(P.RandomPoints):
 
 
 def test_segments_with_the_same_points_reproduce_the_one_solve_run(example1):
-    """Γ freezes at ς1 within 0.03 s (eq. 16): the freeze is carried across the 0.7 s segments."""
+    """Γ freezes at ς1 within 0.03 s (eq. (16)): the freeze is carried across the 0.7 s segments."""
     T = 3.0
     one = esorl.run(example1, t_final=T)
     grid = np.asarray(example1.controller.learner.points)
@@ -326,14 +326,14 @@ def test_the_example_files_build_their_moving_points_and_check_says_what_a4_is(n
     assert isinstance(exp.points_schedule, kind) and exp.points_schedule.points == 25
     rows = {c.name: c for c in esorl.check_experiment(exp)}
     if kind is P.HistoryStack:
-        row = rows["A4 of the history stack (eq. 30)"]
+        row = rows["A4 of the history stack (eq. (30))"]
         assert row.level == "info" and "full after 2.4 s" in row.note
-        assert "A4 at Θc(0), Γ(0) (eq. 30)" not in rows  # the empty stack has no A4 to report
+        assert "A4 at Θc(0), Γ(0) (eq. (30))" not in rows  # the empty stack has no A4 to report
         # nor learning rates (`esorl check` adds them): 0/s for the empty stack, they would FAIL
         rates = learning_checks(exp)
         assert [c.level for c in rates] == ["info"] and "starts empty" in rates[0].note
     else:
-        assert rows["A4 at Θc(0), Γ(0) over the redrawn points (eq. 30)"].ok
+        assert rows["A4 at Θc(0), Γ(0) over the redrawn points (eq. (30))"].ok
 
 
 def test_a_batch_of_moving_points_is_refused():

@@ -2,7 +2,7 @@
 
 References from outside the code: SciPy's CARE (the sampled MPC with the CARE value as terminal
 cost on a linear plant is the LQR up to O(h): J(0, T) + V*(x(T)) = V*(x0)), the provable floor
-J_nom >= V*(x0) - V*(x(T)) of the comparison (eq. 5), and a trapezoid integral of the saved
+J_nom >= V*(x0) - V*(x(T)) of the comparison (eq. (5)), and a trapezoid integral of the saved
 series. Short horizons: the full-size numbers are in docs/comparison.md.
 """
 

@@ -81,7 +81,7 @@ def test_rollout_agrees_with_the_plant_integrated_by_diffrax(exp):
     for i, a in enumerate(actions):
         _, s, r, _, _ = env.step(jax.random.PRNGKey(i), s, jnp.array([a]), p)
         rewards.append(float(r))
-    # the same held inputs on esorl's own plant derivative (eq. 1), diffrax Tsit5 at 1e-12
+    # the same held inputs on esorl's own plant derivative (eq. (1)), diffrax Tsit5 at 1e-12
     plant, u_max = exp.plant, float(p.u_max)
 
     def rhs(t, y, args):

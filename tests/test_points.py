@@ -120,7 +120,7 @@ def test_a4_vanishes_where_the_points_cannot_identify_a_quadratic_form(grid):
 def test_esorl_check_reports_a4_for_a_sobol_set():
     exp = load_experiment(_chain({"kind": "sobol", "box": BOX, "points": 30}))
     rows = {c.name: c for c in esorl.check_experiment(exp)}
-    a4 = rows["A4 at Θc(0), Γ(0) (eq. 30)"]
+    a4 = rows["A4 at Θc(0), Γ(0) (eq. (30))"]
     assert a4.ok and float(a4.value) > 0
     assert rows["data points N vs basis size l"].value == "N = 30, l = 10"
 

@@ -57,7 +57,7 @@ def test_basis7_initial_policy_is_not_admissible():
 
 
 def test_basis7_ideal_weights_solve_the_hjb_on_the_grid():
-    """Θ* = [1.5, 0, 1, 0, 2, 0, 0] makes every grid Bellman error vanish (eq. 49)."""
+    """Θ* = [1.5, 0, 1, 0, 2, 0, 0] makes every grid Bellman error vanish (eq. (49))."""
     exp = load_experiment(EXAMPLES / "example1_basis7.toml")
     lr = exp.controller.learner
     assert float(lr.grid_bellman_rms(exp.theta_ref, exp.theta_ref)) < 1e-12
@@ -66,7 +66,7 @@ def test_basis7_ideal_weights_solve_the_hjb_on_the_grid():
 def test_reproduce_writes_report_and_figures(tmp_path):
     """``esorl reproduce`` machinery on one light case: rows for the three variants (the paper's
     law stated explicitly, the remedy, law "pi"), figures, JSON; the 2x2 grid violates A4 under
-    every law (eq. 30: its A4 quantity is zero to rounding)."""
+    every law (eq. (30): its A4 quantity is zero to rounding)."""
     out = reproduce(tmp_path, [("example1 2x2", "example1_grid2.toml", 1.0, {})])
     rep = json.loads((tmp_path / "report.json").read_text())
     assert [r["variant"] for r in rep["rows"]] == ["paper", "remedy", "pi"]

@@ -91,7 +91,7 @@ def test_one_step_is_rk4_of_the_controller_ode_with_y_and_u_held(example1):
 
 
 def test_gamma_freezes_exactly_at_the_bound_inside_a_sample(ctrl):
-    """With y = 0 and x̂(0) = 0, μ = 0 on the trajectory: Γ = Γ0 e^{βt}, so eq. 16 switches off at
+    """With y = 0 and x̂(0) = 0, μ = 0 on the trajectory: Γ = Γ0 e^{βt}, so eq. (16) switches off at
     t* = ln(ς1/Γ0)/β = ln(20)/100 = 0.02996 s, inside the 3rd sample of 10 ms; Γ then stays at
     ‖Γ‖ = ς1 (RK4 with 2.5 ms sub-steps: t* to about 1e-6 s)."""
     c = Controller(ctrl.law, ctrl.law.init_state(None, 0.5, None, 100.0))
@@ -141,7 +141,7 @@ def test_bad_inputs_are_config_errors(ctrl, example1):
 
 def test_actuator_limits_and_the_eso_sees_the_saturated_u(example1):
     """Rate limit then magnitude limit; the ESO is driven by the applied (limited) u: compared with
-    the unlimited step, x̂_n moves by g0(x̂)(u_lim - u_free) dt to first order (eq. eso)."""
+    the unlimited step, x̂_n moves by g0(x̂)(u_lim - u_free) dt to first order (eq. (eso))."""
     law = example1.controller
     s0 = initial_step_state(law.init_state([1.5, 1.5, -3.0], 0.5), 2000.0)
     u_free = float(law.control(s0.ctrl))

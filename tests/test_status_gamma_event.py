@@ -1,4 +1,4 @@
-"""The Γ-freeze event (eq. 16) is located even where its function cannot get below the root
+"""The Γ-freeze event (eq. (16)) is located even where its function cannot get below the root
 finder's atol, and a solve that stops says why (diffrax's ``sol.result``), not a guess.
 
 The cause of issue 12's failure: ``optx.Bisection`` stops only when the bracket is narrow *and*
@@ -62,7 +62,7 @@ CHAIN = {
         "Gamma0": 100,
         "theta0": [0.5] * 10,
         "precondition": True,
-        "law": "paper",  # the remedy of eq. 15-17
+        "law": "paper",  # the remedy of eq. (15)-(17)
     },  # fmt: skip
     "initial": {"x": [0.89, -0.75, 0.73, -0.88], "xhat": [0, 0, 0, 0, 0]},
     "simulation": {"t_final": 0.1},
@@ -128,7 +128,7 @@ def _scalar(t_final: float, **simulation) -> dict:
             "basis": ["x1**2"],
             "grid": {"box": [[-1, 1]], "points": 5},
             "theta0": [0.4],
-            "law": "paper",  # the Γ event of eq. 16 under eq. 15-17
+            "law": "paper",  # the Γ event of eq. (16) under eq. (15)-(17)
         },  # fmt: skip
         "initial": {"x": [0.5], "xhat": [0.5, 0.0]},
         "simulation": {"t_final": t_final, **simulation},
@@ -154,5 +154,5 @@ def test_a_root_find_failure_names_the_event_not_the_step_budget():
     )
     msg = solver_status(b.loop, raw, 0.005, 0.01, SolverOptions())
     assert msg.startswith("solver stopped at t = 0.005 s before t_final = 0.01 s: ")
-    assert "root find locating the Γ-freeze event (‖Γ‖ = ς1, eq. 16) did not converge" in msg
+    assert "root find locating the Γ-freeze event (‖Γ‖ = ς1, eq. (16)) did not converge" in msg
     assert "nonlinear_max_steps_reached" in msg and "max_steps =" not in msg

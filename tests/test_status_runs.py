@@ -3,7 +3,7 @@
 The plants are scalar (n = 1) with a quadratic basis φ = [x1²], so everything has a closed form:
 for x' = a x + u, Q = 1, R = 1, the Bellman equation on V = p x² is the scalar Riccati equation
 2 a p - p² + 1 = 0, with the roots p = a ± √(a² + 1). Only p = a + √(a² + 1) gives a positive V and
-a stabilising policy û0 = -p x (eq. 26 with g0 = 1): the other root p = a - √(a² + 1) < 0 is a
+a stabilising policy û0 = -p x (eq. (26) with g0 = 1): the other root p = a - √(a² + 1) < 0 is a
 spurious solution on which the grid Bellman error vanishes too, and its nominal closed loop
 x' = (a - p) x grows at the rate √(a² + 1).
 """
@@ -47,7 +47,7 @@ def scalar_plant(
             "gamma_bound": 2000,
             "Gamma0": 100,
             "theta0": [theta0],
-            "law": "paper",  # the verdicts below are of eq. 15-17's trajectories
+            "law": "paper",  # the verdicts below are of eq. (15)-(17)'s trajectories
         },  # fmt: skip
         "initial": {"x": [x0], "xhat": [x0, 0.0]},
         "simulation": {"t_final": t_final},
@@ -341,7 +341,7 @@ def test_a_plant_without_control_authority_is_not_ok():
     assert not res.ok
     assert (
         "no control authority: the plant's g = 0 (zero) while g0 = 1.01 at t = 0 s, x = [1.5, 1.5] "
-        "(x in X): u acts not at all: |g - g0| >= |g0| there, so A3 (eq. 29, k_g < 1) fails"
+        "(x in X): u acts not at all: |g - g0| >= |g0| there, so A3 (eq. (29), k_g < 1) fails"
     ) in res.status
 
 
@@ -380,14 +380,14 @@ def test_example1_without_M_warns_of_the_peaking_with_its_numbers():
     assert peak.startswith("the ESO's peaking reaches the plant: max|x_2 - x̂_2| = ")
     assert "max|x| = 19 at t = " in peak and "max|u| = 829 at t = " in peak
     assert peak.endswith("the observer output is not saturated (observer M not given for x_2; "
-                         "eq. 28 bounds x̄ by M)")  # fmt: skip
+                         "eq. (28) bounds x̄ by M)")  # fmt: skip
     assert np.abs(res.series["x"]).max() == pytest.approx(19, abs=0.5)
     assert np.abs(res.series["u"]).max() == pytest.approx(829, abs=0.5)
 
 
 def test_a_single_data_point_is_not_ok():
     """grid points = 1: the one data point is x = 0, where ∇φ = 0 for φ = [x1², x1x2, x2²], so
-    μ = 0 and Σ μ μᵀ = 0: A4 (eq. 30) is zero, by hand."""
+    μ = 0 and Σ μ μᵀ = 0: A4 (eq. (30)) is zero, by hand."""
     exp = esorl.load_experiment(
         _example1(0.3, learning={"grid": {"box": [[-2, 2], [-2, 2]], "points": 1}})
     )
@@ -395,7 +395,7 @@ def test_a_single_data_point_is_not_ok():
     res = esorl.run(exp)
     assert not res.ok
     assert (
-        "A4 fails (eq. 30): λmin(Σ μ_i μ_iᵀ) = 0 <= 1e-12 · λmax = 0 at the final weights (N = 1 "
+        "A4 fails (eq. (30)): λmin(Σ μ_i μ_iᵀ) = 0 <= 1e-12 · λmax = 0 at the final weights (N = 1 "
         "data point for l = 3 weights, rank <= N < l): some direction of Θ is not excited and not "
         "learned"
     ) in res.status.split("; "), res.status
@@ -433,7 +433,7 @@ def test_g0_zero_on_the_trajectory_is_no_control_authority():
     v = _assess_at(cfg, [0.5, 0.5], [0.0, 0.1])
     assert v.status.startswith(
         "no control authority: the nominal g0 = 0 at t = 0 s, x = [0.5, 0.5] (x in X; "
-        "u = û0 - x̄_{n+1}/g0 of eq. 27 divides by it)"
+        "u = û0 - x̄_{n+1}/g0 of eq. (27) divides by it)"
     ), v.status
 
 

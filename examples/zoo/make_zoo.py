@@ -19,7 +19,7 @@ TOML file per plant next to this script and prints the checks behind each refere
   Q > 0 is checked on 20000 random points and by the Hessian at the origin.
 
 Every file also gets the saturation bounds Mf, Mg (20 % above sup_X |f0|, |g0|, so the saturation
-of Remark 1 is inactive on X), the observer bounds M (eq. 52-53: 1.5 sup_X |x_i| and twice a
+of Remark 1 is inactive on X), the observer bounds M (eq. (52)-(53): 1.5 sup_X |x_i| and twice a
 sampled bound of the total uncertainty x_{n+1} = (g0 Δf + Δg û0)/g under Θ* and Θ(0)), and the
 admissibility of Θ(0) (max Re λ of the nominal closed loop linearised at 0 under û0(·, Θ(0))).
 """
@@ -299,7 +299,7 @@ def galerkin_gap(
 
 
 def bounds(spec: Spec, out: dict, box: np.ndarray, basis: list[sp.Expr], rng) -> None:
-    """Mf, Mg (20 % above sup_X |f0|, |g0|) and the observer bounds M (eq. 52-53)."""
+    """Mf, Mg (20 % above sup_X |f0|, |g0|) and the observer bounds M (eq. (52)-(53))."""
     n, p = spec.n, len(spec.zero_dynamics)
     x = xs(n)
     z = list(sp.symbols(f"z1:{p + 1}", real=True)) if p else []
@@ -390,7 +390,7 @@ def write(spec: Spec, out: dict) -> Path:
     lines.append(f"poles = {_list([-1.0] * (n + 1))}")
     lines.append(f"eps = {fmt(spec.eps)}")
     lines.append(
-        f"# eq. 52-53: 1.5 sup_X |x_i|; x_{{n+1}} sampled <= {out['sup_x_ext']:.3g} (x2 + 0.1)"
+        f"# eq. (52)-(53): 1.5 sup_X |x_i|; x_{{n+1}} sampled <= {out['sup_x_ext']:.3g} (x2 + 0.1)"
     )
     lines.append(f"M = {_list(out['M'])}")
     lines.append("")

@@ -9,7 +9,7 @@
 >>> resp = ct.input_output_response(loop, T, 0, X0=X0)
 
 The plant's states are ``x1..xn, z1..zp``; the controller's are x̂ (n+1), Θv (l), Θc (l) and Γ
-(l², row-major). The controller has no direct feedthrough: u = eq. 27 of its state. The eq. (16)
+(l², row-major). The controller has no direct feedthrough: u = eq. (27) of its state. The eq. (16)
 indicator is evaluated literally at each call (as :func:`esorl.simulate` does with
 ``gamma_switch="indicator"``). The right-hand sides are JAX functions compiled once, called with
 NumPy arrays by SciPy's integrator.
@@ -29,7 +29,7 @@ from esorl._core.plant import Plant
 
 
 def plant_system(plant: Plant, name: str = "plant") -> ct.NonlinearIOSystem:
-    """The plant (eq. 1) as ``control.nlsys``: states x, z; input ``u``; output ``y = x_1``."""
+    """The plant (eq. (1)) as ``control.nlsys``: states x, z; input ``u``; output ``y = x_1``."""
     n, p = plant.n, plant.p
 
     @jax.jit
@@ -59,7 +59,7 @@ def _unpack(v: jnp.ndarray, m: int, l: int) -> ControllerState:
 
 
 def controller_system(law: ControlLaw, *, name: str = "controller") -> ct.NonlinearIOSystem:
-    """The controller (ESO + learning laws + eq. 27) as ``control.nlsys``: input y, output u.
+    """The controller (ESO + learning laws + eq. (27)) as ``control.nlsys``: input y, output u.
 
     A ``control.nlsys`` holds no initial state: give the controller's with the closed loop's
     (:func:`initial_state`, or :func:`controller_state_vector` of a

@@ -1,4 +1,4 @@
-"""A Gymnasium environment for any esorl plant (eq. 1): :class:`PlantEnv`, ``esorl/Plant-v0``.
+"""A Gymnasium environment for any esorl plant (eq. (1)): :class:`PlantEnv`, ``esorl/Plant-v0``.
 
 Observation: any of the output y = x_1 (``"y"``, what the ESO-based controller needs), the full
 state x (``"x"``), the zero-dynamics state z (``"z"``) and the episode time t (``"t"``), joined in
@@ -9,7 +9,7 @@ by default (what Gymnasium's and most RL libraries' defaults expect; the plant i
 float64 whatever the dtype, and ``dtype=np.float64`` gives float64 observations).
 
 Reward: ``-∫ (Q(x) + R u²) dt`` over the step (≈ -(Q(x) + R u²) dt; the paper's running cost,
-eq. 24, with the applied u). Between actions the plant is integrated by diffrax (Tsit5, adaptive)
+eq. (24), with the applied u). Between actions the plant is integrated by diffrax (Tsit5, adaptive)
 with u held over ``dt``; the disturbance ω(t) follows the episode time. ``reset(seed=...)`` draws
 x(0) uniformly from ``x0_box`` (or uses ``x0``).
 
@@ -22,7 +22,7 @@ penalty an episode that diverges early collects less negative reward than one th
 
 ``u_max`` from an experiment (:meth:`PlantEnv.from_toml`) is twice the largest |u| over a grid
 of X of the control that cancels the nominal drift and applies the LQR of the linearised nominal
-model (CARE): u = (-f0(x) - K x)/g0(x) (eq. 2, 26).
+model (CARE): u = (-f0(x) - K x)/g0(x) (eq. (2), (26)).
 
 Registered with Gymnasium as ``"esorl/Plant-v0"`` when :mod:`esorl.gym` is imported:
 ``gymnasium.make("esorl/Plant-v0", experiment="examples/example1.toml", dt=0.05)``, or without
@@ -64,7 +64,7 @@ class PlantEnv(gym.Env):
     Parameters
     ----------
     plant : Plant
-        The true plant (eq. 1).
+        The true plant (eq. (1)).
     cost : Cost
         Q(x), R of the reward.
     dt : float

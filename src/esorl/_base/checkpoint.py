@@ -9,7 +9,7 @@ so a crash never leaves a half-written checkpoint behind. Anything that does not
 — a truncated or edited file, a wrong digest, another format, a different control law — raises
 :class:`~esorl.CheckpointError`. A file whose digest is valid is still checked for what no
 legitimate run writes (:func:`check_controller_state`: a non-finite weight or state, ‖Γ‖ above ς1
-of eq. 16, a wrong shape).
+of eq. (16), a wrong shape).
 """
 
 from __future__ import annotations
@@ -175,7 +175,7 @@ def check_controller_state(
         if norm > limit:
             raise CheckpointError(
                 f"checkpoint '{path}': ‖Γ‖ = {norm:.6g} > ς1 = {float(gamma_bound):.6g} "
-                "(eq. 16 freezes Γ at ‖Γ‖ = ς1, so no run stores a larger one)"
+                "(eq. (16) freezes Γ at ‖Γ‖ = ς1, so no run stores a larger one)"
             )
 
 

@@ -471,7 +471,7 @@ def _to_jax(exprs: tuple[sp.Expr, ...], symbols: tuple[str, ...]) -> Callable[..
 def _vector_function(
     fns: tuple[Callable[..., Any], ...], entries: tuple[dict[str, Any], ...] | None
 ) -> Callable[..., jnp.ndarray]:
-    """The vector function of :func:`to_jax` over the scalar functions ``fns`` (eq. 1's f, g,
+    """The vector function of :func:`to_jax` over the scalar functions ``fns`` (eq. (1)'s f, g,
     the basis φ, ...); ``entries``: their :func:`portable_function` records (``None``: not
     portable), kept as ``fn.portable`` for the expression cache."""
 

@@ -72,7 +72,7 @@ class Rule:
 _POS = Rule(low=0.0)
 _NONNEG = Rule(low=0.0, low_open=False)
 _BOUND = Rule(low=0.0, allow_inf=True)
-#: The saturation bounds M_f, M_g, M_i (Remark 1, eq. 28) esorl accepts: M s(v/M) divides by M,
+#: The saturation bounds M_f, M_g, M_i (Remark 1, eq. (28)) esorl accepts: M s(v/M) divides by M,
 #: and a bound beyond [MIN_SAT_BOUND, MAX_SAT_BOUND] changes the numbers (v/M underflows to 0, or
 #: overflows, in float64 with denormals flushed: Mf = 1e308 zeroes f0, M = 1e308 the observer's
 #: outputs). inf means no bound.
@@ -110,7 +110,7 @@ MAX_SWEEP = 1_000_000
 #: conditions of eq. (47) stay representable in float64 (the paper: 0.1 to 2000).
 MIN_GAIN, MAX_GAIN = 1e-6, 1e6
 MAX_GAMMA = 1e9
-#: R of the cost x'Qx + R u² lies in [R_MIN, R_MAX] (its inverse enters eq. 26 and the CARE).
+#: R of the cost x'Qx + R u² lies in [R_MIN, R_MAX] (its inverse enters eq. (26) and the CARE).
 R_MIN, R_MAX = 1e-6, 1e6
 #: Seeds are whole numbers in [0, MAX_SEED].
 MAX_SEED = 2**32 - 1

@@ -17,7 +17,7 @@ it. A vmapped solve (``esorl._loops.simulate.solve(..., batched=True)``) traces 
 5 functions on (``esorl._core.learning.GRID_DOTS_FROM_L``: Example 2, l = 6, 126 → 45 ms per
 run).
 
-The quadratic form xᵀAx (ρ = 1 + γ μᵀΓμ of eq. 15-17 at every data point) is the one product
+The quadratic form xᵀAx (ρ = 1 + γ μᵀΓμ of eq. (15)-(17) at every data point) is the one product
 whose multiply-and-sum has an l×l intermediate per point: under ``vmap`` over N points, N×l×l.
 XLA fuses it into the reduction up to l = 28, but at l = 36 (n = 8, quadratic basis) it writes
 the N×l×l array out (N = 10⁴: 107 MB of temporaries, 71 ms per right-hand side at load 4). From

@@ -349,8 +349,8 @@ def check(
         help="Also fit the polynomial families of degrees [2], [2, 4], [2, 4, 6].",
     ),
 ) -> None:
-    """Report, before the run, whether the learning can work: A3 (eq. 29), A4 (eq. 30), the ESO
-    bounds, the gain conditions of eq. 47, the initial policy's admissibility, the learning rates
+    """Report, before the run, whether the learning can work: A3 (eq. (29)), A4 (eq. (30)), the ESO
+    bounds, the gain conditions of eq. (47), the initial policy's admissibility, the learning rates
     and (linear nominal model, quadratic basis) the other equilibria of the learning, and whether
     the basis fits V* (the HJB residual policy iteration reaches on validation points; with
     --basis-scan, for each polynomial family too).

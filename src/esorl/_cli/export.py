@@ -34,7 +34,7 @@ def register(app: typer.Typer) -> None:
             False, "--build", help="Also compile libesorl_ctrl.so in OUT with the C compiler."
         ),
     ) -> None:
-        """Write the sampled controller of FILE (discrete ESO with its saturations, eq. 27, the
+        """Write the sampled controller of FILE (discrete ESO with its saturations, eq. (27), the
         policy and the learning law) as C99 source and header to OUT, with a ctypes loader.
 
         The code allocates nothing, needs only libm and keeps its state in one struct:

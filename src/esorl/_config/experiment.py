@@ -124,9 +124,9 @@ class Experiment:
     Attributes
     ----------
     plant : Plant
-        The true plant (eq. 1).
+        The true plant (eq. (1)).
     controller : ControlLaw
-        ESO + learning + control law (eq. 26-27).
+        ESO + learning + control law (eq. (26)-(27)).
     x0, z0, state0
         Initial plant state and controller state.
     t_final : float

@@ -18,7 +18,7 @@ What. Two steps, both computed from the basis, the grid and the gains, nothing p
    Θ(0) and Θ*; results are mapped back, Θ_j = Θ̃_j / s_j, so reports are in the original basis.
 2. Scale λ_v2 so that the fastest critic rate of the linearised grid law at Θ(0), Γ = ς1 I, is
    λ_c1/4: the critic is then as fast as the actor's tracking (rate λ_c1) allows while staying
-   four times slower than it (time-scale separation of eq. 17). λ_v2 is never lowered.
+   four times slower than it (time-scale separation of eq. (17)). λ_v2 is never lowered.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The critic/actor basis φ(x) (eq. 25-26), its polynomial families, and the data points x^i of
+"""The critic/actor basis φ(x) (eq. (25)-(26)), its polynomial families, and the data points x^i of
 eq. (49) (Remark 8)."""
 
 from __future__ import annotations

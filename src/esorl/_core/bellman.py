@@ -1,8 +1,8 @@
 """What every learning law of Section III-A shares: the data points, the Bellman error.
 
 :class:`LearningData` holds the nominal model, the cost, the basis, the data points x^i of eq. (49)
-and the gains, and computes at any point the regressor μ, the Bellman error δ (eq. 7, 49), the
-normalisation ρ, the actor's û0 (eq. 26), the Γ law of eq. (16) and the A4 monitor (eq. 30). The
+and the gains, and computes at any point the regressor μ, the Bellman error δ (eq. (7), (49)), the
+normalisation ρ, the actor's û0 (eq. (26)), the Γ law of eq. (16) and the A4 monitor (eq. (30)). The
 learning laws themselves (:mod:`esorl._core.law_paper`, :mod:`esorl._core.law_pi`) are built on
 it; :class:`esorl.Learner` (:mod:`esorl._core.learning`) is this record with a law.
 """
@@ -69,10 +69,10 @@ class PointTerms(NamedTuple):
     """Quantities of the learning laws at one point x (trajectory point x̄ or grid point x^i)."""
 
     mu: Array  # μ = φ_x(x) [A x + B (f0 + g0 û0)]
-    delta: Array  # Bellman error δ (eq. 7)
+    delta: Array  # Bellman error δ (eq. (7))
     rho: Array  # ρ = 1 + γ μᵀ Γ μ
     g_theta: Array  # Gᵀ Θ_c with G = φ_x B g0 R⁻¹ g0 Bᵀ φ_xᵀ
-    u0: Array  # û0(x, Θ_c) (eq. 26)
+    u0: Array  # û0(x, Θ_c) (eq. (26))
 
 
 class PointData(NamedTuple):
@@ -229,7 +229,7 @@ class LearningData(eqx.Module):
 
     # --- eq. (26) and the pieces of eq. (7) --------------------------------------------------
     def policy(self, x: Array, theta_c: Array) -> Array:
-        """Actor û0(x, Θ_c) = -½ R⁻¹ g0(x) Bᵀ φ_xᵀ(x) Θ_c (eq. 26)."""
+        """Actor û0(x, Θ_c) = -½ R⁻¹ g0(x) Bᵀ φ_xᵀ(x) Θ_c (eq. (26))."""
         b = self.basis.jacobian(x)[:, -1]
         return -0.5 / self.cost.R * self.nominal.g0(x) * self.products.dot(b, theta_c)
 
@@ -244,7 +244,7 @@ class LearningData(eqx.Module):
         )
 
     def terms_at(self, d: PointData, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
-        """μ, δ, ρ, Gᵀ Θ_c and û0 from a point's :class:`PointData` (eq. 7, 15-17, 26)."""
+        """μ, δ, ρ, Gᵀ Θ_c and û0 from a point's :class:`PointData` (eq. (7), (15)-(17), (26))."""
         s = self.products.dot(d.b, theta_c)
         u0 = -0.5 / self.cost.R * d.g0 * s
         mu = d.a + (d.g0 * u0) * d.b
@@ -254,7 +254,7 @@ class LearningData(eqx.Module):
         return PointTerms(mu, delta, rho, g_theta, u0)
 
     def terms(self, x: Array, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
-        """μ, δ, ρ, Gᵀ Θ_c and û0 at one point (eq. 7, 15-17)."""
+        """μ, δ, ρ, Gᵀ Θ_c and û0 at one point (eq. (7), (15)-(17))."""
         return self.terms_at(self.point_data(x), theta_v, theta_c, Gamma)
 
     def grid_data(self) -> PointData:

@@ -1,4 +1,5 @@
-"""The ESO-based RL control law: ESO (eq. eso, 28) + learning (eq. 15-17) + control law (eq. 27).
+"""The ESO-based RL control law: ESO (eq. (eso), (28)) + learning (eq. (15)-(17)) + control
+law (eq. (27)).
 
 The controller is one component with its own state, :class:`ControllerState`. Its pure functional
 core (:meth:`ControlLaw.control` and :meth:`ControlLaw.derivative`) serves both the continuous-time
@@ -22,7 +23,7 @@ from esorl._core.observer import ESO
 from esorl._core.plant import Cost, NominalModel
 
 #: The discount state of the paper's law: none (a zero-size array, so that the flat state vector
-#: of eq. 15-17 is the paper's x̂, Θ_v, Θ_c, Γ exactly).
+#: of eq. (15)-(17) is the paper's x̂, Θ_v, Θ_c, Γ exactly).
 NO_DISCOUNT = np.zeros(0)
 
 
@@ -55,7 +56,7 @@ class ControlLaw(eqx.Module):
     gains : LearningGains
         Adaptation gains.
     law, pi_rate : str or AbstractLaw, float
-        The learning law (``"pi"``, the default: policy iteration; ``"paper"``: eq. 15-17; or a
+        The learning law (``"pi"``, the default: policy iteration; ``"paper"``: eq. (15)-(17); or a
         law object) and the rate k of the former's actor (see :class:`~esorl.Learner`).
     """
 
@@ -129,15 +130,15 @@ class ControlLaw(eqx.Module):
         return s._replace(alpha=jnp.reshape(a, (lr.law.extra_size,)))
 
     def xbar(self, state: ControllerState) -> Array:
-        """Saturated ESO output x̄ (eq. 28), n+1 components."""
+        """Saturated ESO output x̄ (eq. (28)), n+1 components."""
         return self.eso.output(state.xhat)
 
     def policy(self, state: ControllerState) -> Array:
-        """Nominal optimal-control estimate û0(x̄, Θ_c) (eq. 26)."""
+        """Nominal optimal-control estimate û0(x̄, Θ_c) (eq. (26))."""
         return self.learner.policy(self.xbar(state)[:-1], state.theta_c)
 
     def control(self, state: ControllerState) -> Array:
-        """Control u = û0(x̄, Θ_c) - x̄_{n+1}/g0(x̄) (eq. 27)."""
+        """Control u = û0(x̄, Θ_c) - x̄_{n+1}/g0(x̄) (eq. (27))."""
         xb = self.xbar(state)
         x = xb[:-1]
         return self.learner.policy(x, state.theta_c) - xb[-1] / self.nominal.g0(x)
@@ -151,7 +152,7 @@ class ControlLaw(eqx.Module):
     ) -> ControllerState:
         """Time derivative of the controller state given the output y and the applied u.
 
-        The ESO (eq. ``eso``) is driven by y and u; the learning laws (15)-(17) by x̄.
+        The ESO (eq. (eso)) is driven by y and u; the learning laws (15)-(17) by x̄.
         ``gamma_active`` is the indicator of eq. (16) (``None``: evaluated from Γ).
         """
         nom = self.nominal

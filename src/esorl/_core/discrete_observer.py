@@ -1,6 +1,6 @@
 """The discrete-time ESO of the sampled loop: exact zero-order-hold discretisation, current form.
 
-The ESO of :mod:`esorl._core.observer` (eq. ``eso``) is ``dx̂/dt = A x̂ + b (f0 + g0 u) + L_ε (y -
+The ESO of :mod:`esorl._core.observer` (eq. (eso)) is ``dx̂/dt = A x̂ + b (f0 + g0 u) + L_ε (y -
 x̂_1)`` with A the chain of integrators (ones on the superdiagonal), b = e_n and L_ε,i = l_i/ε^i;
 its error dynamics have the eigenvalues λ_i/ε of E/ε (E = :func:`~esorl._core.observer.
 observer_matrix`). Sampled at h with y_k = y(t_k) and u held over each sample, the discrete observer

@@ -10,7 +10,7 @@ says
 - the derivative of Θv, Γ, Θc (:meth:`derivative`) and of its own state
   (:meth:`extra_derivative`) at the ESO output x̄;
 - what ``esorl check`` reports about its start (:meth:`start_report`; ``None``: the linearised
-  rates and equilibria of eq. 15-17, which ``esorl._experiments.diagnostics`` computes).
+  rates and equilibria of eq. (15)-(17), which ``esorl._experiments.diagnostics`` computes).
 
 The TOML key ``[learning] law = "…"`` names the class (:data:`esorl._core.learning.LAWS`); a
 third law is a new module with a class like :class:`~esorl._core.law_paper.PaperLaw`.
@@ -60,7 +60,7 @@ class AbstractLaw(eqx.Module):
         extra: Array | None,
     ) -> tuple[Array, Array, Array]:
         """``(dΘ_v/dt, dΓ/dt, dΘ_c/dt)`` at the ESO output x̄ (``gamma_active``: the indicator
-        of eq. 16, ``None``: evaluated from Γ; ``extra``: the law's own state, ``None``: chosen
+        of eq. (16), ``None``: evaluated from Γ; ``extra``: the law's own state, ``None``: chosen
         by the law from the current weights)."""
 
     def extra_derivative(

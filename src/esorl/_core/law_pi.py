@@ -118,7 +118,7 @@ class PiLaw(AbstractLaw):
         """Θ_v*: the policy evaluation of the actor Θ_c by least squares (law ``"pi"``).
 
         With the regressors of eq. (15) at the actor, μ_i = μ(x^i, Θ_c), and the running costs
-        r_i = Q(x^i) + R û0(x^i, Θ_c)² (δ_i of eq. 49 at Θ_v = 0), discounted by α:
+        r_i = Q(x^i) + R û0(x^i, Θ_c)² (δ_i of eq. (49) at Θ_v = 0), discounted by α:
         m_i = μ_i - α φ(x^i), Θ_v* minimises the functional whose Γ-gradient eq. (15) follows,
         λ_v1 (Θ_vᵀm_t + r_t)²/ρ + (λ_v2/N) Σ (Θ_vᵀm_i + r_i)²/ρ_i + ε ‖Θ_v - Θ_c‖², i.e.
         Θ_v* = (H + εI)⁻¹ (εΘ_c - h), H = λ_v1 m_t m_tᵀ/ρ + (λ_v2/N) Σ m_i m_iᵀ/ρ_i,
@@ -222,7 +222,7 @@ class PiLaw(AbstractLaw):
         """dα/dt = -κ s α of the law ``"pi"`` (κ = :attr:`discount_rate`, s = :meth:`gate`):
         the discount only decreases, and only while the actor's V̂_c is a discounted Lyapunov
         function of its policy at the current α (a homotopy from the discounted problem to the
-        paper's undiscounted one, eq. 24)."""
+        paper's undiscounted one, eq. (24))."""
         a = jnp.reshape(extra, ())
         d = -self.discount_rate * self.gate(lr, theta_c, Gamma, a) * a
         return jnp.reshape(d, jnp.shape(extra))

@@ -3,7 +3,7 @@ the learning laws (:class:`~esorl._core.bellman.LearningData`: Bellman errors δ
 δ_i of eq. (49), the Γ law of eq. (16), the A4 monitor of eq. (30)) with one learning law.
 
 The laws are classes behind :class:`~esorl._core.law.AbstractLaw`: :class:`PaperLaw` (the
-critic and actor laws of eq. 15-17) and :class:`PiLaw` (policy iteration in continuous time,
+critic and actor laws of eq. (15)-(17)) and :class:`PiLaw` (policy iteration in continuous time,
 docs/learning.md). :data:`LAWS` maps the TOML's ``[learning] law = "…"`` to the class.
 """
 

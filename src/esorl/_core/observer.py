@@ -1,4 +1,4 @@
-"""The extended state observer (ESO) of order n+1 (eq. ``eso``) and its output saturation (28)."""
+"""The extended state observer (ESO) of order n+1 (eq. (eso)) and its output saturation (28)."""
 
 from __future__ import annotations
 
@@ -45,8 +45,8 @@ class ESO(eqx.Module):
 
     ``dx̂_i/dt = x̂_{i+1} + (l_i/ε^i)(y - x̂_1)`` for i < n,
     ``dx̂_n/dt = x̂_{n+1} + (l_n/ε^n)(y - x̂_1) + f0(x̂) + g0(x̂) u``,
-    ``dx̂_{n+1}/dt = (l_{n+1}/ε^{n+1})(y - x̂_1)`` (eq. ``eso``), and the outputs
-    ``x̄_i = M_i s(x̂_i / M_i)`` (eq. 28).
+    ``dx̂_{n+1}/dt = (l_{n+1}/ε^{n+1})(y - x̂_1)`` (eq. (eso)), and the outputs
+    ``x̄_i = M_i s(x̂_i / M_i)`` (eq. (28)).
 
     Parameters
     ----------
@@ -56,7 +56,7 @@ class ESO(eqx.Module):
     eps : float
         ε in (0, 1).
     M : sequence of float, optional
-        n+1 saturation bounds M_i (eq. 52-53); ``None`` (or ``inf`` entries) for none.
+        n+1 saturation bounds M_i (eq. (52)-(53)); ``None`` (or ``inf`` entries) for none.
     sat_eps : float, optional
         Width of the smooth saturation s(ν); defaults to ``eps`` as in the paper.
     poles : sequence of float, optional
@@ -133,7 +133,7 @@ class ESO(eqx.Module):
         return int(self.L.shape[0])
 
     def output(self, xhat: Array) -> Array:
-        """Saturated estimate x̄ = M s(x̂/M) (eq. 28), all n+1 components."""
+        """Saturated estimate x̄ = M s(x̂/M) (eq. (28)), all n+1 components."""
         return saturate(xhat, self.M, self.sat_eps)
 
     def derivative(self, xhat: Array, y: Array, f0: Array, g0: Array, u: Array) -> Array:

@@ -1,7 +1,7 @@
 """What the ESO theory allows the innovation y - x̂_1 to be, for given ε, L and M_{n+1}.
 
 The derivation is in ``docs/observer-health.md``. In short: with e = x - x̂ (x_{n+1} the total
-uncertainty of eq. 8) the ESO error is linear,
+uncertainty of eq. (8)) the ESO error is linear,
 
     ė_i = e_{i+1} - (l_i/ε^i) e_1  (i <= n),   ė_{n+1} = ẋ_{n+1} - (l_{n+1}/ε^{n+1}) e_1,
 
@@ -12,7 +12,7 @@ transient
 
     |y(t) - x̂_1(t)| <= ε^n ‖f‖_1 sup_t |x_{n+1}| <= ε^n ‖f‖_1 M_{n+1},
 
-M_{n+1} the bound of the total uncertainty (eq. 28, checked against sup_X |Δf + Δg u| by
+M_{n+1} the bound of the total uncertainty (eq. (28), checked against sup_X |Δf + Δg u| by
 ``esorl check``). A measurement error w (noise, or the sampled loop's held y) reaches the
 innovation through the sensitivity σ^{n+1}/p(σ): at most ‖s‖_1 sup|w| more. For L = [3, 3, 1]
 (all poles at -1) f(τ) = (τ - τ²/2) e^{-τ} and ‖f‖_1 = 4 e^{-2} = 0.541 (:func:`response_l1`).

@@ -1,4 +1,5 @@
-"""The plant in normal form (eq. 1), its nominal model (eq. 2, Remark 1) and the cost (eq. 24).
+"""The plant in normal form (eq. (1)), its nominal model (eq. (2), Remark 1) and the cost
+(eq. (24)).
 
 All functions are pure JAX functions of single (unbatched) vectors.
 """
@@ -245,5 +246,5 @@ class Cost(eqx.Module):
         return jnp.asarray(self.Q_fn(x), dtype=jnp.float64).reshape(())
 
     def r(self, x: Array, u0: Array) -> Array:
-        """``Q(x) + u0ᵀ R u0`` (eq. 24)."""
+        """``Q(x) + u0ᵀ R u0`` (eq. (24))."""
         return self.Q(x) + self.R * u0 * u0

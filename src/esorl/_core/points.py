@@ -2,7 +2,7 @@
 
 The grid of Remark 8 (:func:`esorl._core.basis.grid`) has aⁿ points, and every step of the
 learning laws (15)-(17) evaluates the Bellman error δ_i of eq. (49) on all of them: 3⁶ = 729 points
-for n = 6, 3⁸ = 6561 for n = 8. What the laws need from the points is A4 (eq. 30): the regressors
+for n = 6, 3⁸ = 6561 for n = 8. What the laws need from the points is A4 (eq. (30)): the regressors
 μ_i must span R^l, which takes N >= l points in general position, not a full tensor grid. This
 module builds point sets of a size chosen independently of n:
 
@@ -221,15 +221,15 @@ class RandomPoints:
 class HistoryStack:
     """Concurrent learning with a recorded history stack instead of the grid (Remark 6, Fig. 2a).
 
-    Every ``record`` = T_r seconds the ESO output x̄ (eq. 28, its first n components) is offered
-    to a stack of N slots; the Bellman error is extrapolated with the nominal model (eq. 49) at
+    Every ``record`` = T_r seconds the ESO output x̄ (eq. (28), its first n components) is offered
+    to a stack of N slots; the Bellman error is extrapolated with the nominal model (eq. (49)) at
     the stored states, exactly as at the grid points. While the stack is not full the state is
     appended and the sums of eq. (15)-(17) run over the stored points only (each weighed 1/p for
     p stored points, :attr:`esorl.Learner.weights`). Once full, ``rule``:
 
     * ``"svd"`` (Chowdhary and Johnson's singular-value-maximising rule): the new state replaces
       the stored one whose replacement gives the largest λmin(Σ μ_i μ_iᵀ/ρ_i) (the A4 matrix of
-      eq. 30 at the current Θ_c, Γ: the squared smallest singular value of the stack's
+      eq. (30) at the current Θ_c, Γ: the squared smallest singular value of the stack's
       regressors μ_i/√ρ_i), and only if that exceeds the stack's current value;
     * ``"fifo"``: the new state replaces the oldest.
     """

@@ -1,7 +1,7 @@
 """Why the learning is slow: the linearised learning laws (15)-(17) with the state held.
 
 In simulation of experience (Section III-A) the critic and the actor learn from the Bellman errors
-δ_i extrapolated to the data points x^i (eq. 49). With the state x̄ and the gain Γ held, eq. (15)
+δ_i extrapolated to the data points x^i (eq. (49)). With the state x̄ and the gain Γ held, eq. (15)
 and (17) are an autonomous ODE in the weights w = (Θ_v, Θ_c):
 
     ẇ = F(w),   F = (dΘ_v/dt, dΘ_c/dt) of :meth:`esorl.Learner.derivative`.
@@ -12,7 +12,7 @@ an error shrinks no faster than exp(-rate · t), so reaching 1 % takes about ln(
 
 For the critic block alone (Θ_c held), ∂(dΘ_v/dt)/∂Θ_v = -(λ_v2/N) Γ Σ μ_i μ_iᵀ/ρ_i, so with
 Γ = ς1 I its slowest rate is exactly λ_v2 ς1 · A4, where A4 = (1/N) λmin(Σ μ_i μ_iᵀ/ρ_i) is the
-quantity of assumption A4 (eq. 30). A4 > 0 says the weights are identifiable; A4 · λ_v2 ς1 says
+quantity of assumption A4 (eq. (30)). A4 > 0 says the weights are identifiable; A4 · λ_v2 ς1 says
 how fast.
 """
 
@@ -43,7 +43,7 @@ class Rates:
     critic_slowest, critic_fastest : float
         The same for the critic block ∂(dΘ_v/dt)/∂Θ_v alone (Θ_c held).
     a4 : float
-        (1/N) λmin(Σ μ_i μ_iᵀ/ρ_i) at the linearisation point (eq. 30).
+        (1/N) λmin(Σ μ_i μ_iᵀ/ρ_i) at the linearisation point (eq. (30)).
     estimate : float
         λ_v2 ‖Γ‖ · A4, the critic's slowest rate if Γ = ‖Γ‖ I.
     time_constant : float
@@ -130,7 +130,7 @@ def rates(
         Linearisation point (``theta_c`` defaults to ``theta_v``, e.g. both at Θ*).
     Gamma : array or float, optional
         The held gain; a scalar means Γ = Gamma·I; default ς1 I (Γ frozen at its bound, which
-        eq. 16 with the paper's β reaches within a fraction of a second).
+        eq. (16) with the paper's β reaches within a fraction of a second).
     xbar : array, optional
         Include the trajectory terms at this held x̄ (default: grid terms only).
     """

@@ -33,7 +33,7 @@ def s(nu: ArrayLike, eps: ArrayLike) -> Array:
 
 
 def saturate(v: ArrayLike, bound: ArrayLike, eps: ArrayLike) -> Array:
-    """Smoothly saturate ``v`` at ``bound``: ``M s(v/M)`` (eq. 28, Remark 1).
+    """Smoothly saturate ``v`` at ``bound``: ``M s(v/M)`` (eq. (28), Remark 1).
 
     Components whose bound is ``inf`` pass through unchanged.
     """

@@ -5,7 +5,7 @@ Example 1), but where it is not, the learning has to find a stabilising policy o
 with a linear nominal model and a quadratic basis it can settle on a spurious Riccati solution
 instead (:mod:`esorl._experiments.riccati`). This module solves
 
-    ẋ = A x + B (f0(x) + g0(x) û0(x, Θc))          (eq. 23 with eq. 26; no ESO, no learning)
+    ẋ = A x + B (f0(x) + g0(x) û0(x, Θc))          (eq. (23) with eq. (26); no ESO, no learning)
 
 from every data point x^i (a seeded subsample when there are many), all at once with
 ``jax.vmap`` and diffrax (Tsit5, adaptive), and sorts the end states: at the origin, escaped (left

@@ -6,14 +6,14 @@ run say):
 
 - :func:`disturbance_check`: A1, ω and ω̇ bounded: sampled over [0, 2 t_final], finite, and not
   growing (max |ω| over the second half at most :data:`W_GROWTH` times that over the first);
-- :func:`zero_dynamics_checks`: ż = f_z(x, z, ω, t) (eq. 1, A2: the zero dynamics are
+- :func:`zero_dynamics_checks`: ż = f_z(x, z, ω, t) (eq. (1), A2: the zero dynamics are
   bounded-input bounded-state with input (x, ω)): the linearisation ∂f_z/∂z at x = 0, z = 0,
   w = ω(0) is Hurwitz (FAIL when an eigenvalue has a positive real part, WARN when the largest
   real part is 0: the linearisation does not decide), and a sampled test: from z(0), with x held
   at each of a grid of points of X and w = ω(t), z stays bounded over the horizon (FAIL when ‖z‖
   grows beyond :data:`Z_GROWTH` max(1, ‖z(0)‖) or is not finite);
 - :func:`total_uncertainty_check`: M_{n+1} against the total uncertainty x_{n+1} = Δf + Δg u
-  (eq. 8) over X × Z × [0, t_final] with u = û0 - x_{n+1}/g0 (eq. 27 once x̄_{n+1} = x_{n+1}:
+  (eq. (8)) over X × Z × [0, t_final] with u = û0 - x_{n+1}/g0 (eq. (27) once x̄_{n+1} = x_{n+1}:
   x_{n+1} = (Δf + Δg û0) g0/g), for the initial policy Θc(0) and the learned one (Θ* when the
   file gives [reference]): FAIL when it exceeds M_{n+1} at x(0), WARN when somewhere in X;
 - :func:`initial_state_checks`: x(0) inside X, x̂(0) finite and inside the output bounds M_i;
@@ -215,7 +215,7 @@ def total_uncertainty_check(exp: Experiment) -> list[Check]:
                 False,
                 (
                     "above M_{n+1} already at x(0): x̄_{n+1} = M_{n+1} s(x̂_{n+1}/M_{n+1}) cannot "
-                    "cancel it (eq. 27, 28)"
+                    "cancel it (eq. (27), (28))"
                 ),
             )
         elif not sup <= M:
@@ -224,13 +224,13 @@ def total_uncertainty_check(exp: Experiment) -> list[Check]:
                 False,
                 (
                     f"above M_{{n+1}} at x = {_vec(at)} in X: x̄_{{n+1}} saturates there and the "
-                    "cancellation of eq. 27 is partial (Remark 8 asks M_{n+1} >= sup |x_{n+1}|)"
+                    "cancellation of eq. (27) is partial (Remark 8 asks M_{n+1} >= sup |x_{n+1}|)"
                 ),
             )
         else:
             level, ok, note = "pass", True, ""
         out.append(Check(
-            f"M_{{n+1}} >= sup |x_{{n+1}}| over X, policy {label} (eq. 8, 28)",
+            f"M_{{n+1}} >= sup |x_{{n+1}}| over X, policy {label} (eq. (8), (28))",
             f"sup |Δf + Δg u| = {sup:.4g} (at x(0): {at0:.4g}), M_{{n+1}} = {M:g}",
             "M_{n+1} >= sup |x_{n+1}|", ok, note, level,
         ))  # fmt: skip
@@ -252,7 +252,7 @@ def initial_state_checks(exp: Experiment) -> list[Check]:
         Check("x(0) inside X", f"x(0) = {_vec(x0)}, X = {box.tolist()}", "x(0) in X", inside,
               "" if inside else "the run starts outside the set the learning and the "
               "assumptions are stated on"),
-        Check("x̂(0) finite and inside the output bounds M_i (eq. 28)",
+        Check("x̂(0) finite and inside the output bounds M_i (eq. (28))",
               f"x̂(0) = {_vec(xh)}, M = {_vec(M)}", "|x̂_i(0)| <= M_i", within,
               "" if finite else f"not finite or beyond divergence_bound = {bound:g}: the run "
               "stops at t = 0",

@@ -1,8 +1,8 @@
-"""Checks before simulating: A3 (eq. 29), A4 (eq. 30), E Hurwitz, the Remark 8 bounds, the gain
+"""Checks before simulating: A3 (eq. (29)), A4 (eq. (30)), E Hurwitz, the Remark 8 bounds, the gain
 conditions of eq. (47), the admissibility of the initial policy and the reference's validity.
 
 The pieces live in their own modules (:mod:`~esorl._experiments.gain_ratio` A3,
-:mod:`~esorl._experiments.gain_conditions` eq. 47, :mod:`~esorl._experiments.admissibility`);
+:mod:`~esorl._experiments.gain_conditions` eq. (47), :mod:`~esorl._experiments.admissibility`);
 the learning rates and the other equilibria are in :mod:`esorl._experiments.diagnostics`.
 """
 
@@ -85,7 +85,7 @@ def check_experiment(exp: Experiment) -> list[Check]:
     kg, info = control_gain_ratio(exp)
     out.append(
         Check(
-            "A3: k_g (eq. 29)",
+            "A3: k_g (eq. (29))",
             f"{kg:.4g}",
             "< 1",
             kg < 1,
@@ -104,7 +104,7 @@ def check_experiment(exp: Experiment) -> list[Check]:
     if isinstance(sched, HistoryStack):  # no points before the run: the stack fills along it
         out.append(
             Check(
-                "A4 of the history stack (eq. 30)",
+                "A4 of the history stack (eq. (30))",
                 "not known before the run",
                 "> 0 once the stack holds states that excite the basis",
                 True,
@@ -117,7 +117,7 @@ def check_experiment(exp: Experiment) -> list[Check]:
     else:
         out.append(
             Check(
-                "A4 at Θc(0), Γ(0) (eq. 30)"
+                "A4 at Θc(0), Γ(0) (eq. (30))"
                 + (", first draw" if isinstance(sched, RandomPoints) else ""),
                 f"{a4:.4g}",
                 "> 0 (not zero to rounding)",
@@ -131,7 +131,7 @@ def check_experiment(exp: Experiment) -> list[Check]:
         )
         out.append(
             Check(
-                "A4 at Θc(0), Γ(0) over the redrawn points (eq. 30)",
+                "A4 at Θc(0), Γ(0) over the redrawn points (eq. (30))",
                 f"smallest {low:.4g} (draw {k_low}, t = {k_low * sched.redraw:g} s); first "
                 f"{first:.4g}",
                 "> 0 for every draw in the horizon",
@@ -180,11 +180,11 @@ def check_experiment(exp: Experiment) -> list[Check]:
     edge = not ok52 and bool(np.all(M[:-1] >= sup_x))
     out.append(
         Check(
-            "M_i > sup_X |x_i| (eq. 52)",
+            "M_i > sup_X |x_i| (eq. (52))",
             f"M = {M[:-1].tolist()}, sup|x| = {sup_x.tolist()}",
             "M_i > sup|x_i|",
             ok52,
-            "M_i = sup_X |x_i|: the output saturation (eq. 28) acts at the edge of X only"
+            "M_i = sup_X |x_i|: the output saturation (eq. (28)) acts at the edge of X only"
             if edge
             else "",
             "warn" if edge else None,

@@ -87,7 +87,7 @@ def rate_checks(exp: Experiment) -> list[Check]:
             )
         out.append(
             Check(
-                f"learning rate at {label} (linearised eq. 15-17, Γ = ς1 I)",
+                f"learning rate at {label} (linearised eq. (15)-(17), Γ = ς1 I)",
                 f"slowest {r['slowest']:.3g}/s, fastest {r['fastest']:.3g}/s",
                 f"1 % within t_final = {exp.t_final:g} s",
                 bool(ok),
@@ -109,12 +109,12 @@ def learning_checks(exp: Experiment) -> list[Check]:
     if isinstance(sched, HistoryStack):
         return [
             Check(
-                "learning rates and equilibria (linearised eq. 15-17)",
+                "learning rates and equilibria (linearised eq. (15)-(17))",
                 "not known before the run",
                 "the history stack's states excite the basis",
                 True,
                 f"the stack starts empty and records x̄ every T_r = {sched.record:g} s into "
-                f"{sched.points} slots: the grid terms of eq. 15-17 that the rates and the "
+                f"{sched.points} slots: the grid terms of eq. (15)-(17) that the rates and the "
                 "equilibria are computed from exist only along the run (its a4 series)",
                 level="info",
             )

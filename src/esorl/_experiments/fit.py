@@ -2,10 +2,10 @@
 
 The law ``"pi"`` without the loop: on the data points x^i of eq. (49), with x̄ held at 0, the
 critic of :class:`~esorl._core.law_pi.PiLaw` (the least-squares policy evaluation) is applied as a
-full step, Θ ← Θv*(Θ, α) (the Newton-Kleinman step of the HJB of eq. 24), the discount α falling
+full step, Θ ← Θv*(Θ, α) (the Newton-Kleinman step of the HJB of eq. (24)), the discount α falling
 as the law's gate allows, from the LQR start (the CARE value of the nominal model linearised at
 0, projected on the basis: :func:`~esorl._core.reference.lqr_weights`). Where the iteration ends,
-the HJB residual δ(x, Θ, Θ) (eq. 7 at Θv = Θc = Θ) is measured on a validation set that is not
+the HJB residual δ(x, Θ, Θ) (eq. (7) at Θv = Θc = Θ) is measured on a validation set that is not
 the data points: a scrambled Sobol set in X of at least 4·l points, seed :data:`FIT_SEED`,
 relative to the RMS of Q over the same points (:func:`hjb_residual_rel`). With V* in the span of
 the basis the residual is zero to rounding; a basis that cannot represent V* leaves the residual
@@ -81,7 +81,7 @@ def validation_points(box: np.ndarray, size: int, data: np.ndarray | None = None
 
 
 def _rms(lr: LearningData, theta: Array, pts: Array) -> tuple[Array, Array]:
-    """RMS of δ(x, Θ, Θ) (eq. 7: the HJB residual at V̂ = Θᵀφ, û0(·, Θ)) and of Q over ``pts``."""
+    """RMS of δ(x, Θ, Θ) (eq. (7): the HJB residual at V̂ = Θᵀφ, û0(·, Θ)) and of Q over ``pts``."""
     zero = jnp.zeros((lr.size, lr.size))
     d = jax.vmap(lambda x: lr.terms(x, theta, theta, zero).delta)(pts)
     q = jax.vmap(lr.cost.Q)(pts)
@@ -192,7 +192,7 @@ def fit_basis(exp: Experiment, basis: Basis | None = None, label: str = "the fil
     a4, top = float(a4), float(top)
     if not a4 > 1e-9 * max(top, 1e-300):
         why = (
-            f"not identifiable from these {N} data points: A4 (eq. 30) fails in this basis "
+            f"not identifiable from these {N} data points: A4 (eq. (30)) fails in this basis "
             f"(λmin = {a4:.2g}, {a4 / max(top, 1e-300):.1g} of λmax)"
         )
         return Fit(label, l, None, 0, 0, 0.0, None, why)

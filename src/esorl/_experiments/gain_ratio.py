@@ -1,4 +1,4 @@
-"""Assumption A3 (eq. 29): k_g = max |g(x, z, ω) - g0(x)| / min |g0(x̄)| over Ξ and X.
+"""Assumption A3 (eq. (29)): k_g = max |g(x, z, ω) - g0(x)| / min |g0(x̄)| over Ξ and X.
 
 The plant's g may be written through the disturbance w or with an explicit t (``g(x, z, w, t)``).
 Both are the same function of time once w = ω(t) is put in, so the maximum is taken over

@@ -69,7 +69,7 @@ def check_run(
 
 
 def run(exp: Experiment, **overrides: Any) -> SimulationResult:
-    """Simulate the experiment's closed loop (eq. 1 + eq. 27); ``overrides`` may set ``t_final``
+    """Simulate the experiment's closed loop (eq. (1) + eq. (27)); ``overrides`` may set ``t_final``
     or fields of :class:`~esorl.SolverOptions` (checked like the file's: :func:`check_run`)."""
     t_final = overrides.pop("t_final", exp.t_final)
     opts = replace(exp.options, **overrides) if overrides else exp.options

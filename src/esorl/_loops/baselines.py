@@ -7,21 +7,21 @@ Every loop is an :class:`~esorl._loops.interface.AbstractContinuousLoop` with th
 model), and integrates three costs in ``J``: ``[∫ Q(x) + R u² dt, ∫ Q(x) + R u0_eq² dt, ∫ |x|²
 dt]`` where u is the applied control and u0_eq the *equivalent nominal control*
 (:func:`~esorl._loops.plants.equivalent_nominal_control`): the control that would make the
-nominal system (eq. 2) follow the same trajectory. For every controller ``∫_0^T r(x, u0_eq) dt >=
-V*(x(0)) - V*(x(T))`` (V* of the nominal problem, eq. 5), with equality for the oracle, so the
+nominal system (eq. (2)) follow the same trajectory. For every controller ``∫_0^T r(x, u0_eq) dt >=
+V*(x(0)) - V*(x(T))`` (V* of the nominal problem, eq. (5)), with equality for the oracle, so the
 second integral has a provable floor. The monitored ``x_ext`` is the total uncertainty of eq. (8)
 as everywhere in esorl (:func:`~esorl._loops.plants.total_uncertainty`: saturated f0, g0).
 
 Controllers (each reuses the core's blocks; none re-implements a learning law):
 
-* :class:`EsorlLoop` - the paper's method (ESO + actor-critic + eq. 27): the control and controller
-  of :class:`~esorl.ClosedLoop`.
+* :class:`EsorlLoop` - the paper's method (ESO + actor-critic + eq. (27)): the control and
+  controller of :class:`~esorl.ClosedLoop`.
 * :class:`OracleLoop` - the exact optimal policy u0*(x) of the nominal system with the true state
   and the true total uncertainty cancelled exactly: ``u = (f0 + g0 u0* - f)/g`` (unsaturated f0,
-  g0: the nominal system of eq. 2 then follows u0* exactly).
+  g0: the nominal system of eq. (2) then follows u0* exactly).
 * :class:`NoObserverLoop` - the learning laws (15)-(17) and the actor (26) fed with the true
   state x, without compensation: ``u = û0(x, Θc)``.
-* :class:`LqrEsoLoop` - the ESO and compensation of eq. 27 with ``u0 = -K x̄`` (K: CARE of the
+* :class:`LqrEsoLoop` - the ESO and compensation of eq. (27) with ``u0 = -K x̄`` (K: CARE of the
   nominal model linearised at 0).
 * :class:`AdrcLoop` - classic linear ADRC (Gao 2003): linear ESO on a chain of integrators with
   b0 = g0(0), ``u = (-k x̂_{1..n} - x̂_{n+1})/b0``, k placing all poles at -ω_c.
@@ -109,7 +109,7 @@ class BaselineLoop(AbstractContinuousLoop):
         return self.law_derivative(t, self.measurement(s), s.ctrl, u, gamma_active)
 
     def monitors(self, t: Array, s: LoopState, u: Array | None = None) -> dict[str, Array]:
-        """u, the equivalent nominal control u0_eq, x_{n+1} (eq. 8) and the running costs."""
+        """u, the equivalent nominal control u0_eq, x_{n+1} (eq. (8)) and the running costs."""
         u = self.control(t, s) if u is None else u
         nom = self.controller.nominal
         u0 = equivalent_nominal_control(self.plant, nom, t, s.x, s.z, u)
@@ -153,7 +153,7 @@ class BaselineLoop(AbstractContinuousLoop):
 
 
 class EsorlLoop(BaselineLoop):
-    """The paper's controller: ESO (eq. eso, 28), learning (15)-(17), control (27).
+    """The paper's controller: ESO (eq. (eso), (28)), learning (15)-(17), control (27).
 
     The control and the controller's derivative are those of :class:`~esorl.ClosedLoop` on the
     same plant variant; only the costs are the comparison's.
@@ -184,7 +184,7 @@ def no_observer_loop(plant: PlantVariant, controller: ControlLaw) -> NoObserverL
 
 
 class NoObserverLoop(BaselineLoop):
-    """RL without the observer: ``u = û0(x, Θc)`` (eq. 26) and laws (15)-(17) at the true x
+    """RL without the observer: ``u = û0(x, Θc)`` (eq. (26)) and laws (15)-(17) at the true x
     (it measures the plant state x)."""
 
     measures: ClassVar[str] = "x"
@@ -200,7 +200,7 @@ class NoObserverLoop(BaselineLoop):
 
 
 class LqrEsoLoop(BaselineLoop):
-    """LQR + ESO: ``u = -K x̄_{1..n} - x̄_{n+1}/g0(x̄)`` with the paper's nonlinear ESO (eq. 28)."""
+    """LQR + ESO: ``u = -K x̄_{1..n} - x̄_{n+1}/g0(x̄)`` with the paper's nonlinear ESO (eq. (28))."""
 
     K: Array
 
@@ -212,7 +212,7 @@ class LqrEsoLoop(BaselineLoop):
         return -self.K @ xb[:-1] - xb[-1] / law.nominal.g0(xb[:-1])
 
     def observer_model(self, xhat: Array) -> tuple[Array, Array]:
-        """The paper's ESO model term: the saturated f0(x̂), g0(x̂) (eq. ``eso``)."""
+        """The paper's ESO model term: the saturated f0(x̂), g0(x̂) (eq. (eso))."""
         nom = self.controller.nominal
         return nom.f0(xhat[:-1]), nom.g0(xhat[:-1])
 
@@ -225,7 +225,7 @@ class LqrEsoLoop(BaselineLoop):
 class OracleLoop(BaselineLoop):
     """Oracle: u0*(x) of the nominal problem, true state, exact cancellation of x_{n+1}.
 
-    ``mode`` is ``"linear"`` (``u0* = -K x``, CARE), ``"theta"`` (eq. 26 with Θ* and the
+    ``mode`` is ``"linear"`` (``u0* = -K x``, CARE), ``"theta"`` (eq. (26) with Θ* and the
     unsaturated g0) or ``"callable"`` (``fn(x)``). It measures x and z (:attr:`measures` ``"xz"``)
     and knows the plant's f, g and the disturbance ω(t).
     """
@@ -238,7 +238,7 @@ class OracleLoop(BaselineLoop):
     fn: Callable[[Array], Array] | None = eqx.field(static=True, default=None, kw_only=True)
 
     def u0_star(self, x: Array) -> Array:
-        """The nominal optimal policy u0*(x) (eq. 6)."""
+        """The nominal optimal policy u0*(x) (eq. (6))."""
         if self.mode == "linear":
             assert self.K is not None
             return -self.K @ x
@@ -348,7 +348,7 @@ def make_oracle(
 ) -> tuple[OracleLoop, str]:
     """The oracle and a note saying where u0* comes from.
 
-    Order: a given ``u0_star(x)``; CARE when the nominal model is linear (exact); eq. 26 with the
+    Order: a given ``u0_star(x)``; CARE when the nominal model is linear (exact); eq. (26) with the
     reference weights Θ* (the experiment's V*); else CARE of the linearisation (approximate).
     """
     nom, cost = controller.nominal, controller.learner.cost
@@ -363,7 +363,7 @@ def make_oracle(
     if theta_ref is not None:
         th = V.vector("theta_ref", theta_ref, controller.learner.size)
         loop = OracleLoop(plant, controller, mode="theta", theta=jnp.asarray(th), name="oracle")
-        return loop, "eq. 26 with the reference weights Θ* ([reference] theta)"
+        return loop, "eq. (26) with the reference weights Θ* ([reference] theta)"
     loop = OracleLoop(plant, controller, mode="linear", K=jnp.asarray(K[0]), name="oracle")
     return loop, "CARE of the linearised nominal model (APPROXIMATE: nonlinear f0/g0, no Θ*)"
 

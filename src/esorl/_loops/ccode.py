@@ -13,7 +13,7 @@ eq. (15)-(17) or of the law ``"pi"``, the NaN guard) is one generic C file,
   expression it cannot print is an :class:`ExportError` naming it), after common-subexpression
   elimination (:func:`sympy.cse`); φ_x is sympy's exact derivative;
 * the numbers (ESO gains L, ε, bounds M_i, smoothing widths, nominal bounds M_f, M_g, R, the
-  gains of eq. 15-17, k and κ of the law ``"pi"``, the data points x^i and their weights, the
+  gains of eq. (15)-(17), k and κ of the law ``"pi"``, the data points x^i and their weights, the
   actuator limits, the sub-step count, the initial state) are printed as C constants with 17
   significant digits (``repr``: the same doubles);
 * sizes and switches (n, l, N, the law by name, the observer scheme, frozen weights) are

@@ -136,7 +136,7 @@ static void eso_output(const double *xhat, double *xbar) {
   for (int i = 0; i < ESORL_M; ++i) xbar[i] = saturate(xhat[i], K_MBOUND[i], K_SAT_EPS);
 }
 
-/* ---------------------------------------------------------------- learning (eq. 7, 15-17, 26) */
+/* ---------------------------------------------------------------- learning (eq. (7), (15)-(17), (26)) */
 typedef esorl_point_t point_data; /* a = phi_x (A x + B f0), b = phi_x B, g0, q = Q(x), phi */
 typedef struct { double mu[ESORL_L], delta, rho, g_theta[ESORL_L], u0; } point_terms;
 

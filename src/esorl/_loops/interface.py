@@ -1,6 +1,6 @@
 """The loop interface: what every closed loop of esorl provides (as diffrax's ``AbstractSolver``).
 
-:class:`AbstractLoop` is a plant (eq. 1, or a :class:`~esorl._loops.plants.PlantVariant`) and the
+:class:`AbstractLoop` is a plant (eq. (1), or a :class:`~esorl._loops.plants.PlantVariant`) and the
 experiment's :class:`~esorl.ControlLaw` (nominal model, cost, ESO, learner, ς1), with the control
 the loop applies and its monitors. :class:`AbstractContinuousLoop` adds the controller's
 derivative and the running cost, from which its :meth:`~AbstractContinuousLoop.derivative` — the
@@ -38,9 +38,9 @@ class AbstractLoop(eqx.Module):
     Attributes
     ----------
     plant : Plant or PlantVariant
-        The plant the loop drives (eq. 1).
+        The plant the loop drives (eq. (1)).
     controller : ControlLaw
-        The experiment's law: its nominal model, cost, ESO and learner (and the ς1 of eq. 16,
+        The experiment's law: its nominal model, cost, ESO and learner (and the ς1 of eq. (16),
         used by the Γ-freeze event) serve every loop, whatever control it applies.
     """
 
@@ -62,7 +62,7 @@ class AbstractLoop(eqx.Module):
 
     def cost_series(self, J: np.ndarray) -> dict[str, np.ndarray]:
         """The saved running costs ``J`` (T, 2) as series: ``J`` = ∫ Q(x) + R u² dt with the
-        applied u and ``J_u0`` = ∫ Q(x) + R û0² dt with the nominal part û0 (eq. 24, 26)."""
+        applied u and ``J_u0`` = ∫ Q(x) + R û0² dt with the nominal part û0 (eq. (24), (26))."""
         return {"J": J[:, 0], "J_u0": J[:, 1]}
 
     def with_grid_cache(self) -> Self:
@@ -89,8 +89,8 @@ class AbstractContinuousLoop(AbstractLoop):
         """dJ/dt: the running cost(s) the loop integrates (same shape as ``s.J``)."""
 
     def derivative(self, t: Array, s: LoopState, gamma_active: Array | bool | None) -> LoopState:
-        """Right-hand side of the whole closed loop: the plant (eq. 1) under ``u = control(t, s)``,
-        the controller, and the running cost."""
+        """Right-hand side of the whole closed loop: the plant (eq. (1)) under
+        ``u = control(t, s)``, the controller, and the running cost."""
         u = self.control(t, s)
         dx, dz = self.plant.derivative(t, s.x, s.z, u)
         dc = self.controller_derivative(t, s, u, gamma_active)
@@ -102,9 +102,9 @@ def law_monitors(
 ) -> dict[str, Array]:
     """The monitors of the paper's control law (the series of :data:`esorl._loops.result.SERIES`).
 
-    x̄ (eq. 28), x_{n+1} (eq. 8, :func:`~esorl._loops.plants.total_uncertainty`), the applied u,
-    û0 (eq. 26), ‖Γ‖, A4 (eq. 30), the grid Bellman RMS (eq. 49), δ_t (eq. 7), the ESO error
-    x_i - x̂_i and the running costs r(x, u) of the applied u and r(x, û0) (eq. 24).
+    x̄ (eq. (28)), x_{n+1} (eq. (8), :func:`~esorl._loops.plants.total_uncertainty`), the applied u,
+    û0 (eq. (26)), ‖Γ‖, A4 (eq. (30)), the grid Bellman RMS (eq. (49)), δ_t (eq. (7)), the ESO error
+    x_i - x̂_i and the running costs r(x, u) of the applied u and r(x, û0) (eq. (24)).
     """
     lr = law.learner
     cs = s.ctrl

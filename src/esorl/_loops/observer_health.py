@@ -9,7 +9,7 @@ peaking_time`). The rules, as the set X's (:mod:`esorl._loops.status`):
 - **failure** (``Kind.OBSERVER_LOST``): the innovation is above the bound at a saved time of the
   last :data:`~esorl._loops.verdicts.TAIL` (10 %) of the run, or x̂_{n+1} is beyond
   2 M_{n+1} there: the observer has lost the state or the total uncertainty, and the control
-  u = û0 - x̄_{n+1}/g0 (eq. 27) cancels a wrong value. The time is the start of the sustained
+  u = û0 - x̄_{n+1}/g0 (eq. (27)) cancels a wrong value. The time is the start of the sustained
   violation (no gap longer than a quarter of the tail, or two saved samples, between violations
   from then on);
 - **warning**: the innovation was above the bound after the start-up peaking but is within it
@@ -18,7 +18,7 @@ peaking_time`). The rules, as the set X's (:mod:`esorl._loops.status`):
 
 With measurement noise only the innovation is judged (its bound includes the noise's share):
 x̂_{n+1} carries the noise amplified by s^n/p(εs), the ESO's n-fold differentiation of y, which
-the output bound M_{n+1} of eq. 28 is there to cut.
+the output bound M_{n+1} of eq. (28) is there to cut.
 
 Without M_{n+1} (no bound on the total uncertainty) the bound is infinite and nothing is judged.
 The rule is :func:`esorl._loops.verdicts.innovation_exceeds` (NumPy or jax.numpy arrays).
@@ -39,7 +39,7 @@ from esorl._loops.verdicts import TAIL, Failure, Kind, innovation_exceeds
 
 def xhat_ext_exceeds(xhat_ext: Any, M_ext: Any, xp: Any = np) -> Any:
     """x̂_{n+1} beyond 2 M_{n+1} (or not finite), per sample: the estimate of the total
-    uncertainty far outside the bound the total uncertainty has (eq. 28)."""
+    uncertainty far outside the bound the total uncertainty has (eq. (28))."""
     return ~(xp.abs(xhat_ext) <= INNOVATION_MARGIN * M_ext)
 
 
@@ -143,8 +143,8 @@ def observer_health(t: Any, nu: Any, xhat_ext: Any, limits: ObserverLimits) -> O
                 f"observer lost the total uncertainty at t = {t[k]:.4g} s: |x̂_{{n+1}}| up to "
                 f"{xmax:.3g} over the last {TAIL:.0%} of the run, beyond 2 M_{{n+1}} = "
                 f"{INNOVATION_MARGIN * m:g} (the total uncertainty exceeds its bound M_{{n+1}}, so "
-                f"x̄_{{n+1}} cannot cancel it, eq. 27-28; |y - x̂1| = {abs(nu[kt]):.3g} against a "
-                f"bound of {b:.3g})"
+                f"x̄_{{n+1}} cannot cancel it, eq. (27)-(28); |y - x̂1| = {abs(nu[kt]):.3g} "
+                f"against a bound of {b:.3g})"
             )
         data = {"bound": b, "t_worst": float(t[kt]), "xhat_ext_absmax_tail": xmax, "M_ext": m}
         return ObserverHealth(

@@ -25,14 +25,14 @@ from esorl._loops.plots import RunLike  # noqa: E402
 
 
 def fig1_block_diagram(path: Path) -> None:
-    """Fig. 1: ESO + simulation-of-experience actor-critic + compensating control (eq. 27)."""
+    """Fig. 1: ESO + simulation-of-experience actor-critic + compensating control (eq. (27))."""
     fig, ax = plt.subplots(figsize=(8, 3.4))
     ax.set_axis_off()
     boxes = {
-        "plant": (0.72, 0.55, "Uncertain plant (eq. 1)\nf, g, z-dynamics, ω"),
-        "eso": (0.42, 0.12, "ESO (eq. eso) + saturation\nx̄ = M s(x̂/M) (eq. 28)"),
-        "rl": (0.12, 0.55, "Actor-critic (eq. 15-17)\nBE at grid x^i (eq. 49)\nf0, g0 known"),
-        "ctrl": (0.42, 0.55, "Control (eq. 27)\nu = û0(x̄, Θc) - x̄_{n+1}/g0"),
+        "plant": (0.72, 0.55, "Uncertain plant (eq. (1))\nf, g, z-dynamics, ω"),
+        "eso": (0.42, 0.12, "ESO (eq. (eso)) + saturation\nx̄ = M s(x̂/M) (eq. (28))"),
+        "rl": (0.12, 0.55, "Actor-critic (eq. (15)-(17))\nBE at grid x^i (eq. (49))\nf0, g0 known"),
+        "ctrl": (0.42, 0.55, "Control (eq. (27))\nu = û0(x̄, Θc) - x̄_{n+1}/g0"),
     }
     for x, y, text in boxes.values():
         ax.text(
@@ -94,7 +94,7 @@ def fig11_grid(path: Path, res: RunLike | None) -> None:
 
 
 def _states(path: Path, res: RunLike, title: str) -> None:
-    """Figs. 3, 9, 12: each x_i with the ESO output x̄_i, and x_{n+1} (eq. 8) with x̄_{n+1}."""
+    """Figs. 3, 9, 12: each x_i with the ESO output x̄_i, and x_{n+1} (eq. (8)) with x̄_{n+1}."""
     s = res.series
     n = s["x"].shape[1]
     fig, axs = plt.subplots(n + 1, 1, figsize=(6, 1.8 * (n + 1)), sharex=True)

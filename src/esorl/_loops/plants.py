@@ -1,15 +1,15 @@
 """What a loop's plant can be, and the total uncertainty of eq. (8) — the one definition of it.
 
-A loop drives either an :class:`~esorl.Plant` (eq. 1) or a :class:`PlantVariant` of one: the
+A loop drives either an :class:`~esorl.Plant` (eq. (1)) or a :class:`PlantVariant` of one: the
 comparison's disturbed and disturbance-free variants (blend κ, :mod:`esorl._studies.compare`) and a
 batch member's disturbance scale (:mod:`esorl._studies.batch`) are the same type, with the same
 interface as the plant (``n``, ``p``, ``f``, ``g``, ``fz``, ``disturbance``, ``derivative``,
 ``output``).
 
-The total uncertainty (eq. 8), ``x_{n+1} = Δf + Δg u = f(x, z, ω) + g(x, z, ω) u - f0(x) - g0(x)
+The total uncertainty (eq. (8)), ``x_{n+1} = Δf + Δg u = f(x, z, ω) + g(x, z, ω) u - f0(x) - g0(x)
 u``, is taken with respect to the nominal model *as the controller uses it*: f0 and g0 smoothly
 saturated at M_f, M_g (Remark 1, :meth:`~esorl.NominalModel.f0`). That is the quantity the ESO's
-extended state x̂_{n+1} estimates (its model term is the saturated f0(x̂) + g0(x̂) u, eq. ``eso``)
+extended state x̂_{n+1} estimates (its model term is the saturated f0(x̂) + g0(x̂) u, eq. (eso))
 and the one eq. (27) cancels, so the ``x_ext`` series and the ESO error x_{n+1} - x̂_{n+1} of every
 loop (``esorl run``, the sampled loop, ``esorl compare``) use :func:`total_uncertainty`.
 """
@@ -27,12 +27,12 @@ from esorl._core.plant import NominalModel, Plant
 
 
 class PlantVariant(eqx.Module):
-    """A plant (eq. 1) with its uncertainty blended out and/or its disturbance scaled.
+    """A plant (eq. (1)) with its uncertainty blended out and/or its disturbance scaled.
 
     ``f = f0 + κ (f_true - f0)``, ``g = g0 + κ (g_true - g0)`` with the unsaturated f0, g0 of the
-    nominal model (eq. 2), and ``ω = κ s ω_true``. κ = 1 is the true plant, κ = 0 the plant replaced
-    by its nominal model (Δf = Δg = 0, ω = 0; z still evolves by ``f_z(x, z, 0)`` but no longer
-    enters x). Without ``kappa`` (``None``) f and g are the plant's own, untouched; without
+    nominal model (eq. (2)), and ``ω = κ s ω_true``. κ = 1 is the true plant, κ = 0 the plant
+    replaced by its nominal model (Δf = Δg = 0, ω = 0; z still evolves by ``f_z(x, z, 0)`` but no
+    longer enters x). Without ``kappa`` (``None``) f and g are the plant's own, untouched; without
     ``scale`` ω is not scaled. Both are array leaves, so variants share one compiled solve
     (``jax.vmap`` over κ or s).
 
@@ -135,8 +135,8 @@ def equivalent_nominal_control(
     """The equivalent nominal control u0_eq: f0(x) + g0(x) u0_eq = f + g u (unsaturated f0, g0).
 
     The control that would make the nominal system of eq. (2) — the one whose value function V*
-    (eq. 5) the comparison's oracle uses — follow the same trajectory as the plant under u, so
-    that ∫ r(x, u0_eq) dt >= V*(x(0)) - V*(x(T)) for every controller (eq. 24).
+    (eq. (5)) the comparison's oracle uses — follow the same trajectory as the plant under u, so
+    that ∫ r(x, u0_eq) dt >= V*(x(0)) - V*(x(T)) for every controller (eq. (24)).
     """
     w = plant.disturbance(t)
     f0, g0 = nominal.f0_raw(x), nominal.g0_raw(x)

@@ -67,7 +67,7 @@ def states_figure(r: RunLike) -> Figure:
         near = fig.add_subplot(gs[i, 1], sharex=axes[0, 1] if i else None)
         axes[i] = full, near
         line(full, t, true, "k-", lw=1.1, label="plant")
-        line(full, t, est, "r--", lw=0.9, label="ESO output x̄ (eq. 28)")
+        line(full, t, est, "r--", lw=0.9, label="ESO output x̄ (eq. (28))")
         near.plot(t[start], true[start], "k-", lw=1.1)
         near.plot(t[start], est[start], "r--", marker=".", ms=2.5, lw=0.9)
         full.set_ylabel(x_label(i) + (" (total unc.)" if i == n else ""))
@@ -94,8 +94,8 @@ def control_figure(r: RunLike) -> Figure:
     fig = new_figure(6.5, 2.8)
     ax = fig.add_subplot()
     held = _sampled(r)
-    line(ax, s["t"], s["u"], "k-", lw=1.1, label="u (eq. 27)", steps=held)
-    line(ax, s["t"], s["u0"], "b:", lw=1.0, label="û₀(x̄, Θc) (eq. 26)", steps=held)
+    line(ax, s["t"], s["u"], "k-", lw=1.1, label="u (eq. (27))", steps=held)
+    line(ax, s["t"], s["u0"], "b:", lw=1.0, label="û₀(x̄, Θc) (eq. (26))", steps=held)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("u")
     ax.grid(alpha=0.3)
@@ -170,11 +170,11 @@ def learning_figure(r: RunLike) -> Figure:
     axes[0].grid(alpha=0.3, which="both")
     axes[0].set_title(
         y=1.0,
-        label=f"{safe_text(r.name)}: grid Bellman error (eq. 49) and ‖Γ‖ (eq. 16)",
+        label=f"{safe_text(r.name)}: grid Bellman error (eq. (49)) and ‖Γ‖ (eq. (16))",
         fontsize=10,
     )
     line(axes[1], s["t"], s["gamma_norm"], "k-", lw=1.1)
-    axes[1].axhline(r.gamma_bound, color="r", ls="--", lw=0.8, label="ς₁ (eq. 16)")
+    axes[1].axhline(r.gamma_bound, color="r", ls="--", lw=0.8, label="ς₁ (eq. (16))")
     axes[1].set_ylabel("‖Γ‖")
     axes[1].set_xlabel("t (s)")
     axes[1].legend(loc="lower right", fontsize=8)

@@ -40,18 +40,20 @@ SERIES = {
     "x": "plant state x (T, n)",
     "z": "zero-dynamics state z (T, p)",
     "xhat": "ESO state x̂ (T, n+1)",
-    "xbar": "saturated ESO output x̄ (T, n+1), eq. 28",
-    "x_ext": "true total uncertainty x_{n+1} = Δf + Δg u (T,), eq. 8 (f0, g0 saturated, Remark 1)",
-    "u": "control u (T,), eq. 27",
-    "u0": "learned nominal control û0(x̄, Θc) (T,), eq. 26",
+    "xbar": "saturated ESO output x̄ (T, n+1), eq. (28)",
+    "x_ext": (
+        "true total uncertainty x_{n+1} = Δf + Δg u (T,), eq. (8) (f0, g0 saturated, Remark 1)"
+    ),
+    "u": "control u (T,), eq. (27)",
+    "u0": "learned nominal control û0(x̄, Θc) (T,), eq. (26)",
     "theta_v": "critic weights Θv (T, l)",
     "theta_c": "actor weights Θc (T, l)",
     "gamma_norm": "‖Γ‖ (T,)",
-    "a4": "A4 quantity (1/N) λmin Σ μ_i μ_iᵀ/ρ_i (T,), eq. 30",
-    "bellman_rms": "RMS of the grid Bellman errors δ_i (T,), eq. 49",
-    "delta_t": "instantaneous Bellman error δ_t (T,), eq. 7",
+    "a4": "A4 quantity (1/N) λmin Σ μ_i μ_iᵀ/ρ_i (T,), eq. (30)",
+    "bellman_rms": "RMS of the grid Bellman errors δ_i (T,), eq. (49)",
+    "delta_t": "instantaneous Bellman error δ_t (T,), eq. (7)",
     "eso_error": "x_i - x̂_i, i = 1..n+1 (T, n+1)",
-    "cost_rate": "running cost r(x, u) = Q(x) + R u² of the applied u (T,), eq. 24",
+    "cost_rate": "running cost r(x, u) = Q(x) + R u² of the applied u (T,), eq. (24)",
     "cost_rate_u0": "running cost r(x, û0) = Q(x) + R û0² of the nominal part (T,)",
     "J": "accumulated cost ∫ Q(x) + R u² dt of the applied u (T,)",
     "J_u0": "accumulated cost ∫ Q(x) + R û0² dt of the nominal part û0 (T,)",
@@ -224,7 +226,7 @@ class SimulationResult:
         ``status``: the solver's (:func:`~esorl._loops.status.solver_failure`, None: finished, or
         its words); the result's status adds the checks of :func:`~esorl._loops.status.assess`
         (the set X, the observer's health, the learned policy). ``t_gamma``: the time Γ froze
-        (eq. 16), ``inf`` if it never did. ``set_box``: the compact set X, (n, 2); default the box
+        (eq. (16)), ``inf`` if it never did. ``set_box``: the compact set X, (n, 2); default the box
         of the learner's data points (:func:`points_box`, what ``[learning] grid`` gives a TOML
         experiment), so that a run from Python is judged on X (``left X``) as the command line
         judges the same plant. ``measurement``: a bound on the error of the measured ``y_meas``

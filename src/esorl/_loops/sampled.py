@@ -4,10 +4,10 @@ Discretisation (stated once, used everywhere)
 --------------------------------------------
 At the sample time t_k the controller receives the measured output y_k and
 
-1. computes the commanded control u_cmd = û0(x̄, Θc) - x̄_{n+1}/g0(x̄) (eq. 27) from its state at
+1. computes the commanded control u_cmd = û0(x̄, Θc) - x̄_{n+1}/g0(x̄) (eq. (27)) from its state at
    t_k, passes it through the actuator model (rate limit |u - u_{k-1}| <= du_max·dt, then magnitude
    limit |u| <= u_max) and returns the *applied* u_k;
-2. advances its state — the ESO (eq. ``eso``) and the learning laws (15)-(17) — over
+2. advances its state — the ESO (eq. (eso)) and the learning laws (15)-(17) — over
    [t_k, t_k + dt] holding y = y_k and u = u_k (zero-order hold), with ``substeps`` classical RK4
    steps. The saturated u_k drives the ESO, so the observer never winds up against the actuator.
 
@@ -26,7 +26,7 @@ of :mod:`esorl._core.discrete_observer` in current-estimator form. At t_k the pr
 the previous sample, ``x̂_k^- = Φ x̂_{k-1} + Γ (f0 + g0 u_{k-1})``, is corrected with y_k
 (``x̂_k = x̂_k^- + L_d (y_k - x̂^-_{k,1})``, no prediction and the gain L_d(dt) at the first
 step), u_k is computed from x̂_k, and the learning laws (15)-(17) are integrated over
-[t_k, t_k + dt] with x̄ = x̄_k held (RK4 sub-steps and the eq. 16 switch as above).
+[t_k, t_k + dt] with x̄ = x̄_k held (RK4 sub-steps and the eq. (16) switch as above).
 The stored x̂ is then the a-posteriori estimate x̂_k.
 
 The applied input from outside (``Controller.step(y, dt, u_applied)``): ``u_applied`` is the u
@@ -90,9 +90,9 @@ MAX_SUBSTEPS = 100_000
 class StepState(NamedTuple):
     """State of the sampled controller.
 
-    ``ctrl`` (x̂, Θv, Θc, Γ), ``active`` (the eq. 16 indicator, False once Γ froze), ``u`` (the last
-    applied control, for the rate limit), ``t_gamma`` (time Γ froze, inf before), ``h_prev`` (the
-    length of the previous sample, 0 before the first; used by the discrete ESO's prediction).
+    ``ctrl`` (x̂, Θv, Θc, Γ), ``active`` (the eq. (16) indicator, False once Γ froze), ``u`` (the
+    last applied control, for the rate limit), ``t_gamma`` (time Γ froze, inf before), ``h_prev``
+    (the length of the previous sample, 0 before the first; used by the discrete ESO's prediction).
     """
 
     ctrl: ControllerState
@@ -321,7 +321,7 @@ class ControllerView:
 
     @property
     def xbar(self) -> np.ndarray:
-        """Saturated ESO output x̄ (eq. 28)."""
+        """Saturated ESO output x̄ (eq. (28))."""
         return np.asarray(self.law.eso.output(jnp.asarray(self.xhat)))
 
     @property
@@ -335,7 +335,7 @@ class ControllerView:
 
     @property
     def bellman_rms(self) -> float:
-        """RMS of the grid Bellman errors δ_i (eq. 49)."""
+        """RMS of the grid Bellman errors δ_i (eq. (49))."""
         lr = self.law.learner
         return float(
             lr.grid_bellman_rms(self._law_weights(self.theta_v), self._law_weights(self.theta_c))
@@ -477,7 +477,7 @@ class Controller(SampledShell):
     Parameters
     ----------
     law : ControlLaw
-        The pure control law (ESO + learning + eq. 27).
+        The pure control law (ESO + learning + eq. (27)).
     state0 : ControllerState, optional
         Initial state (default ``law.init_state()``); :meth:`reset` returns to it.
     actuator : Actuator, optional
@@ -492,7 +492,7 @@ class Controller(SampledShell):
         the continuous ESO with y held.
     frozen : bool
         Fixed weights (default False: the controller learns): Θv, Θc, Γ and α stay at their
-        initial values and only the observer runs; u = û0(x̄, Θc) - x̄_{n+1}/g0(x̄) (eq. 27).
+        initial values and only the observer runs; u = û0(x̄, Θc) - x̄_{n+1}/g0(x̄) (eq. (27)).
     backend : {"auto", "c", "jax"}
         Who computes a step. ``"c"``: the controller's C code (:mod:`esorl._loops.ccode`, the code
         of ``esorl export``) compiled once by the system C compiler and called through ctypes
@@ -800,7 +800,7 @@ def read_state(
 ) -> tuple[ControllerState, StepState, float]:
     """The initial state, the current :class:`StepState` and t stored by a sampled controller's
     checkpoint (:meth:`SampledShell._state_arrays`), for the law ``law``: every array checked for
-    its shape, and the invariants of a legitimate run (finite, ‖Γ‖ <= ς1 of eq. 16) even when the
+    its shape, and the invariants of a legitimate run (finite, ‖Γ‖ <= ς1 of eq. (16)) even when the
     file's digest is valid. Raises :class:`~esorl.CheckpointError` naming the array."""
     m, l = law.n + 1, law.learner.size
 

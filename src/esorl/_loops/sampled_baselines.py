@@ -13,7 +13,7 @@ applied to each baseline's own state. At t_k the controller receives its measure
 
 1. with ``observer="discrete"`` (baselines with an ESO: ADRC, LQR + ESO) the exact zero-order-hold
    discrete ESO of :mod:`esorl._core.discrete_observer` predicts x̂ over the previous sample with
-   the baseline's own observer model (LQR + ESO: the saturated f0(x̂), g0(x̂) of eq. ``eso``; ADRC:
+   the baseline's own observer model (LQR + ESO: the saturated f0(x̂), g0(x̂) of eq. (eso); ADRC:
    f0 = 0, g0 = b0) and corrects it with y_k (current-estimator form);
 2. computes the commanded u from its state (and m_k), passes it through the actuator model
    (:func:`~esorl._loops.sampled.apply_actuator`: rate then magnitude limit) and returns the
@@ -106,7 +106,7 @@ from esorl._loops.types import LoopState
 KINDS = {
     "oracle": "u0* of the nominal problem + exact cancellation, measuring x and z",
     "adrc": "classic linear ADRC (bandwidth gains), measuring y",
-    "lqr_eso": "LQR on the nominal linearisation + ESO cancellation (eq. 27), measuring y",
+    "lqr_eso": "LQR on the nominal linearisation + ESO cancellation (eq. (27)), measuring y",
     "no_observer": "the actor-critic (15)-(17), (26) at the measured x, no compensation",
 }
 #: The row names of ``esorl compare`` that name a kind differently.
@@ -453,7 +453,7 @@ def sampled_baseline(
     omega_c : float, optional
         ADRC's controller bandwidth (default: the geometric-mean pole magnitude of the LQR).
     u0_star : callable, optional
-        The oracle's u0*(x) (default: CARE for a linear nominal model, else eq. 26 with Θ*).
+        The oracle's u0*(x) (default: CARE for a linear nominal model, else eq. (26) with Θ*).
     **kw
         ``actuator``, ``substeps``, ``observer``, ``state0``: override the experiment's.
 

@@ -12,7 +12,7 @@ checks, in this order, and raises :class:`~esorl.CheckpointError` saying what di
    checkpoint cannot give a 1 s run); a longer horizon continues the run;
 3. every setting (sample time, save interval, sub-steps, noise, actuator, tolerances, law);
 4. shapes of the carry and the records, and the invariants of the state, checked even when the
-   file's SHA-256 is valid: finite plant and controller state, ‖Γ‖ <= ς1 (eq. 16), 0 <= done <=
+   file's SHA-256 is valid: finite plant and controller state, ‖Γ‖ <= ς1 (eq. (16)), 0 <= done <=
    the run's save intervals, t_end and t_Γ inside the time done.
 
 so that the resumed run is bit-for-bit the uninterrupted one. The file format (atomic,
@@ -168,7 +168,7 @@ def load_loop(
     """Read a checkpoint written by :func:`save_loop`: ``(carry, done, records)``.
 
     ``carry_like`` (this run's initial carry) and ``record_like`` give the structures, shapes and
-    dtypes; ``t_final``, ``config`` and ``gamma_bound`` (ς1 of eq. 16) are this run's. Raises
+    dtypes; ``t_final``, ``config`` and ``gamma_bound`` (ς1 of eq. (16)) are this run's. Raises
     :class:`~esorl.CheckpointError` when the experiment, the horizon or a setting differs, a
     shape is wrong, an invariant of the state fails or the file is incomplete (see the module
     notes).

@@ -3,11 +3,11 @@
 At each sample t_k = k h: y_k = x_1(t_k) + n_k (measurement noise, seeded), the controller takes one
 step (:mod:`esorl._loops.sampled`: u_k from its state at t_k, then the ESO and the learning laws
 over [t_k, t_k + h] with y_k and u_k held; or, with ``[loop] observer = "discrete"``, the discrete
-ESO corrected with y_k first), and the plant (eq. 1) is integrated over
+ESO corrected with y_k first), and the plant (eq. (1)) is integrated over
 [t_k, t_k + h] by diffrax (Tsit5, adaptive, at most ``[loop] plant_max_steps`` steps per sample)
 with u = u_k held. The running costs are
 ``J`` = ∫ Q(x) + R u² dt of the applied (held) u_k and ``J_u0`` = ∫ Q(x) + R û0_k² dt of the
-nominal part (eq. 24, 26).
+nominal part (eq. (24), (26)).
 
 Noise: white (n_k i.i.d. N(0, σ²)) or band-limited (first-order Gauss-Markov with corner frequency
 ω_b rad/s: n_k = a n_{k-1} + sqrt(1 - a²) σ ξ_k, a = exp(-ω_b h), stationary std σ); ξ_k is drawn
@@ -98,9 +98,9 @@ def hold_plant(
     plant: PlantLike, cost: Any, x: Array, z: Array, J: Array, u: Array, u_cost: Array, t: Array,
     h: Array, rtol: float, atol: float, max_steps: int = 256,
 ) -> tuple[Array, Array, Array, Array]:  # fmt: skip
-    """Integrate the plant (eq. 1) over [t, t + h] with u held (zero-order hold), pure.
+    """Integrate the plant (eq. (1)) over [t, t + h] with u held (zero-order hold), pure.
 
-    ``J`` accumulates ∫ Q(x) + R u_cost² dt (eq. 24), elementwise when ``u_cost`` is a vector of
+    ``J`` accumulates ∫ Q(x) + R u_cost² dt (eq. (24)), elementwise when ``u_cost`` is a vector of
     held controls (``J`` of the same shape). Returns ``(x, z, J, solved)``; diffrax Tsit5 with
     an adaptive step inside the sample.
     """
@@ -302,7 +302,7 @@ def simulate_sampled(
     Parameters
     ----------
     plant : Plant or PlantVariant
-        The true plant (eq. 1), integrated by diffrax between samples.
+        The true plant (eq. (1)), integrated by diffrax between samples.
     controller : Controller or ControlLaw
         A :class:`Controller` (its current state, actuator and sub-steps are used, unless ``loop``
         sets them) or a law (started from ``state0``, default ``law.init_state()``).

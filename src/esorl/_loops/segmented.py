@@ -6,10 +6,10 @@ the trajectory every T_r seconds (:class:`~esorl._core.points.HistoryStack`, con
 the paper's Fig. 2a). Both are "the learner's points are replaced at the times t_k = k T": the
 run is a segmented solve, the one compiled :func:`esorl._loops.simulate.solve` called once per
 segment [t_k, t_{k+1}] with the learner's point leaves (and weights) swapped — same shapes, so
-no recompilation —, the loop state carried over (Γ's freeze of eq. 16 too: a segment that starts
+no recompilation —, the loop state carried over (Γ's freeze of eq. (16) too: a segment that starts
 frozen stays frozen) and the saved series stitched. Inside a segment the data-grid constants are
 computed once from the segment's points (:meth:`~esorl.Learner.with_grid_cache`), as for the
-fixed grid. The monitors (A4 of eq. 30, the grid Bellman RMS of eq. 49) use the points in force
+fixed grid. The monitors (A4 of eq. (30), the grid Bellman RMS of eq. (49)) use the points in force
 at each save time.
 
 The law ``"pi"`` works with both: its discount α is a state of the loop, carried across the
@@ -146,7 +146,7 @@ class SegmentedRun:
     raw: RawSolution  # ys stitched at ts (inf after a stop), the end of the last segment
     segments: list[tuple[float, float, np.ndarray, np.ndarray | None]]  # t0, t1, points, weights
     series_parts: list[tuple[AbstractContinuousLoop, np.ndarray, LoopState, int]]
-    a4: np.ndarray  # A4 (eq. 30) at each save time, with the points in force then
+    a4: np.ndarray  # A4 (eq. (30)) at each save time, with the points in force then
     stack: Stack | None = None
     meta: dict[str, Any] = field(default_factory=dict)
 
@@ -273,7 +273,7 @@ def _a4_draws(learner: Learner, pts: Array, w: Array, tc: Array, G: Array) -> Ar
 def a4_of_draws(
     learner: Learner, sched: RandomPoints, t_final: float, theta_c: Any, Gamma: Any
 ) -> tuple[float, float, int]:
-    """A4 (eq. 30) at Θ_c, Γ (the start's) for every draw in [0, t_final): the first draw's, the
+    """A4 (eq. (30)) at Θ_c, Γ (the start's) for every draw in [0, t_final): the first draw's, the
     smallest and the draw k that gives it (what ``esorl check`` reports for redrawn points)."""
     K = check_segments(float(t_final), sched)
     tc, G = jnp.asarray(theta_c), jnp.asarray(Gamma)

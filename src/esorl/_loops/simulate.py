@@ -1,6 +1,6 @@
-"""Closed-loop simulation of plant (eq. 1) + controller as one ODE, solved with diffrax.
+"""Closed-loop simulation of plant (eq. (1)) + controller as one ODE, solved with diffrax.
 
-:class:`ClosedLoop` is the paper's loop (ESO + learning + eq. 27) as an
+:class:`ClosedLoop` is the paper's loop (ESO + learning + eq. (27)) as an
 :class:`~esorl._loops.interface.AbstractContinuousLoop`; :func:`solve` integrates any such loop (the
 comparison's baselines too). The pure core is the loop's ``derivative`` (``t, state ->
 derivative``) on a single trajectory.
@@ -57,9 +57,9 @@ def __getattr__(name: str) -> Any:
 
 
 class ClosedLoop(AbstractContinuousLoop):
-    """Plant + controller: ``u`` (eq. 27) drives the plant (eq. 1) and the ESO (eq. eso).
+    """Plant + controller: ``u`` (eq. (27)) drives the plant (eq. (1)) and the ESO (eq. (eso)).
 
-    ``J`` integrates two running costs (eq. 24): ``[∫ Q(x) + R u² dt, ∫ Q(x) + R û0² dt]``, the
+    ``J`` integrates two running costs (eq. (24)): ``[∫ Q(x) + R u² dt, ∫ Q(x) + R û0² dt]``, the
     first with the applied u of eq. (27) (the series and summary ``J``), the second with the
     nominal part û0 of eq. (26) (``J_u0``).
     """
@@ -68,17 +68,17 @@ class ClosedLoop(AbstractContinuousLoop):
     controller: ControlLaw
 
     def control(self, t: Array, s: LoopState) -> Array:
-        """u = û0(x̄, Θc) - x̄_{n+1}/g0(x̄) (eq. 27)."""
+        """u = û0(x̄, Θc) - x̄_{n+1}/g0(x̄) (eq. (27))."""
         return self.controller.control(s.ctrl)
 
     def controller_derivative(
         self, t: Array, s: LoopState, u: Array, gamma_active: Array | bool | None
     ) -> ControllerState:
-        """The ESO (eq. eso) driven by y = x_1 and u; the learning laws (15)-(17) by x̄."""
+        """The ESO (eq. (eso)) driven by y = x_1 and u; the learning laws (15)-(17) by x̄."""
         return self.controller.derivative(s.ctrl, self.plant.output(s.x), u, gamma_active)
 
     def cost_rate(self, t: Array, s: LoopState, u: Array) -> Array:
-        """``[r(x, u), r(x, û0)]``, r(x, v) = Q(x) + R v² (eq. 24): applied u and nominal û0."""
+        """``[r(x, u), r(x, û0)]``, r(x, v) = Q(x) + R v² (eq. (24)): applied u and nominal û0."""
         c = self.controller
         cost = c.learner.cost
         return jnp.stack([cost.r(s.x, u), cost.r(s.x, c.policy(s.ctrl))])
@@ -312,7 +312,7 @@ def simulate(
     Parameters
     ----------
     plant : Plant
-        The true plant (eq. 1).
+        The true plant (eq. (1)).
     controller : ControlLaw
         ESO + learning + control law.
     x0, z0 : array_like

@@ -25,12 +25,12 @@ exits 1):
   (docs/observer-health.md); a sampled run whose plant solver stopped after x left X names the
   excursion first;
 - the learned policy does not stabilise the nominal model (:func:`policy_checks`): the nominal
-  closed loop under û0(·, Θc) (eq. 23, 26) linearised at x = 0 is not Hurwitz;
+  closed loop under û0(·, Θc) (eq. (23), (26)) linearised at x = 0 is not Hurwitz;
 - no control authority (:func:`trajectory_checks`): at a saved time with x in X the plant's
   g(x, z, ω(t), t) is zero or of the other sign than the nominal g0(x) (then |g - g0| >= |g0|
-  there and A3, eq. 29, fails: u acts not at all or the wrong way), or g0(x) = 0 (the nominal
+  there and A3, eq. (29), fails: u acts not at all or the wrong way), or g0(x) = 0 (the nominal
   model has none);
-- A4 (eq. 30) is zero (:func:`a4_failure`): Σ μ_i μ_iᵀ over the data points is singular to
+- A4 (eq. (30)) is zero (:func:`a4_failure`): Σ μ_i μ_iᵀ over the data points is singular to
   rounding at the final weights (fewer data points than weights, or a basis whose gradients do
   not span R^l there), so some direction of Θ is never excited and not learned.
 
@@ -39,7 +39,7 @@ or g, or the nominal f0, g0 is NaN or infinite at the state where the solve stop
 says which one and at what t.
 
 Warnings (``warnings``; the status stays ``"ok"``): an excursion out of X after which the state is
-back inside for the last 10 % of the run and at the end (the ESO's peaking, eq. 28, can push x out
+back inside for the last 10 % of the run and at the end (the ESO's peaking, eq. (28), can push x out
 for a moment at the start); the ESO's peaking not cut by an output bound M (observer M not
 given, and the estimation error x_i - x̂_i larger than X itself, with the peaks of |x| and |u|);
 f0 or g0 beyond its bound M_f, M_g (or not finite) at a state inside X, so the nominal model
@@ -52,7 +52,7 @@ start-up peaking but not over the last 10 %; with a reference Θ*, a final max|�
 converged (:func:`weights_converged`, the learning's own verdict), which needs both checks of
 the learned policy (V̂ > 0 on the data points but the origin, Hurwitz nominal closed loop) and,
 with a reference Θ*, max|Θc - Θ*| <= 1 % of max|Θ*|; without one, a grid Bellman-error RMS
-(eq. 49) <= 1 % of the RMS of Q(x^i) over the data points (the Bellman error relative to the
+(eq. (49)) <= 1 % of the RMS of Q(x^i) over the data points (the Bellman error relative to the
 running cost it balances).
 """
 
@@ -155,7 +155,7 @@ def solver_failure(
     code = int(raw.result)
     name = SOLVER_RESULTS[code] if code < len(SOLVER_RESULTS) else "unnamed result"
     event = (
-        "Γ-freeze event (‖Γ‖ = ς1, eq. 16)"
+        "Γ-freeze event (‖Γ‖ = ς1, eq. (16))"
         if opts.gamma_switch != "indicator" and not math.isfinite(float(raw.t_gamma))
         else "divergence event"
     )
@@ -285,7 +285,7 @@ def trajectory_checks(
 
     Failure when, at a saved (t, x, z) with x in X, g(x, z, ω(t), t) · g0(x) <= 0 (the plant's
     control gain is zero or of the other sign than the nominal one: |g - g0| >= |g0|, so A3,
-    eq. 29, fails there) or g0(x) = 0. Warning when |f0(x)| > M_f or |g0(x)| > M_g there, or
+    eq. (29), fails there) or g0(x) = 0. Warning when |f0(x)| > M_f or |g0(x)| > M_g there, or
     either is not finite: the model is then the saturated M s(f0/M) (Remark 1). Without ``z``
     (``plant_g`` false) the plant's g is not judged, only g0. ``terms``: ω, f, g, f0, g0 at these
     samples (:func:`block_terms`), when a batch computed them for all its members at once.
@@ -312,7 +312,7 @@ def trajectory_checks(
         k = int(np.argmax(zero_g0))
         text = (
             f"no control authority: the nominal g0 = 0 at t = {ti[k]:.4g} s, x = {_vec(xi[k])} "
-            "(x in X; u = û0 - x̄_{n+1}/g0 of eq. 27 divides by it)"
+            "(x in X; u = û0 - x̄_{n+1}/g0 of eq. (27) divides by it)"
         )
         failures.append(
             Failure(Kind.NO_CONTROL_AUTHORITY, text, float(ti[k]), 0.0,
@@ -325,7 +325,7 @@ def trajectory_checks(
             f"no control authority: the plant's g = {g[k]:.3g} ({how}) while g0 = {g0[k]:.3g} "
             f"at t = {ti[k]:.4g} s, x = {_vec(xi[k])} (x in X): u acts "
             f"{'not at all' if g[k] == 0.0 else 'the wrong way'}: |g - g0| >= |g0| there, so "
-            "A3 (eq. 29, k_g < 1) fails"
+            "A3 (eq. (29), k_g < 1) fails"
         )
         failures.append(
             Failure(Kind.NO_CONTROL_AUTHORITY, text, float(ti[k]), float(g[k]),
@@ -349,7 +349,7 @@ def peaking_warning(
     loop: AbstractLoop, t: np.ndarray, x: np.ndarray, xhat: np.ndarray, u: np.ndarray | None,
     box: np.ndarray,
 ) -> str | None:  # fmt: skip
-    """The ESO's peaking reached the plant: no output bound M_i (eq. 28) on a component whose
+    """The ESO's peaking reached the plant: no output bound M_i (eq. (28)) on a component whose
     estimation error max|x_i - x̂_i| exceeds sup_X |x_i|, while x left X. With the peaks."""
     M = np.asarray(loop.controller.eso.M, dtype=float).reshape(-1)[: x.shape[1]]
     sup = np.abs(box).max(axis=1)
@@ -372,7 +372,7 @@ def peaking_warning(
         shown += f", max|u| = {au[ku]:.3g} at t = {t[ku]:.4g} s"
     return (
         f"the ESO's peaking reaches the plant: {shown}; the observer output is not saturated "
-        f"(observer M not given for x_{i + 1}; eq. 28 bounds x̄ by M)"
+        f"(observer M not given for x_{i + 1}; eq. (28) bounds x̄ by M)"
     )
 
 
@@ -577,7 +577,7 @@ def policy_from_terms(
 
 @cached_jit  # filter_jit, its trace kept by the export cache
 def _mu_eigenvalues(learner: Learner, theta_c: Array | np.ndarray) -> Array:
-    """The eigenvalues of Σ μ_i μ_iᵀ over the data points at Θc (A4 of eq. 30 without the
+    """The eigenvalues of Σ μ_i μ_iᵀ over the data points at Θc (A4 of eq. (30) without the
     ρ_i > 0, which do not change its rank)."""
     l = learner.size
     mu = learner.grid_terms(jnp.zeros(l), jnp.asarray(theta_c), jnp.zeros((l, l))).mu
@@ -613,11 +613,11 @@ def trajectory_terms(loop: AbstractLoop, t: Any, x: Any, z: Any = None) -> tuple
 
 
 def a4_failure(learner: Learner, theta_c: Any, eig: Any = None) -> Failure | None:
-    """A4 (eq. 30) is zero at Θc: λmin(Σ μ_i μ_iᵀ) <= :data:`A4_REL_TOL` · λmax (or λmax = 0).
+    """A4 (eq. (30)) is zero at Θc: λmin(Σ μ_i μ_iᵀ) <= :data:`A4_REL_TOL` · λmax (or λmax = 0).
 
     Then Σ μ_i μ_iᵀ/ρ_i is singular too: fewer data points than weights (rank <= N < l), or a
     basis whose gradients along the nominal closed loop do not span R^l at the data points. Some
-    direction of Θ is never excited (eq. 15) and is not learned. ``eig``: those eigenvalues, when
+    direction of Θ is never excited (eq. (15)) and is not learned. ``eig``: those eigenvalues, when
     already computed (:func:`block_terms`).
     """
     tc = np.asarray(theta_c, dtype=float)
@@ -634,7 +634,7 @@ def a4_failure(learner: Learner, theta_c: Any, eig: Any = None) -> Failure | Non
         else f"N = {n_pts} data points, l = {l} weights"
     )
     text = (
-        f"A4 fails (eq. 30): λmin(Σ μ_i μ_iᵀ) = {lo:.3g} <= {A4_REL_TOL:g} · λmax = {hi:.3g} at "
+        f"A4 fails (eq. (30)): λmin(Σ μ_i μ_iᵀ) = {lo:.3g} <= {A4_REL_TOL:g} · λmax = {hi:.3g} at "
         f"the final weights ({why}): some direction of Θ is not excited and not learned"
     )
     return Failure(Kind.A4_FAILS, text, None, lo, {"lambda_max": hi, "points": n_pts, "l": l})

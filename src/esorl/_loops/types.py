@@ -1,9 +1,9 @@
 """The closed loop's state and solution, and the quantities watched for divergence.
 
 The types every loop shares, below both the solve (:mod:`esorl._loops.simulate`) and the result
-(:mod:`esorl._loops.result`): :class:`LoopState` (plant eq. 1 + controller + running cost eq. 24),
-:class:`RawSolution` (what the compiled solve returns), and the divergence check on x, z, Θv, Θc
-(the solve's event and the result's status name the same components).
+(:mod:`esorl._loops.result`): :class:`LoopState` (plant eq. (1) + controller + running cost eq.
+(24)), :class:`RawSolution` (what the compiled solve returns), and the divergence check on x, z,
+Θv, Θc (the solve's event and the result's status name the same components).
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from esorl._core.controller import ControllerState
 
 
 class LoopState(NamedTuple):
-    """State of the closed loop: plant x, z (eq. 1), the controller state and the cost J.
+    """State of the closed loop: plant x, z (eq. (1)), the controller state and the cost J.
 
-    ``J`` is the running integral of the loop's cost rate (eq. 24 for the paper's loop; the
+    ``J`` is the running integral of the loop's cost rate (eq. (24) for the paper's loop; the
     comparison's loops integrate three costs, see :mod:`esorl._loops.baselines`).
     """
 
@@ -55,7 +55,7 @@ class RawSolution(NamedTuple):
     ys: LoopState  # saved at ts (inf after a stop)
     y_end: LoopState  # state at t_end
     t_end: Array
-    t_gamma: Array  # time at which Γ froze (eq. 16; inf if it never did)
+    t_gamma: Array  # time at which Γ froze (eq. (16); inf if it never did)
     diverged: Array
     result_ok: Array
     num_steps: Array
@@ -66,7 +66,7 @@ def watched(y: LoopState) -> tuple[Array, ...]:
     """The components checked for divergence: x, z, Θv, Θc.
 
     Γ is bounded by eq. (16) itself, x̂ peaks by design during the ESO transient (and enters the
-    loop only through the saturated x̄ of eq. 28), and J is a running integral.
+    loop only through the saturated x̄ of eq. (28)), and J is a running integral.
     """
     return (y.x, y.z, y.ctrl.theta_v, y.ctrl.theta_c)
 

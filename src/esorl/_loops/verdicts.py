@@ -14,7 +14,7 @@ summary batch's solve (:mod:`esorl._studies.batch`) call the same function:
 - :func:`set_violation`, :func:`outside_set`: x outside the box X (or not finite);
 - :func:`model_violations`: g0 = 0, the plant's g zero or of the other sign, f0 or g0 beyond
   M_f, M_g (or not finite);
-- :func:`a4_zero`: Σ μ_i μ_iᵀ singular to rounding (A4, eq. 30);
+- :func:`a4_zero`: Σ μ_i μ_iᵀ singular to rounding (A4, eq. (30));
 - :func:`innovation_exceeds`: the observer's innovation y - x̂_1 beyond the bound the ESO
   theory allows (:func:`esorl._core.observer_bounds.innovation_bound`).
 """
@@ -32,7 +32,7 @@ import numpy as np
 #: as at the end, to count as back in X after an excursion (and the observer within its bound).
 TAIL = 0.1
 
-#: λmin(Σ μ_i μ_iᵀ) <= A4_REL_TOL · λmax counts as A4 = 0 (eq. 30): singular to rounding.
+#: λmin(Σ μ_i μ_iᵀ) <= A4_REL_TOL · λmax counts as A4 = 0 (eq. (30)): singular to rounding.
 A4_REL_TOL = 1e-12
 
 
@@ -135,7 +135,7 @@ def model_violations(g: Any, f0: Any, g0: Any, Mf: Any, Mg: Any, xp: Any = np) -
 
 
 def a4_zero(eig: Any, xp: Any = np) -> Any:
-    """A4 (eq. 30) is zero: from the ascending eigenvalues of Σ μ_i μ_iᵀ (..., l), λmax <= 0 or
+    """A4 (eq. (30)) is zero: from the ascending eigenvalues of Σ μ_i μ_iᵀ (..., l), λmax <= 0 or
     λmin <= :data:`A4_REL_TOL` · λmax (False where an eigenvalue is not finite: not judged)."""
     lo, hi = eig[..., 0], eig[..., -1]
     finite = xp.all(xp.isfinite(eig), axis=-1)

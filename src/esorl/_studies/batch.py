@@ -1,13 +1,13 @@
 """Batched closed-loop simulation: one compiled solve over all the members of a batch.
 
-Every member is the closed loop of an experiment (plant eq. 1, ESO, learning laws eq. 15-17,
-control eq. 27) with some array-valued settings changed: the initial state, the disturbance
+Every member is the closed loop of an experiment (plant eq. (1), ESO, learning laws eq. (15)-(17),
+control eq. (27)) with some array-valued settings changed: the initial state, the disturbance
 amplitude, the learning gains, the ESO parameters, the initial weights (or their random seed).
 :func:`esorl._loops.simulate.solve` is pure, so the batch axis is added in one place
 (:func:`_batch_impl`): ``jax.lax.map`` over the members (by default one at a time, each with its
 own solver loop; or vmapped chunks) inside ``shard_map`` over the host devices. Each member keeps
-its own adaptive step size, Γ-freeze event (eq. 16) and divergence event, so a member that diverges
-stops alone and is flagged in the ``status`` column without touching the others.
+its own adaptive step size, Γ-freeze event (eq. (16)) and divergence event, so a member that
+diverges stops alone and is flagged in the ``status`` column without touching the others.
 
 :func:`simulate_summary` is the same batch for large studies: the members' series are reduced to
 their table row on the device, block by block, and only the rows and final states are kept.
@@ -84,13 +84,13 @@ KEYS: dict[str, str] = {
     "learning.theta_c0": "Θc(0), l values",
     "learning.Gamma0": "Γ(0) = value·I",
     "learning.seed": "seed of Θv(0) = Θc(0) ~ U(lo, hi)^l (lo, hi from learning.theta0.uniform)",
-    **{f"learning.{k}": "learning gain (eq. 15-17)" for k in GAIN_KEYS},
+    **{f"learning.{k}": "learning gain (eq. (15)-(17))" for k in GAIN_KEYS},
     "observer.eps": "ESO ε (also the saturation widths that default to it)",
     "observer.L": "ESO gains L, n+1 values",
-    "observer.M": "ESO output bounds M_i (eq. 28), n+1 values",
+    "observer.M": "ESO output bounds M_i (eq. (28)), n+1 values",
     "nominal.Mf": "saturation bound of f0 (Remark 1)",
     "nominal.Mg": "saturation bound of g0 (Remark 1)",
-    "cost.R": "control weight R (eq. 24)",
+    "cost.R": "control weight R (eq. (24))",
     "plant.disturbance_scale": "factor on the disturbance ω(t) (1 = as in the experiment)",
 }
 

@@ -7,7 +7,7 @@ its nominal model: Δf = Δg = 0, ω = 0). Both variants of one controller share
 
 * ``J`` = ∫ Q(x) + R u² dt with the applied u;
 * ``J_nom`` = ∫ Q(x) + R u0_eq² dt with the equivalent nominal control u0_eq = (f + g u - f0)/g0
-  (eq. 24 on the compensated system; >= V*(x0) - V*(x(T)) for every controller, = for the oracle);
+  (eq. (24) on the compensated system; >= V*(x0) - V*(x(T)) for every controller, = for the oracle);
 * ``ISE`` = ∫ |x|² dt; ``t_settle``: first time after which max_i |x_i| stays below ``band``;
 * ``peak_u`` = max |u|; ``ultimate_bound`` = max_i |x_i| over the last 10 % of the horizon;
 * ``weight_err`` = max_j |Θc_j(T) - Θ*_j| for the learners (when Θ* is known): the quantity
@@ -16,7 +16,7 @@ its nominal model: Δf = Δg = 0, ω = 0). Both variants of one controller share
   to the solver's tolerance, not bit for bit.
 
 ``J`` is the cost of the applied u everywhere in esorl (``summary.json``, sweeps, sampled runs);
-the paper loop's ``J_u0`` (∫ Q + R û0² with the nominal part û0 of eq. 26) is not a column here:
+the paper loop's ``J_u0`` (∫ Q + R û0² with the nominal part û0 of eq. (26)) is not a column here:
 ``J_nom`` is its counterpart defined for every controller.
 
 Peers (``peers=("mpc",)``, ``esorl compare --peers mpc``): nonlinear MPC on the nominal model with
@@ -77,7 +77,7 @@ from esorl._studies.peers_rl import RlOptions
 VARIANTS = {"disturbed": 1.0, "nominal": 0.0}
 LABELS = {
     "oracle": "oracle (u0*, exact cancellation)",
-    "esorl": "esorl (ESO + RL, eq. 27)",
+    "esorl": "esorl (ESO + RL, eq. (27))",
     "lqr_eso": "LQR + ESO",
     "adrc": "classic linear ADRC",
     "rl_no_eso": "RL without observer",
@@ -291,7 +291,7 @@ def compare(
     alphas : tuple of float
         Initial-weight study of esorl: Θ(0) = Θ* + α (Θ0 - Θ*) (needs Θ*; ``()`` to skip).
     u0_star : callable, optional
-        The oracle's u0*(x) (default: CARE for a linear nominal model, else eq. 26 with Θ*).
+        The oracle's u0*(x) (default: CARE for a linear nominal model, else eq. (26) with Θ*).
     controllers : tuple of str
         Subset of ``oracle, esorl, lqr_eso, adrc, rl_no_eso``.
     remedy : Experiment, optional

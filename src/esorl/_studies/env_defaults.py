@@ -10,7 +10,7 @@ length and the termination penalty.
 * ``x0``, ``z0``: the experiment's initial plant state;
 * ``box``: the set X (``[learning] grid.box``), ``z_bound`` its bound on z (when finite);
 * ``u_max``: :func:`default_u_max`, twice the largest |u| over a grid of X of the control that
-  cancels the nominal drift and applies the LQR of the linearised nominal model (eq. 2, 26);
+  cancels the nominal drift and applies the LQR of the linearised nominal model (eq. (2), (26));
 * ``max_steps``: t_final / dt;
 * the termination penalty ``"remaining"``: the cost of staying at the worst point of X for the
   rest of the episode, (max_steps - k) dt max_X Q (:func:`max_state_cost`).

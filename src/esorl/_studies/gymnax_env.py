@@ -1,4 +1,4 @@
-"""A pure-JAX, gymnax-style environment of an esorl plant (eq. 1): :class:`PlantGymnaxEnv`.
+"""A pure-JAX, gymnax-style environment of an esorl plant (eq. (1)): :class:`PlantGymnaxEnv`.
 
 The environment of the deep-RL peer of ``esorl compare`` (:mod:`esorl._studies.peers_rl`,
 issue 14, 3b): a :class:`gymnax.environments.environment.Environment` (gymnax's public base class;
@@ -11,12 +11,12 @@ the same defaults from the experiment (:func:`esorl._studies.env_defaults.env_de
 x(0), z(0), the set X, the bound on z, u_max, the episode length), the same reward, action scaling,
 termination and penalty:
 
-* the true plant of the experiment (its f, g, zero dynamics and disturbance ω(t), eq. 1), u held
+* the true plant of the experiment (its f, g, zero dynamics and disturbance ω(t), eq. (1)), u held
   over the control period dt (zero-order hold) and integrated by ``substeps`` fixed steps of the
   classical Runge-Kutta 4 (the Gymnasium environment uses diffrax's adaptive Tsit5; on Example 1
   at dt = 20 ms and 4 sub-steps the two agree within 1e-7 over 10 steps, tests/test_peers_rl.py);
 * action a ∈ [-1, 1] (clipped), u = u_max a;
-* reward -∫ (Q(x) + R u²) dt over the step (eq. 24 with the applied u), integrated with the plant;
+* reward -∫ (Q(x) + R u²) dt over the step (eq. (24) with the applied u), integrated with the plant;
 * termination when x leaves the box X, |z| exceeds ``z_bound`` or the step is not finite (the
   state then stays, the step costs dt max_X Q); a terminating step also costs the penalty, by
   default ``"remaining"``: (max_steps - k) dt max_X Q after step k, so that leaving X never pays
@@ -25,7 +25,7 @@ termination and penalty:
   clipped to the observation space, float32 by default.
 
 Which observation is fair: the ESO-based controller measures only y = x_1 (it estimates x and the
-total disturbance with its observer, eq. 7). A memoryless policy of y alone cannot stabilise a
+total disturbance with its observer, eq. (7)). A memoryless policy of y alone cannot stabilise a
 plant of relative degree n >= 2 (it has no velocity), so the peer's default is ``observe="x"``:
 the full state x, measured exactly, which favours the peer (as the NMPC peer, which also measures
 x). ``observe="y"`` gives it esorl's information, and fails for that reason.
@@ -86,9 +86,9 @@ class PlantGymnaxEnv(environment.Environment):
     Parameters
     ----------
     plant : Plant
-        The true plant (eq. 1).
+        The true plant (eq. (1)).
     cost : Cost
-        Q(x), R of the reward (eq. 24).
+        Q(x), R of the reward (eq. (24)).
     observe : str or tuple of str
         Parts of the observation among ``"y"``, ``"x"``, ``"z"``, ``"t"``.
     substeps : int

@@ -5,15 +5,15 @@ the critic law (15)-(17): the standard concurrent-learning (CL) update, whose da
 recorded along the trajectory (Fig. 2a), and the paper's "simulation of experience", where the
 Bellman error is extrapolated with the nominal model to a grid chosen offline that the trajectory
 need not visit (Fig. 2b). This row runs the first at equal N: the same ESO, the same laws, the
-same gains, the same extrapolation with the nominal model (eq. 49), only the data points x^i are
-the states x̄ (eq. 28) recorded every T_r seconds in a stack of N slots managed by Chowdhary's
+same gains, the same extrapolation with the nominal model (eq. (49)), only the data points x^i are
+the states x̄ (eq. (28)) recorded every T_r seconds in a stack of N slots managed by Chowdhary's
 singular-value-maximising rule or first-in first-out (:class:`~esorl._core.points.HistoryStack`,
 segmented solve of :mod:`esorl._loops.segmented`). No probing signal is added: what the stack
 holds is what the trajectory visits, which is the point of the comparison.
 
 Besides the table's metrics (the rows' ``J``, ``ultimate_bound``, ``weight_err``, ...), the peer
 reports, for the grid row (esorl) and the stack, the time after which max|Θc - Θ*| stays within
-1 % of max|Θ*| and A4 (eq. 30) over time, in ``meta["peers"]["history"]``.
+1 % of max|Θ*| and A4 (eq. (30)) over time, in ``meta["peers"]["history"]``.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from esorl._loops.types import LoopState
 
 LABEL = "concurrent learning (history stack)"
 
-#: The times (s) at which the peer's A4 (eq. 30) is reported.
+#: The times (s) at which the peer's A4 (eq. (30)) is reported.
 A4_TIMES = (0.5, 1.0, 2.5, 5.0, 10.0)
 
 

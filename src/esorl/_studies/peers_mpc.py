@@ -1,6 +1,6 @@
 """A peer of ``esorl compare``: nonlinear MPC on the nominal model with do-mpc (issue 14, 3a).
 
-What a user would pick instead of esorl when the nominal model (eq. 2) is known: nonlinear model
+What a user would pick instead of esorl when the nominal model (eq. (2)) is known: nonlinear model
 predictive control with `do-mpc <https://www.do-mpc.com>`_ (CasADi, IPOPT), through do-mpc's
 public API only (``do_mpc.model.Model``, ``do_mpc.controller.MPC``). The optional extra
 ``esorl[mpc]`` installs do-mpc and CasADi.
@@ -17,7 +17,7 @@ the paper's running cost of eq. (24) (the left Riemann sum of ∫ Q + R u² dt) 
 the value x_Nᵀ P x_N of the CARE of the nominal model linearised at 0 as the terminal cost
 (``terminal="none"``: no terminal cost). do-mpc discretises the model by orthogonal collocation.
 
-The closed loop is the true plant (eq. 1) integrated by diffrax (Tsit5, adaptive) between the
+The closed loop is the true plant (eq. (1)) integrated by diffrax (Tsit5, adaptive) between the
 samples with the comparison's three costs (:class:`~esorl._loops.baselines.BaselineLoop`:
 ``J`` = ∫ Q(x) + R u² dt of the applied u, ``J_nom`` with the equivalent nominal control, ISE),
 so the row's metrics are those of every other row of the table. The wall time of each

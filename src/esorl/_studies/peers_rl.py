@@ -5,7 +5,7 @@ on samples of the plant. The agent is `rejax <https://github.com/keraJLi/rejax>`
 SAC or PPO, used through rejax's public API only (``rejax.get_algo(name).create(env=...,
 env_params=...)``, ``train``, ``make_act``); the optional extra ``esorl[rl]`` installs rejax and
 gymnax. It trains on :class:`esorl._studies.gymnax_env.PlantGymnaxEnv`, the experiment's true
-plant (eq. 1) with its disturbance, compiled: the whole training (transitions and updates) is one
+plant (eq. (1)) with its disturbance, compiled: the whole training (transitions and updates) is one
 XLA program.
 
 Training: ``samples`` transitions of the plant at the control period ``sample_time`` (u held),

@@ -105,7 +105,7 @@ def row(name: str, variant: str, exp: Experiment, res: SimulationResult) -> dict
         "wall_s": s["wall_s"],
     }
     if exp.controller.learner.law.name != "paper":
-        pass  # the rates of eq. 15-17 (law "pi": k at every equilibrium, docs/learning.md)
+        pass  # the rates of eq. (15)-(17) (law "pi": k at every equilibrium, docs/learning.md)
     elif ref is not None and exp.remedy is None:
         r = rates(exp.controller.learner, ref)
         out["rate_at_ideal"] = {"slowest": r.slowest, "fastest": r.fastest}

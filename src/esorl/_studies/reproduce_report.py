@@ -45,7 +45,7 @@ def write_report(out: Path, rows: list[dict[str, Any]], extra: dict[str, Any]) -
     lines = [
         "# esorl reproduce: Section IV of the paper",
         "",
-        'Each experiment with the paper\'s settings (`paper`: `law = "paper"`, eq. 15-17), '
+        'Each experiment with the paper\'s settings (`paper`: `law = "paper"`, eq. (15)-(17)), '
         "with `[learning] precondition = true` (`remedy`, see docs/reproduction.md) and with "
         '`law = "pi"` (`pi`: policy iteration, esorl\'s default, see docs/learning.md). '
         "Weights in the original basis; "
@@ -67,7 +67,7 @@ def write_report(out: Path, rows: list[dict[str, Any]], extra: dict[str, Any]) -
 
 
 def findings(rows: list[dict[str, Any]]) -> list[str]:
-    """Plain statements derived from the rows: converged (1 % of max|Θ*|) or not, min A4 (eq. 30),
+    """Plain statements derived from the rows: converged (1 % of max|Θ*|) or not, min A4 (eq. (30)),
     when x left the set X."""
     by = {(r["experiment"], r["variant"]): r for r in rows}
     out = []

@@ -2,7 +2,7 @@
 
 Each plant file (``examples/zoo/*.toml``, and any experiment with a ``[reference]``) is run through
 the public path, :func:`esorl.load_experiment` then :func:`esorl.run`, once per learning law
-(``[learning] law``) from the file's own ``theta0`` and, for the paper's law (eq. 15-17), also
+(``[learning] law``) from the file's own ``theta0`` and, for the paper's law (eq. (15)-(17)), also
 from ``theta0 = "lqr"``. A row records what the run's ``summary()`` says against the external
 ground truth Θ* of the file's ``[reference]``: the final max|Θc - Θ*| / max|Θ*|, the time after
 which it stays within 1 % (``t_converged_1pct``), the first time x left X (the grid's box,
