@@ -36,7 +36,8 @@ def _cfg(**learning) -> dict:
 
 
 def _python(**kw) -> esorl.Experiment:
-    """Example 1 as the README's Python section writes it, on the box SMALL."""
+    """Example 1 as the README's Python section writes it (the paper's law, as the file says), on
+    the box SMALL."""
     plant = esorl.Plant(
         n=2,
         f=lambda x, z, w: -x[0] - 2.5 * x[1] + w + z[0] ** 2
@@ -62,7 +63,7 @@ def _python(**kw) -> esorl.Experiment:
         esorl.Basis(lambda x: jnp.array([x[0] ** 2, x[0] * x[1], x[1] ** 2]), n=2,
                     names=["x1**2", "x1*x2", "x2**2"]),
         esorl.grid(SMALL, 5), gains=gains, x0=[1.5, 1.5], z0=[1.0], xhat0=[0, 0, 0],
-        reference=[1.5, 2, 1], name="example1", **kw,
+        reference=[1.5, 2, 1], name="example1", law=kw.pop("law", "paper"), **kw,
     )  # fmt: skip
 
 
