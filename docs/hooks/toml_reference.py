@@ -185,7 +185,7 @@ def _substeps(e: Any) -> str:
 
 
 def _law(e: Any) -> str:
-    return f'`"{_learner(e).law}"`'
+    return f'`"{_learner(e).law_name}"`'
 
 
 def _precondition(e: Any) -> str:
@@ -276,7 +276,10 @@ ENTRIES: dict[tuple[str, str], tuple[Probe | str, str]] = {
     ("observer", "sat_eps"): (_sat_eps_observer, "The width of s(ν) in eq. (28)."),
     ("learning", "basis"): (
         REQUIRED,
-        "The basis φ(x) of eq. (25): l expressions in x1..xn, distinct and not constant.",
+        "The basis φ(x) of eq. (25): l expressions in x1..xn, distinct and not constant; or a "
+        'family, `{ kind = "polynomial", degrees = [2, 4], states = [1, 2], even = false }` '
+        "(every monomial of those total degrees, graded lexicographic; `states` and `even` "
+        "optional). At most 500 functions.",
     ),
     ("learning", "basis_names"): (_basis_names, "Labels of the basis functions (figures, tables)."),
     ("learning", "grid"): (
@@ -318,7 +321,7 @@ ENTRIES: dict[tuple[str, str], tuple[Probe | str, str]] = {
         'eq. (15)-(17), `"pi"` policy iteration ([Learning laws](learning.md)).',
     ),
     ("learning", "pi_rate"): (
-        lambda e: _num(_learner(e).pi_rate),
+        lambda e: _num(_learner(e).law.rate),
         'The rate k of the law `"pi"`\'s actor, dΘc/dt = -k (Θc - Θv*).',
     ),
     ("initial", "x"): (REQUIRED, "x(0), n values."),
