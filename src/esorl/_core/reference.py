@@ -9,20 +9,40 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import Array
 
 from esorl._base import validate as V
+from esorl._base.export_cache import cached_jit
 from esorl._core.basis import Basis
 from esorl._core.plant import Cost, NominalModel
+
+# Each a compiled program whose trace the export cache keeps (eagerly, every operation of a
+# Jacobian is traced on its own: a second of a fresh ``esorl check``).
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache
+def _at_origin(nominal: NominalModel, x0: Array) -> tuple[Array, Array]:
+    return jax.jacfwd(nominal.f0_raw)(x0), nominal.g0_raw(x0)
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache
+def _cost_hessian(cost: Cost, x0: Array) -> Array:
+    return jax.hessian(cost.Q)(x0)
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache
+def _phi_at(basis: Basis, X: Array) -> Array:
+    return jax.vmap(basis.phi)(X)
 
 
 def linearize(nominal: NominalModel) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of ``ẋ = Ax + B(f0(x) + g0(x)u)`` linearised at the origin (uses the raw f0, g0)."""
     n = nominal.n
-    x0 = jnp.zeros(n)
+    jac, g0 = _at_origin(nominal, np.zeros(n))
     A = np.diag(np.ones(n - 1), 1)
-    A[-1, :] = np.asarray(jax.jacfwd(nominal.f0_raw)(x0))
+    A[-1, :] = np.asarray(jac)
     B = np.zeros((n, 1))
-    B[-1, 0] = float(nominal.g0_raw(x0))
+    B[-1, 0] = float(g0)
     return A, B
 
 
@@ -30,7 +50,7 @@ def state_cost_matrix(cost: Cost, n: int) -> np.ndarray:
     """Q̄ with Q(x) ≈ xᵀQ̄x near 0 (the matrix itself, or half the Hessian of Q at 0)."""
     if cost.Q_matrix is not None:
         return np.asarray(cost.Q_matrix)
-    return 0.5 * np.asarray(jax.hessian(cost.Q)(jnp.zeros(n)))
+    return 0.5 * np.asarray(_cost_hessian(cost, np.zeros(n)))
 
 
 def care(nominal: NominalModel, cost: Cost) -> tuple[np.ndarray, np.ndarray]:
@@ -67,8 +87,7 @@ def weights_in_basis(
     points : (N, n) array
         Points where the two are matched (N >= l, spread over the set).
     """
-    X = jnp.asarray(points)
-    Phi = np.asarray(jax.vmap(basis.phi)(X))
+    Phi = np.asarray(_phi_at(basis, np.asarray(points, dtype=float)))
     target = np.einsum("ni,ij,nj->n", points, value, points)
     finite = np.isfinite(Phi).all(axis=1) & np.isfinite(target)
     if not finite.all():  # LAPACK's least squares would fail on them (and print to stdout)

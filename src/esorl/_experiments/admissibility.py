@@ -19,12 +19,12 @@ from __future__ import annotations
 from typing import Any
 
 import diffrax as dfx
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from esorl._base.export_cache import cached_jit
 from esorl._config.experiment import Experiment
 from esorl._core.learning import Learner
 from esorl._experiments.report import Check
@@ -34,7 +34,7 @@ MAX_POINTS = 2000
 NEAR = 0.1
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
 def _closed_loop_jacobian(learner: Learner, theta_c: Array, h: Array) -> Array:
     """Central differences: autodiff of the smooth saturation s(ν) gives s'(0) = 0 at ν = 0
     exactly (sign(0) = 0), which would drop f0 from the Jacobian at the origin."""
@@ -49,12 +49,12 @@ def _closed_loop_jacobian(learner: Learner, theta_c: Array, h: Array) -> Array:
 def linear_rate(learner: Learner, theta_c: Array | np.ndarray, half: np.ndarray) -> float:
     """max Re λ of the nominal closed loop under û0(·, Θc) linearised at the origin (central
     differences with steps 1e-6 h_i)."""
-    h = jnp.asarray(1e-6 * np.asarray(half, dtype=float))
-    J = np.asarray(_closed_loop_jacobian(learner, jnp.asarray(theta_c, dtype=float), h))
+    h = 1e-6 * np.asarray(half, dtype=float)
+    J = np.asarray(_closed_loop_jacobian(learner, np.asarray(theta_c, dtype=float), h))
     return float(np.linalg.eigvals(J).real.max())
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache: one program per experiment
 def _final_states(
     learner: Learner, theta_c: Array, x0: Array, half: Array, horizon: float, escape: float
 ) -> tuple[Array, Array, Array, Array]:
@@ -140,8 +140,7 @@ def initial_policy(
     if sub:
         pts = pts[np.random.default_rng(seed).choice(pts.shape[0], max_points, replace=False)]
     xf, peak, speed, xm = (
-        np.asarray(a)
-        for a in _final_states(lr, jnp.asarray(th), jnp.asarray(pts), jnp.asarray(half), T, escape)
+        np.asarray(a) for a in _final_states(lr, np.asarray(th, dtype=float), pts, half, T, escape)
     )
     size = (np.abs(xf) / half).max(axis=1)
     esc = (peak >= escape) | ~np.isfinite(size)

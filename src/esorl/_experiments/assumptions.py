@@ -31,9 +31,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from esorl._base.export_cache import cached_jit
 from esorl._config.experiment import Experiment
+from esorl._core.learning import Learner
 from esorl._core.observer import observer_matrix
-from esorl._experiments.gain_ratio import z_samples
+from esorl._core.plant import Plant
+from esorl._experiments.gain_ratio import disturbance_at, z_samples
 from esorl._experiments.report import Check, Level, sample_box
 
 #: ‖z(t)‖ above Z_GROWTH · max(1, ‖z(0)‖) over the horizon, x held in X: not bounded (FAIL).
@@ -56,12 +59,17 @@ def _vec(a: Any) -> str:
 
 
 # --- A1: the disturbance ------------------------------------------------------------------------
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
+def _disturbance_and_rate(plant: Plant, ts: Any) -> tuple[Any, Any]:
+    """ω(t) and ω̇(t) at each of the times ``ts`` (one compiled program)."""
+    return jax.vmap(plant.disturbance)(ts), jax.vmap(jax.grad(plant.disturbance))(ts)
+
+
 def disturbance_check(exp: Experiment) -> Check:
     """A1: ω and ω̇ bounded (module notes)."""
     T = float(exp.t_final)
     ts = jnp.linspace(0.0, 2 * T, 8001)
-    w = np.asarray(jax.vmap(exp.plant.disturbance)(ts))
-    dw = np.asarray(jax.vmap(jax.grad(lambda t: exp.plant.disturbance(t)))(ts))
+    w, dw = (np.asarray(a) for a in _disturbance_and_rate(exp.plant, ts))
     first, second = slice(0, 4001), slice(4001, None)
     bad = []
     for name, v in (("ω", w), ("ω̇", dw)):
@@ -80,6 +88,13 @@ def disturbance_check(exp: Experiment) -> Check:
 
 
 # --- the zero dynamics ----------------------------------------------------------------------------
+@cached_jit  # filter_jit, its trace kept by the export cache
+def _fz_jacobian(plant: Plant, z: Any) -> Any:
+    """∂f_z/∂z at x = 0, z (= 0), w = ω(0), t = 0."""
+    w0 = plant.disturbance(jnp.asarray(0.0))
+    return jax.jacfwd(lambda z: plant.fz(jnp.zeros(plant.n), z, w0, jnp.asarray(0.0)))(z)
+
+
 def zero_dynamics_checks(exp: Experiment) -> list[Check]:
     """The linearisation of ż = f_z at the origin and the sampled boundedness test (module
     notes)."""
@@ -87,10 +102,7 @@ def zero_dynamics_checks(exp: Experiment) -> list[Check]:
     p = plant.p
     if p == 0:
         return [Check("zero dynamics", "none (p = 0)", "BIBS (A2)", True, level="info")]
-    w0 = plant.disturbance(jnp.asarray(0.0))
-    J = np.asarray(
-        jax.jacfwd(lambda z: plant.fz(jnp.zeros(plant.n), z, w0, jnp.asarray(0.0)))(jnp.zeros(p))
-    ).reshape(p, p)
+    J = np.asarray(_fz_jacobian(plant, np.zeros(p))).reshape(p, p)
     out: list[Check] = []
     if not np.isfinite(J).all():
         out.append(Check("zero dynamics: linearisation at 0", f"∂f_z/∂z = {J.tolist()}",
@@ -110,13 +122,9 @@ def zero_dynamics_checks(exp: Experiment) -> list[Check]:
     return out
 
 
-def _zero_dynamics_sampled(exp: Experiment) -> Check:
-    plant = exp.plant
-    box = np.asarray(exp.set_box, dtype=float)
-    X = jnp.asarray(sample_box(box, max_points=400))
-    z0 = np.asarray(exp.z0, dtype=float).reshape(-1)
-    T = float(exp.t_final)
-    h = T / Z_STEPS
+@cached_jit  # filter_jit, its trace kept by the export cache: one program per experiment
+def _z_peaks(plant: Plant, X: Any, z0: Any, h: float) -> Any:
+    """max ‖z(t)‖ over :data:`Z_STEPS` RK4 steps of ``h`` from ``z0``, x held at each row of X."""
 
     def rhs(t: Any, x: Any, z: Any) -> Any:
         return plant.fz(x, z, plant.disturbance(t), t)
@@ -133,11 +141,20 @@ def _zero_dynamics_sampled(exp: Experiment) -> Check:
             nz = jnp.linalg.norm(z)
             return (z, jnp.where(jnp.isfinite(nz), jnp.maximum(top, nz), jnp.inf)), None
 
-        (zT, top), _ = jax.lax.scan(step, (jnp.asarray(z0), jnp.linalg.norm(z0)),
+        (zT, top), _ = jax.lax.scan(step, (z0, jnp.linalg.norm(z0)),
                                      jnp.arange(Z_STEPS))  # fmt: skip
         return top
 
-    tops = np.asarray(jax.jit(jax.vmap(one))(X))
+    return jax.vmap(one)(X)
+
+
+def _zero_dynamics_sampled(exp: Experiment) -> Check:
+    plant = exp.plant
+    box = np.asarray(exp.set_box, dtype=float)
+    X = sample_box(box, max_points=400)
+    z0 = np.asarray(exp.z0, dtype=float).reshape(-1)
+    T = float(exp.t_final)
+    tops = np.asarray(_z_peaks(plant, X, z0, T / Z_STEPS))
     k = int(np.argmax(np.where(np.isfinite(tops), tops, np.inf)))
     worst = float(tops[k])
     limit = Z_GROWTH * max(1.0, float(np.linalg.norm(z0)))
@@ -156,37 +173,43 @@ def _zero_dynamics_sampled(exp: Experiment) -> Check:
 
 
 # --- the total uncertainty against M_{n+1} --------------------------------------------------------
-def total_uncertainty_bound(exp: Experiment, theta_c: Any) -> tuple[float, np.ndarray, float]:
-    """sup |x_{n+1}| over X × Z × [0, t_final] (sampled) for the policy û0(·, ``theta_c``), the
-    state where it is largest, and |x_{n+1}| at x(0), z(0), t = 0 (module notes)."""
-    plant = exp.plant
-    lr = exp.controller.learner
+@cached_jit  # filter_jit, its trace kept by the export cache: one program per experiment
+def _xext(plant: Plant, lr: Learner, tc: Any, xs: Any, zs: Any, ts: Any) -> Any:
+    """x_{n+1} = (Δf + Δg û0(x, Θc)) g0/g at each (x, z, t) (module notes)."""
     nom = lr.nominal
-    tc = jnp.asarray(theta_c, dtype=float)
 
-    def xext(x: Any, z: Any, t: Any) -> Any:
+    def one(x: Any, z: Any, t: Any) -> Any:
         w = plant.disturbance(t)
         g0 = nom.g0(x)
         df = plant.f(x, z, w, t) - nom.f0(x)
         g = plant.g(x, z, w, t)
         return (df + (g - g0) * lr.policy(x, tc)) * g0 / g
 
+    return jax.vmap(one)(xs, zs, ts)
+
+
+def total_uncertainty_bound(exp: Experiment, theta_c: Any) -> tuple[float, np.ndarray, float]:
+    """sup |x_{n+1}| over X × Z × [0, t_final] (sampled) for the policy û0(·, ``theta_c``), the
+    state where it is largest, and |x_{n+1}| at x(0), z(0), t = 0 (module notes)."""
+    plant = exp.plant
+    lr = exp.controller.learner
+    tc = np.asarray(theta_c, dtype=float)
     box = np.asarray(exp.set_box, dtype=float)
     X = sample_box(box, max_points=2000)
     Z = z_samples(plant.p, exp.z_bound)
     dense = np.linspace(0.0, exp.t_final, 4001)  # and the times where ω is extreme
-    w = np.asarray(jax.vmap(plant.disturbance)(jnp.asarray(dense)))
+    w = np.asarray(disturbance_at(plant, dense))
     T = np.unique(np.concatenate([np.linspace(0.0, exp.t_final, 33),
                                   dense[[int(np.argmin(w)), int(np.argmax(w))]]]))  # fmt: skip
     xs = np.repeat(X, Z.shape[0] * T.size, axis=0)
     zs = np.tile(np.repeat(Z, T.size, axis=0), (X.shape[0], 1))
     ts = np.tile(T, X.shape[0] * Z.shape[0])
-    v = np.abs(np.asarray(jax.jit(jax.vmap(xext))(jnp.asarray(xs), jnp.asarray(zs),
-                                                  jnp.asarray(ts))))  # fmt: skip
+    v = np.abs(np.asarray(_xext(plant, lr, tc, xs, zs, ts)))
     v = np.where(np.isfinite(v), v, np.inf)
     k = int(np.argmax(v))
-    z0 = jnp.asarray(np.asarray(exp.z0, dtype=float).reshape(-1))
-    at0 = float(jnp.abs(xext(jnp.asarray(exp.x0, dtype=float), z0, jnp.asarray(0.0))))
+    z0 = np.asarray(exp.z0, dtype=float).reshape(1, -1)
+    x0 = np.asarray(exp.x0, dtype=float).reshape(1, -1)
+    at0 = float(np.abs(np.asarray(_xext(plant, lr, tc, x0, z0, np.zeros(1))))[0])
     return float(v[k]), xs[k], at0
 
 

@@ -11,8 +11,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import Array
 
+from esorl._base.export_cache import cached_jit
 from esorl._config.experiment import Experiment
+from esorl._core.learning import Learner
 from esorl._core.observer import observer_matrix
 from esorl._core.points import HistoryStack, RandomPoints, check_segments
 from esorl._experiments.admissibility import admissibility_check
@@ -27,6 +30,27 @@ from esorl._loops.segmented import a4_of_draws
 __all__ = ["Check", "check_experiment", "control_gain_ratio", "disturbance_range", "sample_box"]
 
 
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
+def _start_terms(lr: Learner, theta_c: Array, Gamma: Array) -> tuple[Array, Array, Array]:
+    """A4 (eq. (30)) at Θc, Γ, and the μ_i, ρ_i it is made of (one compiled program)."""
+    gi = lr.grid_terms(jnp.zeros(lr.size), theta_c, Gamma)
+    return lr.a4(theta_c, Gamma), gi.mu, gi.rho
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache
+def _box_values(lr: Learner, Xs: Array) -> tuple[Array, Array, Array]:
+    """f0, g0 (raw, unsaturated) and Q at each row of ``Xs``."""
+    nom = lr.nominal
+    return jax.vmap(nom.f0_raw)(Xs), jax.vmap(nom.g0_raw)(Xs), jax.vmap(lr.cost.Q)(Xs)
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache
+def _grid_errors(lr: Learner, theta: Array) -> tuple[Array, Array]:
+    """δ_i at Θv = Θc = ``theta`` on the data grid and Q at its points."""
+    gi = lr.grid_terms(theta, theta, jnp.zeros((lr.size, lr.size)))
+    return gi.delta, jax.vmap(lr.cost.Q)(lr.points)
+
+
 def reference_check(exp: Experiment) -> Check | None:
     """``[reference] care = true`` on a nonlinear nominal model: Θ* is the linearisation's only."""
     ref = exp.config.get("reference", {}) if isinstance(exp.config, dict) else {}
@@ -36,10 +60,9 @@ def reference_check(exp: Experiment) -> Check | None:
         return None
     if is_linear_nominal(lr.nominal, box):
         return None
-    th = jnp.asarray(exp.theta_ref)
-    gi = lr.grid_terms(th, th, jnp.zeros((lr.size, lr.size)))
-    delta = np.abs(np.asarray(gi.delta))
-    qmax = float(np.abs(np.asarray(jax.vmap(lr.cost.Q)(lr.points))).max())
+    d, q = _grid_errors(lr, np.asarray(exp.theta_ref, dtype=float))
+    delta = np.abs(np.asarray(d))
+    qmax = float(np.abs(np.asarray(q)).max())
     exact = bool(delta.max() <= 1e-8 * (1.0 + qmax))
     what = (
         "here they happen to solve the HJB on the grid (its Bellman errors vanish), so Θ* is "
@@ -95,9 +118,10 @@ def check_experiment(exp: Experiment) -> list[Check]:
             f"(W = [{info['W'][0]:.3g}, {info['W'][1]:.3g}])",
         )
     )
-    a4 = float(lr.a4(exp.state0.theta_c, exp.state0.Gamma))
-    gi = lr.grid_terms(jnp.zeros(lr.size), exp.state0.theta_c, exp.state0.Gamma)
-    S = np.einsum("ni,nj->ij", np.asarray(gi.mu / gi.rho[:, None]), np.asarray(gi.mu))
+    a4_, mu, rho = _start_terms(lr, exp.state0.theta_c, exp.state0.Gamma)
+    a4 = float(a4_)
+    mu, rho = np.asarray(mu), np.asarray(rho)
+    S = np.einsum("ni,nj->ij", mu / rho[:, None], mu)
     top = float(np.linalg.eigvalsh(0.5 * (S + S.T))[-1]) / lr.points.shape[0]
     ok4 = a4 > 1e-9 * max(top, 1e-300)
     sched = exp.points_schedule
@@ -144,9 +168,8 @@ def check_experiment(exp: Experiment) -> list[Check]:
     out.append(
         Check("data points N vs basis size l", f"N = {N}, l = {l}", "N >> l (Remark 4)", N >= 2 * l)
     )
-    Xs = jnp.asarray(sample_box(box))
-    f0 = np.abs(np.asarray(jax.vmap(nom.f0_raw)(Xs)))
-    g0 = np.asarray(jax.vmap(nom.g0_raw)(Xs))
+    f0_, g0_, q_ = _box_values(lr, sample_box(box))
+    f0, g0, q = np.abs(np.asarray(f0_)), np.asarray(g0_), np.asarray(q_)
     Mf, Mg = float(nom.Mf), float(nom.Mg)
     out.append(
         Check(
@@ -190,7 +213,6 @@ def check_experiment(exp: Experiment) -> list[Check]:
             "warn" if edge else None,
         )
     )
-    q = np.asarray(jax.vmap(lr.cost.Q)(Xs))
     out.append(Check("Q(x) >= 0 on X", f"min Q = {q.min():.4g}", ">= 0", bool(q.min() >= -1e-12)))
     ref = reference_check(exp)
     if ref is not None:

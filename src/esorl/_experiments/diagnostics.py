@@ -18,7 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from esorl._base.export_cache import cached_jit
 from esorl._config.experiment import Experiment
+from esorl._core.learning import Learner
 from esorl._core.points import HistoryStack
 from esorl._core.rates import rates
 from esorl._experiments.equilibria import equilibrium_checks
@@ -46,14 +48,18 @@ def diagnose(exp: Experiment, Gamma: Array | np.ndarray | float | None = None) -
     return out
 
 
-def weight_speed(exp: Experiment) -> float:
-    """‖(dΘv/dt, dΘc/dt)‖ at Θ(0), grid terms only, Γ = ς1 I (zero at an equilibrium)."""
-    lr = exp.controller.learner
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
+def _speed(lr: Learner, theta_v: Array, theta_c: Array) -> Array:
     lr = eqx.tree_at(lambda m: m.gains.lambda_v1, lr, jnp.asarray(0.0))
     G = lr.gains.gamma_bound * jnp.eye(lr.size)
+    dv, _, dc = lr.derivative(jnp.zeros(lr.nominal.n), theta_v, theta_c, G, False)
+    return jnp.sqrt(jnp.sum(dv * dv) + jnp.sum(dc * dc))
+
+
+def weight_speed(exp: Experiment) -> float:
+    """‖(dΘv/dt, dΘc/dt)‖ at Θ(0), grid terms only, Γ = ς1 I (zero at an equilibrium)."""
     s0 = exp.state0
-    dv, _, dc = lr.derivative(jnp.zeros(lr.nominal.n), s0.theta_v, s0.theta_c, G, False)
-    return float(jnp.sqrt(jnp.sum(dv * dv) + jnp.sum(dc * dc)))
+    return float(_speed(exp.controller.learner, s0.theta_v, s0.theta_c))
 
 
 def rate_checks(exp: Experiment) -> list[Check]:

@@ -24,13 +24,13 @@ from __future__ import annotations
 
 from typing import Any
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
 from esorl._base.errors import ConfigError
+from esorl._base.export_cache import cached_jit
 from esorl._config.experiment import Experiment
 from esorl._core.basis import grid
 from esorl._core.learning import Learner
@@ -42,7 +42,7 @@ SUFFICIENT = (
 )
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
 def _g_norm(learner: Learner, pts: Array) -> Array:
     def one(x):
         b = learner.basis.jacobian(x)[:, -1]
@@ -51,14 +51,14 @@ def _g_norm(learner: Learner, pts: Array) -> Array:
     return jax.vmap(one)(pts)
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache
 def _a4(learner: Learner, theta_c: Array, Gamma: Array) -> Array:
     return learner.a4(theta_c, Gamma)
 
 
 def g_norm(learner: Learner, pts: np.ndarray) -> np.ndarray:
     """‖G(x)‖ = g0(x)²/R ‖φ_x(x) B‖² at each point (G_t, G_i of eq. (17))."""
-    return np.asarray(_g_norm(learner, jnp.asarray(pts)))
+    return np.asarray(_g_norm(learner, np.asarray(pts, dtype=float)))
 
 
 def theta_norm(exp: Experiment) -> tuple[float, str]:
@@ -91,7 +91,7 @@ def ingredients(exp: Experiment) -> dict[str, Any]:
     chi1 = (lv1 * gt + lv2 * gi) / (8 * root) if root > 0 else float("inf")  # ς0 may underflow
     th, th_src = theta_norm(exp)
     c = float(_a4(lr, exp.state0.theta_c, exp.state0.Gamma))
-    c_frozen = float(_a4(lr, exp.state0.theta_c, s1 * jnp.eye(lr.size)))
+    c_frozen = float(_a4(lr, exp.state0.theta_c, s1 * np.eye(lr.size)))
     return {
         "lambda_v1": lv1, "lambda_v2": lv2, "lambda_c1": lc1, "gamma": gam, "beta": beta,
         "sigma1": s1, "sigma0": s0, "sigma0_uniform": growth <= 0, "chi1": chi1,

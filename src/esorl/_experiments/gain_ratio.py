@@ -15,8 +15,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import Array
 
+from esorl._base.export_cache import cached_jit
 from esorl._config.experiment import Experiment
+from esorl._core.plant import NominalModel, Plant
 from esorl._experiments.report import sample_box
 
 #: Samples of X × Z × T in the first pass (the time axis gets what X × Z leaves, 16 to 256).
@@ -32,17 +35,51 @@ def z_samples(p: int, c_z: float) -> np.ndarray:
     return pts[np.linalg.norm(pts, axis=1) <= c_z * (1 + 1e-12)]
 
 
+# The programs of the check: each one compiled program whose trace the export cache keeps, so
+# that a fresh ``esorl check`` does not trace (eagerly, every operation on its own: seconds).
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
+def disturbance_at(plant: Plant, ts: Array) -> Array:
+    """ω(t) at each of the times ``ts`` (one compiled program)."""
+    return jax.vmap(plant.disturbance)(ts)
+
+
+def _mismatch(plant: Plant, nom: NominalModel, x: Array, z: Array, t: Array) -> Array:
+    return jnp.abs(plant.g(x, z, plant.disturbance(t), t) - nom.g0(x))
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache
+def _mismatch_batch(plant: Plant, nom: NominalModel, xs: Array, zs: Array, ts: Array) -> Array:
+    return jax.vmap(_mismatch, in_axes=(None, None, 0, 0, 0))(plant, nom, xs, zs, ts)
+
+
+_mismatch_one = cached_jit(_mismatch)  # filter_jit, its trace kept by the export cache
+
+
+def _abs_g0(nom: NominalModel, x: Array) -> Array:
+    return jnp.abs(nom.g0(x))
+
+
+_abs_g0_one = cached_jit(_abs_g0)  # filter_jit, its trace kept by the export cache
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache
+def _abs_g0_batch(nom: NominalModel, xs: Array) -> Array:
+    return jax.vmap(_abs_g0, in_axes=(None, 0))(nom, xs)
+
+
 def disturbance_range(exp: Experiment, samples: int = 4001) -> tuple[float, float]:
     """[min, max] of ω(t) over t in [0, t_final] (the compact set W of Section III-B), sampled."""
     t = jnp.linspace(0.0, exp.t_final, samples)
-    w = np.asarray(jax.vmap(exp.plant.disturbance)(t))
+    w = np.asarray(disturbance_at(exp.plant, t))
     return float(w.min()), float(w.max())
 
 
 def _times(exp: Experiment, count: int) -> np.ndarray:
     """``count`` uniform times of [0, t_final] and the times where ω is largest and smallest."""
     dense = np.linspace(0.0, exp.t_final, 4001)
-    w = np.asarray(jax.vmap(exp.plant.disturbance)(jnp.asarray(dense)))
+    w = np.asarray(disturbance_at(exp.plant, dense))
     extra = dense[[int(np.argmin(w)), int(np.argmax(w))]]
     return np.unique(np.concatenate([np.linspace(0.0, exp.t_final, count), extra]))
 
@@ -74,17 +111,15 @@ def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
     zs = np.tile(np.repeat(Z, nt, axis=0), (nx, 1))
     ts = np.tile(T, nx * nz)
 
-    def mismatch(x, z, t):
-        return jnp.abs(plant.g(x, z, plant.disturbance(t), t) - nom.g0(x))
+    def batched(xs, zs, ts):
+        return _mismatch_batch(plant, nom, xs, zs, ts)
 
-    batched = jax.jit(jax.vmap(mismatch))
-    single = jax.jit(mismatch)
-    abs_g0 = jax.jit(lambda x: jnp.abs(nom.g0(x)))
-    num = np.asarray(batched(jnp.asarray(xs), jnp.asarray(zs), jnp.asarray(ts)))
+    num = np.asarray(batched(xs, zs, ts))
     dense = np.linspace(0.0, exp.t_final, 4001)
 
     def neg_mismatch(v):
-        return -float(single(jnp.asarray(v[:n]), jnp.asarray(v[n : n + p]), jnp.asarray(v[-1])))
+        x, z, t = np.asarray(v[:n]), np.asarray(v[n : n + p]), np.asarray(v[-1])
+        return -float(_mismatch_one(plant, nom, x, z, t))
 
     bounds = [tuple(b) for b in exp.set_box] + [(-exp.z_bound, exp.z_bound)] * p
     bounds += [(0.0, exp.t_final)]
@@ -92,7 +127,7 @@ def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
     at = np.concatenate([xs[best[1]], zs[best[1]], [ts[best[1]]]])
     for i in np.argsort(num)[-3:]:
         scan = np.asarray(
-            batched(jnp.tile(xs[i], (dense.size, 1)), jnp.tile(zs[i], (dense.size, 1)), dense)
+            batched(np.tile(xs[i], (dense.size, 1)), np.tile(zs[i], (dense.size, 1)), dense)
         )
         v0 = np.concatenate([xs[i], zs[i], [dense[int(np.argmax(scan))]]])
         res = minimize(neg_mismatch, v0, method="L-BFGS-B", bounds=bounds)
@@ -100,11 +135,11 @@ def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
             if val > best[0]:
                 best, at = (val, i), np.asarray(v)
     Xg = sample_box(exp.set_box)
-    g0 = np.asarray(jax.jit(jax.vmap(abs_g0))(jnp.asarray(Xg)))
+    g0 = np.asarray(_abs_g0_batch(nom, Xg))
     best_g0 = float(g0.min())
     for i in np.argsort(g0)[:3]:
         res = minimize(
-            lambda v: float(abs_g0(jnp.asarray(v))),
+            lambda v: float(_abs_g0_one(nom, np.asarray(v))),
             Xg[i],
             method="L-BFGS-B",
             bounds=[tuple(b) for b in exp.set_box],
@@ -120,7 +155,7 @@ def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
             "x": at[:n].tolist(),
             "z": at[n : n + p].tolist(),
             "t": t_at,
-            "w": float(plant.disturbance(jnp.asarray(t_at))),
+            "w": float(disturbance_at(plant, np.asarray([t_at]))[0]),
         },
         "z_bound": exp.z_bound,
         "samples": int(num.size),

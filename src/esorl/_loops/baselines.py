@@ -39,6 +39,7 @@ import numpy as np
 from jax import Array
 
 from esorl._base import validate as V
+from esorl._base.export_cache import cached_jit
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.plant import NominalModel
 from esorl._core.reference import care, linearize
@@ -324,13 +325,17 @@ def lqr_bandwidth(controller: ControlLaw) -> float:
     return float(np.exp(np.mean(np.log(np.abs(lam)))))
 
 
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
+def _raw_values(nominal: NominalModel, X: Array) -> tuple[Array, Array]:
+    return jax.vmap(nominal.f0_raw)(X), jax.vmap(nominal.g0_raw)(X)
+
+
 def is_linear_nominal(nominal: NominalModel, box: np.ndarray, samples: int = 64) -> bool:
     """True when f0 is linear and g0 constant on random points of the box (raw, unsaturated)."""
     A, B = linearize(nominal)
     rng = np.random.default_rng(0)
     X = rng.uniform(box[:, 0], box[:, 1], size=(samples, nominal.n))
-    f0 = np.asarray(jax.vmap(nominal.f0_raw)(jnp.asarray(X)))
-    g0 = np.asarray(jax.vmap(nominal.g0_raw)(jnp.asarray(X)))
+    f0, g0 = (np.asarray(a) for a in _raw_values(nominal, X))
     scale = 1.0 + np.abs(f0).max()
     return bool(
         np.abs(f0 - X @ A[-1]).max() <= 1e-10 * scale

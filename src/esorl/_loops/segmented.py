@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from esorl._base.export_cache import cached_jit
 from esorl._base.options import SolverOptions
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import Learner
@@ -265,7 +266,7 @@ def _a4_series(learner: Learner, ctrl: ControllerState) -> Array:
     return jax.vmap(learner.a4)(ctrl.theta_c, ctrl.Gamma)
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
 def _a4_draws(learner: Learner, pts: Array, w: Array, tc: Array, G: Array) -> Array:
     return jax.vmap(lambda p: _a4_of(learner, p, w, tc, G))(pts)
 
