@@ -614,3 +614,12 @@ def _spec(x: Any) -> Any:
 def cached_jit(fn: Callable[..., Any]) -> Any:
     """Decorator: :class:`CachedJit` ``(fn)`` (typed as ``fn`` for the callers)."""
     return CachedJit(fn)
+
+
+def cached_closure(fn: Callable[..., Any], *consts: Any) -> Any:
+    """:func:`cached_jit` of ``functools.partial(fn, *consts)``: the ``consts`` (models, arrays)
+    are constants of the trace, as a closure's are in ``jax.jit`` (XLA folds them, and the
+    numbers are those of a ``jax.jit`` of the closure), and part of the key, by value; the
+    remaining arguments are traced. One object per set of constants: its compiled programs are
+    kept in it for later calls."""
+    return CachedJit(functools.partial(fn, *consts))

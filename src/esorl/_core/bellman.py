@@ -18,6 +18,7 @@ import numpy as np
 from jax import Array
 
 from esorl._base import validate as V
+from esorl._base.export_cache import cached_jit
 from esorl._base.options import GAIN_KEYS, check
 from esorl._base.products import DOTS, SUMS, Products, is_products
 from esorl._base.runtime import loops_compiled_whole
@@ -97,7 +98,7 @@ class PointData(NamedTuple):
 GRID_DOTS_FROM_L = 5
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache (every load in a fresh process)
 def _on_points(
     nominal: NominalModel, cost: Cost, basis: Basis, pts: Array
 ) -> tuple[Array, Array, Array, Array, Array]:
@@ -121,7 +122,7 @@ def check_point_values(
     """
     phi, phix, f0, g0, q = (
         np.asarray(v).reshape(len(pts), -1)
-        for v in _on_points(nominal, cost, basis, jnp.asarray(pts))
+        for v in _on_points(nominal, cost, basis, np.asarray(pts, dtype=float))
     )
     n = nominal.n
     parts = (

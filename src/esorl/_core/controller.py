@@ -19,7 +19,7 @@ from esorl._base import validate as V
 from esorl._base.options import check_gamma0
 from esorl._core.basis import Basis
 from esorl._core.learning import DEFAULT_LAW, AbstractLaw, Learner, LearningGains
-from esorl._core.observer import ESO
+from esorl._core.observer import ESO, eso_output
 from esorl._core.plant import Cost, NominalModel
 
 #: The discount state of the paper's law: none (a zero-size array, so that the flat state vector
@@ -124,7 +124,7 @@ class ControlLaw(eqx.Module):
                 raise V.fail("alpha", alpha, f"no discount: the law {lr.law.name!r} has none")
             return s
         if alpha is None:
-            a = lr.law.initial_extra(lr, self.eso.output(s.xhat)[:-1], s.theta_c, s.Gamma)
+            a = lr.law.initial_extra(lr, eso_output(self.eso, s.xhat)[:-1], s.theta_c, s.Gamma)
         else:
             a = jnp.asarray(V.scalar("alpha", alpha, low=0.0, low_open=False))
         return s._replace(alpha=jnp.reshape(a, (lr.law.extra_size,)))

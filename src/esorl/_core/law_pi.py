@@ -11,13 +11,13 @@ from __future__ import annotations
 
 from typing import ClassVar, NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
 from esorl._base import validate as V
+from esorl._base.export_cache import cached_jit
 from esorl._base.options import check
 from esorl._core.bellman import LearningData, PointTerms
 from esorl._core.law import AbstractLaw, LawReport
@@ -273,16 +273,15 @@ class PiLaw(AbstractLaw):
         nothing about it (docs/learning.md); what matters is whether the start can be certified.
         """
         a = float(np.reshape(np.asarray(extra), -1)[0])
-        crit = self.critic(lr, xbar, theta_c, Gamma, jnp.asarray(a))
-        phi = np.asarray(jax.vmap(lr.basis.phi)(lr.points))
-        r2 = np.asarray(lr.point_r2())
-        V = phi @ np.asarray(crit)
-        floor = np.asarray(positivity_floor(jnp.asarray(V), jnp.asarray(r2)))
+        crit, phi, r2, ell_, pos_, gate_ = (
+            np.asarray(v) for v in _start_numbers(self, lr, xbar, theta_c, Gamma, np.asarray(a))
+        )
+        V = phi @ crit
+        floor = np.asarray(_positivity_floor(V, r2))
         margin = float(np.min(np.where(r2 > 0, V - floor, np.inf)))
         nz = r2 > 0
         v_bar = float(np.abs(V[nz]).mean() / max(r2[nz].mean(), 1e-300)) if nz.any() else 0.0
-        ell, pos = (float(v) for v in self.lyapunov(lr, theta_c, Gamma, jnp.asarray(a)))
-        gate = float(self.gate(lr, theta_c, Gamma, jnp.asarray(a)))
+        ell, pos, gate = float(ell_), float(pos_), float(gate_)
         ok = margin > 0
         if a == 0.0:
             meaning = "α(0) = 0: the initial actor's evaluation is positive on the grid, plain "
@@ -312,6 +311,21 @@ class PiLaw(AbstractLaw):
         )
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache (every load of a "pi" experiment)
 def _alpha0(law: PiLaw, lr: LearningData, xbar: Array, theta_c: Array, Gamma: Array) -> Array:
     return law.alpha0(lr, xbar, theta_c, Gamma)
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
+def _start_numbers(
+    law: PiLaw, lr: LearningData, xbar: Array, theta_c: Array, Gamma: Array, alpha: Array
+) -> tuple[Array, ...]:
+    """What :meth:`PiLaw.start_report` is made of: the critic Θ_v* at α, φ and ‖x‖² at the
+    data points, ℓ and pos of :meth:`PiLaw.lyapunov` and the gate (one compiled program)."""
+    crit = law.critic(lr, xbar, theta_c, Gamma, alpha)
+    ell, pos = law.lyapunov(lr, theta_c, Gamma, alpha)
+    phi = jax.vmap(lr.basis.phi)(lr.points)
+    return crit, phi, lr.point_r2(), ell, pos, law.gate(lr, theta_c, Gamma, alpha)
+
+
+_positivity_floor = cached_jit(positivity_floor)  # filter_jit, its trace kept by the export cache

@@ -9,6 +9,7 @@ from jax import Array
 from numpy.typing import ArrayLike
 
 from esorl._base import validate as V
+from esorl._base.export_cache import cached_jit
 from esorl._base.options import RULES, check, default_sat_eps
 from esorl._core.saturation import saturate
 
@@ -144,3 +145,9 @@ class ESO(eqx.Module):
         chain = jnp.concatenate([xhat[1:], jnp.zeros(1)])
         model = jnp.zeros(m).at[m - 2].set(f0 + g0 * u)
         return chain + inj + model
+
+
+@cached_jit  # filter_jit, its trace kept by the export cache (the start's x̄ in a fresh process)
+def eso_output(eso: ESO, xhat: Array) -> Array:
+    """:meth:`ESO.output` as one compiled program, for calls outside a trace (x̄(0))."""
+    return eso.output(xhat)

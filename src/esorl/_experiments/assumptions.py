@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from esorl._base.export_cache import cached_jit
+from esorl._base.export_cache import cached_closure, cached_jit
 from esorl._config.experiment import Experiment
 from esorl._core.learning import Learner
 from esorl._core.observer import observer_matrix
@@ -122,8 +122,7 @@ def zero_dynamics_checks(exp: Experiment) -> list[Check]:
     return out
 
 
-@cached_jit  # filter_jit, its trace kept by the export cache: one program per experiment
-def _z_peaks(plant: Plant, X: Any, z0: Any, h: float) -> Any:
+def _z_peaks(plant: Plant, z0: Any, h: float, X: Any) -> Any:
     """max ‖z(t)‖ over :data:`Z_STEPS` RK4 steps of ``h`` from ``z0``, x held at each row of X."""
 
     def rhs(t: Any, x: Any, z: Any) -> Any:
@@ -141,7 +140,7 @@ def _z_peaks(plant: Plant, X: Any, z0: Any, h: float) -> Any:
             nz = jnp.linalg.norm(z)
             return (z, jnp.where(jnp.isfinite(nz), jnp.maximum(top, nz), jnp.inf)), None
 
-        (zT, top), _ = jax.lax.scan(step, (z0, jnp.linalg.norm(z0)),
+        (zT, top), _ = jax.lax.scan(step, (jnp.asarray(z0), jnp.linalg.norm(z0)),
                                      jnp.arange(Z_STEPS))  # fmt: skip
         return top
 
@@ -154,7 +153,7 @@ def _zero_dynamics_sampled(exp: Experiment) -> Check:
     X = sample_box(box, max_points=400)
     z0 = np.asarray(exp.z0, dtype=float).reshape(-1)
     T = float(exp.t_final)
-    tops = np.asarray(_z_peaks(plant, X, z0, T / Z_STEPS))
+    tops = np.asarray(cached_closure(_z_peaks, plant, z0, T / Z_STEPS)(X))  # constants, X
     k = int(np.argmax(np.where(np.isfinite(tops), tops, np.inf)))
     worst = float(tops[k])
     limit = Z_GROWTH * max(1.0, float(np.linalg.norm(z0)))
@@ -173,7 +172,6 @@ def _zero_dynamics_sampled(exp: Experiment) -> Check:
 
 
 # --- the total uncertainty against M_{n+1} --------------------------------------------------------
-@cached_jit  # filter_jit, its trace kept by the export cache: one program per experiment
 def _xext(plant: Plant, lr: Learner, tc: Any, xs: Any, zs: Any, ts: Any) -> Any:
     """x_{n+1} = (Δf + Δg û0(x, Θc)) g0/g at each (x, z, t) (module notes)."""
     nom = lr.nominal
@@ -193,7 +191,7 @@ def total_uncertainty_bound(exp: Experiment, theta_c: Any) -> tuple[float, np.nd
     state where it is largest, and |x_{n+1}| at x(0), z(0), t = 0 (module notes)."""
     plant = exp.plant
     lr = exp.controller.learner
-    tc = np.asarray(theta_c, dtype=float)
+    xext = cached_closure(_xext, plant, lr, jnp.asarray(theta_c, dtype=float))  # constants
     box = np.asarray(exp.set_box, dtype=float)
     X = sample_box(box, max_points=2000)
     Z = z_samples(plant.p, exp.z_bound)
@@ -204,12 +202,15 @@ def total_uncertainty_bound(exp: Experiment, theta_c: Any) -> tuple[float, np.nd
     xs = np.repeat(X, Z.shape[0] * T.size, axis=0)
     zs = np.tile(np.repeat(Z, T.size, axis=0), (X.shape[0], 1))
     ts = np.tile(T, X.shape[0] * Z.shape[0])
-    v = np.abs(np.asarray(_xext(plant, lr, tc, xs, zs, ts)))
+    v = np.abs(np.asarray(xext(xs, zs, ts)))
     v = np.where(np.isfinite(v), v, np.inf)
     k = int(np.argmax(v))
     z0 = np.asarray(exp.z0, dtype=float).reshape(1, -1)
     x0 = np.asarray(exp.x0, dtype=float).reshape(1, -1)
-    at0 = float(np.abs(np.asarray(_xext(plant, lr, tc, x0, z0, np.zeros(1))))[0])
+    # x(0), z(0), t = 0 as constants too: XLA folds it op by op, as eagerly (no fused multiply-add
+    # between f and f0, whose difference is 0 when Δf is): 0 stays 0
+    start = cached_closure(_xext, plant, lr, jnp.asarray(theta_c, dtype=float), x0, z0, np.zeros(1))
+    at0 = float(np.abs(np.asarray(start()))[0])
     return float(v[k]), xs[k], at0
 
 

@@ -21,6 +21,7 @@ from jax import Array
 from esorl._base.export_cache import cached_jit
 from esorl._config.experiment import Experiment
 from esorl._core.learning import Learner
+from esorl._core.observer import eso_output
 from esorl._core.points import HistoryStack
 from esorl._core.rates import rates
 from esorl._experiments.equilibria import equilibrium_checks
@@ -126,7 +127,7 @@ def learning_checks(exp: Experiment) -> list[Check]:
             )
         ]
     lr, s0 = exp.controller.learner, exp.state0
-    xbar = exp.controller.xbar(s0)[:-1]
+    xbar = eso_output(exp.controller.eso, s0.xhat)[:-1]  # ControlLaw.xbar, compiled
     report = lr.law.start_report(lr, xbar, s0.theta_c, s0.Gamma, jnp.asarray(s0.alpha))
     if report is not None:  # the law says what matters at its start (law "pi": the discount)
         return [Check(*report)]

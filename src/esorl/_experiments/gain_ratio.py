@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from esorl._base.export_cache import cached_jit
+from esorl._base.export_cache import cached_closure, cached_jit
 from esorl._config.experiment import Experiment
 from esorl._core.plant import NominalModel, Plant
 from esorl._experiments.report import sample_box
@@ -49,22 +49,14 @@ def _mismatch(plant: Plant, nom: NominalModel, x: Array, z: Array, t: Array) -> 
     return jnp.abs(plant.g(x, z, plant.disturbance(t), t) - nom.g0(x))
 
 
-@cached_jit  # filter_jit, its trace kept by the export cache
 def _mismatch_batch(plant: Plant, nom: NominalModel, xs: Array, zs: Array, ts: Array) -> Array:
     return jax.vmap(_mismatch, in_axes=(None, None, 0, 0, 0))(plant, nom, xs, zs, ts)
-
-
-_mismatch_one = cached_jit(_mismatch)  # filter_jit, its trace kept by the export cache
 
 
 def _abs_g0(nom: NominalModel, x: Array) -> Array:
     return jnp.abs(nom.g0(x))
 
 
-_abs_g0_one = cached_jit(_abs_g0)  # filter_jit, its trace kept by the export cache
-
-
-@cached_jit  # filter_jit, its trace kept by the export cache
 def _abs_g0_batch(nom: NominalModel, xs: Array) -> Array:
     return jax.vmap(_abs_g0, in_axes=(None, 0))(nom, xs)
 
@@ -111,15 +103,15 @@ def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
     zs = np.tile(np.repeat(Z, nt, axis=0), (nx, 1))
     ts = np.tile(T, nx * nz)
 
-    def batched(xs, zs, ts):
-        return _mismatch_batch(plant, nom, xs, zs, ts)
-
+    # the models are constants of these programs (as in a jit of a closure over them)
+    batched = cached_closure(_mismatch_batch, plant, nom)
+    single = cached_closure(_mismatch, plant, nom)
+    abs_g0 = cached_closure(_abs_g0, nom)
     num = np.asarray(batched(xs, zs, ts))
     dense = np.linspace(0.0, exp.t_final, 4001)
 
     def neg_mismatch(v):
-        x, z, t = np.asarray(v[:n]), np.asarray(v[n : n + p]), np.asarray(v[-1])
-        return -float(_mismatch_one(plant, nom, x, z, t))
+        return -float(single(np.asarray(v[:n]), np.asarray(v[n : n + p]), np.asarray(v[-1])))
 
     bounds = [tuple(b) for b in exp.set_box] + [(-exp.z_bound, exp.z_bound)] * p
     bounds += [(0.0, exp.t_final)]
@@ -135,11 +127,11 @@ def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
             if val > best[0]:
                 best, at = (val, i), np.asarray(v)
     Xg = sample_box(exp.set_box)
-    g0 = np.asarray(_abs_g0_batch(nom, Xg))
+    g0 = np.asarray(cached_closure(_abs_g0_batch, nom)(Xg))
     best_g0 = float(g0.min())
     for i in np.argsort(g0)[:3]:
         res = minimize(
-            lambda v: float(_abs_g0_one(nom, np.asarray(v))),
+            lambda v: float(abs_g0(np.asarray(v))),
             Xg[i],
             method="L-BFGS-B",
             bounds=[tuple(b) for b in exp.set_box],
