@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -60,6 +59,7 @@ def _final_states(
 ) -> tuple[Array, Array, Array, Array]:
     """End state, largest |x_i| / half_i along the way (saved on 1001 times), |ẋ| at the end and
     the state at half the horizon."""
+    import diffrax as dfx  # only when traced: a warm esorl check runs the export cache's program
 
     def rhs(t, x, args):
         return learner.nominal.drift(x, learner.policy(x, theta_c))
