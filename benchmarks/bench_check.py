@@ -1,6 +1,7 @@
 """What ``esorl check`` costs, and the share of the fit certificate (issue 25, item 7).
 
-    python benchmarks/bench_check.py [FILE ...]   (default: Example 1 and zoo/n4_nonlinear)
+    python benchmarks/bench_check.py [FILE ...] [--against SRC]
+        (default files: Example 1 and zoo/n4_nonlinear)
 
 Each file is checked in fresh processes (``esorl check FILE``, the compile and export caches as
 the command uses them): once to fill the caches, then ``REPEATS`` times warm; and, in one process
@@ -8,6 +9,10 @@ per file, the parts timed separately: loading, ``check_experiment`` (A3, A4, E, 
 admissibility), ``learning_checks`` (rates, equilibria, the law's start) and ``fit_checks`` (the
 basis fit of :mod:`esorl._experiments.fit`), each warm (second call), with its ratio to the whole.
 Targets of issue 25: at most 3 s (Example 1) and 10 s (n4_nonlinear), warm, quiet machine.
+
+``--against SRC`` also runs the command of another source tree (its ``src`` folder, e.g. ``git
+archive main src | tar -x -C /tmp/old``, then ``--against /tmp/old/src``: put first on
+``PYTHONPATH``), its runs interleaved with this tree's, and prints the ratio of the medians.
 """
 
 from __future__ import annotations
@@ -44,15 +49,36 @@ print(json.dumps(out))
 """
 
 
+def _wall(f: Path, src: str | None) -> float:
+    """Seconds of one ``esorl check f`` in a fresh process (``src``: that tree's esorl)."""
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = os.pathsep.join([src, env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    t = time.perf_counter()
+    subprocess.run([ESORL, "check", str(f)], capture_output=True, check=False, env=env)
+    return time.perf_counter() - t
+
+
 def main() -> None:
-    files = [Path(a) for a in sys.argv[1:]] or FILES
+    argv = sys.argv[1:]
+    against = None
+    if "--against" in argv:
+        i = argv.index("--against")
+        against = argv[i + 1]
+        del argv[i : i + 2]
+    files = [Path(a) for a in argv] or FILES
     for f in files:
-        subprocess.run([ESORL, "check", str(f)], capture_output=True, check=False)  # fill caches
-        walls = []
+        trees = [None] + ([against] if against else [])
+        for src in trees:
+            _wall(f, src)  # fill the caches
+        walls: dict[str | None, list[float]] = {src: [] for src in trees}
         for _ in range(REPEATS):
-            t = time.perf_counter()
-            subprocess.run([ESORL, "check", str(f)], capture_output=True, check=False)
-            walls.append(time.perf_counter() - t)
+            for src in trees:  # interleaved
+                walls[src].append(_wall(f, src))
+        if against:
+            old, new = statistics.median(walls[against]), statistics.median(walls[None])
+            print(f"{f.name}: esorl check warm median {old:.2f} s ({against}) -> {new:.2f} s "
+                  f"(this tree), {old / new:.2f}x")  # fmt: skip
         res = subprocess.run(
             [sys.executable, "-c", PARTS, str(f)],
             capture_output=True, text=True, check=True, env={**os.environ, "EQX_ON_ERROR": "nan"},
@@ -60,7 +86,7 @@ def main() -> None:
         parts = json.loads(res.stdout.strip().splitlines()[-1])
         total = sum(parts.values())
         shares = ", ".join(f"{k} {v:.2f} s ({v / total:.0%})" for k, v in parts.items())
-        print(f"{f.name}: esorl check warm median {statistics.median(walls):.2f} s "
+        print(f"{f.name}: esorl check warm median {statistics.median(walls[None]):.2f} s "
               f"(of {REPEATS}); in one process, warm: {shares}")  # fmt: skip
 
 

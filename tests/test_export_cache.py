@@ -125,6 +125,27 @@ def test_two_experiments_that_differ_in_one_number_get_two_keys(cache):
         assert key(changed) != k1, (table, name)
 
 
+def _g(m: Model, a: jax.Array, x: jax.Array) -> jax.Array:
+    TRACES.append(1)
+    return m.gain * a * x + m.w * x
+
+
+def test_a_closure_bakes_its_constants_in_and_keys_them_by_value(cache):
+    """cached_closure: the bound model and array are constants of the trace (the numbers of a
+    jax.jit of the closure, bit for bit), two values of one constant two entries, and a new
+    closure over equal values reads the entry without tracing."""
+    m, x = _model(), jnp.linspace(-1.0, 2.0, 5)
+    a = np.full(5, 1.0 / 3.0)
+    want = jax.jit(lambda x: _g(m, a, x))(x)
+    got = ec.cached_closure(_g, m, a)(x)
+    assert np.asarray(got).tobytes() == np.asarray(want).tobytes()
+    other = ec.cached_closure(_g, m, a + 1e-12)(x)
+    assert len(_entries(cache)) == 2 and not np.array_equal(np.asarray(other), np.asarray(got))
+    TRACES.clear()
+    again = ec.cached_closure(_g, _model(), a.copy())(x)
+    assert TRACES == [] and np.asarray(again).tobytes() == np.asarray(want).tobytes()
+
+
 @pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "empty"])
 def test_a_corrupt_or_truncated_entry_is_ignored_and_replaced(cache, damage):
     m, x = _model(), jnp.linspace(-1.0, 2.0, 5)

@@ -77,10 +77,10 @@ def _grid_only(learner: Learner) -> Learner:
 
 def jacobian(
     learner: Learner,
-    theta_v: Array,
-    theta_c: Array,
-    Gamma: Array,
-    xbar: Array | None = None,
+    theta_v: Array | np.ndarray,
+    theta_c: Array | np.ndarray,
+    Gamma: Array | np.ndarray,
+    xbar: Array | np.ndarray | None = None,
 ) -> np.ndarray:
     """J = ∂(dΘ_v/dt, dΘ_c/dt)/∂(Θ_v, Θ_c), shape (2l, 2l), with x̄ and Γ held.
 
@@ -92,13 +92,14 @@ def jacobian(
         μ(0) = 0).
     """
     lr = learner if xbar is not None else _grid_only(learner)
-    xb = jnp.zeros(learner.nominal.n) if xbar is None else jnp.asarray(xbar)
-    w = jnp.concatenate([jnp.asarray(theta_v), jnp.asarray(theta_c)])
-    return np.asarray(_jacobian(lr, xb, w, jnp.asarray(Gamma)))
+    xb = np.zeros(learner.nominal.n) if xbar is None else np.asarray(xbar, dtype=float)
+    w = np.concatenate([np.asarray(theta_v, dtype=float), np.asarray(theta_c, dtype=float)])
+    return np.asarray(_jacobian(lr, xb, w, np.asarray(Gamma, dtype=float)))  # NumPy in: no eager op
 
 
 @cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
-def _a4(lr: Learner, theta_c: Array, G: Array) -> Array:
+def a4_program(lr: Learner, theta_c: Array, G: Array) -> Array:
+    """:meth:`~esorl._core.bellman.LearningData.a4` (eq. (30)) as one compiled program."""
     return lr.a4(theta_c, G)
 
 
@@ -135,17 +136,17 @@ def rates(
         Include the trajectory terms at this held x̄ (default: grid terms only).
     """
     l = learner.size
-    tv = jnp.asarray(theta_v, dtype=float)
-    tc = tv if theta_c is None else jnp.asarray(theta_c, dtype=float)
+    tv = np.asarray(theta_v, dtype=float)
+    tc = tv if theta_c is None else np.asarray(theta_c, dtype=float)
     if Gamma is None:
         Gamma = float(learner.gains.gamma_bound)
-    G = jnp.asarray(Gamma, dtype=float)
+    G = np.asarray(Gamma, dtype=float)
     if G.ndim == 0:
-        G = G * jnp.eye(l)
-    J = jacobian(learner, tv, tc, G, None if xbar is None else jnp.asarray(xbar, dtype=float))
+        G = G * np.eye(l)
+    J = jacobian(learner, tv, tc, G, None if xbar is None else np.asarray(xbar, dtype=float))
     ev = np.linalg.eigvals(J)
     ev_c = np.linalg.eigvals(J[:l, :l])
-    a4 = float(_a4(learner, tc, G))
+    a4 = float(a4_program(learner, tc, G))
     slow = float(-ev.real.max())
     gnorm = float(np.linalg.eigvalsh(np.asarray(0.5 * (G + G.T)))[-1])
     return Rates(

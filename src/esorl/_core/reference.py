@@ -7,7 +7,6 @@ oracle baselines. Nothing here depends on the learning laws.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
@@ -120,7 +119,7 @@ def lqr_weights(
     """
     P, _ = care(nominal, cost)
     X = np.asarray(points, dtype=float)
-    Phi = np.asarray(jax.vmap(basis.phi)(jnp.asarray(X)))
+    Phi = np.asarray(_phi_at(basis, X))
     target = np.einsum("ni,ij,nj->n", X, P, X)
     theta, *_ = np.linalg.lstsq(Phi, target, rcond=None)
     scale = max(float(np.abs(target).max()), 1e-300)

@@ -34,6 +34,7 @@ from esorl._base.export_cache import cached_jit
 from esorl._config.experiment import Experiment
 from esorl._core.basis import grid
 from esorl._core.learning import Learner
+from esorl._core.rates import a4_program
 from esorl._core.reference import care, weights_in_basis
 from esorl._experiments.report import Check, sample_box
 
@@ -49,11 +50,6 @@ def _g_norm(learner: Learner, pts: Array) -> Array:
         return learner.nominal.g0(x) ** 2 / learner.cost.R * jnp.sum(b * b)
 
     return jax.vmap(one)(pts)
-
-
-@cached_jit  # filter_jit, its trace kept by the export cache
-def _a4(learner: Learner, theta_c: Array, Gamma: Array) -> Array:
-    return learner.a4(theta_c, Gamma)
 
 
 def g_norm(learner: Learner, pts: np.ndarray) -> np.ndarray:
@@ -85,13 +81,14 @@ def ingredients(exp: Experiment) -> dict[str, Any]:
     l0 = float(np.linalg.eigvalsh(0.5 * (G0 + G0.T))[0])
     growth = lv1 / (4 * gam) - beta
     s0 = l0 if growth <= 0 else l0 * float(np.exp(-growth * exp.t_final))
-    gt = float(g_norm(lr, sample_box(exp.set_box, max_points=4000)).max())
-    gi = float(g_norm(lr, np.asarray(lr.points)).max())
+    box_pts = sample_box(exp.set_box, max_points=4000)
+    both = g_norm(lr, np.concatenate([box_pts, np.asarray(lr.points)]))  # one program, one call
+    gt, gi = float(both[: len(box_pts)].max()), float(both[len(box_pts) :].max())
     root = float(np.sqrt(gam * s0))
     chi1 = (lv1 * gt + lv2 * gi) / (8 * root) if root > 0 else float("inf")  # ς0 may underflow
     th, th_src = theta_norm(exp)
-    c = float(_a4(lr, exp.state0.theta_c, exp.state0.Gamma))
-    c_frozen = float(_a4(lr, exp.state0.theta_c, s1 * np.eye(lr.size)))
+    c = float(a4_program(lr, exp.state0.theta_c, exp.state0.Gamma))
+    c_frozen = float(a4_program(lr, exp.state0.theta_c, s1 * np.eye(lr.size)))
     return {
         "lambda_v1": lv1, "lambda_v2": lv2, "lambda_c1": lc1, "gamma": gam, "beta": beta,
         "sigma1": s1, "sigma0": s0, "sigma0_uniform": growth <= 0, "chi1": chi1,

@@ -20,12 +20,12 @@ from __future__ import annotations
 import itertools
 from typing import Any
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from esorl._base.export_cache import cached_jit
 from esorl._core.basis import Basis
 
 #: Above this state dimension the C(2n, n) choices are not enumerated (C(20, 10) = 184756).
@@ -83,20 +83,20 @@ def riccati_solutions(
     return sols, {"eigenvalues": w, "repeated": repeated, "choices": tried, "care": Pc}
 
 
-@eqx.filter_jit
-def _basis_samples(basis: Basis, X: Array) -> tuple[Array, Array, Array]:
-    """φ(x), φ(2x) and the Hessians of φ at the rows of X."""
-    return jax.vmap(basis.phi)(X), jax.vmap(basis.phi)(2.0 * X), jax.vmap(jax.hessian(basis.phi))(X)
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
+def _basis_samples(basis: Basis, X: Array) -> tuple[Array, Array, Array, Array]:
+    """φ(x), φ(2x) and the Hessians of φ at the rows of X, and φ(0)."""
+    phi = jax.vmap(basis.phi)
+    return phi(X), phi(2.0 * X), jax.vmap(jax.hessian(basis.phi))(X), basis.phi(jnp.zeros(basis.n))
 
 
 def is_quadratic_basis(basis: Basis, box: np.ndarray, samples: int = 16, seed: int = 0) -> bool:
     """True when every φ_k is a homogeneous quadratic: φ(2x) = 4φ(x) and a constant Hessian on
     random points of the box (numerically, to 1e-9 relative)."""
     rng = np.random.default_rng(seed)
-    X = jnp.asarray(rng.uniform(box[:, 0], box[:, 1], size=(samples, basis.n)))
-    phi, phi2, hess = (np.asarray(a) for a in _basis_samples(basis, X))
+    X = rng.uniform(box[:, 0], box[:, 1], size=(samples, basis.n))
+    phi, phi2, hess, at0 = (np.asarray(a) for a in _basis_samples(basis, X))
     scale = 1.0 + np.abs(phi2).max()
-    at0 = np.asarray(basis.phi(jnp.zeros(basis.n)))
     return bool(
         np.abs(phi2 - 4 * phi).max() <= 1e-9 * scale
         and np.abs(hess - hess[:1]).max() <= 1e-9 * (1.0 + np.abs(hess).max())
