@@ -77,8 +77,9 @@ def main() -> None:
                 walls[src].append(_wall(f, src))
         if against:
             old, new = statistics.median(walls[against]), statistics.median(walls[None])
+            runs = "; ".join(" ".join(f"{w:.2f}" for w in walls[src]) for src in (against, None))
             print(f"{f.name}: esorl check warm median {old:.2f} s ({against}) -> {new:.2f} s "
-                  f"(this tree), {old / new:.2f}x")  # fmt: skip
+                  f"(this tree), {old / new:.2f}x (runs: {runs})")  # fmt: skip
         res = subprocess.run(
             [sys.executable, "-c", PARTS, str(f)],
             capture_output=True, text=True, check=True, env={**os.environ, "EQX_ON_ERROR": "nan"},
