@@ -18,7 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from esorl._base.export_cache import cached_jit
 from esorl._config.experiment import Experiment
+from esorl._core.learning import Learner
+from esorl._core.observer import eso_output
 from esorl._core.points import HistoryStack
 from esorl._core.rates import rates
 from esorl._experiments.equilibria import equilibrium_checks
@@ -46,14 +49,18 @@ def diagnose(exp: Experiment, Gamma: Array | np.ndarray | float | None = None) -
     return out
 
 
-def weight_speed(exp: Experiment) -> float:
-    """‖(dΘv/dt, dΘc/dt)‖ at Θ(0), grid terms only, Γ = ς1 I (zero at an equilibrium)."""
-    lr = exp.controller.learner
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
+def _speed(lr: Learner, theta_v: Array, theta_c: Array) -> Array:
     lr = eqx.tree_at(lambda m: m.gains.lambda_v1, lr, jnp.asarray(0.0))
     G = lr.gains.gamma_bound * jnp.eye(lr.size)
+    dv, _, dc = lr.derivative(jnp.zeros(lr.nominal.n), theta_v, theta_c, G, False)
+    return jnp.sqrt(jnp.sum(dv * dv) + jnp.sum(dc * dc))
+
+
+def weight_speed(exp: Experiment) -> float:
+    """‖(dΘv/dt, dΘc/dt)‖ at Θ(0), grid terms only, Γ = ς1 I (zero at an equilibrium)."""
     s0 = exp.state0
-    dv, _, dc = lr.derivative(jnp.zeros(lr.nominal.n), s0.theta_v, s0.theta_c, G, False)
-    return float(jnp.sqrt(jnp.sum(dv * dv) + jnp.sum(dc * dc)))
+    return float(_speed(exp.controller.learner, s0.theta_v, s0.theta_c))
 
 
 def rate_checks(exp: Experiment) -> list[Check]:
@@ -120,7 +127,7 @@ def learning_checks(exp: Experiment) -> list[Check]:
             )
         ]
     lr, s0 = exp.controller.learner, exp.state0
-    xbar = exp.controller.xbar(s0)[:-1]
+    xbar = eso_output(exp.controller.eso, s0.xhat)[:-1]  # ControlLaw.xbar, compiled
     report = lr.law.start_report(lr, xbar, s0.theta_c, s0.Gamma, jnp.asarray(s0.alpha))
     if report is not None:  # the law says what matters at its start (law "pi": the discount)
         return [Check(*report)]

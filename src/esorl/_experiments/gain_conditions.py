@@ -24,16 +24,17 @@ from __future__ import annotations
 
 from typing import Any
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
 from esorl._base.errors import ConfigError
+from esorl._base.export_cache import cached_jit
 from esorl._config.experiment import Experiment
 from esorl._core.basis import grid
 from esorl._core.learning import Learner
+from esorl._core.rates import a4_program
 from esorl._core.reference import care, weights_in_basis
 from esorl._experiments.report import Check, sample_box
 
@@ -42,7 +43,7 @@ SUFFICIENT = (
 )
 
 
-@eqx.filter_jit
+@cached_jit  # filter_jit, its trace kept by the export cache (esorl check in a fresh process)
 def _g_norm(learner: Learner, pts: Array) -> Array:
     def one(x):
         b = learner.basis.jacobian(x)[:, -1]
@@ -51,14 +52,9 @@ def _g_norm(learner: Learner, pts: Array) -> Array:
     return jax.vmap(one)(pts)
 
 
-@eqx.filter_jit
-def _a4(learner: Learner, theta_c: Array, Gamma: Array) -> Array:
-    return learner.a4(theta_c, Gamma)
-
-
 def g_norm(learner: Learner, pts: np.ndarray) -> np.ndarray:
     """‖G(x)‖ = g0(x)²/R ‖φ_x(x) B‖² at each point (G_t, G_i of eq. (17))."""
-    return np.asarray(_g_norm(learner, jnp.asarray(pts)))
+    return np.asarray(_g_norm(learner, np.asarray(pts, dtype=float)))
 
 
 def theta_norm(exp: Experiment) -> tuple[float, str]:
@@ -85,13 +81,14 @@ def ingredients(exp: Experiment) -> dict[str, Any]:
     l0 = float(np.linalg.eigvalsh(0.5 * (G0 + G0.T))[0])
     growth = lv1 / (4 * gam) - beta
     s0 = l0 if growth <= 0 else l0 * float(np.exp(-growth * exp.t_final))
-    gt = float(g_norm(lr, sample_box(exp.set_box, max_points=4000)).max())
-    gi = float(g_norm(lr, np.asarray(lr.points)).max())
+    box_pts = sample_box(exp.set_box, max_points=4000)
+    both = g_norm(lr, np.concatenate([box_pts, np.asarray(lr.points)]))  # one program, one call
+    gt, gi = float(both[: len(box_pts)].max()), float(both[len(box_pts) :].max())
     root = float(np.sqrt(gam * s0))
     chi1 = (lv1 * gt + lv2 * gi) / (8 * root) if root > 0 else float("inf")  # ς0 may underflow
     th, th_src = theta_norm(exp)
-    c = float(_a4(lr, exp.state0.theta_c, exp.state0.Gamma))
-    c_frozen = float(_a4(lr, exp.state0.theta_c, s1 * jnp.eye(lr.size)))
+    c = float(a4_program(lr, exp.state0.theta_c, exp.state0.Gamma))
+    c_frozen = float(a4_program(lr, exp.state0.theta_c, s1 * np.eye(lr.size)))
     return {
         "lambda_v1": lv1, "lambda_v2": lv2, "lambda_c1": lc1, "gamma": gam, "beta": beta,
         "sigma1": s1, "sigma0": s0, "sigma0_uniform": growth <= 0, "chi1": chi1,
