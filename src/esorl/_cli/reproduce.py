@@ -5,17 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
 from esorl._base.errors import ConfigError
 from esorl._cli import failures, inputs
+from esorl._cli.tables import counted_progress
 
 
 def register(app: typer.Typer) -> None:
@@ -37,10 +30,7 @@ def register(app: typer.Typer) -> None:
             inputs.out_dir(out, "--out")  # before the work: a bad --out fails now
         except ConfigError as err:
             raise failures.stop(err) from None
-        with Progress(
-            TextColumn("reproducing Section IV"), BarColumn(bar_width=24), MofNCompleteColumn(),
-            TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
-        ) as prog:  # fmt: skip
+        with counted_progress(label="reproducing Section IV") as prog:
             task = prog.add_task("runs", total=None)
 
             def progress(done: int, total: int) -> None:

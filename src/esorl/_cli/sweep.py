@@ -9,19 +9,12 @@ from typing import Any
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
 from esorl._base import extras, outputs
 from esorl._base import validate as V
 from esorl._base.errors import ConfigError
 from esorl._cli import failures, inputs
+from esorl._cli.tables import counted_progress
 from esorl._loops.result import dumps_strict
 
 console = Console()
@@ -87,15 +80,8 @@ def sweep(
     except ConfigError as err:
         raise failures.stop(err, console) from None
 
-    cols = (
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("left"),
-        TimeRemainingColumn(),
-    )
-    with outputs.bundle(out, "--out"), Progress(*cols, console=console) as prog:
+    bar = counted_progress(console, bar_width=40)  # rich's default width
+    with outputs.bundle(out, "--out"), bar as prog:
         task = prog.add_task(f"sweep '{escape(exp.name)}' ({spec.backend})", total=None)
 
         def progress(chunks: int, done: int, total: int) -> None:

@@ -1,4 +1,5 @@
-"""The report of ``esorl check`` laid out for the console's width (issue 29 item 9).
+"""The console layout of the commands: the report of ``esorl check`` laid out for the console's
+width (issue 29 item 9), and the counted progress bar of the long commands (issue 28).
 
 A wide console (at least :data:`WIDE` columns) gets one table, a column per field; a narrower one,
 an 80-column terminal or a pipe (Rich then uses ``$COLUMNS`` or 80), gets one block per check: the
@@ -11,8 +12,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from rich.console import Group, RenderableType
+from rich.console import Console, Group, RenderableType
 from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 from rich.text import Text
 
@@ -25,6 +34,19 @@ SHOWN = {
     "warn": "[yellow]warn[/]",
     "info": "[blue]info[/]",
 }
+
+
+def counted_progress(
+    console: Console | None = None,
+    label: str = "{task.description}",
+    bar_width: int | None = 24,
+) -> Progress:
+    """The progress bar of a command that counts its runs: ``label``, a bar, done of total, the
+    time elapsed and the estimate of the time left (``esorl reproduce``, ``sweep``, ``zoo``)."""
+    return Progress(
+        TextColumn(label), BarColumn(bar_width=bar_width), MofNCompleteColumn(),
+        TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=console,
+    )  # fmt: skip
 
 
 def check_report(title: str, report: Sequence[Any], width: int) -> RenderableType:

@@ -7,18 +7,11 @@ from pathlib import Path
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from rich.table import Table
 
 from esorl._base.errors import ConfigError
 from esorl._cli import failures, inputs
+from esorl._cli.tables import counted_progress
 
 console = Console()
 
@@ -62,10 +55,7 @@ def register(app: typer.Typer) -> None:
             inputs.out_dir(out)  # before the runs: a bad --out fails now, not after them
             paths = list(files) if files else default_files(Path.cwd())
 
-            with Progress(
-                TextColumn("{task.description}"), BarColumn(bar_width=24), MofNCompleteColumn(),
-                TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=console,
-            ) as prog:  # fmt: skip
+            with counted_progress(console) as prog:
                 task = prog.add_task("zoo", total=None)
 
                 def start(total: int) -> None:
