@@ -109,6 +109,59 @@ def innovation_bound(L: ArrayLike, eps: float, M_ext: float, *, measurement: flo
     return out
 
 
+def rate_bound(L: ArrayLike, eps: float, M_ext: float) -> float:
+    """The fastest mean rate of change of x̂_{n+1} a tracking observer shows past the start-up
+    transient, over any window: :data:`INNOVATION_MARGIN` · l_{n+1} ‖f‖_1 M_{n+1} / ε.
+
+    The last line of the ESO has no model term, so x̂_{n+1} = l_{n+1}/p(εs) · σ (σ the total
+    uncertainty the observer sees) and dx̂_{n+1}/dt = (l_{n+1}/ε) · (εs)/p(εs) · σ: the impulse
+    response of (εs)/p(εs) is (1/ε) f(t/ε), of L1 norm ‖f‖_1, so
+    |dx̂_{n+1}/dt| <= l_{n+1} ‖f‖_1 sup|σ| / ε <= l_{n+1} ‖f‖_1 M_{n+1} / ε at every t, whatever
+    the frequency of σ, and so is the mean over a window (the total variation over its length).
+    A disturbance the ESO tracks (|σ| <= M_{n+1}) cannot exceed it; a loop that rings through
+    the cancellation u = û0 - x̄_{n+1}/g0 (eq. (27)) does (``docs/observer-health.md``).
+    ``inf`` when M_{n+1} is not given."""
+    Lv = np.asarray(L, dtype=float).reshape(-1)
+    if not math.isfinite(M_ext):
+        return math.inf
+    return INNOVATION_MARGIN * float(Lv[-1]) * response_l1(Lv) * float(M_ext) / float(eps)
+
+
+def noise_rate(L: ArrayLike, eps: float, std: float, h: float, every: int = 1) -> float:
+    """The mean rate of change white measurement noise of standard deviation ``std``, one value
+    per sample of length ``h``, gives x̂_{n+1} seen every ``every`` samples (the saved grid),
+    times :data:`INNOVATION_MARGIN`.
+
+    The ESO is linear in y: with y held over each sample (zero-order hold) its linear part
+    x̂' = (A - L_ε C) x̂ + L_ε y (A the integrator chain, L_ε = [l_i/ε^i], C = e_1ᵀ) steps by
+    Φ = e^{(A - L_ε C) h}, Γ = ∫_0^h e^{(A - L_ε C) s} ds L_ε; a noise sample moves x̂_{n+1} by
+    g_j = e_{n+1}ᵀ Φ^j Γ j samples later, so its change over m = ``every`` samples is
+    Σ_j d_j w_{k-j}, d_j = g_j - g_{j-m}: Gaussian with standard deviation std ‖d‖_2, of mean
+    absolute value √(2/π) std ‖d‖_2, over the time m h. The model terms (f0, g0 u: slow) are
+    left out; band-limited noise of the same σ moves x̂_{n+1} less."""
+    from scipy.linalg import expm
+
+    Lv = np.asarray(L, dtype=float).reshape(-1)
+    n1 = Lv.size
+    if not (std > 0 and h > 0):
+        return 0.0
+    m = max(1, int(every))
+    Le = Lv / float(eps) ** np.arange(1, n1 + 1)
+    Acl = np.diag(np.ones(n1 - 1), 1)
+    Acl[:, 0] -= Le
+    big = expm(np.block([[Acl * h, (Le * h)[:, None]], [np.zeros((1, n1 + 1))]]))
+    Phi, v = big[:n1, :n1], big[:n1, n1]
+    slow = float(-np.linalg.eigvals(Acl).real.max())
+    K = int(min(2**20, max(16, math.ceil((40.0 + 4 * n1) / slow / h)))) + m
+    g = np.empty(K)
+    for j in range(K):
+        g[j] = v[-1]
+        v = Phi @ v
+    d = g - np.concatenate([np.zeros(m), g[:-m]])
+    rate = math.sqrt(2.0 / math.pi) * float(std) * float(np.linalg.norm(d)) / (m * h)
+    return INNOVATION_MARGIN * rate
+
+
 def peaking_time(L: ArrayLike, eps: float, e0: ArrayLike, bound: float, row: int = 0) -> float:
     """The time after which the start-up transient of the observer error e_r = x_r - x̂_r
     (``row`` r - 1; default the innovation e_1), from initial errors at most ``e0``

@@ -33,8 +33,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from esorl._core.observer_bounds import INNOVATION_MARGIN, innovation_bound, peaking_time
-from esorl._loops.verdicts import TAIL, Failure, Kind, innovation_exceeds
+from esorl._core.observer_bounds import (
+    INNOVATION_MARGIN,
+    innovation_bound,
+    peaking_time,
+    rate_bound,
+)
+from esorl._loops.verdicts import TAIL, Failure, Kind, innovation_exceeds, rate_exceeds, swing_rate
 
 
 def xhat_ext_exceeds(xhat_ext: Any, M_ext: Any, xp: Any = np) -> Any:
@@ -56,12 +61,13 @@ class ObserverLimits:
     t_peak: float  # the innovation's start-up transient is below 5 % of the bound from then on
     M_ext: float
     t_peak_ext: float = 0.0  # x̂_{n+1}'s (its error below M_{n+1}) from then on (inf: noisy y)
+    rate: float = math.inf  # the largest mean rate of x̂_{n+1} (rate_bound; inf: noisy y)
 
 
 @functools.lru_cache(maxsize=256)
 def _limits(
     L: tuple[float, ...], eps: float, M_ext: float, e0: tuple[float, ...], meas: float,
-    noisy: bool,
+    noisy: bool, nrate: float = 0.0,
 ) -> ObserverLimits:  # fmt: skip
     bound = innovation_bound(L, eps, M_ext, measurement=meas)
     if not math.isfinite(bound):
@@ -69,16 +75,21 @@ def _limits(
     # with measurement noise x̂_{n+1} carries it amplified by s^n/p(εs) (the ESO differentiates
     # y n times): its bound is not judged, the innovation's (with the noise's share) is
     t_ext = math.inf if noisy else peaking_time(L, eps, e0, M_ext, row=len(L) - 1)
-    return ObserverLimits(bound, peaking_time(L, eps, e0, PEAKING_FRACTION * bound), M_ext, t_ext)
+    # its rate: with noise, the bound plus the noise's share (noise_rate; none given: not judged)
+    rate = math.inf if noisy and not nrate > 0 else rate_bound(L, eps, M_ext) + float(nrate)
+    t_peak = peaking_time(L, eps, e0, PEAKING_FRACTION * bound)
+    return ObserverLimits(bound, t_peak, M_ext, t_ext, rate)
 
 
 def observer_limits(
-    eso: Any, box: Any, xhat0: Any, measurement: float = 0.0, noisy: bool = False
-) -> ObserverLimits:
+    eso: Any, box: Any, xhat0: Any, measurement: float = 0.0, noisy: bool = False,
+    noise_rate: float = 0.0,
+) -> ObserverLimits:  # fmt: skip
     """:class:`ObserverLimits` of ``eso`` (L, ε, M) started from ``xhat0``: the initial errors
     are bounded by sup_X |x_i| + |x̂_i(0)| and M_{n+1} + |x̂_{n+1}(0)| (without X: |x̂_i(0)|);
     ``measurement``: a bound on the measurement error (noise, hold); ``noisy``: y carries
-    measurement noise (x̂_{n+1}'s bound is then not judged)."""
+    measurement noise (x̂_{n+1}'s bound is then not judged, its rate only with ``noise_rate``,
+    the noise's share of it, :func:`~esorl._core.observer_bounds.noise_rate`)."""
     L = tuple(float(v) for v in np.asarray(eso.L, dtype=float).reshape(-1))
     M = np.asarray(eso.M, dtype=float).reshape(-1)
     xh0 = np.abs(np.asarray(xhat0, dtype=float).reshape(-1))
@@ -86,7 +97,7 @@ def observer_limits(
     e0 = np.concatenate([sup + xh0[:-1], [M[-1] + xh0[-1]]])
     e0 = np.where(np.isfinite(e0), e0, 0.0)
     return _limits(L, float(eso.eps), float(M[-1]), tuple(e0.tolist()), float(measurement),
-                   bool(noisy))  # fmt: skip
+                   bool(noisy), float(noise_rate))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -151,7 +162,10 @@ def observer_health(t: Any, nu: Any, xhat_ext: Any, limits: ObserverLimits) -> O
             Failure(Kind.OBSERVER_LOST, text, float(t[k]), abs(float(nu[kt])), data),
             None, nmax, limits,
         )  # fmt: skip
-    warning = None
+    ring = ringing(t, xe, limits, tail)
+    if ring.failure is not None:
+        return ObserverHealth(ring.failure, None, nmax, limits)
+    warning = ring.warning
     if bad.any():
         k = int(np.argmax(np.where(bad, np.abs(nu), -1.0)))
         first = int(np.argmax(bad))
@@ -165,6 +179,68 @@ def observer_health(t: Any, nu: Any, xhat_ext: Any, limits: ObserverLimits) -> O
     return ObserverHealth(None, warning, nmax, limits)
 
 
+class Ringing(NamedTuple):
+    """The verdict of :func:`ringing`: a failure (sustained over the last 10 %), or a warning."""
+
+    failure: Failure | None
+    warning: str | None
+
+
+def window_rates(t: np.ndarray, xe: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """The mean rate of x̂_{n+1} (:func:`~esorl._loops.verdicts.swing_rate`) over the window
+    (t_i - ``width``, t_i] ending at each saved time, and the window's start (cumulative sums:
+    one pass)."""
+    with np.errstate(invalid="ignore"):
+        steps = np.abs(np.diff(xe))
+    cum = np.concatenate([[0.0], np.cumsum(np.where(np.isfinite(steps), steps, np.inf))])
+    j = np.searchsorted(t, t - width, side="left")
+    span = t - t[j]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rate = np.where(span > 0, (cum - cum[j]) / np.where(span > 0, span, 1.0), 0.0)
+    return rate, t[j]
+
+
+def ringing(t: np.ndarray, xe: np.ndarray, limits: ObserverLimits, tail: np.ndarray) -> Ringing:
+    """The loop rings: x̂_{n+1} (and with it the cancellation -x̄_{n+1}/g0 in u, eq. (27))
+    changes faster, on the mean over the last 10 % of the run, than any total uncertainty within
+    M_{n+1} can make it (:func:`~esorl._core.observer_bounds.rate_bound`): a failure, dated by
+    the first window of a quarter of the tail from which every later one is too fast. Windows
+    too fast after x̂_{n+1}'s start-up peaking but not over the last 10 %: a warning."""
+    r = limits.rate
+    if not math.isfinite(r) or t.size < 3:
+        return Ringing(None, None)
+    span = t[-1] - t[0]
+    rate, start = window_rates(t, xe, 0.25 * TAIL * span)
+    with np.errstate(invalid="ignore"):
+        fast = rate_exceeds(rate, r) & (start > t[0] + limits.t_peak_ext) & (start < t)
+    tail_rate = float(swing_rate(t[tail], xe[tail]))
+    swing = float(np.ptp(xe[tail])) if np.isfinite(xe[tail]).all() else math.inf
+    if bool(rate_exceeds(tail_rate, r)) and t[tail][0] > t[0] + limits.t_peak_ext:
+        gap = max(0.25 * TAIL * span, 2.0 * float(np.median(np.diff(t))))
+        k = _start_of_sustained(t, fast, gap)
+        t0 = float(start[k]) if k >= 0 else float(t[tail][0])
+        text = (
+            f"the loop rings from t = {t0:.4g} s: x̂_{{n+1}} changes at a mean rate of "
+            f"{tail_rate:.3g}/s over the last {TAIL:.0%} of the run (swing {swing:.3g}), above the "
+            f"{r:.3g}/s a total uncertainty within M_{{n+1}} = {limits.M_ext:g} can make it "
+            f"(2 l_{{n+1}} ‖f‖_1 M_{{n+1}}/ε, docs/observer-health.md): u's cancellation "
+            f"-x̄_{{n+1}}/g0 (eq. (27)) oscillates with it"
+        )
+        data = {"rate_bound": r, "swing_tail": swing, "M_ext": limits.M_ext}
+        return Ringing(Failure(Kind.RINGING, text, t0, tail_rate, data), None)
+    if fast.any():
+        k = int(np.argmax(np.where(fast, rate, -1.0)))
+        first, last = int(np.argmax(fast)), int(np.nonzero(fast)[0][-1])
+        warning = (
+            f"x̂_{{n+1}} changed faster than a total uncertainty within M_{{n+1}} can make it "
+            f"(mean rate up to {rate[k]:.3g}/s against {r:.3g}/s) during t = "
+            f"{start[first]:.4g}-{t[last]:.4g} s, and is within it over the last {TAIL:.0%} of "
+            "the run"
+        )
+        return Ringing(None, warning)
+    return Ringing(None, None)
+
+
 def observer_quiet(t: Any, nu: Any, xhat_ext: Any, limits: list[ObserverLimits]) -> Any:
     """Per member, nothing for :func:`observer_health` to say: no innovation above its bound and
     x̂_{n+1} within 2 M_{n+1} after the start-up peaking (``nu``, ``xhat_ext`` (B, T), ``t``
@@ -173,11 +249,25 @@ def observer_quiet(t: Any, nu: Any, xhat_ext: Any, limits: list[ObserverLimits])
     M_ext = np.array([m.M_ext for m in limits])
     tp = np.array([m.t_peak for m in limits])
     tpe = np.array([m.t_peak_ext for m in limits])
+    rb = np.array([m.rate for m in limits])
     t = np.asarray(t, dtype=float)
+    xe = np.asarray(xhat_ext, dtype=float)
     with np.errstate(invalid="ignore"):
         bad = innovation_exceeds(nu, bound[:, None]) & (t[None, :] > t[0] + tp[:, None])
         big = xhat_ext_exceeds(xhat_ext, M_ext[:, None]) & (t[None, :] > t[0] + tpe[:, None])
-    return ~np.any((bad | big) & np.isfinite(bound)[:, None], axis=1)
+    quiet = ~np.any((bad | big) & np.isfinite(bound)[:, None], axis=1)
+    if t.size >= 3 and np.isfinite(rb).any():  # ringing: no window of x̂_{n+1} too fast
+        w = 0.25 * TAIL * (t[-1] - t[0])
+        j = np.searchsorted(t, t - w, side="left")
+        span = t - t[j]
+        with np.errstate(invalid="ignore"):
+            steps = np.abs(np.diff(xe, axis=1))
+        cum = np.concatenate([np.zeros((xe.shape[0], 1)), np.cumsum(steps, axis=1)], axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rate = np.where(span > 0, (cum - cum[:, j]) / np.where(span > 0, span, 1.0), 0.0)
+            fast = rate_exceeds(rate, rb[:, None]) & (t[j][None, :] > t[0] + tpe[:, None])
+        quiet &= ~np.any(fast & (span > 0)[None, :] & np.isfinite(rb)[:, None], axis=1)
+    return quiet
 
 
 # --- online: one sample at a time (the Controller) ------------------------------------------------
@@ -233,3 +323,64 @@ def tracked_failure(
     )
     return Failure(Kind.OBSERVER_LOST, text, track.t_start, track.worst,
                    {"bound": limits.bound, "t_worst": track.t_worst})  # fmt: skip
+
+
+#: The online ringing test's window, in units of ε: the mean rate of x̂_{n+1} is judged over
+#: consecutive windows of RING_WINDOW_EPS·ε; windows too fast for SUSTAIN_EPS·ε in a row ring.
+RING_WINDOW_EPS = 25.0
+
+
+class RingTrack:
+    """What the online ringing test keeps between samples (mutable, host floats; cheap per
+    step): the current window's start and the variation of x̂_{n+1} in it, the last x̂_{n+1},
+    and the run of windows too fast (its start, its end and the fastest mean rate)."""
+
+    __slots__ = ("w_start", "tv", "last", "t_ring", "t_fast", "worst")
+
+    def __init__(self, values: Any = None) -> None:
+        v = [math.nan, 0.0, math.nan, math.nan, math.nan, 0.0] if values is None else values
+        self.w_start, self.tv, self.last, self.t_ring, self.t_fast, self.worst = map(float, v)
+
+    def as_array(self) -> np.ndarray:
+        """The fields as one array (a checkpoint's ``ring_track``)."""
+        return np.array([self.w_start, self.tv, self.last, self.t_ring, self.t_fast, self.worst])
+
+    def add(self, t: float, xe: float, limits: ObserverLimits, eps: float) -> None:
+        """Account for x̂_{n+1} = ``xe`` at ``t`` (one sample)."""
+        last = self.last
+        self.last = xe
+        if last != last:  # the first sample (NaN): the first window starts here
+            self.w_start = t
+            return
+        d = xe - last
+        self.tv += d if d >= 0 else -d
+        if t - self.w_start >= RING_WINDOW_EPS * eps:
+            self.close(t, limits)
+
+    def close(self, t: float, limits: ObserverLimits) -> None:
+        """End the window at ``t``: its mean rate against :attr:`ObserverLimits.rate`."""
+        rate = self.tv / (t - self.w_start)
+        if self.w_start > limits.t_peak_ext and bool(rate_exceeds(rate, limits.rate)):
+            if not math.isfinite(self.t_ring):
+                self.t_ring, self.worst = self.w_start, 0.0
+            self.t_fast = t
+            self.worst = max(self.worst, rate) if math.isfinite(rate) else math.inf
+        else:
+            self.t_ring, self.t_fast, self.worst = math.nan, math.nan, 0.0
+        self.w_start, self.tv = t, 0.0
+
+    def failure(self, t_now: float, limits: ObserverLimits, eps: float) -> Failure | None:
+        """The loop rings: windows too fast in a row for at least ``SUSTAIN_EPS`` ε, the last
+        ending within one window of ``t_now``; None otherwise (a transient at most)."""
+        w = RING_WINDOW_EPS * eps
+        if not math.isfinite(self.t_ring) or t_now - self.t_fast > w + 1e-12 * abs(t_now):
+            return None
+        if self.t_fast - self.t_ring < SUSTAIN_EPS * eps * (1 - 1e-9):
+            return None
+        text = (
+            f"the loop rings from t = {self.t_ring:.4g} s: x̂_{{n+1}} changes at a mean rate of up "
+            f"to {self.worst:.3g}/s over windows of {w:.3g} s, above the {limits.rate:.3g}/s a "
+            f"total uncertainty within M_{{n+1}} = {limits.M_ext:g} can make it (2 l_{{n+1}} "
+            f"‖f‖_1 M_{{n+1}}/ε, docs/observer-health.md)"
+        )
+        return Failure(Kind.RINGING, text, self.t_ring, self.worst, {"rate_bound": limits.rate})

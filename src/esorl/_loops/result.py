@@ -220,6 +220,7 @@ class SimulationResult:
         name: str = "run",
         measurement: float = 0.0,
         noisy: bool = False,
+        noise_rate: float = 0.0,
     ) -> SimulationResult:
         """A result from the series of a run of ``loop`` (:func:`loop_series`) and its outcome.
 
@@ -230,8 +231,9 @@ class SimulationResult:
         of the learner's data points (:func:`points_box`, what ``[learning] grid`` gives a TOML
         experiment), so that a run from Python is judged on X (``left X``) as the command line
         judges the same plant. ``measurement``: a bound on the error of the measured ``y_meas``
-        (a sampled loop's noise and hold), ``noisy`` whether it carries noise, for the observer's
-        health.
+        (a sampled loop's noise and hold), ``noisy`` whether it carries noise, ``noise_rate`` the
+        mean rate the noise gives the saved x̂_{n+1} (:func:`~esorl._core.observer_bounds.
+        noise_rate`; 0: x̂_{n+1}'s rate not judged with noise), for the observer's health.
         """
         lr = loop.controller.learner
         box = points_box(lr.points) if set_box is None else np.asarray(set_box, dtype=float)
@@ -239,6 +241,7 @@ class SimulationResult:
             loop, status, series["t"], series["x"], box, series["theta_v"][-1],
             series["theta_c"][-1], z=series["z"], xhat=series["xhat"], u=series.get("u"),
             y=series.get("y_meas"), measurement=measurement, noisy=noisy, theta_ref=theta_ref,
+            noise_rate=noise_rate,
         )  # fmt: skip
         return cls(
             series=series,

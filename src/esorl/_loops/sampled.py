@@ -71,8 +71,10 @@ from esorl._core.observer_bounds import NOISE_SIGMAS
 from esorl._loops import cstep
 from esorl._loops.ccode import ExportError
 from esorl._loops.observer_health import (
+    RING_WINDOW_EPS,
     HealthTrack,
     ObserverLimits,
+    RingTrack,
     observer_limits,
     track_innovation,
     tracked_failure,
@@ -621,6 +623,7 @@ class Controller(SampledShell):
         """Back to the initial state and t = 0."""
         self._jt = 0.0
         self._health = HealthTrack()
+        self._ring = RingTrack()
         gb = float(self.law.learner.gains.gamma_bound)
         if self._clib is None:
             self._reset_to(initial_step_state(self.state0, gb))
@@ -679,9 +682,19 @@ class Controller(SampledShell):
             t, xh = self.t, np.asarray(self._s.ctrl.xhat)
             x1, xe = float(xh[0]), float(xh[-1])
             u = self._advance(_host(yv), yv, dt, u_applied)
+        lim = self._observer_limits
         self._health = track_innovation(
-            self._health, t, yv - x1, xe, self._observer_limits, self._eps
+            self._health, t, yv - x1, xe, lim, self._eps
         )  # the observer's health from y_k - x̂_1(t_k) (esorl._loops.observer_health)
+        r = self._ring  # and the ringing of x̂_{n+1} (RingTrack.add, written out: per step)
+        last, r.last = r.last, xe
+        if last == last:
+            d = xe - last
+            r.tv += d if d >= 0 else -d
+            if t - r.w_start >= self._ring_window:
+                r.close(t, lim)
+        else:
+            r.w_start = t
         if self.on_step is not None:
             self.on_step(self, y, u)
         return u
@@ -707,13 +720,22 @@ class Controller(SampledShell):
         return observer_limits(self.law.eso, box, np.asarray(self.state0.xhat),
                                NOISE_SIGMAS * sigma, noisy=sigma > 0)  # fmt: skip
 
+    @functools.cached_property
+    def _ring_window(self) -> float:
+        return RING_WINDOW_EPS * self._eps
+
     @property
     def observer_health(self) -> Failure | None:
         """None while the observer tracks; the failure ``"observer lost track at t = … s:
         |y - x̂1| = … against a bound of …"`` once the innovation has stayed above the bound of
         the ESO theory for 50 ε (:func:`esorl._loops.observer_health.tracked_failure`; the data
-        points' box stands for X, :attr:`measurement_noise_std` for the noise)."""
-        return tracked_failure(self._health, self.t, self._observer_limits, self._eps)
+        points' box stands for X, :attr:`measurement_noise_std` for the noise), or ``"the loop
+        rings from t = … s: …"`` once x̂_{n+1} has changed faster than a total uncertainty within
+        M_{n+1} can make it for 50 ε (:meth:`~esorl._loops.observer_health.RingTrack.failure`;
+        not judged with measurement noise)."""
+        lim = self._observer_limits
+        lost = tracked_failure(self._health, self.t, lim, self._eps)
+        return lost if lost is not None else self._ring.failure(self.t, lim, self._eps)
 
     def warmup(self) -> None:
         """Compile the step now (one compilation serves every y, dt, sub-step count and
@@ -748,12 +770,21 @@ class Controller(SampledShell):
             "law_fingerprint": ck.law_fingerprint(self.law),
             "weight_scale": None if self.weight_scale is None else self.weight_scale.tolist(),
             "frozen": self.frozen,
+            "measurement_noise_std": float(self.measurement_noise_std),
             **self._shell_meta(),
+        }
+
+    def _health_arrays(self) -> dict[str, np.ndarray]:
+        """The observer-health monitor's state (:class:`HealthTrack`, :class:`RingTrack`)."""
+        return {
+            "health_track": np.asarray(self._health, dtype=float),
+            "ring_track": self._ring.as_array(),
         }
 
     def save(self, path: str | Path) -> Path:
         """Write everything needed to continue learning to ``path`` (atomically)."""
-        return ck.write(path, "controller", self._state_arrays(), self._meta())
+        arrays = {**self._state_arrays(), **self._health_arrays()}
+        return ck.write(path, "controller", arrays, self._meta())
 
     @classmethod
     def load(cls, path: str | Path, law: ControlLaw | None = None) -> Controller:
@@ -792,6 +823,11 @@ class Controller(SampledShell):
             **cls._shell_options(meta),
         )  # fmt: skip
         ctrl._s, ctrl.t = s, t
+        ctrl.measurement_noise_std = float(meta.get("measurement_noise_std", 0.0))
+        if "health_track" in arrays:  # (written before the monitor's state: a fresh track)
+            ctrl._health = HealthTrack(*ck.need(arrays, path, "health_track", (4,)).tolist())
+        if "ring_track" in arrays:
+            ctrl._ring = RingTrack(ck.need(arrays, path, "ring_track", (6,)).tolist())
         return ctrl
 
 

@@ -37,7 +37,7 @@ from esorl._base import validate as V
 from esorl._base.options import DEFAULT_OBSERVER, Actuator, LoopOptions, SolverOptions
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.discrete_observer import sample_time_warning
-from esorl._core.observer_bounds import NOISE_SIGMAS
+from esorl._core.observer_bounds import NOISE_SIGMAS, noise_rate
 from esorl._loops.interface import AbstractLoop, law_monitors
 from esorl._loops.plants import PlantLike
 from esorl._loops.result import SimulationResult, loop_series
@@ -465,6 +465,17 @@ def measurement_bound(loop: SampledLoop, t: np.ndarray, y: np.ndarray, box: Any)
     return NOISE_SIGMAS * float(loop.noise_std) + hold
 
 
+def saved_noise_rate(loop: SampledLoop, t: np.ndarray) -> float:
+    """The mean rate white noise of the loop's σ gives x̂_{n+1} on the saved grid
+    (:func:`~esorl._core.observer_bounds.noise_rate`; 0 without noise)."""
+    std, h = float(loop.noise_std), float(loop.h)
+    if not std > 0 or np.size(t) < 2:
+        return 0.0
+    every = max(1, round(float(np.median(np.diff(t))) / h))
+    eso = loop.controller.eso
+    return noise_rate(np.asarray(eso.L, dtype=float), float(eso.eps), std, h, every)
+
+
 def _result(
     loop: SampledLoop, rec: Record, carry: Carry, T: float, wall: float, K: int, theta_ref: Any,
     set_box: Any, name: str, settings: dict[str, Any],
@@ -482,7 +493,7 @@ def _result(
         t_end=t_end, t_final=T, wall_s=wall, n_steps=K, t_gamma=float(carry.cs.t_gamma),
         theta_ref=theta_ref, set_box=set_box, name=name,
         measurement=measurement_bound(loop, series["t"], series["y_meas"], set_box),
-        noisy=float(loop.noise_std) > 0,
+        noisy=float(loop.noise_std) > 0, noise_rate=saved_noise_rate(loop, series["t"]),
     )  # fmt: skip
     res.meta.update({k_: v for k_, v in settings.items() if k_ != "law_fingerprint"})
     too_long = sample_time_warning(loop.controller.eso, float(loop.h), loop.observer)

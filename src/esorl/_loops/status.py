@@ -680,6 +680,7 @@ def assess(
     y: Any = None,
     measurement: float = 0.0,
     noisy: bool = False,
+    noise_rate: float = 0.0,
     observer: tuple[Any, Any, Any, Any] | None = None,
     terms: tuple[Any, ...] | None = None,
     a4_eig: Any = None,
@@ -713,6 +714,10 @@ def assess(
         The measured output at the saved times (default x_1: the continuous loop's y), a bound on
         its measurement error (noise, a sampled loop's hold) and whether it carries noise, for
         the observer's health.
+    noise_rate : float, optional
+        The mean rate the noise gives the saved x̂_{n+1} (:func:`~esorl._core.observer_bounds.
+        noise_rate`): with noise, x̂_{n+1}'s rate is judged against the rate bound plus this
+        (0: not judged).
     observer : tuple, optional
         ``(t, y - x̂_1, x̂_{n+1}, ObserverLimits)`` at the saved times up to the stop, instead of
         ``xhat`` (a summary batch keeps only these of x̂, and may judge the rest on ``t[:1]``).
@@ -763,7 +768,9 @@ def assess(
     if observer is None and xhat is not None and np.size(t) > 1:
         xh = np.asarray(xhat, dtype=float)
         yy = x[:, 0] if y is None else np.asarray(y, dtype=float).reshape(-1)
-        lim = observer_limits(loop.controller.eso, set_box, xh[0], measurement, noisy)
+        lim = observer_limits(
+            loop.controller.eso, set_box, xh[0], measurement, noisy, noise_rate=noise_rate
+        )
         observer = (t, yy - xh[:, 0], xh[:, -1], lim)
     if observer is not None:
         health = observer_health(*observer)

@@ -16,7 +16,10 @@ summary batch's solve (:mod:`esorl._studies.batch`) call the same function:
   M_f, M_g (or not finite);
 - :func:`a4_zero`: Σ μ_i μ_iᵀ singular to rounding (A4, eq. (30));
 - :func:`innovation_exceeds`: the observer's innovation y - x̂_1 beyond the bound the ESO
-  theory allows (:func:`esorl._core.observer_bounds.innovation_bound`).
+  theory allows (:func:`esorl._core.observer_bounds.innovation_bound`);
+- :func:`swing_rate`, :func:`rate_exceeds`: x̂_{n+1} changing faster, on the mean over a window,
+  than a total uncertainty within M_{n+1} can make it (:func:`esorl._core.observer_bounds.
+  rate_bound`).
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ class Kind(enum.Enum):
     LEFT_X = "left X"
     GREW = "x grew without bound"
     OBSERVER_LOST = "observer lost"
+    RINGING = "the loop rings"
     POLICY_NOT_STABILISING = "learned policy not stabilising"
     NO_CONTROL_AUTHORITY = "no control authority"
     A4_FAILS = "A4 fails"
@@ -146,3 +150,19 @@ def innovation_exceeds(nu: Any, bound: Any, xp: Any = np) -> Any:
     """|y - x̂_1| above the bound of the ESO theory, or not finite, per sample (``bound``
     broadcast against ``nu``; an infinite bound: never)."""
     return ~(xp.abs(nu) <= bound)
+
+
+def swing_rate(t: Any, v: Any, xp: Any = np) -> Any:
+    """The mean rate of change of ``v`` over the saved times ``t`` (last axis): its total
+    variation Σ|v_{k+1} - v_k| over t[-1] - t[0] (not finite where ``v`` is not). The samples'
+    variation is at most the signal's, so it never exceeds the signal's largest rate."""
+    span = t[..., -1] - t[..., 0]
+    tv = xp.sum(xp.abs(xp.diff(v, axis=-1)), axis=-1)
+    return tv / xp.where(span > 0, span, 1.0)
+
+
+def rate_exceeds(rate: Any, bound: Any) -> Any:
+    """A mean rate of x̂_{n+1} above :func:`~esorl._core.observer_bounds.rate_bound`, or not
+    finite (an infinite bound: never; Python floats give a bool)."""
+    within = rate <= bound
+    return (not within) if isinstance(within, bool) else ~within
