@@ -171,3 +171,26 @@ def test_a_loaded_controller_reports_the_verdict_of_the_saved_one(tmp_path):
         ctrl.step(y, 0.01)
         back.step(y, 0.01)
     assert back.observer_health == ctrl.observer_health is not None
+
+
+def test_a_noisy_loop_that_rings_fails_and_example1_with_the_same_noise_does_not():
+    """True g = 8 g0 (the ESO error loop s³ + 3s² + 3s + 8 is Hurwitz, lightly damped), y with
+    white noise σ = 0.001 at h = 1 ms: x̂_3's mean rate is above the bound plus the noise's share
+    (2 · 25.1 /s on the 10 ms saved grid) and x2 swings by about 1.2 over the last 10 %; Example 1
+    with the same noise stays ok."""
+    assert np.roots([1, 3, 3, 8]).real.max() < 0
+    share = noise_rate([3, 3, 1], EPS, 0.001, 0.001, 10)
+    bound = rate_bound([3, 3, 1], EPS, M) + share
+    runs = {}
+    for k in (8.0, 1.0):
+        exp = _gain(k, 4.0)
+        exp = dataclasses.replace(
+            exp, loop=dataclasses.replace(exp.loop, noise=esorl.Noise(std=0.001, seed=0))
+        )
+        runs[k] = esorl.run_sampled(exp, sample_time=0.001)
+    s = runs[8.0].summary()
+    assert [f["kind"] for f in s["failures"]] == ["ringing"], runs[8.0].status
+    assert s["failures"][0]["rate_bound"] == pytest.approx(bound)
+    t, x = runs[8.0].series["t"], runs[8.0].series["x"]
+    assert np.ptp(x[t >= 0.9 * t[-1], 1]) > 0.3
+    assert runs[1.0].status == "ok", runs[1.0].status

@@ -61,7 +61,13 @@ class ObserverLimits:
     t_peak: float  # the innovation's start-up transient is below 5 % of the bound from then on
     M_ext: float
     t_peak_ext: float = 0.0  # x̂_{n+1}'s (its error below M_{n+1}) from then on (inf: noisy y)
-    rate: float = math.inf  # the largest mean rate of x̂_{n+1} (rate_bound; inf: noisy y)
+    rate: float = math.inf  # the largest mean rate of x̂_{n+1} (rate_bound (+ noise_rate); inf)
+    t_peak_rate: float = math.nan  # x̂_{n+1}'s peaking time for its rate (nan: t_peak_ext)
+
+    @property
+    def t_rate(self) -> float:
+        """From when x̂_{n+1}'s rate is judged: its own peaking time, noisy y or not."""
+        return self.t_peak_ext if math.isnan(self.t_peak_rate) else self.t_peak_rate
 
 
 @functools.lru_cache(maxsize=256)
@@ -74,11 +80,12 @@ def _limits(
         return ObserverLimits(bound, 0.0, M_ext)
     # with measurement noise x̂_{n+1} carries it amplified by s^n/p(εs) (the ESO differentiates
     # y n times): its bound is not judged, the innovation's (with the noise's share) is
-    t_ext = math.inf if noisy else peaking_time(L, eps, e0, M_ext, row=len(L) - 1)
+    t_rate = peaking_time(L, eps, e0, M_ext, row=len(L) - 1)
+    t_ext = math.inf if noisy else t_rate
     # its rate: with noise, the bound plus the noise's share (noise_rate; none given: not judged)
     rate = math.inf if noisy and not nrate > 0 else rate_bound(L, eps, M_ext) + float(nrate)
     t_peak = peaking_time(L, eps, e0, PEAKING_FRACTION * bound)
-    return ObserverLimits(bound, t_peak, M_ext, t_ext, rate)
+    return ObserverLimits(bound, t_peak, M_ext, t_ext, rate, t_rate)
 
 
 def observer_limits(
@@ -212,10 +219,10 @@ def ringing(t: np.ndarray, xe: np.ndarray, limits: ObserverLimits, tail: np.ndar
     span = t[-1] - t[0]
     rate, start = window_rates(t, xe, 0.25 * TAIL * span)
     with np.errstate(invalid="ignore"):
-        fast = rate_exceeds(rate, r) & (start > t[0] + limits.t_peak_ext) & (start < t)
+        fast = rate_exceeds(rate, r) & (start > t[0] + limits.t_rate) & (start < t)
     tail_rate = float(swing_rate(t[tail], xe[tail]))
     swing = float(np.ptp(xe[tail])) if np.isfinite(xe[tail]).all() else math.inf
-    if bool(rate_exceeds(tail_rate, r)) and t[tail][0] > t[0] + limits.t_peak_ext:
+    if bool(rate_exceeds(tail_rate, r)) and t[tail][0] > t[0] + limits.t_rate:
         gap = max(0.25 * TAIL * span, 2.0 * float(np.median(np.diff(t))))
         k = _start_of_sustained(t, fast, gap)
         t0 = float(start[k]) if k >= 0 else float(t[tail][0])
@@ -250,6 +257,7 @@ def observer_quiet(t: Any, nu: Any, xhat_ext: Any, limits: list[ObserverLimits])
     tp = np.array([m.t_peak for m in limits])
     tpe = np.array([m.t_peak_ext for m in limits])
     rb = np.array([m.rate for m in limits])
+    tpr = np.array([m.t_rate for m in limits])
     t = np.asarray(t, dtype=float)
     xe = np.asarray(xhat_ext, dtype=float)
     with np.errstate(invalid="ignore"):
@@ -265,7 +273,7 @@ def observer_quiet(t: Any, nu: Any, xhat_ext: Any, limits: list[ObserverLimits])
         cum = np.concatenate([np.zeros((xe.shape[0], 1)), np.cumsum(steps, axis=1)], axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             rate = np.where(span > 0, (cum - cum[:, j]) / np.where(span > 0, span, 1.0), 0.0)
-            fast = rate_exceeds(rate, rb[:, None]) & (t[j][None, :] > t[0] + tpe[:, None])
+            fast = rate_exceeds(rate, rb[:, None]) & (t[j][None, :] > t[0] + tpr[:, None])
         quiet &= ~np.any(fast & (span > 0)[None, :] & np.isfinite(rb)[:, None], axis=1)
     return quiet
 
@@ -360,7 +368,7 @@ class RingTrack:
     def close(self, t: float, limits: ObserverLimits) -> None:
         """End the window at ``t``: its mean rate against :attr:`ObserverLimits.rate`."""
         rate = self.tv / (t - self.w_start)
-        if self.w_start > limits.t_peak_ext and bool(rate_exceeds(rate, limits.rate)):
+        if self.w_start > limits.t_rate and bool(rate_exceeds(rate, limits.rate)):
             if not math.isfinite(self.t_ring):
                 self.t_ring, self.worst = self.w_start, 0.0
             self.t_fast = t
