@@ -153,17 +153,18 @@ def test_a_sampled_loop_that_rings_within_every_other_bound_fails():
     assert np.ptp(xg[tg >= 0.9 * tg[-1], 1]) < 0.05
 
 
-def test_a_loaded_controller_reports_the_verdict_of_the_saved_one(tmp_path):
+@pytest.mark.parametrize("backend", ["auto", "jax"])
+def test_a_loaded_controller_reports_the_verdict_of_the_saved_one(tmp_path, backend):
     """Lost track (a measured output swinging ±1 at 3 Hz needs |x_3| ~ (6π)² > 2 M_3), saved
     halfway: the loaded controller carries the track and says the same, then and later."""
-    ctrl = esorl.Controller.from_toml(EXAMPLES / "example1.toml")
+    ctrl = esorl.Controller.from_toml(EXAMPLES / "example1.toml", backend=backend)
     for k in range(150):
         ctrl.step(math.sin(6 * math.pi * 0.01 * k), 0.01)
     before = ctrl.observer_health
     assert before is not None and before.kind is Kind.OBSERVER_LOST
     path = ctrl.save(tmp_path / "c.npz")
     back = esorl.Controller.load(path)
-    assert back.observer_health == before
+    assert back.observer_health == before  # (the loaded one's backend: the default)
     assert back._ring.as_array().tolist() == pytest.approx(ctrl._ring.as_array().tolist(),
                                                            nan_ok=True)  # fmt: skip
     for k in range(150, 300):

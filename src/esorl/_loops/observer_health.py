@@ -14,7 +14,13 @@ peaking_time`). The rules, as the set X's (:mod:`esorl._loops.status`):
   from then on);
 - **warning**: the innovation was above the bound after the start-up peaking but is within it
   over the last 10 % (a transient the observer recovered from);
-- nothing during the start-up peaking (t <= the peaking time).
+- nothing during the start-up peaking (t <= the peaking time);
+- **failure** (``Kind.RINGING``, :func:`ringing`): x̂_{n+1} changes faster, on the mean over the
+  last 10 %, than any total uncertainty within M_{n+1} can make it
+  (:func:`~esorl._core.observer_bounds.rate_bound`: |dx̂_{n+1}/dt| <= l_{n+1} ‖f‖_1 M_{n+1}/ε,
+  twice that, plus :func:`~esorl._core.observer_bounds.noise_rate` with a noisy y): the loop
+  rings through the cancellation -x̄_{n+1}/g0 of eq. (27); a fast window that dies out is a
+  warning.
 
 With measurement noise only the innovation is judged (its bound includes the noise's share):
 x̂_{n+1} carries the noise amplified by s^n/p(εs), the ESO's n-fold differentiation of y, which

@@ -24,6 +24,9 @@ exits 1):
   the bound of the ESO theory, or x̂_{n+1} beyond 2 M_{n+1}, over the last 10 % of the run
   (docs/observer-health.md); a sampled run whose plant solver stopped after x left X names the
   excursion first;
+- the loop rings (:func:`esorl._loops.observer_health.ringing`): x̂_{n+1}, and with it u's
+  cancellation term, changes faster on the mean over the last 10 % than any total uncertainty
+  within M_{n+1} can make it (2 l_{n+1} ‖f‖_1 M_{n+1}/ε, plus the noise's share);
 - the learned policy does not stabilise the nominal model (:func:`policy_checks`): the nominal
   closed loop under û0(·, Θc) (eq. (23), (26)) linearised at x = 0 is not Hurwitz;
 - no control authority (:func:`trajectory_checks`): at a saved time with x in X the plant's
