@@ -195,3 +195,17 @@ def test_a_noisy_loop_that_rings_fails_and_example1_with_the_same_noise_does_not
     t, x = runs[8.0].series["t"], runs[8.0].series["x"]
     assert np.ptp(x[t >= 0.9 * t[-1], 1]) > 0.3
     assert runs[1.0].status == "ok", runs[1.0].status
+
+
+def test_the_c_and_the_jax_step_keep_the_same_monitor():
+    """The monitor runs in the Controller's Python shell on x̂(t_k) from either step: the same
+    y gives the same tracks (to the steps' rounding) and the same verdict."""
+    c = esorl.Controller.from_toml(EXAMPLES / "example1.toml")
+    j = esorl.Controller.from_toml(EXAMPLES / "example1.toml", backend="jax")
+    for k in range(300):
+        y = math.sin(6 * math.pi * 0.01 * k)
+        c.step(y, 0.01)
+        j.step(y, 0.01)
+    np.testing.assert_allclose(c._ring.as_array(), j._ring.as_array(), rtol=1e-9, equal_nan=True)
+    assert (c.observer_health is None) == (j.observer_health is None)
+    assert c.observer_health.kind is j.observer_health.kind

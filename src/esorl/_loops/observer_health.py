@@ -69,6 +69,7 @@ class ObserverLimits:
     t_peak_ext: float = 0.0  # x̂_{n+1}'s (its error below M_{n+1}) from then on (inf: noisy y)
     rate: float = math.inf  # the largest mean rate of x̂_{n+1} (rate_bound (+ noise_rate); inf)
     t_peak_rate: float = math.nan  # x̂_{n+1}'s peaking time for its rate (nan: t_peak_ext)
+    rate_noise: float = 0.0  # the noise's share of ``rate`` (noise_rate)
 
     @property
     def t_rate(self) -> float:
@@ -91,7 +92,8 @@ def _limits(
     # its rate: with noise, the bound plus the noise's share (noise_rate; none given: not judged)
     rate = math.inf if noisy and not nrate > 0 else rate_bound(L, eps, M_ext) + float(nrate)
     t_peak = peaking_time(L, eps, e0, PEAKING_FRACTION * bound)
-    return ObserverLimits(bound, t_peak, M_ext, t_ext, rate, t_rate)
+    share = float(nrate) if noisy and math.isfinite(rate) else 0.0
+    return ObserverLimits(bound, t_peak, M_ext, t_ext, rate, t_rate, share)
 
 
 def observer_limits(
@@ -192,6 +194,11 @@ def observer_health(t: Any, nu: Any, xhat_ext: Any, limits: ObserverLimits) -> O
     return ObserverHealth(None, warning, nmax, limits)
 
 
+def _share(limits: ObserverLimits) -> str:
+    """The noise's share of the rate bound, for the status words ("" without noise)."""
+    return f" + {limits.rate_noise:.3g}/s of measurement noise" if limits.rate_noise > 0 else ""
+
+
 class Ringing(NamedTuple):
     """The verdict of :func:`ringing`: a failure (sustained over the last 10 %), or a warning."""
 
@@ -236,10 +243,11 @@ def ringing(t: np.ndarray, xe: np.ndarray, limits: ObserverLimits, tail: np.ndar
             f"the loop rings from t = {t0:.4g} s: x̂_{{n+1}} changes at a mean rate of "
             f"{tail_rate:.3g}/s over the last {TAIL:.0%} of the run (swing {swing:.3g}), above the "
             f"{r:.3g}/s a total uncertainty within M_{{n+1}} = {limits.M_ext:g} can make it "
-            f"(2 l_{{n+1}} ‖f‖_1 M_{{n+1}}/ε, docs/observer-health.md): u's cancellation "
-            f"-x̄_{{n+1}}/g0 (eq. (27)) oscillates with it"
+            f"(2 l_{{n+1}} ‖f‖_1 M_{{n+1}}/ε{_share(limits)}, docs/observer-health.md): u's "
+            f"cancellation -x̄_{{n+1}}/g0 (eq. (27)) oscillates with it"
         )
-        data = {"rate_bound": r, "swing_tail": swing, "M_ext": limits.M_ext}
+        data = {"rate_bound": r, "swing_tail": swing, "M_ext": limits.M_ext,
+                "rate_noise": limits.rate_noise}  # fmt: skip
         return Ringing(Failure(Kind.RINGING, text, t0, tail_rate, data), None)
     if fast.any():
         k = int(np.argmax(np.where(fast, rate, -1.0)))
@@ -395,6 +403,6 @@ class RingTrack:
             f"the loop rings from t = {self.t_ring:.4g} s: x̂_{{n+1}} changes at a mean rate of up "
             f"to {self.worst:.3g}/s over windows of {w:.3g} s, above the {limits.rate:.3g}/s a "
             f"total uncertainty within M_{{n+1}} = {limits.M_ext:g} can make it (2 l_{{n+1}} "
-            f"‖f‖_1 M_{{n+1}}/ε, docs/observer-health.md)"
+            f"‖f‖_1 M_{{n+1}}/ε{_share(limits)}, docs/observer-health.md)"
         )
         return Failure(Kind.RINGING, text, self.t_ring, self.worst, {"rate_bound": limits.rate})
