@@ -209,3 +209,25 @@ def test_the_c_and_the_jax_step_keep_the_same_monitor():
     np.testing.assert_allclose(c._ring.as_array(), j._ring.as_array(), rtol=1e-9, equal_nan=True)
     assert (c.observer_health is None) == (j.observer_health is None)
     assert c.observer_health.kind is j.observer_health.kind
+
+
+def test_the_controller_counts_the_noise_it_is_told_of():
+    """y = white noise of σ = 0.002 at dt = 1 ms, the plant at rest: x̂_3 moves at a mean rate of
+    √(2/π) σ ‖d‖_2 / h = 195/s (the noise share / 2), above the noise-free bound 108/s: a
+    controller not told of the noise says the loop rings, one told of it (the bound becomes
+    108 + 2 · 195) says nothing."""
+    half = noise_rate([3, 3, 1], EPS, 0.002, 1e-3) / 2
+    assert rate_bound([3, 3, 1], EPS, M) < 0.9 * half
+    rng = np.random.default_rng(1)
+    ys = (0.002 * rng.standard_normal(2000)).tolist()
+    verdicts = {}
+    for std in (0.0, 0.002):
+        ctrl = esorl.Controller.from_toml(EXAMPLES / "example1.toml")
+        ctrl.measurement_noise_std = std
+        for y in ys:
+            ctrl.step(y, 1e-3)
+        verdicts[std] = (ctrl.observer_health, ctrl._ring.failure(ctrl.t, None, ctrl._eps))
+    assert verdicts[0.002] == (None, None)
+    lost, f = verdicts[0.0]  # (its innovation is above the noise-free bound too: lost first)
+    assert lost is not None and f is not None and f.kind is Kind.RINGING
+    assert f.value == pytest.approx(half, rel=0.15)

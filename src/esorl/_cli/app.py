@@ -235,8 +235,9 @@ def run(
     stepped every h) when a sample time is given here or in the [loop] table of the file.
 
     Exit code 0: status "ok"; 1: the run failed (diverged, the solver stopped, the state left X
-    and did not come back, the observer lost track, no control authority, A4 = 0, the learned
-    policy does not stabilise the nominal model), everything it computed written all the same;
+    and did not come back, the observer lost track, the loop rings, no control authority, A4 = 0,
+    the learned policy does not stabilise the nominal model), everything it computed written all
+    the same;
     2: bad input (the configuration, an option, the output path: checked before the run); 3: an
     internal error.
     """

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -42,6 +42,7 @@ import numpy as np
 from esorl._core.observer_bounds import (
     INNOVATION_MARGIN,
     innovation_bound,
+    noise_rate,
     peaking_time,
     rate_bound,
 )
@@ -352,20 +353,40 @@ def tracked_failure(
 RING_WINDOW_EPS = 25.0
 
 
+@functools.lru_cache(maxsize=64)
+def ring_limits(
+    limits: ObserverLimits, L: tuple[float, ...], eps: float, std: float, h: float
+) -> ObserverLimits:
+    """``limits`` with the rate bound of a y carrying white noise of standard deviation ``std``
+    sampled every ``h`` (the Controller's dt): :func:`~esorl._core.observer_bounds.rate_bound`
+    plus :func:`~esorl._core.observer_bounds.noise_rate` (x̂_{n+1} seen at every sample)."""
+    share = noise_rate(L, eps, std, h)
+    rate = rate_bound(L, eps, limits.M_ext) + share
+    t_rate = limits.t_rate
+    return replace(limits, rate=rate, rate_noise=share, t_peak_rate=t_rate)
+
+
 class RingTrack:
     """What the online ringing test keeps between samples (mutable, host floats; cheap per
     step): the current window's start and the variation of x̂_{n+1} in it, the last x̂_{n+1},
     and the run of windows too fast (its start, its end and the fastest mean rate)."""
 
-    __slots__ = ("w_start", "tv", "last", "t_ring", "t_fast", "worst")
+    __slots__ = ("w_start", "tv", "last", "t_ring", "t_fast", "worst", "bound")
 
     def __init__(self, values: Any = None) -> None:
-        v = [math.nan, 0.0, math.nan, math.nan, math.nan, 0.0] if values is None else values
-        self.w_start, self.tv, self.last, self.t_ring, self.t_fast, self.worst = map(float, v)
+        v = [math.nan, 0.0, math.nan, math.nan, math.nan, 0.0, math.inf]
+        v[: 0 if values is None else len(values)] = [] if values is None else values
+        self.w_start, self.tv, self.last, self.t_ring, self.t_fast, self.worst, self.bound = map(
+            float, v
+        )
+
+    #: the number of fields (:meth:`as_array`)
+    SIZE = 7
 
     def as_array(self) -> np.ndarray:
         """The fields as one array (a checkpoint's ``ring_track``)."""
-        return np.array([self.w_start, self.tv, self.last, self.t_ring, self.t_fast, self.worst])
+        return np.array([self.w_start, self.tv, self.last, self.t_ring, self.t_fast, self.worst,
+                         self.bound])  # fmt: skip
 
     def add(self, t: float, xe: float, limits: ObserverLimits, eps: float) -> None:
         """Account for x̂_{n+1} = ``xe`` at ``t`` (one sample)."""
@@ -382,6 +403,7 @@ class RingTrack:
     def close(self, t: float, limits: ObserverLimits) -> None:
         """End the window at ``t``: its mean rate against :attr:`ObserverLimits.rate`."""
         rate = self.tv / (t - self.w_start)
+        self.bound = limits.rate
         if self.w_start > limits.t_rate and bool(rate_exceeds(rate, limits.rate)):
             if not math.isfinite(self.t_ring):
                 self.t_ring, self.worst = self.w_start, 0.0
@@ -391,18 +413,20 @@ class RingTrack:
             self.t_ring, self.t_fast, self.worst = math.nan, math.nan, 0.0
         self.w_start, self.tv = t, 0.0
 
-    def failure(self, t_now: float, limits: ObserverLimits, eps: float) -> Failure | None:
+    def failure(self, t_now: float, limits: ObserverLimits | None, eps: float) -> Failure | None:
         """The loop rings: windows too fast in a row for at least ``SUSTAIN_EPS`` ε, the last
-        ending within one window of ``t_now``; None otherwise (a transient at most)."""
+        ending within one window of ``t_now``; None otherwise (a transient at most). (The bound
+        is the one of the last window, :attr:`bound`; ``limits`` gives M_{n+1} for the words.)"""
         w = RING_WINDOW_EPS * eps
         if not math.isfinite(self.t_ring) or t_now - self.t_fast > w + 1e-12 * abs(t_now):
             return None
         if self.t_fast - self.t_ring < SUSTAIN_EPS * eps * (1 - 1e-9):
             return None
+        m = "" if limits is None else f" = {limits.M_ext:g}"
         text = (
             f"the loop rings from t = {self.t_ring:.4g} s: x̂_{{n+1}} changes at a mean rate of up "
-            f"to {self.worst:.3g}/s over windows of {w:.3g} s, above the {limits.rate:.3g}/s a "
-            f"total uncertainty within M_{{n+1}} = {limits.M_ext:g} can make it (2 l_{{n+1}} "
-            f"‖f‖_1 M_{{n+1}}/ε{_share(limits)}, docs/observer-health.md)"
+            f"to {self.worst:.3g}/s over windows of {w:.3g} s, above the {self.bound:.3g}/s a "
+            f"total uncertainty within M_{{n+1}}{m} can make it (2 l_{{n+1}} ‖f‖_1 M_{{n+1}}/ε"
+            f"{'' if limits is None else _share(limits)}, docs/observer-health.md)"
         )
-        return Failure(Kind.RINGING, text, self.t_ring, self.worst, {"rate_bound": limits.rate})
+        return Failure(Kind.RINGING, text, self.t_ring, self.worst, {"rate_bound": self.bound})

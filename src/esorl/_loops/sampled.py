@@ -76,6 +76,7 @@ from esorl._loops.observer_health import (
     ObserverLimits,
     RingTrack,
     observer_limits,
+    ring_limits,
     track_innovation,
     tracked_failure,
 )
@@ -692,7 +693,7 @@ class Controller(SampledShell):
             d = xe - last
             r.tv += d if d >= 0 else -d
             if t - r.w_start >= self._ring_window:
-                r.close(t, lim)
+                r.close(t, self._ring_limits(dt))
         else:
             r.w_start = t
         if self.on_step is not None:
@@ -724,6 +725,17 @@ class Controller(SampledShell):
     def _ring_window(self) -> float:
         return RING_WINDOW_EPS * self._eps
 
+    def _ring_limits(self, dt: Any) -> ObserverLimits:
+        """The limits of the ringing test: with :attr:`measurement_noise_std` the rate bound
+        gains the noise's share for samples of ``dt`` (:func:`~esorl._loops.observer_health.
+        ring_limits`; computed once per dt)."""
+        lim = self._observer_limits
+        sigma = float(self.measurement_noise_std)
+        if not sigma > 0:
+            return lim
+        L = tuple(float(v) for v in np.asarray(self.law.eso.L, dtype=float).reshape(-1))
+        return ring_limits(lim, L, float(self._eps), sigma, float(dt))
+
     @property
     def observer_health(self) -> Failure | None:
         """None while the observer tracks; the failure ``"observer lost track at t = … s:
@@ -732,7 +744,7 @@ class Controller(SampledShell):
         points' box stands for X, :attr:`measurement_noise_std` for the noise), or ``"the loop
         rings from t = … s: …"`` once x̂_{n+1} has changed faster than a total uncertainty within
         M_{n+1} can make it for 50 ε (:meth:`~esorl._loops.observer_health.RingTrack.failure`;
-        not judged with measurement noise)."""
+        with :attr:`measurement_noise_std`, plus the noise's share for the dt of the calls)."""
         lim = self._observer_limits
         lost = tracked_failure(self._health, self.t, lim, self._eps)
         return lost if lost is not None else self._ring.failure(self.t, lim, self._eps)
@@ -827,7 +839,7 @@ class Controller(SampledShell):
         if "health_track" in arrays:  # (written before the monitor's state: a fresh track)
             ctrl._health = HealthTrack(*ck.need(arrays, path, "health_track", (4,)).tolist())
         if "ring_track" in arrays:
-            ctrl._ring = RingTrack(ck.need(arrays, path, "ring_track", (6,)).tolist())
+            ctrl._ring = RingTrack(ck.need(arrays, path, "ring_track", (RingTrack.SIZE,)).tolist())
         return ctrl
 
 
