@@ -110,20 +110,20 @@ def test_the_noise_share_matches_a_simulated_eso_driven_by_held_white_noise():
     A = np.diag(np.ones(2), 1)
     A[:, 0] -= Le
     rng = np.random.default_rng(0)
-    x = np.zeros(3)
-    dh = h / 20
+    chains, samples, dh = 200, 400, h / 20
+    x = np.zeros((3, chains))  # 200 independent runs at once
     steps = []
-    for _ in range(20000):
-        y = std * rng.standard_normal()
-        prev = x[2]
+    for _ in range(samples):
+        y = std * rng.standard_normal(chains)
+        prev = x[2].copy()
         for _ in range(20):
-            k1 = A @ x + Le * y
-            k2 = A @ (x + dh / 2 * k1) + Le * y
-            k3 = A @ (x + dh / 2 * k2) + Le * y
-            k4 = A @ (x + dh * k3) + Le * y
+            k1 = A @ x + Le[:, None] * y
+            k2 = A @ (x + dh / 2 * k1) + Le[:, None] * y
+            k3 = A @ (x + dh / 2 * k2) + Le[:, None] * y
+            k4 = A @ (x + dh * k3) + Le[:, None] * y
             x = x + dh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        steps.append(abs(x[2] - prev))
-    mean_rate = float(np.mean(steps[500:])) / h
+        steps.append(np.abs(x[2] - prev))
+    mean_rate = float(np.mean(steps[100:])) / h  # stationary after 100 samples (0.4 s = 20 ε)
     assert noise_rate(L, eps, std, h) / 2 == pytest.approx(mean_rate, rel=0.03)
 
 
