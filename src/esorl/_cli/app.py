@@ -268,10 +268,10 @@ def run(
             ck_path = out / "checkpoint.npz" if checkpoint_every else None
             inputs.write_file(ck_path, "--out")
             prog.update(task, description=f"compiling and simulating '{escape(exp.name)}'")
-            if not no_figures:  # matplotlib's import overlaps the solve (it releases the GIL)
-                from esorl._loops.drawing import preload
+            if not no_figures:  # a helper process imports matplotlib while the run computes
+                from esorl._loops.figure_helper import start
 
-                preload()
+                start()
             if h is None:
                 result = run_experiment(exp, **({} if t_final is None else {"t_final": t_final}))
             else:

@@ -6,13 +6,16 @@ laid out with fixed margins in inches (no ``tight_layout``, which draws every fi
 with titles at a fixed height (matplotlib otherwise measures the ticks to place them), ticks only
 inside the view, plain-text log ticks, and a line of more than :data:`MAX_DRAWN` points drawn
 from its minimum and maximum per run of samples (:func:`thin`: the picture is the same, the
-saved series are untouched). :func:`preload` imports matplotlib on a thread while a run computes.
+saved series are untouched). ``esorl run`` draws them in a helper process
+(:mod:`esorl._loops.figure_helper`).
 matplotlib is imported inside the functions, so that importing this module costs nothing.
 """
 
 from __future__ import annotations
 
-import threading
+import contextlib
+import gc
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -41,24 +44,6 @@ COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e3
           "#7f7f7f", "#bcbd22", "#17becf")  # fmt: skip
 
 
-def preload() -> threading.Thread:
-    """Import matplotlib's figure and Agg canvas and lay out a first text (:func:`_warm`) on a
-    daemon thread, and return it.
-
-    ``esorl run`` calls this before the solve: the import (0.3-0.5 s) then overlaps the compile
-    and the solve, which release the GIL, instead of adding to the figures' time.
-    """
-    th = threading.Thread(target=_warm, name="esorl-preload-matplotlib", daemon=True)
-    _PRELOADS.append(th)
-    th.start()
-    return th
-
-
-#: The preload threads started: :func:`new_figure` waits for them, so that two threads never
-#: lay out text at once (matplotlib shares its font objects between figures).
-_PRELOADS: list[threading.Thread] = []
-
-
 def _canvas() -> Any:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
@@ -67,7 +52,7 @@ def _canvas() -> Any:
 
 def _warm() -> None:
     """The import, and the first text layout (font list, the font file, glyph caches): what the
-    first figure of a process pays once."""
+    first figure of a process pays once (the figure helper does it while the run computes)."""
     fig = new_figure(1.0, 1.0)
     fig.text(0.5, 0.5, "x₁ 0.5", fontsize=10)
     fig.canvas.draw()
@@ -75,9 +60,6 @@ def _warm() -> None:
 
 def new_figure(width: float, height: float) -> Figure:
     """A figure of ``width`` x ``height`` inches on its own Agg canvas (no pyplot, no GUI)."""
-    me = threading.current_thread()
-    while _PRELOADS and _PRELOADS[0] is not me:
-        _PRELOADS.pop(0).join()
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(width, height), dpi=DPI)
@@ -89,23 +71,60 @@ def place(
     fig: Figure, *, left: float = 0.75, right: float = 0.15, top: float = 0.45,
     bottom: float = 0.5, hspace: float = 0.3, wspace: float = 0.25,
 ) -> None:  # fmt: skip
-    """Fixed margins in inches (the figure's own subplot parameters, no layout engine), and few
-    ticks on every axes (:func:`few_ticks`)."""
+    """Fixed margins in inches (the figure's own subplot parameters, no layout engine), few
+    ticks on every axes (:func:`few_ticks`), and the axis labels at fixed places
+    (:func:`fixed_labels`)."""
     few_ticks(*fig.axes)
     w, h = fig.get_size_inches()
     fig.subplots_adjust(left=left / w, right=1 - right / w, top=1 - top / h,
                         bottom=bottom / h, hspace=hspace, wspace=wspace)  # fmt: skip
+    fixed_labels(fig)
+
+
+#: The top of an x-axis label below its axes (inches): below the ticks (3.5 pt), their pad
+#: (3.5 pt) and a line of 10 pt tick labels.
+XLABEL_DROP = 0.3
+
+
+def fixed_labels(fig: Figure) -> None:
+    """Every x-axis label :data:`XLABEL_DROP` inches below its axes, and the y-axis label of an
+    axes without one at a fixed place: matplotlib otherwise measures the tick labels of the
+    axes and of its neighbours at each draw to place them (about 8 % of a run's figures). A y
+    label that is shown keeps matplotlib's placement: tick labels differ in width."""
+    from matplotlib.transforms import ScaledTranslation
+
+    drop = ScaledTranslation(0.0, -XLABEL_DROP, fig.dpi_scale_trans)
+    for ax in fig.axes:
+        ax.xaxis.set_label_coords(0.5, 0.0, transform=ax.transAxes + drop)
+        if not ax.get_ylabel():
+            ax.yaxis.set_label_coords(0.0, 0.5)
+
+
+@contextlib.contextmanager
+def no_gc() -> Iterator[None]:
+    """Python's cyclic garbage collector paused while figures are built and drawn: matplotlib
+    makes tens of thousands of objects, and each collection they trigger walks the whole heap
+    (after a run: JAX's and esorl's 200-300 thousand objects). Restored afterwards."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def save_figures(figs: dict[str, Any], directory: str | Path) -> None:
     """Save each figure as ``<directory>/<name>.png`` (directory created), each file
-    all-or-nothing (:func:`esorl._base.outputs.save_figure`)."""
+    all-or-nothing (:func:`esorl._base.outputs.save_figure`), the garbage collector paused
+    (:func:`no_gc`)."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    for name, fig in figs.items():
-        outputs.save_figure(
-            fig, d / f"{name}.png", dpi=DPI, pil_kwargs={"compress_level": PNG_LEVEL}
-        )
+    with no_gc():
+        for name, fig in figs.items():
+            outputs.save_figure(
+                fig, d / f"{name}.png", dpi=DPI, pil_kwargs={"compress_level": PNG_LEVEL}
+            )
 
 
 def thin(t: np.ndarray, y: np.ndarray, max_points: int = MAX_DRAWN) -> tuple[np.ndarray, ...]:

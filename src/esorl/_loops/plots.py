@@ -21,6 +21,7 @@ from esorl._loops.drawing import (
     line,
     log_line,
     new_figure,
+    no_gc,
     place,
     save_figures,
 )
@@ -194,7 +195,8 @@ FIGURES: dict[str, Callable[[RunLike], Figure]] = {
 
 def run_figures(r: RunLike, directory: str | Path | None = None) -> dict[str, Figure]:
     """All figures of a run; with ``directory``, each is saved as ``<name>.png``."""
-    figs = {name: make(r) for name, make in FIGURES.items()}
-    if directory is not None:
-        save_figures(figs, directory)
+    with no_gc():
+        figs = {name: make(r) for name, make in FIGURES.items()}
+        if directory is not None:
+            save_figures(figs, directory)
     return figs

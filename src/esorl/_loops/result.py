@@ -408,11 +408,16 @@ class SimulationResult:
         written as ``null``.
         """
         with outputs.bundle(directory, "directory") as d:
+            drawn = None
+            if figures:  # by the helper process of esorl run, if it started one, meanwhile
+                from esorl._loops.figure_helper import begin
+
+                drawn = begin(self, d)
             outputs.save_npz(d / "series.npz", self.series)
             if source is not None:
                 outputs.copy_file(source, d / "experiment.toml")
-            if figures:
-                self.plot(d)
+            if drawn is not None:
+                drawn()
             outputs.write_text(d / outputs.SUMMARY, dumps_strict(self.summary, indent=2))
         return d
 

@@ -1,0 +1,165 @@
+"""The figures of ``esorl run`` drawn by a helper process on the other core (issue 29 item 5;
+``benchmarks/bench_figures.py`` measures it).
+
+``esorl run`` starts the helper (:func:`start`) before the solve: a second Python process that
+imports matplotlib and lays out a first text while the run computes, without esorl's package
+(no JAX: a placeholder package object points at this tree, so only the figure modules, NumPy and
+matplotlib are imported). When the run's series are ready, :func:`write_figures` sends them
+(one JSON line and an NPZ) and the helper draws and saves the PNG files with the same code as
+:func:`esorl._loops.plots.run_figures`, each file all-or-nothing, while the parent writes its
+other files (:func:`begin`). The parent's own thread never
+imports matplotlib: its import (0.3-0.5 s of Python holding the GIL) no longer competes with the
+run's tracing. Should the helper fail (not started, killed, an error, no answer within
+:data:`TIMEOUT_S`), the parent draws the missing figures itself: the files are the same either
+way.
+"""
+
+from __future__ import annotations
+
+import atexit
+import io
+import json
+import os
+import subprocess
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+#: Seconds the parent waits for the helper's answer before it draws the figures itself.
+TIMEOUT_S = 120.0
+
+#: The helper's start: a placeholder ``esorl`` package on this tree (argv[1]), then :func:`serve`.
+BOOT = (
+    "import sys, types\n"
+    "pkg = types.ModuleType('esorl'); pkg.__path__ = [sys.argv[1]]; sys.modules['esorl'] = pkg\n"
+    "from esorl._loops.figure_helper import serve\n"
+    "serve()\n"
+)
+
+_HELPERS: list[subprocess.Popen[bytes]] = []
+
+
+def start() -> subprocess.Popen[bytes] | None:
+    """Start the helper process (at most one per process) and return it; None if it cannot
+    start (the figures are then drawn in this process)."""
+    if _HELPERS:
+        return _HELPERS[0]
+    here = str(Path(__file__).resolve().parent.parent)  # the esorl package folder of this tree
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-P", "-c", BOOT, here],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        )  # fmt: skip
+    except OSError:
+        return None
+    _HELPERS.append(proc)
+    atexit.register(_stop, proc)
+    return proc
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    """At exit: end a helper that was never given its job (the run stopped before its figures)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def begin(r: Any, directory: str | Path) -> Callable[[], list[str]]:
+    """Start saving the figures of run ``r`` as ``<directory>/<name>.png`` and return the
+    function that finishes it (returns the names): the helper draws them while the caller
+    writes its other files, when one was started (:func:`start`); else, or should it fail, the
+    finishing function draws them in this process."""
+    from esorl._loops.plots import FIGURES, run_figures
+
+    names = list(FIGURES)
+    proc = _HELPERS.pop(0) if _HELPERS else None
+    answer: list[bool] = []
+    sender = None
+    if proc is not None:  # the job is sent on a thread: the helper reads it after its warm-up
+        job = _job(r, Path(directory), names)
+        sender = threading.Thread(target=lambda: answer.append(_ask(proc, job, names)),
+                                  name="esorl-figure-helper", daemon=True)  # fmt: skip
+        sender.start()
+
+    def finish() -> list[str]:
+        if sender is not None:
+            sender.join()
+        if not (answer and answer[0]):
+            run_figures(r, directory)
+        return names
+
+    return finish
+
+
+def write_figures(r: Any, directory: str | Path) -> list[str]:
+    """Save the figures of run ``r`` as ``<directory>/<name>.png`` (:func:`begin`, finished at
+    once); returns the names."""
+    return begin(r, directory)()
+
+
+def _job(r: Any, directory: Path, names: list[str]) -> bytes:
+    """The job of the helper: a JSON line (where, which figures, the run's fields the figures
+    read), then the series as an NPZ."""
+    meta = getattr(r, "meta", None) or {}
+    run = {
+        "name": r.name,
+        "basis_names": list(r.basis_names),
+        "theta_ref": None if r.theta_ref is None else [float(v) for v in r.theta_ref],
+        "gamma_bound": float(r.gamma_bound),
+        "meta": {k: meta[k] for k in ("sample_time",) if k in meta},
+    }
+    buf = io.BytesIO()
+    np.savez(buf, **r.series)
+    head = {"directory": str(directory.resolve()), "names": names, "run": run}
+    return json.dumps(head).encode() + b"\n" + buf.getvalue()
+
+
+def _ask(proc: subprocess.Popen[bytes], job: bytes, names: list[str]) -> bool:
+    """Send the job to the helper and wait for it: True if it saved every figure."""
+    try:
+        out, _ = proc.communicate(job, timeout=TIMEOUT_S)
+    except (OSError, subprocess.SubprocessError):
+        proc.kill()
+        proc.communicate()
+        return False
+    try:
+        answer = json.loads(out.decode().strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        return False
+    return proc.returncode == 0 and answer.get("written") == names
+
+
+def serve() -> None:
+    """The helper's side: import matplotlib, lay out a first text, then read one job from stdin,
+    draw and save its figures, and print ``{"written": [...]}`` (or ``{"error": ...}``)."""
+    from esorl._loops import drawing
+
+    drawing._warm()
+    stdin = sys.stdin.buffer
+    line = stdin.readline()
+    if not line:  # the parent went away (or drew nothing): nothing to do
+        return
+    head = json.loads(line)
+    with np.load(io.BytesIO(stdin.read())) as data:
+        series = {k: data[k] for k in data.files}
+    run = head["run"]
+    ref = run["theta_ref"]
+    r = SimpleNamespace(
+        series=series, name=run["name"], basis_names=tuple(run["basis_names"]),
+        theta_ref=None if ref is None else np.asarray(ref, dtype=float),
+        gamma_bound=run["gamma_bound"], meta=run["meta"],
+    )  # fmt: skip
+    try:
+        from esorl._loops.plots import FIGURES
+
+        figs = {name: FIGURES[name](r) for name in head["names"]}
+        drawing.save_figures(figs, head["directory"])
+    except Exception as err:  # the parent draws them itself and raises what it meets
+        print(json.dumps({"error": f"{type(err).__name__}: {err}"}), flush=True)
+        os._exit(1)
+    print(json.dumps({"written": list(figs)}), flush=True)
