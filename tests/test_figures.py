@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from rich.console import Console
 
+from esorl._loops import figure_helper, plots
 from esorl._loops.compare_plots import comparison_figures
 from esorl._loops.drawing import MAX_DRAWN, thin
 from esorl._loops.labels import math_label
@@ -71,6 +72,35 @@ def test_the_run_figures_give_each_weight_its_panel_and_the_observer_start_its_o
         lo, hi = ax.get_ylim()
         assert lo <= ref <= hi and hi - lo < 10 * abs(ref)  # the panel is scaled to its weight
     assert "x₁x₂" in visible[1].get_title(loc="left")
+
+
+def test_the_figure_helper_writes_the_files_this_process_would(example1_run, tmp_path, monkeypatch):
+    """``esorl run``'s helper process draws the run's figures (this process draws none: its
+    ``run_figures`` raises here), byte for byte the files drawn in this process."""
+    assert figure_helper.start() is not None
+
+    def not_here(*args, **kwargs):
+        raise AssertionError("drawn in this process, not by the helper")
+
+    monkeypatch.setattr(plots, "run_figures", not_here)
+    names = figure_helper.write_figures(example1_run, tmp_path / "helper")
+    monkeypatch.undo()
+    run_figures(example1_run, tmp_path / "here")
+    assert names == ["states", "control", "weights", "a4", "learning"]
+    for name in names:
+        png = (tmp_path / "helper" / f"{name}.png").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n"
+        assert png == (tmp_path / "here" / f"{name}.png").read_bytes()
+
+
+def test_a_helper_that_died_leaves_the_figures_to_this_process(example1_run, tmp_path):
+    proc = figure_helper.start()
+    assert proc is not None
+    proc.kill()
+    proc.wait()
+    names = figure_helper.write_figures(example1_run, tmp_path)
+    assert all((tmp_path / f"{n}.png").stat().st_size > 5_000 for n in names)
+    assert not figure_helper._HELPERS  # the dead helper is gone: the next run starts its own
 
 
 def _comparison(sampled: bool) -> SimpleNamespace:

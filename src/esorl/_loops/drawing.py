@@ -71,14 +71,12 @@ def place(
     fig: Figure, *, left: float = 0.75, right: float = 0.15, top: float = 0.45,
     bottom: float = 0.5, hspace: float = 0.3, wspace: float = 0.25,
 ) -> None:  # fmt: skip
-    """Fixed margins in inches (the figure's own subplot parameters, no layout engine), few
-    ticks on every axes (:func:`few_ticks`), and the axis labels at fixed places
-    (:func:`fixed_labels`)."""
+    """Fixed margins in inches (the figure's own subplot parameters, no layout engine), and few
+    ticks on every axes (:func:`few_ticks`)."""
     few_ticks(*fig.axes)
     w, h = fig.get_size_inches()
     fig.subplots_adjust(left=left / w, right=1 - right / w, top=1 - top / h,
                         bottom=bottom / h, hspace=hspace, wspace=wspace)  # fmt: skip
-    fixed_labels(fig)
 
 
 #: The top of an x-axis label below its axes (inches): below the ticks (3.5 pt), their pad
@@ -90,7 +88,8 @@ def fixed_labels(fig: Figure) -> None:
     """Every x-axis label :data:`XLABEL_DROP` inches below its axes, and the y-axis label of an
     axes without one at a fixed place: matplotlib otherwise measures the tick labels of the
     axes and of its neighbours at each draw to place them (about 8 % of a run's figures). A y
-    label that is shown keeps matplotlib's placement: tick labels differ in width."""
+    label that is shown keeps matplotlib's placement: tick labels differ in width. Called on a
+    finished figure (:func:`save_figures`): a y label set afterwards would be misplaced."""
     from matplotlib.transforms import ScaledTranslation
 
     drop = ScaledTranslation(0.0, -XLABEL_DROP, fig.dpi_scale_trans)
@@ -116,12 +115,13 @@ def no_gc() -> Iterator[None]:
 
 def save_figures(figs: dict[str, Any], directory: str | Path) -> None:
     """Save each figure as ``<directory>/<name>.png`` (directory created), each file
-    all-or-nothing (:func:`esorl._base.outputs.save_figure`), the garbage collector paused
-    (:func:`no_gc`)."""
+    all-or-nothing (:func:`esorl._base.outputs.save_figure`), the axis labels at fixed places
+    (:func:`fixed_labels`) and the garbage collector paused (:func:`no_gc`)."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     with no_gc():
         for name, fig in figs.items():
+            fixed_labels(fig)
             outputs.save_figure(
                 fig, d / f"{name}.png", dpi=DPI, pil_kwargs={"compress_level": PNG_LEVEL}
             )
