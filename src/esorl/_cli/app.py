@@ -271,7 +271,7 @@ def run(
             if not no_figures:  # a helper process imports matplotlib while the run computes
                 from esorl._loops.figure_helper import start
 
-                start()
+                start(exp.plant.n, exp.controller.learner.size)
             if h is None:
                 result = run_experiment(exp, **({} if t_final is None else {"t_final": t_final}))
             else:

@@ -38,21 +38,23 @@ BOOT = (
     "import sys, types\n"
     "pkg = types.ModuleType('esorl'); pkg.__path__ = [sys.argv[1]]; sys.modules['esorl'] = pkg\n"
     "from esorl._loops.figure_helper import serve\n"
-    "serve()\n"
+    "serve(int(sys.argv[2]), int(sys.argv[3]))\n"
 )
 
 _HELPERS: list[subprocess.Popen[bytes]] = []
 
 
-def start() -> subprocess.Popen[bytes] | None:
+def start(n: int = 0, l: int = 0) -> subprocess.Popen[bytes] | None:
     """Start the helper process (at most one per process) and return it; None if it cannot
-    start (the figures are then drawn in this process)."""
+    start (the figures are then drawn in this process). With the run's number of states ``n``
+    and of weights ``l``, the helper makes the figures' axes and ticks before the data come
+    (:func:`esorl._loops.plots.frames`)."""
     if _HELPERS:
         return _HELPERS[0]
     here = str(Path(__file__).resolve().parent.parent)  # the esorl package folder of this tree
     try:
         proc = subprocess.Popen(
-            [sys.executable, "-P", "-c", BOOT, here],
+            [sys.executable, "-P", "-c", BOOT, here, str(int(n)), str(int(l))],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         )  # fmt: skip
     except OSError:
@@ -134,12 +136,14 @@ def _ask(proc: subprocess.Popen[bytes], job: bytes, names: list[str]) -> bool:
     return proc.returncode == 0 and answer.get("written") == names
 
 
-def serve() -> None:
-    """The helper's side: import matplotlib, lay out a first text, then read one job from stdin,
-    draw and save its figures, and print ``{"written": [...]}`` (or ``{"error": ...}``)."""
-    from esorl._loops import drawing
+def serve(n: int = 0, l: int = 0) -> None:
+    """The helper's side: import matplotlib, lay out a first text, make the figures' frames for
+    n states and l weights (none for 0), then read one job from stdin, draw and save its figures
+    (in the frames that fit), and print ``{"written": [...]}`` (or ``{"error": ...}``)."""
+    from esorl._loops import drawing, plots
 
     drawing._warm()
+    ready = plots.frames(n, l) if n > 0 and l > 0 else {}
     stdin = sys.stdin.buffer
     line = stdin.readline()
     if not line:  # the parent went away (or drew nothing): nothing to do
@@ -155,9 +159,11 @@ def serve() -> None:
         gamma_bound=run["gamma_bound"], meta=run["meta"],
     )  # fmt: skip
     try:
-        from esorl._loops.plots import FIGURES
-
-        figs = {name: FIGURES[name](r) for name in head["names"]}
+        figs = {}
+        for name in head["names"]:
+            frame = ready.get(name)
+            fits = frame is not None and plots.fits(frame, name, r)
+            figs[name] = plots.FIGURES[name](r, frame=frame if fits else None)
         drawing.save_figures(figs, head["directory"])
     except Exception as err:  # the parent draws them itself and raises what it meets
         print(json.dumps({"error": f"{type(err).__name__}: {err}"}), flush=True)

@@ -51,26 +51,37 @@ def _sampled(r: Any) -> bool:
     return "sample_time" in (getattr(r, "meta", None) or {})
 
 
-def states_figure(r: RunLike) -> Figure:
+#: A figure and its axes made before the data are known (:data:`FRAMES`).
+Frame = tuple["Figure", np.ndarray]
+
+
+def states_frame(n: int) -> Frame:
+    """The figure of :func:`states_figure` for n states, its axes without data: (n + 1, 2)."""
+    fig = new_figure(8.0, 1.55 * (n + 1) + 0.9)
+    gs = fig.add_gridspec(n + 1, 2, width_ratios=(3.2, 1.0))
+    axes = np.empty((n + 1, 2), dtype=object)
+    for i in range(n + 1):
+        axes[i] = (fig.add_subplot(gs[i, 0], sharex=axes[0, 0] if i else None),
+                   fig.add_subplot(gs[i, 1], sharex=axes[0, 1] if i else None))  # fmt: skip
+    return fig, axes
+
+
+def states_figure(r: RunLike, *, frame: Frame | None = None) -> Figure:
     """Fig. 3: each x_i with its ESO output x̄_i, and the total uncertainty x_{n+1} with x̄_{n+1};
     beside each, the first :data:`START_WINDOW` s (the observer's start, a few ε long)."""
     s = r.series
     t = s["t"]
     n = s["x"].shape[1]
-    fig = new_figure(8.0, 1.55 * (n + 1) + 0.9)
-    gs = fig.add_gridspec(n + 1, 2, width_ratios=(3.2, 1.0))
+    fig, axes = frame if frame is not None else states_frame(n)
     start = t <= t[0] + START_WINDOW
-    axes = np.empty((n + 1, 2), dtype=object)
     for i in range(n + 1):
         true = s["x"][:, i] if i < n else s["x_ext"]
         est = s["xbar"][:, i]
-        full = fig.add_subplot(gs[i, 0], sharex=axes[0, 0] if i else None)
-        near = fig.add_subplot(gs[i, 1], sharex=axes[0, 1] if i else None)
-        axes[i] = full, near
+        full, near = axes[i]
         line(full, t, true, "k-", lw=1.1, label="plant")
         line(full, t, est, "r--", lw=0.9, label="ESO output x̄ (eq. (28))")
-        near.plot(t[start], true[start], "k-", lw=1.1)
-        near.plot(t[start], est[start], "r--", marker=".", ms=2.5, lw=0.9)
+        line(near, t[start], true[start], "k-", lw=1.1)
+        line(near, t[start], est[start], "r--", marker=".", ms=2.5, lw=0.9)
         full.set_ylabel(x_label(i) + (" (total unc.)" if i == n else ""))
         if i == 0:
             full.legend(loc="upper right", fontsize=7, ncol=2)
@@ -89,11 +100,16 @@ def states_figure(r: RunLike) -> Figure:
     return fig
 
 
-def control_figure(r: RunLike) -> Figure:
+def single_frame() -> Frame:
+    """The figure of :func:`control_figure` and :func:`a4_figure`: one axes, no data."""
+    fig = new_figure(6.5, 2.8)
+    return fig, np.array([fig.add_subplot()], dtype=object)
+
+
+def control_figure(r: RunLike, *, frame: Frame | None = None) -> Figure:
     """Fig. 4: the control u of eq. (27) and its learned nominal part û0 (steps when sampled)."""
     s = r.series
-    fig = new_figure(6.5, 2.8)
-    ax = fig.add_subplot()
+    fig, (ax,) = frame if frame is not None else single_frame()
     held = _sampled(r)
     line(ax, s["t"], s["u"], "k-", lw=1.1, label="u (eq. (27))", steps=held)
     line(ax, s["t"], s["u0"], "b:", lw=1.0, label="û₀(x̄, Θc) (eq. (26))", steps=held)
@@ -107,16 +123,28 @@ def control_figure(r: RunLike) -> Figure:
     return fig
 
 
-def weights_figure(r: RunLike, others: Sequence[RunLike] | None = None) -> Figure:
+def _weight_grid(l: int) -> tuple[int, int]:
+    cols = 1 if l <= 3 else 2 if l <= 8 else 3
+    return -(-l // cols), cols
+
+
+def weights_frame(l: int) -> Frame:
+    """The figure of :func:`weights_figure` for l weights, its panels without data."""
+    rows, cols = _weight_grid(l)
+    fig = new_figure(3.6 * cols + 0.9 * (cols == 1) * 2.5, 1.35 * rows + 0.9)
+    return fig, fig.subplots(rows, cols, sharex=True, squeeze=False)
+
+
+def weights_figure(
+    r: RunLike, others: Sequence[RunLike] | None = None, *, frame: Frame | None = None
+) -> Figure:
     """Fig. 6: the actor weights Θc,j(t), one panel (and y-axis) per weight, so weights of any
     size can be read; the ideal Θ*_j dashed when known, ``others`` dotted."""
     s = r.series
     t = s["t"]
     l = s["theta_c"].shape[1]
-    cols = 1 if l <= 3 else 2 if l <= 8 else 3
-    rows = -(-l // cols)
-    fig = new_figure(3.6 * cols + 0.9 * (cols == 1) * 2.5, 1.35 * rows + 0.9)
-    axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
+    rows, cols = _weight_grid(l)
+    fig, axes = frame if frame is not None else weights_frame(l)
     for j in range(rows * cols):
         ax = axes[j // cols, j % cols]
         if j >= l:
@@ -143,11 +171,10 @@ def weights_figure(r: RunLike, others: Sequence[RunLike] | None = None) -> Figur
     return fig
 
 
-def a4_figure(r: RunLike) -> Figure:
+def a4_figure(r: RunLike, *, frame: Frame | None = None) -> Figure:
     """Fig. 8: the A4 quantity (1/N) λmin(Σ μ_i μ_iᵀ/ρ_i) of eq. (30) along the run."""
     s = r.series
-    fig = new_figure(6.5, 2.8)
-    ax = fig.add_subplot()
+    fig, (ax,) = frame if frame is not None else single_frame()
     log_line(ax, s["t"], s["a4"], color="k", lw=1.1)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("λmin(Σ μᵢμᵢᵀ/ρᵢ) / N")
@@ -161,11 +188,16 @@ def a4_figure(r: RunLike) -> Figure:
     return fig
 
 
-def learning_figure(r: RunLike) -> Figure:
+def learning_frame() -> Frame:
+    """The figure of :func:`learning_figure`: two axes, no data."""
+    fig = new_figure(6.5, 4.2)
+    return fig, fig.subplots(2, 1, sharex=True)
+
+
+def learning_figure(r: RunLike, *, frame: Frame | None = None) -> Figure:
     """RMS of the grid Bellman errors δ_i (the loss curve) and ‖Γ‖."""
     s = r.series
-    fig = new_figure(6.5, 4.2)
-    axes = fig.subplots(2, 1, sharex=True)
+    fig, axes = frame if frame is not None else learning_frame()
     log_line(axes[0], s["t"], s["bellman_rms"], color="k", lw=1.1)
     axes[0].set_ylabel("RMSᵢ δᵢ")
     axes[0].grid(alpha=0.3, which="both")
@@ -184,13 +216,37 @@ def learning_figure(r: RunLike) -> Figure:
     return fig
 
 
-FIGURES: dict[str, Callable[[RunLike], Figure]] = {
+#: The figures of a run by name: each takes the run and, by keyword, its ``frame`` made ahead.
+FIGURES: dict[str, Callable[..., Figure]] = {
     "states": states_figure,
     "control": control_figure,
     "weights": weights_figure,
     "a4": a4_figure,
     "learning": learning_figure,
 }
+
+
+def frames(n: int, l: int) -> dict[str, Frame]:
+    """The figures of :data:`FIGURES` for n states and l weights, made before the data are known
+    (the figure helper makes them while the run computes), with the ticks they will draw made
+    too (each tick is five artists: a fifth of a figure's cost)."""
+    made = {"states": states_frame(n), "control": single_frame(), "weights": weights_frame(l),
+            "a4": single_frame(), "learning": learning_frame()}  # fmt: skip
+    for fig, _ in made.values():
+        for ax in fig.axes:
+            ax.xaxis.get_major_ticks(8)
+            ax.yaxis.get_major_ticks(6)
+    return made
+
+
+def fits(frame: Frame, name: str, r: RunLike) -> bool:
+    """Whether a frame of :func:`frames` is the one run ``r`` needs for figure ``name``."""
+    s = r.series
+    if name == "states":
+        return frame[1].shape[0] == s["x"].shape[1] + 1
+    if name == "weights":
+        return frame[1].size == int(np.prod(_weight_grid(s["theta_c"].shape[1])))
+    return True
 
 
 def run_figures(r: RunLike, directory: str | Path | None = None) -> dict[str, Figure]:
