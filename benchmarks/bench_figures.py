@@ -9,7 +9,8 @@ about ten minutes on the loaded 2-core VM):
    warm-up (matplotlib imported, fonts loaded): this tree and SRC in fresh processes taken in
    turn, ``K`` rounds of 3 renders each; the median of all renders, wall clock and CPU time.
 2. **The command**, ``esorl run examples/example1.toml`` with its figures and with
-   ``--no-figures``, for this tree and SRC (run with ``PYTHONPATH=SRC``), all four in turn,
+   ``--no-figures``, for this tree (its figures with the figure helper, ``ESORL_FIGURE_HELPER=1``,
+   and without, ``=0``) and SRC (run with ``PYTHONPATH=SRC``), all five in turn,
    ``K`` rounds, the compile caches warm (one run of each first): medians of the wall clock and
    of the CPU time of the command's processes (its figure helper included). The figures' cost
    is the difference of the two rows of a tree.
@@ -37,11 +38,15 @@ ESORL = str(Path(sys.executable).with_name("esorl"))
 RENDERS = 3
 
 
-def env_for(src: str | None) -> dict[str, str]:
-    """The environment of a child running ``src``'s esorl (this tree's for None)."""
+def env_for(src: str | None, helper: str | None = None) -> dict[str, str]:
+    """The environment of a child running ``src``'s esorl (this tree's for None), with
+    ``ESORL_FIGURE_HELPER=helper`` when given."""
     env = dict(os.environ)
+    env.pop("ESORL_FIGURE_HELPER", None)
     if src is not None:
         env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    if helper is not None:
+        env["ESORL_FIGURE_HELPER"] = helper
     return env
 
 
@@ -82,22 +87,25 @@ def in_process(run: Path, trees: dict[str, str | None], repeats: int) -> list[st
 
 
 def command(trees: dict[str, str | None], repeats: int) -> list[str]:
+    this, base = trees.items()
     variants = {
-        f"{name}: esorl run{' --no-figures' if nofig else ''}": (src, ["--no-figures"] * nofig)
-        for name, src in trees.items()
-        for nofig in (False, True)
+        f"{this[0]}, figure helper (ESORL_FIGURE_HELPER=1): esorl run": (this[1], [], "1"),
+        f"{this[0]}, no helper (ESORL_FIGURE_HELPER=0): esorl run": (this[1], [], "0"),
+        f"{this[0]}: esorl run --no-figures": (this[1], ["--no-figures"], None),
+        f"{base[0]}: esorl run": (base[1], [], None),
+        f"{base[0]}: esorl run --no-figures": (base[1], ["--no-figures"], None),
     }
     out = tempfile.mkdtemp()
-    for src, extra in variants.values():  # warm the caches
+    for src, extra, helper in variants.values():  # warm the caches
         subprocess.run([ESORL, "run", str(TOML), "--out", out, *extra], capture_output=True,
-                       env=env_for(src))  # fmt: skip
+                       env=env_for(src, helper))  # fmt: skip
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
     for _ in range(repeats):
-        for name, (src, extra) in variants.items():
+        for name, (src, extra, helper) in variants.items():
             t0 = os.times()
             w = time.perf_counter()
             subprocess.run([ESORL, "run", str(TOML), "--out", out, *extra], check=True,
-                           capture_output=True, env=env_for(src))  # fmt: skip
+                           capture_output=True, env=env_for(src, helper))  # fmt: skip
             w = time.perf_counter() - w
             t1 = os.times()
             cpu = (t1.children_user - t0.children_user) + (t1.children_system - t0.children_system)
@@ -106,10 +114,10 @@ def command(trees: dict[str, str | None], repeats: int) -> list[str]:
     out_rows = rows("`esorl run examples/example1.toml`, warm caches", times, base)
     med = {k: statistics.median(w for w, _ in v) for k, v in times.items()}
     names = list(variants)
-    for i in range(0, len(names), 2):
-        tree = names[i].split(":")[0]
+    for with_, without in ((0, 2), (1, 2), (3, 4)):
+        tree = names[with_].split(":")[0]
         out_rows.append(f"| {tree}: the figures' cost (with − without) | "
-                        f"{med[names[i]] - med[names[i + 1]]:.3f} | | |")  # fmt: skip
+                        f"{med[names[with_]] - med[names[without]]:.3f} | | |")  # fmt: skip
     return out_rows
 
 

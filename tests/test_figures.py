@@ -75,9 +75,10 @@ def test_the_run_figures_give_each_weight_its_panel_and_the_observer_start_its_o
 
 
 def test_the_figure_helper_writes_the_files_this_process_would(example1_run, tmp_path, monkeypatch):
-    """``esorl run``'s helper process draws the run's figures (this process draws none: its
-    ``run_figures`` raises here), byte for byte the files drawn in this process."""
-    assert figure_helper.start() is not None
+    """``esorl run``'s helper process draws the run's figures in the frames it made before the
+    data came (2 states, 3 weights; this process draws none: its ``run_figures`` raises here),
+    byte for byte the files drawn in this process."""
+    assert figure_helper.start(2, 3, only_if_idle=False) is not None
 
     def not_here(*args, **kwargs):
         raise AssertionError("drawn in this process, not by the helper")
@@ -94,7 +95,7 @@ def test_the_figure_helper_writes_the_files_this_process_would(example1_run, tmp
 
 
 def test_a_helper_that_died_leaves_the_figures_to_this_process(example1_run, tmp_path):
-    proc = figure_helper.start()
+    proc = figure_helper.start(only_if_idle=False)
     assert proc is not None
     proc.kill()
     proc.wait()

@@ -2,16 +2,18 @@
 ``benchmarks/bench_figures.py`` measures it).
 
 ``esorl run`` starts the helper (:func:`start`) before the solve: a second Python process that
-imports matplotlib and lays out a first text while the run computes, without esorl's package
-(no JAX: a placeholder package object points at this tree, so only the figure modules, NumPy and
-matplotlib are imported). When the run's series are ready, :func:`write_figures` sends them
-(one JSON line and an NPZ) and the helper draws and saves the PNG files with the same code as
+imports matplotlib, lays out a first text and makes the figures' axes and ticks
+(:func:`esorl._loops.plots.frames`) while the run computes, without esorl's package (no JAX: a
+placeholder package object points at this tree, so only the figure modules, NumPy and matplotlib
+are imported). When the run's series are ready, :func:`begin` sends them (one JSON line and an
+NPZ) and the helper draws and saves the PNG files with the same code as
 :func:`esorl._loops.plots.run_figures`, each file all-or-nothing, while the parent writes its
-other files (:func:`begin`). The parent's own thread never
-imports matplotlib: its import (0.3-0.5 s of Python holding the GIL) no longer competes with the
-run's tracing. Should the helper fail (not started, killed, an error, no answer within
-:data:`TIMEOUT_S`), the parent draws the missing figures itself: the files are the same either
-way.
+other files. The parent never imports matplotlib: its import (0.3-0.5 s of Python holding the
+GIL) no longer competes with the run's tracing. The helper is started only where a core is free
+(:func:`core_free`; ``ESORL_FIGURE_HELPER=0`` or ``1`` decides instead): where every core is
+busy it would only add its start to the work. Should
+the helper fail (not started, killed, an error, no answer within :data:`TIMEOUT_S`), the parent
+draws the figures itself: the files are the same either way.
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ from typing import Any
 
 import numpy as np
 
+#: ``ESORL_FIGURE_HELPER=0``: never a helper (the figures drawn in the process); ``1``: a helper
+#: even when no core is free; unset: a helper when a core is free.
+ENV = "ESORL_FIGURE_HELPER"
 #: Seconds the parent waits for the helper's answer before it draws the figures itself.
 TIMEOUT_S = 120.0
 
@@ -44,13 +49,17 @@ BOOT = (
 _HELPERS: list[subprocess.Popen[bytes]] = []
 
 
-def start(n: int = 0, l: int = 0) -> subprocess.Popen[bytes] | None:
+def start(n: int = 0, l: int = 0, *, only_if_idle: bool = True) -> subprocess.Popen[bytes] | None:
     """Start the helper process (at most one per process) and return it; None if it cannot
-    start (the figures are then drawn in this process). With the run's number of states ``n``
-    and of weights ``l``, the helper makes the figures' axes and ticks before the data come
+    start or, with ``only_if_idle``, when no core is free (:func:`core_free`): the figures are
+    then drawn in this process. With the run's number of states ``n`` and of weights ``l``, the
+    helper makes the figures' axes and ticks before the data come
     (:func:`esorl._loops.plots.frames`)."""
     if _HELPERS:
         return _HELPERS[0]
+    wanted = os.environ.get(ENV, "").strip()
+    if wanted == "0" or (only_if_idle and wanted != "1" and not core_free()):
+        return None
     here = str(Path(__file__).resolve().parent.parent)  # the esorl package folder of this tree
     try:
         proc = subprocess.Popen(
@@ -62,6 +71,21 @@ def start(n: int = 0, l: int = 0) -> subprocess.Popen[bytes] | None:
     _HELPERS.append(proc)
     atexit.register(_stop, proc)
     return proc
+
+
+def core_free() -> bool:
+    """Whether a core is free for the helper: the load average of the last minute at least one
+    below the cores this process may use. On a machine whose cores are all busy the helper
+    only adds its own start (about 0.6 s of CPU: Python, NumPy, matplotlib) to the work."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # no load average: assume a free core where there are two
+        return cores > 1
+    return load + 1.0 <= cores
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
