@@ -6,7 +6,8 @@ minutes): linear chains of order n = 2..8 with a quadratic basis and N = l..10�
 flop count and temporary memory of one right-hand side, its time, the solve's time per step and
 memory, and the growth exponents in N and l; ``--quad`` the before/after of ρ_i at l = 36
 (``esorl._base.products.QUAD_DOT_FROM_L``); ``--large`` issue 25's row: law "pi" with l = 147
-(n = 6, basis degrees [2, 4]) over a 20 s run, against l = 21 (degrees [2]) in the same process.
+(n = 6, basis degrees [2, 4]) with N = 4 l Sobol points over a 20 s run, against l = 21
+(degrees [2]) in the same process, with the Θ error against SciPy's CARE.
 Times the compiled solve alone (``esorl._loops.simulate.solve``: both phases, events) with the
 compile
 split into trace/lower and XLA compile, and reports time per step, since the step count changes
@@ -27,6 +28,7 @@ sys.path.insert(0, str(HERE))
 
 import esorl  # noqa: E402, F401
 from esorl import load_experiment  # noqa: E402
+from esorl._core.basis import family as basis_family  # noqa: E402
 
 # bases for the l-scaling: Θ(0) = the ideal weights of V* padded with 0 (so every run learns)
 BASES = {
@@ -362,35 +364,71 @@ def quad_ab(rounds: int = 3) -> str:
     )
 
 
-def large_basis(N: int = 320, t_final: float = 20.0) -> str:
-    """Law "pi" on the order-6 chain with the polynomial family of degrees [2, 4] (l = 147) and N
-    Sobol points, a whole ``esorl.run`` of ``t_final`` s (compile included: what a user waits
-    for), against degrees [2] (l = 21) run the same way in the same process."""
+def chain_theta_star(names: list[str], n: int) -> np.ndarray:
+    """Θ* of the order-n chain in a polynomial basis named as math text (``x_1^2``, ``x_1 x_2``):
+    SciPy's CARE of the linear nominal model (examples/chains/make_chains.py), P_ii on x_i²,
+    2 P_ij on x_i x_j and 0 on every other monomial (V* = xᵀPx is in the span)."""
+    sys.path.insert(0, str(ROOT / "examples" / "chains"))
+    from make_chains import care
+
+    _, P, _, _ = care(n)
+    out = []
+    for name in names:
+        parts = name.split(" ")
+        if len(parts) == 1 and parts[0].endswith("^2"):
+            i = int(parts[0][2:-2]) - 1
+            out.append(P[i, i])
+        elif len(parts) == 2 and "^" not in name:
+            i, j = (int(p[2:]) - 1 for p in parts)
+            out.append(2.0 * P[i, j])
+        else:
+            out.append(0.0)
+    return np.asarray(out)
+
+
+def large_basis(points_per_l: int = 4, t_final: float = 20.0) -> str:
+    """Law "pi" on the order-6 chain with the polynomial family of degrees [2, 4] (l = 147) and
+    N = ``points_per_l`` · l Sobol points (4 l: what the fit certificate of ``esorl check`` asks
+    of its validation set), a whole ``esorl.run`` of ``t_final`` s (compile included: what a user
+    waits for), against degrees [2] (l = 21) run the same way in the same process. The Θ error is
+    max |Θc(T) - Θ*| / max |Θ*| against SciPy's CARE (:func:`chain_theta_star`)."""
+    import os
+
     rows = []
     for degrees in ([2], [2, 4]):
+        l = len(basis_family({"kind": "polynomial", "degrees": degrees}, 6)[0])
+        N = points_per_l * l
         cfg = chain_config(6, N, "pi", t_final)
         cfg["learning"]["basis"] = {"kind": "polynomial", "degrees": degrees}
         cfg["learning"]["theta0"] = "lqr"
         cfg.pop("reference", None)
+        t0 = time.perf_counter()
         exp = load_experiment(cfg)
+        load = time.perf_counter() - t0
         t0 = time.perf_counter()
         res = esorl.run(exp)
         wall = time.perf_counter() - t0
         s = res.summary()
-        rows.append((exp.controller.learner.size, N, wall, s["n_steps"], s["status"]))
+        ref = chain_theta_star(s["basis"], 6)
+        err = float(np.abs(np.asarray(s["theta_c"]) - ref).max() / np.abs(ref).max())
+        load_avg = os.getloadavg()[0]
+        rows.append((l, N, load, wall, s["n_steps"], err, s["status"], load_avg))
         print(rows[-1], flush=True)
-    base = rows[0][2]
+    base = rows[0][3]
     lines = [
-        f"Law pi, order-6 chain, {t_final:g} s, N = {N} Sobol points, theta0 = lqr; wall = the "
-        "whole esorl.run (compile, solve, checks); ratio against l = 21 in the same process.",
+        f"Law pi, order-6 chain, {t_final:g} s, N = {points_per_l} l Sobol points, theta0 = lqr; "
+        "load = esorl.load_experiment, wall = the whole esorl.run (compile, solve, checks); ratio "
+        "against l = 21 in the same process; Θ error = max |Θc(T) - Θ*| / max |Θ*| against "
+        "SciPy's CARE; load avg = the 1-minute load average after the run.",
         "",
-        "| l | N | wall [s] | ratio | steps | per step [ms] | status |",
-        "|---|---|---|---|---|---|---|",
+        "| l | N | load [s] | wall [s] | ratio | steps | per step [ms] | Θ error | status | "
+        "load avg |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for l, n_pts, wall, steps, status in rows:
+    for l, n_pts, load, wall, steps, err, status, load_avg in rows:
         lines.append(
-            f"| {l} | {n_pts} | {wall:.1f} | {wall / base:.2f} | {steps} | "
-            f"{wall / max(steps, 1) * 1e3:.2f} | {status[:40]} |"
+            f"| {l} | {n_pts} | {load:.1f} | {wall:.1f} | {wall / base:.2f} | {steps} | "
+            f"{wall / max(steps, 1) * 1e3:.2f} | {err:.1e} | {status[:40]} | {load_avg:.1f} |"
         )
     return "\n".join(lines)
 

@@ -95,3 +95,24 @@ def test_bad_families_are_named():
         Basis.polynomial(2, [3], even=True)
     with pytest.raises(ConfigError, match=r"basis \(its size l.*got 609; expected"):
         Basis.polynomial(6, [2, 4, 6])  # 21 + 126 + 462 > 500
+
+
+def test_a_familys_written_out_jacobian_is_sympys_derivative_of_its_monomials():
+    """The polynomial family's φ_x (esorl._core.basis.MonomialPhi, used by the TOML's
+    ``basis = { kind = "polynomial", ... }``) against sympy's derivative of the same monomials
+    as expressions (n = 4, degrees [1, 2, 4]: every exponent pattern up to x^4)."""
+    import sympy as sp
+
+    from esorl._core.basis import family
+
+    n = 4
+    exprs, _ = family({"kind": "polynomial", "degrees": [1, 2, 4]}, n)
+    xs = sp.symbols(f"x1:{n + 1}")
+    jac = sp.lambdify(xs, [[sp.diff(sp.sympify(e), s) for s in xs] for e in exprs])
+    b = Basis.polynomial(n, [1, 2, 4])
+    for x in np.random.default_rng(3).uniform(-2, 2, (5, n)):
+        ref = np.asarray(jac(*x), dtype=float)
+        assert np.asarray(b.jacobian(jnp.asarray(x))).shape == ref.shape
+        np.testing.assert_allclose(np.asarray(b.jacobian(jnp.asarray(x))), ref, rtol=1e-14)
+        vals = [float(sp.sympify(e).subs(dict(zip(xs, x, strict=True)))) for e in exprs]
+        np.testing.assert_allclose(np.asarray(b(jnp.asarray(x))), vals, rtol=1e-14)

@@ -59,7 +59,7 @@ from esorl._base.options import (
     check_horizon,
     check_memory,
 )
-from esorl._core.basis import Basis, check_points, grid
+from esorl._core.basis import Basis, check_points, family_phi, grid
 from esorl._core.basis import family as basis_family
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import DEFAULT_LAW, LAWS, LearningGains, make_law
@@ -293,8 +293,9 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
 
     with V.context("[learning]"):
         basis_src = V.required("[learning]", Lr, "basis")
-        family_names = None
+        family_names, family_spec = None, None
         if isinstance(basis_src, dict):  # a family: every monomial of the degrees
+            family_spec = basis_src
             basis_src, family_names = basis_family(basis_src, n)
         if not isinstance(basis_src, list) or not basis_src:
             raise V.fail("basis", basis_src, "a non-empty list of expressions in " + ", ".join(xs))
@@ -309,7 +310,10 @@ def build(cfg: dict[str, Any], path: Path | None = None) -> Experiment:
         names = _labels(
             "basis_names", Lr.get("basis_names", family_names or [str(e) for e in basis_src])
         )
-        basis = Basis(StateFn(b_fn), n, names)
+        # A family's φ is the monomials themselves, with their Jacobian written out (the same
+        # functions as the expressions, far cheaper to trace: esorl._core.basis.MonomialPhi).
+        phi = StateFn(b_fn) if family_spec is None else family_phi(family_spec, n)
+        basis = Basis(phi, n, names)
         points, box = _grid(V.required("[learning]", Lr, "grid"), n)
         sched = schedule(Lr["grid"], n) if _moving(Lr["grid"]) else None
         gains = LearningGains(**{k: Lr[k] for k in GAIN_KEYS if k in Lr})

@@ -7,6 +7,8 @@ import functools
 import itertools
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -60,7 +62,10 @@ class Basis(eqx.Module):
         return self.phi(x)
 
     def jacobian(self, x: Array) -> Array:
-        """φ_x(x) = ∂φ/∂x, shape (l, n), by forward-mode autodiff."""
+        """φ_x(x) = ∂φ/∂x, shape (l, n): written out for a polynomial family
+        (:class:`MonomialPhi`), else by forward-mode autodiff."""
+        if isinstance(self.phi, MonomialPhi):
+            return self.phi.jacobian(x)
         return jax.jacfwd(self.phi)(x)
 
     @classmethod
@@ -193,23 +198,64 @@ def family(spec: object, n: int) -> tuple[list[str], list[str]]:
     return [monomial_expression(e) for e in exps], [monomial_name(e) for e in exps]
 
 
+@dataclass(frozen=True)
+class MonomialPhi:
+    """φ(x) = (x^e)_j for the exponents ``exps`` (a polynomial family, :func:`monomials`), with
+    its Jacobian written out, ∂x^e/∂x_k = e_k x^(e - 1_k), each as one gather of the coordinates
+    and one product over them (padded with 1): a handful of operations to trace and compile
+    whatever l, where φ as sympy expressions turned into JAX, differentiated by ``jax.jacfwd``,
+    traces every monomial and its n tangents (issue 25: n = 6, degrees [2, 4], l = 147).
+    Compares by value (one trace per family)."""
+
+    n: int
+    exps: tuple[tuple[int, ...], ...]
+
+    def _tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The factor indices of φ (l, d), of φ_x (l, n, d - 1) and e_k (l, n); index n is the
+        padding 1 (d = the largest degree)."""
+        d = max(max(sum(e) for e in self.exps), 1)
+        phi = np.full((len(self.exps), d), self.n, dtype=np.int32)
+        jac = np.full((len(self.exps), self.n, max(d - 1, 1)), self.n, dtype=np.int32)
+        mult = np.zeros((len(self.exps), self.n))
+        for j, e in enumerate(self.exps):
+            f = _factors(e)
+            phi[j, : len(f)] = f
+            for k in range(self.n):
+                if e[k]:
+                    r = _factors(tuple(v - (i == k) for i, v in enumerate(e)))
+                    jac[j, k, : len(r)] = r
+                    mult[j, k] = e[k]
+        return phi, jac, mult
+
+    def __call__(self, x: Array) -> Array:
+        idx, _, _ = self._tables()
+        xp = jnp.concatenate([x, jnp.ones((1,), dtype=x.dtype)])
+        return jnp.prod(xp[idx], axis=-1)
+
+    def jacobian(self, x: Array) -> Array:
+        """∂φ/∂x, shape (l, n)."""
+        _, idx, mult = self._tables()
+        xp = jnp.concatenate([x, jnp.ones((1,), dtype=x.dtype)])
+        return jnp.asarray(mult, dtype=x.dtype) * jnp.prod(xp[idx], axis=-1)
+
+
+def _factors(e: Sequence[int]) -> tuple[int, ...]:
+    """The coordinates of x^e with their multiplicity: (0, 0, 2) for x1² x3."""
+    return tuple(i for i, v in enumerate(e) for _ in range(v))
+
+
+def family_phi(spec: dict[str, Any], n: int) -> MonomialPhi:
+    """The :class:`MonomialPhi` of a family ``spec`` that :func:`family` accepted (the same
+    monomials in the same order)."""
+    exps = monomials(n, spec["degrees"], spec.get("states"), spec.get("even", False))
+    return MonomialPhi(n, tuple(exps))
+
+
 @functools.lru_cache(maxsize=64)
 def _polynomial(cls: type[Basis], n: int, exps: tuple[tuple[int, ...], ...]) -> Basis:
     """The basis of the monomials ``exps``, one object per family (so that compiled functions of
     it are traced once per process)."""
-    idx = [tuple(i for i, e in enumerate(ex) for _ in range(e)) for ex in exps]
-
-    def phi(x: Array) -> Array:
-        return jnp.stack([_product(x, ix) for ix in idx])
-
-    return cls(phi, n, [monomial_name(ex) for ex in exps])
-
-
-def _product(x: Array, idx: tuple[int, ...]) -> Array:
-    out = x[idx[0]]
-    for i in idx[1:]:
-        out = out * x[i]
-    return out
+    return cls(MonomialPhi(n, exps), n, [monomial_name(ex) for ex in exps])
 
 
 def grid(box: ArrayLike, points: int | ArrayLike) -> np.ndarray:
