@@ -62,6 +62,7 @@ switches off only this one. At most :data:`MAX_BYTES` are kept (the oldest entri
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import functools
@@ -74,7 +75,7 @@ import sys
 import threading
 import types
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -83,7 +84,7 @@ import numpy as np
 from esorl._base import outputs, signing
 
 #: The format of an entry file; part of every key.
-FORMAT = b"ESORL-EXPORT-2\n"  # 2: entries carry an HMAC (esorl._base.signing)
+FORMAT = b"ESORL-EXPORT-3\n"  # 2: entries carry an HMAC (esorl._base.signing); 3: the executable
 #: The entries kept in the cache directory (bytes); beyond it the least recently written go.
 MAX_BYTES = 256 * 2**20
 #: Packages whose versions are part of the key.
@@ -350,9 +351,10 @@ def _warn_once(message: str) -> None:
         warnings.warn(message, stacklevel=3)
 
 
-def _read(d: Path, key: str) -> tuple[bytes, bytes] | str | None:
-    """The entry ``key``: ``(serialised export, pickled output structure)``, ``"none"`` for a
-    function marked not exportable, ``None`` when there is no valid entry."""
+def _read(d: Path, key: str) -> tuple[bytes, bytes, bytes] | str | None:
+    """The entry ``key``: ``(serialised export, pickled output structure, compiled executable)``
+    (the last ``b""`` when the entry has none), ``"none"`` for a function marked not exportable,
+    ``None`` when there is no valid entry."""
     if (d / f"{key}.none").exists():
         return "none"
     path = d / f"{key}.esx"
@@ -366,12 +368,12 @@ def _read(d: Path, key: str) -> tuple[bytes, bytes] | str | None:
         rest = blob[len(FORMAT) :]
         line, _, payload = rest.partition(b"\n")
         head = json.loads(line)
-        n = int(head["n_export"])
-        if head["key"] != key or len(payload) != n + int(head["n_tree"]):
+        n, m = int(head["n_export"]), int(head["n_tree"])
+        if head["key"] != key or len(payload) != n + m + int(head["n_exec"]):
             raise ValueError("not the entry of its key, or truncated")
         if not signing.verify(head["hmac"], FORMAT, key.encode(), payload):
             raise ValueError("its HMAC does not verify: damaged, edited or not written by esorl")
-        return payload[:n], payload[n:]
+        return payload[:n], payload[n : n + m], payload[n + m :]
     except (ValueError, KeyError, TypeError, UnicodeDecodeError) as err:
         _warn_once(f"esorl's export cache: ignoring the unreadable entry {path} ({err}); tracing")
         return None
@@ -381,8 +383,10 @@ def _write_atomic(path: Path, data: bytes) -> None:
     outputs.write_bytes(path, data)  # temporary name, fsync, rename (an OSError on failure)
 
 
-def _write(d: Path, key: str, exported: bytes, tree: bytes, name: str) -> None:
-    payload = exported + tree
+def _write(
+    d: Path, key: str, exported: bytes, tree: bytes, name: str, executable: bytes = b""
+) -> None:
+    payload = exported + tree + executable
     tag = signing.sign(FORMAT, key.encode(), payload)
     if tag is None:  # no key: nothing is stored that could not be verified
         return
@@ -392,6 +396,7 @@ def _write(d: Path, key: str, exported: bytes, tree: bytes, name: str) -> None:
         "hmac": tag,
         "n_export": len(exported),
         "n_tree": len(tree),
+        "n_exec": len(executable),
     }
     try:
         _write_atomic(d / f"{key}.esx", FORMAT + json.dumps(head).encode() + b"\n" + payload)
@@ -514,7 +519,12 @@ class CachedJit:
         prepared = self._prepare(d, key, treedef, leaves, dyn)
         if prepared is None:
             return None
-        exported, out_tree = prepared
+        exported, out_tree, blobs, loaded, new = prepared
+        if loaded is not None:  # the executable of the entry: nothing to lower or compile
+            compiled = _Compiled(loaded, dyn, out_tree)
+            with _lock:
+                self._memo[memo_key] = compiled
+            return compiled if compile_now else _Lowered(lambda: compiled)
 
         def build() -> _Compiled:
             dyn_args = [x for x, is_d in zip(leaves, dyn, strict=True) if is_d]
@@ -522,20 +532,31 @@ class CachedJit:
             def call(*a: Any) -> Any:
                 return exported.call(*a)
 
-            call.__name__ = call.__qualname__ = f"cached_{getattr(self.fn, '__name__', 'fn')}"
+            keep = exported.nr_devices <= 1 and _one_device()  # its executable is stored
+            name = f"cached_{getattr(self.fn, '__name__', 'fn')}" + (f"_{key[:16]}" if keep else "")
+            call.__name__ = call.__qualname__ = name  # the program's name in the compile cache
             shard = _shardings(exported, dyn_args)
-            run = jax.jit(call, **shard).lower(*dyn_args).compile()  # named in the compile cache
+            with _compile_events() as seen:
+                run = jax.jit(call, **shard).lower(*dyn_args).compile()
             compiled = _Compiled(run, dyn, out_tree)
             with _lock:
                 self._memo[memo_key] = compiled
+            fresh = keep and _compiled_afresh(seen)
+            executable = _serialize_executable(run, exported) if fresh else b""
+            if new or executable:  # a new entry, or one read without a usable executable
+                _write(d, key, *blobs, _name(self.fn), executable)
             return compiled
 
         return build() if compile_now else _Lowered(build)
 
     def _prepare(
         self, d: Path, key: str, treedef: Any, leaves: list[Any], dyn: list[bool]
-    ) -> tuple[Any, Any] | None:
-        """The deserialised export and the output structure: read, or traced and written."""
+    ) -> tuple[Any, Any, tuple[bytes, bytes], Any, bool] | None:
+        """``(export, output structure, blobs, executable, new)``: read from the entry
+        (``executable`` the loaded program when the entry has one that loads here, else
+        ``None``; ``new`` false) or traced (``new`` true); ``blobs`` the serialised export and
+        output structure, for :func:`_write` once the program is compiled. ``None``: not
+        exportable."""
         import jax
         from jax import export as jex
 
@@ -544,7 +565,12 @@ class CachedJit:
             return None
         if isinstance(entry, tuple):
             try:
-                return jex.deserialize(bytearray(entry[0])), pickle.loads(entry[1])
+                out_tree = pickle.loads(entry[1])
+                blobs = (entry[0], entry[1])
+                loaded = _load_executable(entry[2])
+                if loaded is not None:
+                    return None, out_tree, blobs, loaded, False
+                return jex.deserialize(bytearray(entry[0])), out_tree, blobs, None, False
             except Exception as err:  # a payload that passed the digest but does not load
                 _warn_once(f"esorl's export cache: ignoring the entry {key} ({err}); tracing")
         out_box: list[Any] = []
@@ -574,8 +600,100 @@ class CachedJit:
         except Exception as err:  # host callbacks, unstable custom calls, non-array outputs
             _mark_not_exportable(d, key, f"{type(err).__name__}: {err}")
             return None
-        _write(d, key, blob, tree_blob, _name(self.fn))
-        return exported, out_tree
+        return exported, out_tree, (blob, tree_blob), None, True
+
+
+def _one_device() -> bool:
+    import jax
+
+    return jax.device_count() == 1
+
+
+#: JAX's events (``jax.monitoring``) of a compile that read the persistent compile cache, and of
+#: one that compiled and wrote it.
+_HIT, _MISS = "/jax/compilation_cache/cache_hits", "/jax/compilation_cache/cache_misses"
+_events = threading.local()
+_listening: list[bool] = []
+
+
+def _on_event(event: str, **kwargs: Any) -> None:
+    seen = getattr(_events, "seen", None)
+    if seen is not None:
+        seen.append(event)
+
+
+@contextlib.contextmanager
+def _compile_events() -> Iterator[list[str]]:
+    """The ``jax.monitoring`` events recorded in this thread during the ``with`` block."""
+    import jax
+
+    with _lock:
+        if not _listening:
+            jax.monitoring.register_event_listener(_on_event)
+            _listening.append(True)
+    _events.seen = seen = []
+    try:
+        yield seen
+    finally:
+        _events.seen = None
+
+
+def _compiled_afresh(seen: list[str]) -> bool:
+    """Whether a compile during which ``seen`` were recorded compiled the program (XLA's CPU
+    executable loaded from the persistent compile cache serialises without its machine code, in
+    jaxlib 0.10: such an executable must not be stored). True when JAX wrote the compile
+    cache's entry, or when there is no compile cache; false when it read one, and when it
+    cannot be told (no event: the executable is then not stored)."""
+    import jax
+
+    if _HIT in seen:
+        return False
+    return _MISS in seen or getattr(jax.config, "jax_compilation_cache_dir", None) is None
+
+
+def _serialize_executable(run: Any, exported: Any) -> bytes:
+    """The compiled program ``run`` as bytes (``jax.experimental.serialize_executable``), with
+    its input and output structures and whether it makes custom calls (LAPACK:
+    :func:`_custom_calls_ready`); ``b""`` for a program JAX does not serialise."""
+    from jax.experimental import serialize_executable as se
+
+    try:
+        custom = "custom_call" in exported.mlir_module()
+        return pickle.dumps((*se.serialize(run), custom))
+    except Exception:  # not serialisable (JAX raises ValueError, NotImplementedError): compiled
+        return b""  # from the export in each process, as before
+
+
+def _load_executable(blob: bytes) -> Any:
+    """The compiled program of an entry's executable (verified by its HMAC before this runs),
+    ``None`` when it has none or it does not load here (then compiled from the export)."""
+    if not blob or not _one_device():
+        return None
+    from jax.experimental import serialize_executable as se
+
+    try:
+        data, in_tree, out_tree, custom = pickle.loads(blob)
+        if custom:
+            _custom_calls_ready()
+        return se.deserialize_and_load(data, in_tree, out_tree)
+    except Exception:  # another CPU, a changed XLA: the export is compiled instead
+        return None
+
+
+@functools.lru_cache(maxsize=1)
+def _custom_calls_ready() -> None:
+    """Set up what the custom calls of a loaded executable need before it runs (once).
+
+    JAX fills in its CPU kernels of LAPACK (``eigvalsh``, ``solve``, ...) when it first lowers a
+    program that calls one, or calls an export (``jax.export``: the program of the entry, on the
+    path that compiles it); an executable loaded as it is skips both, and runs into the empty
+    kernels. Lowering the call of a small export here does it as that path does."""
+    import jax
+    import jax.numpy as jnp
+    from jax import export as jex
+
+    spec = jax.ShapeDtypeStruct((1,), np.float64)
+    jax.jit(jex.export(jax.jit(jnp.negative))(spec).call).lower(spec)
 
 
 def _many(x: Any) -> bool:
