@@ -1,7 +1,7 @@
 """What ``esorl check`` costs, and the share of the fit certificate (issue 25, item 7).
 
-    python benchmarks/bench_check.py [FILE ...] [--against SRC]
-        (default files: Example 1 and zoo/n4_nonlinear)
+    python benchmarks/bench_check.py [FILE ...] [--against SRC] [--repeats N]
+        (default files: Example 1 and zoo/n4_nonlinear; N = 5 warm runs of each tree)
 
 Each file is checked in fresh processes (``esorl check FILE``, the compile and export caches as
 the command uses them): once to fill the caches, then ``REPEATS`` times warm; and, in one process
@@ -27,7 +27,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = [ROOT / "examples/example1.toml", ROOT / "examples/zoo/n4_nonlinear.toml"]
-REPEATS = 3
+REPEATS = 5
 ESORL = str(Path(sys.executable).with_name("esorl"))
 
 PARTS = """
@@ -61,7 +61,11 @@ def _wall(f: Path, src: str | None) -> float:
 
 def main() -> None:
     argv = sys.argv[1:]
-    against = None
+    against, repeats = None, REPEATS
+    if "--repeats" in argv:
+        i = argv.index("--repeats")
+        repeats = int(argv[i + 1])
+        del argv[i : i + 2]
     if "--against" in argv:
         i = argv.index("--against")
         against = argv[i + 1]
@@ -72,14 +76,15 @@ def main() -> None:
         for src in trees:
             _wall(f, src)  # fill the caches
         walls: dict[str | None, list[float]] = {src: [] for src in trees}
-        for _ in range(REPEATS):
+        for _ in range(repeats):
             for src in trees:  # interleaved
                 walls[src].append(_wall(f, src))
+        load = os.getloadavg()[0]
         if against:
             old, new = statistics.median(walls[against]), statistics.median(walls[None])
             runs = "; ".join(" ".join(f"{w:.2f}" for w in walls[src]) for src in (against, None))
             print(f"{f.name}: esorl check warm median {old:.2f} s ({against}) -> {new:.2f} s "
-                  f"(this tree), {old / new:.2f}x (runs: {runs})")  # fmt: skip
+                  f"(this tree), {old / new:.2f}x (runs: {runs}; load average {load:.1f})")  # fmt: skip
         res = subprocess.run(
             [sys.executable, "-c", PARTS, str(f)],
             capture_output=True, text=True, check=True, env={**os.environ, "EQX_ON_ERROR": "nan"},
@@ -88,7 +93,7 @@ def main() -> None:
         total = sum(parts.values())
         shares = ", ".join(f"{k} {v:.2f} s ({v / total:.0%})" for k, v in parts.items())
         print(f"{f.name}: esorl check warm median {statistics.median(walls[None]):.2f} s "
-              f"(of {REPEATS}); in one process, warm: {shares}")  # fmt: skip
+              f"(of {repeats}); in one process, warm: {shares}")  # fmt: skip
 
 
 if __name__ == "__main__":

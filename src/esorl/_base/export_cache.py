@@ -68,6 +68,7 @@ import enum
 import functools
 import hashlib
 import importlib.metadata
+import io
 import json
 import os
 import pickle
@@ -631,7 +632,8 @@ def _compile_events() -> Iterator[list[str]]:
         if not _listening:
             jax.monitoring.register_event_listener(_on_event)
             _listening.append(True)
-    _events.seen = seen = []
+    seen: list[str] = []
+    _events.seen = seen
     try:
         yield seen
     finally:
@@ -727,6 +729,72 @@ def _spec(x: Any) -> Any:
     return jax.ShapeDtypeStruct(
         np.shape(x), x.dtype, weak_type=_aval(x)[2], sharding=x.sharding if _many(x) else None
     )
+
+
+def _value_key(kind: str, name: str, parts: str) -> str:
+    text = f"{kind};{name};{parts};{source_digest()};{_versions()}"
+    return hashlib.sha256(FORMAT + text.encode()).hexdigest()
+
+
+def _stored(d: Path, key: str) -> bytes | None:
+    entry = _read(d, key)
+    return entry[0] if isinstance(entry, tuple) else None
+
+
+def cached_array(name: str, parts: str, compute: Callable[[], Any]) -> np.ndarray:
+    """``compute()`` (an array that depends only on ``parts`` and esorl's source), kept in the
+    cache directory: a later process reads it instead of computing it. The key is a digest of
+    ``name``, ``parts`` (everything else the array depends on, e.g. the version of the library
+    that computes it), esorl's source and the versions of :data:`_PACKAGES`; the entry an
+    ``.esx`` file signed as the exports are (:func:`_write`), its payload the array in NumPy's
+    format (read without pickle). With the cache off it is ``compute()``."""
+    d = directory()
+    if d is None:
+        return np.asarray(compute())
+    key = _value_key("array", name, parts)
+    blob = _stored(d, key)
+    if blob is not None:
+        try:
+            return np.load(io.BytesIO(blob), allow_pickle=False)
+        except (ValueError, OSError, EOFError) as err:
+            _warn_once(f"esorl's export cache: ignoring the array {key} ({err}); computing it")
+    value = np.asarray(compute())
+    buf = io.BytesIO()
+    np.save(buf, value, allow_pickle=False)
+    _write(d, key, buf.getvalue(), b"", f"array {name}")
+    return value
+
+
+def cached_json(name: str, inputs: Any, parts: str, compute: Callable[[], Any]) -> Any:
+    """``compute()`` (numbers, strings, lists and dicts: JSON), kept in the cache directory.
+
+    For a result computed from compiled programs on ``inputs`` (models, arrays, numbers) and
+    nothing else: the key is that of :func:`cached_array` with :func:`fingerprint` ``(inputs)``
+    and the settings a compiled program depends on (backend, devices, ``XLA_FLAGS``, JAX's
+    settings) added, so a changed model, esorl or library computes it again. A result that
+    JSON does not give back equal (NumPy numbers, tuples), or inputs that cannot be
+    fingerprinted, are computed each time. Floats go through JSON exactly (shortest repr)."""
+    d = directory()
+    if d is None:
+        return compute()
+    try:
+        key = _value_key("json", name, f"{parts};{_environment()};{fingerprint(inputs)}")
+    except Unkeyable:
+        return compute()
+    blob = _stored(d, key)
+    if blob is not None:
+        try:
+            return json.loads(blob)
+        except ValueError as err:
+            _warn_once(f"esorl's export cache: ignoring the value {key} ({err}); computing it")
+    value = compute()
+    try:
+        text = json.dumps(value, allow_nan=True)
+    except (TypeError, ValueError):
+        return value
+    if json.loads(text) == value:  # NaN != NaN: a result holding one is not kept
+        _write(d, key, text.encode(), b"", f"value {name}")
+    return value
 
 
 def cached_jit(fn: Callable[..., Any]) -> Any:

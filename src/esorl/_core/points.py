@@ -28,6 +28,7 @@ segment by :mod:`esorl._loops.segmented`:
 
 from __future__ import annotations
 
+import importlib.metadata
 import itertools
 import warnings
 from dataclasses import dataclass
@@ -36,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from esorl._base import export_cache
 from esorl._base import validate as V
 from esorl._base.options import MAX_SEGMENTS, check, check_ratio
 
@@ -87,15 +89,34 @@ def sobol(box: ArrayLike, points: int, seed: int = 0) -> np.ndarray:
         points (SciPy's warning about that is silenced: A4 is what matters here).
     seed : int
         Seed of the Owen scrambling (the same seed gives the same points).
+
+    The points of [0, 1]ⁿ are SciPy's (``scipy.stats.qmc.Sobol``), kept in the export cache
+    where it is on (:func:`esorl._base.export_cache.cached_array`, keyed by n, N, the seed and
+    the versions of SciPy and NumPy): a warm ``esorl check`` does not import ``scipy.stats``
+    (0.5-1 s) for its validation points.
     """
+    b, N, s = check_box(box), _count(points), _seed(seed)
+    n = b.shape[0]
+    unit = export_cache.cached_array(
+        "sobol", f"d={n};N={N};seed={s};scipy={_version('scipy')}", lambda: _sobol_unit(n, N, s)
+    )
+    return _scale(unit, b)
+
+
+def _sobol_unit(n: int, N: int, seed: int) -> np.ndarray:
     from scipy.stats import qmc
 
-    b, N = check_box(box), _count(points)
-    gen = qmc.Sobol(d=b.shape[0], scramble=True, seed=_seed(seed))
+    gen = qmc.Sobol(d=n, scramble=True, seed=seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # "balance properties ... powers of 2"
-        unit = gen.random(N)
-    return _scale(unit, b)
+        return gen.random(N)
+
+
+def _version(package: str) -> str:
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return "?"
 
 
 def halton(box: ArrayLike, points: int, seed: int = 0) -> np.ndarray:

@@ -10,6 +10,8 @@ with one is no longer evaluated at t = 0 only.
 from __future__ import annotations
 
 import itertools
+from importlib.metadata import version
+from types import SimpleNamespace
 from typing import Any
 
 import jax
@@ -17,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from esorl._base.export_cache import cached_closure, cached_jit
+from esorl._base.export_cache import cached_closure, cached_jit, cached_json
 from esorl._config.experiment import Experiment
 from esorl._core.plant import NominalModel, Plant
 from esorl._experiments.report import sample_box
@@ -84,12 +86,35 @@ def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
     half-width ``z_bound`` intersected with the ball (the optimiser works on the box, a slight
     over-estimate of the ball's maximum).
 
+    The result is kept in the export cache where it is on
+    (:func:`esorl._base.export_cache.cached_json`): it depends only on the plant, the nominal
+    model, X, ``z_bound`` and ``t_final`` (the computation sees nothing else of ``exp``), the
+    SciPy version and what the compiled programs depend on, so that a warm ``esorl check`` does
+    not import ``scipy.optimize`` (0.4-0.7 s) nor redo the optimisations.
+
     Returns
     -------
     (float, dict)
         k_g and ``max_mismatch``, ``min_abs_g0``, ``W`` (the range of ω), ``t_range``,
         ``at`` (x, z, t, w of the largest mismatch), ``z_bound``, ``samples``.
     """
+    nom = exp.controller.nominal
+    box, z_bound, t_final = np.asarray(exp.set_box), exp.z_bound, exp.t_final
+    inputs = SimpleNamespace(
+        plant=exp.plant, controller=SimpleNamespace(nominal=nom), set_box=box, z_bound=z_bound,
+        t_final=t_final,
+    )  # fmt: skip
+    kg, info = cached_json(
+        "control_gain_ratio",
+        (exp.plant, nom, box, z_bound, t_final),
+        f"scipy={version('scipy')}",
+        lambda: list(_gain_ratio(inputs)),
+    )
+    return kg, info
+
+
+def _gain_ratio(exp: Any) -> tuple[float, dict[str, Any]]:
+    """:func:`control_gain_ratio` computed; ``exp`` holds only the inputs it is keyed by."""
     from scipy.optimize import minimize
 
     plant = exp.plant
