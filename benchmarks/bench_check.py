@@ -84,7 +84,7 @@ def main() -> None:
             old, new = statistics.median(walls[against]), statistics.median(walls[None])
             runs = "; ".join(" ".join(f"{w:.2f}" for w in walls[src]) for src in (against, None))
             print(f"{f.name}: esorl check warm median {old:.2f} s ({against}) -> {new:.2f} s "
-                  f"(this tree), {old / new:.2f}x (runs: {runs}; load average {load:.1f})")  # fmt: skip
+                  f"(this tree), {old / new:.2f}x (runs: {runs}; load {load:.1f})")  # fmt: skip
         res = subprocess.run(
             [sys.executable, "-c", PARTS, str(f)],
             capture_output=True, text=True, check=True, env={**os.environ, "EQX_ON_ERROR": "nan"},
