@@ -98,11 +98,11 @@ class Plant(eqx.Module):
         else:
             self.fz = _with_time(zero_dynamics, "Plant.zero_dynamics")
         self.disturbance = V.callable_("Plant.disturbance", disturbance or _zero_disturbance)
-        x, z, s = jnp.zeros(self.n), jnp.zeros(self.p), jnp.zeros(())
-        _shape("Plant.f", lambda: self.f(x, z, s, s), ())
-        _shape("Plant.g", lambda: self.g(x, z, s, s), ())
-        _shape("Plant.zero_dynamics", lambda: self.fz(x, z, s, s), (self.p,))
-        _shape("Plant.disturbance", lambda: self.disturbance(s), ())
+        x, z, s = _spec(self.n), _spec(self.p), _spec()  # abstract: nothing computed
+        _shape("Plant.f", lambda x, z, s: self.f(x, z, s, s), (), x, z, s)
+        _shape("Plant.g", lambda x, z, s: self.g(x, z, s, s), (), x, z, s)
+        _shape("Plant.zero_dynamics", lambda x, z, s: self.fz(x, z, s, s), (self.p,), x, z, s)
+        _shape("Plant.disturbance", lambda s: self.disturbance(s), (), s)
 
     def derivative(self, t: Array, x: Array, z: Array, u: Array) -> tuple[Array, Array]:
         """Right-hand side of eq. (1): returns ``(ẋ, ż)``."""
@@ -115,9 +115,15 @@ class Plant(eqx.Module):
         return x[0]
 
 
-def _shape(name: str, call: Callable[[], Any], expected: tuple[int, ...]) -> None:
+def _spec(*shape: int) -> jax.ShapeDtypeStruct:
+    """An abstract float64 array: the functions are traced on it (zeros of the right shapes),
+    never run."""
+    return jax.ShapeDtypeStruct(shape, jnp.float64)
+
+
+def _shape(name: str, call: Callable[..., Any], expected: tuple[int, ...], *args: Any) -> None:
     try:
-        out = jax.eval_shape(call)
+        out = jax.eval_shape(call, *args)
     except Exception as err:  # the user's function failed on zeros of the right shapes
         raise V.fail(
             name, "a function", f"a JAX-traceable function ({type(err).__name__}: {err})"

@@ -127,7 +127,7 @@ def learning_checks(exp: Experiment) -> list[Check]:
             )
         ]
     lr, s0 = exp.controller.learner, exp.state0
-    xbar = eso_output(exp.controller.eso, s0.xhat)[:-1]  # ControlLaw.xbar, compiled
+    xbar: Any = np.asarray(eso_output(exp.controller.eso, s0.xhat))[:-1]  # ControlLaw.xbar
     report = lr.law.start_report(lr, xbar, s0.theta_c, s0.Gamma, jnp.asarray(s0.alpha))
     if report is not None:  # the law says what matters at its start (law "pi": the discount)
         return [Check(*report)]

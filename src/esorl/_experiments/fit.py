@@ -186,9 +186,9 @@ def fit_basis(exp: Experiment, basis: Basis | None = None, label: str = "the fil
     if base.weights is not None:
         lr = lr.with_weights(base.weights)
     start = jnp.asarray(_start(lr, fallback), dtype=float)
-    G = float(lr.gains.gamma_bound) * jnp.eye(l)
+    G = np.eye(l) * float(lr.gains.gamma_bound)  # NumPy: no eager JAX operation to compile
     val = validation_points(exp.set_box, l, pts)
-    a4, top, theta, k, alpha, rms_d, rms_q = _fit_program(lr, start, G, jnp.asarray(val))
+    a4, top, theta, k, alpha, rms_d, rms_q = _fit_program(lr, start, G, np.asarray(val))
     a4, top = float(a4), float(top)
     if not a4 > 1e-9 * max(top, 1e-300):
         why = (
