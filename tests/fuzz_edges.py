@@ -261,6 +261,7 @@ def tamper(cache: Path, kind: str, canary: Path) -> int:
     ``expr-garbage`` the entries overwritten with bytes that are not JSON;
     ``export-pickle`` the export entries' pickled output structure replaced by a pickle that
                      opens the canary, the header's lengths and the old SHA-256 recomputed;
+    ``export-exec``  the same for the entries' compiled executable (a pickle too);
     ``export-garbage`` the export entries truncated to half.
     """
     import hashlib
@@ -294,16 +295,28 @@ def tamper(cache: Path, kind: str, canary: Path) -> int:
         fmt, _, rest = blob.partition(b"\n")
         line, _, payload = rest.partition(b"\n")
         head = json.loads(line)
-        exported = payload[: head["n_export"]]
-        tree = pickle.dumps(_Canary(str(canary)))
-        head["n_tree"] = len(tree)
-        head["sha256"] = hashlib.sha256(exported + tree).hexdigest()
-        path.write_bytes(fmt + b"\n" + json.dumps(head).encode() + b"\n" + exported + tree)
+        n, m = head["n_export"], head["n_tree"]
+        exported, tree, exe = payload[:n], payload[n : n + m], payload[n + m :]
+        if kind == "export-exec":
+            exe = pickle.dumps(_Canary(str(canary)))
+            head["n_exec"] = len(exe)
+        else:
+            tree = pickle.dumps(_Canary(str(canary)))
+            head["n_tree"] = len(tree)
+        head["sha256"] = hashlib.sha256(exported + tree + exe).hexdigest()
+        path.write_bytes(fmt + b"\n" + json.dumps(head).encode() + b"\n" + exported + tree + exe)
         changed += 1
     return changed
 
 
-TAMPER_KINDS = ("expr-source", "expr-hmac", "expr-garbage", "export-pickle", "export-garbage")
+TAMPER_KINDS = (
+    "expr-source",
+    "expr-hmac",
+    "expr-garbage",
+    "export-pickle",
+    "export-exec",
+    "export-garbage",
+)
 
 
 # --- processes -----------------------------------------------------------------------------------

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import os
 import subprocess
 import sys
@@ -353,3 +354,59 @@ def test_a_function_sharded_over_two_devices_is_read_back_in_a_fresh_process(tmp
     assert runs[0][2:] == runs[1][2:] == runs[2][2:]
     kept = sorted(p.suffix for p in Path(d).iterdir())
     assert kept == [".esx", ".none"]  # the unsplit call: marked, run by filter_jit
+
+
+_EXECUTABLE = """
+import json, sys, numpy as np, jax, jax.numpy as jnp
+import esorl
+from esorl._base import export_cache as ec
+from pathlib import Path
+esorl.enable_compile_cache(sys.argv[1])  # as the esorl command runs: the compile cache on
+requests = []
+jax.monitoring.register_event_listener(
+    lambda e, **k: requests.append(e) if e.endswith("compile_requests_use_cache") else None)
+def f(a, b):  # LAPACK (eigvalsh, solve): kernels JAX sets up when it lowers such a call
+    return {"eig": jnp.linalg.eigvalsh(a @ a.T + 3.0 * jnp.eye(3)), "x": jnp.linalg.solve(a, b)}
+a = jnp.asarray([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+b = jnp.asarray([1.0, -2.0, 0.5])
+def heads():
+    return [json.loads(p.read_bytes().split(b"\\n")[1])["n_exec"]
+            for p in sorted(Path(sys.argv[1], "export").glob("*.esx"))]
+requests.clear()
+out = ec.CachedJit(f)(a, b)
+words = [len(requests), heads()]
+if sys.argv[2] == "again":  # the entry removed: traced, and compiled from the compile cache
+    for p in Path(sys.argv[1], "export").glob("*.esx"):
+        p.unlink()
+    again = ec.CachedJit(f)(a, b)
+    assert all(np.asarray(again[k]).tobytes() == np.asarray(out[k]).tobytes() for k in out)
+    words.append(heads())
+print(*[json.dumps(w).replace(" ", "") for w in words],
+      *[np.asarray(out[k]).tobytes().hex() for k in sorted(out)])
+"""
+
+
+def test_an_entry_keeps_the_compiled_program_that_a_fresh_process_runs_without_compiling(
+    tmp_path,
+):
+    """With the compile cache on (the ``esorl`` command), an entry holds the compiled executable
+    (``jax.experimental.serialize_executable``, signed with the entry): a fresh process loads
+    and runs it, with no compile request, LAPACK calls included, and gets bitwise the numbers
+    of the process that wrote it and of filter_jit. An executable that XLA read from the compile
+    cache (its machine code is not in it when serialised again, jaxlib 0.10) is not stored."""
+    d = str(tmp_path / "jax")
+    env = {**os.environ, "ESORL_CACHE_KEY": str(tmp_path / "key"), "EQX_ON_ERROR": "nan"}
+    runs = []
+    for mode in ("write", "again"):
+        p = subprocess.run([sys.executable, "-c", _EXECUTABLE, d, mode], env=env, text=True,
+                           capture_output=True, timeout=600)  # fmt: skip
+        assert p.returncode == 0, p.stderr[-3000:]
+        runs.append(p.stdout.split())
+    (requests_w, heads_w, *nums_w), (requests_r, _, heads_again, *nums_r) = runs
+    assert int(requests_w) >= 1 and json.loads(heads_w)[0] > 0  # compiled, executable kept
+    assert int(requests_r) == 0  # the second process compiled nothing: it ran the executable
+    assert json.loads(heads_again) == [0]  # compiled from the compile cache: not kept
+    a = jnp.asarray([[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]])
+    want = jax.jit(lambda a, b: {"eig": jnp.linalg.eigvalsh(a @ a.T + 3.0 * jnp.eye(3)),
+                                 "x": jnp.linalg.solve(a, b)})(a, jnp.asarray([1.0, -2.0, 0.5]))  # fmt: skip
+    assert nums_w == nums_r == [np.asarray(want[k]).tobytes().hex() for k in sorted(want)]

@@ -30,13 +30,36 @@ Both paths, the one that writes an entry and the one that reads it, run the very
 program (the deserialised export), so a cache hit gives bitwise the results of the run that wrote
 it; ``tests/test_export_cache.py`` also checks them against ``filter_jit`` itself.
 
+The compiled program too. Lowering the call of an export and finding its executable in the
+compile cache still cost 40-100 ms a program (28 of them in ``esorl check`` of Example 1: 2.6 s
+at load 4). So an entry of a one-device program also keeps its compiled executable
+(``jax.experimental.serialize_executable``: ``serialize``, ``deserialize_and_load``), and a later
+process loads that (about 20 ms) and neither lowers nor compiles: the very executable the writer
+ran, so the same numbers bit for bit. Two rules keep it sound. XLA's CPU executable that was
+itself read from the compile cache serialises without its machine code (jaxlib 0.10; it fails
+or crashes when run), so only a program compiled afresh is stored: JAX's ``jax.monitoring``
+events tell (:func:`_compiled_afresh`; no event, nothing stored), and the program is named
+after its key (``cached_<function>_<key>``), so a new entry's program is not in the compile
+cache already. And JAX sets up its LAPACK kernels when it first lowers a call of one, which a
+loaded executable skips: :func:`_custom_calls_ready` does it first for an executable that
+makes custom calls. An executable that does not load (another CPU, a changed XLA) is compiled
+from the export, as before.
+
+Values. :func:`cached_array` and :func:`cached_json` keep arrays and JSON results computed
+from their inputs in entries of the same kind (signed, keyed by the inputs, esorl's source and
+the libraries' versions): ``esorl check`` reads its Sobol validation points
+(:func:`esorl._core.points.sobol`) and the k_g optimisation of A3
+(:func:`esorl._experiments.gain_ratio.control_gain_ratio`) from them, so a warm check imports
+neither ``scipy.stats`` nor ``scipy.optimize``.
+
 Safety. An entry is one file ``<key>.esx``: a header with the key and the HMAC of the payload
 (:mod:`esorl._base.signing`: a per-user key kept outside the cache, so that whoever can write
-the folder cannot forge one), then the payload (the serialised export and the output's pytree
-structure, pickled). A file whose header, key or HMAC does not match (truncated, corrupt, edited,
-another format, written with another key) is ignored (one warning per process) before anything in
-it is unpickled or deserialised, and the function traced as if there were no entry, then the file
-is replaced. A folder that others can write to is not used (:func:`set_directory`). Files are
+the folder cannot forge one), then the payload (the serialised export, the output's pytree
+structure, pickled, and the compiled executable, pickled, or empty). A file whose header, key
+or HMAC does not match (truncated, corrupt, edited, another format, written with another key) is
+ignored (one warning per process) before anything in it is unpickled or deserialised, and the
+function traced as if there were no entry, then the file is replaced. A folder that others
+can write to is not used (:func:`set_directory`). Files are
 written to a temporary file in the same directory and renamed (atomic on POSIX,
 :mod:`esorl._base.outputs`), so concurrent writers leave one complete entry.
 
