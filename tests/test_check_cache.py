@@ -103,7 +103,7 @@ def _report():
     mods = ("scipy.stats", "scipy.optimize", "matplotlib", "sympy")
     sys.stderr.write("MODULES " + repr([m for m in mods if m in sys.modules]) + "\\n")
 import esorl_cli
-atexit.register(_report)  # after esorl's own exit handler: it runs first
+atexit.register(_report)  # ESORL_FAST_EXIT=0: the exit handlers run, this one too
 sys.argv = ["esorl", "check", "--json", sys.argv[1]]
 esorl_cli.main()
 """
@@ -114,6 +114,7 @@ def test_a_warm_check_gives_the_same_report_without_scipy_stats_optimize_or_matp
         **os.environ,
         "ESORL_CACHE_DIR": str(tmp_path / "cache"),
         "ESORL_CACHE_KEY": str(tmp_path / "key"),
+        "ESORL_FAST_EXIT": "0",
     }
     runs = [
         subprocess.run(
