@@ -41,6 +41,18 @@ def _ray_session_token() -> None:
 _ray_session_token()
 
 
+@pytest.fixture
+def export_cache_dir(tmp_path, monkeypatch):
+    """An export cache (esorl._base.export_cache) in a temporary directory, off again after."""
+    from esorl._base import export_cache as ec
+
+    monkeypatch.delenv("ESORL_EXPORT_CACHE", raising=False)
+    monkeypatch.setitem(ec._state, "warned", False)
+    d = ec.set_directory(tmp_path / "export")
+    yield d
+    ec.set_directory(None)
+
+
 @pytest.fixture(scope="session")
 def example1() -> Experiment:
     """Example 1 of the paper as shipped in examples/example1.toml."""

@@ -25,12 +25,8 @@ EX1 = ROOT / "examples" / "example1.toml"
 
 
 @pytest.fixture
-def cache(tmp_path, monkeypatch):
-    monkeypatch.delenv("ESORL_EXPORT_CACHE", raising=False)
-    monkeypatch.setitem(ec._state, "warned", False)
-    d = ec.set_directory(tmp_path / "export")
-    yield d
-    ec.set_directory(None)
+def cache(export_cache_dir):
+    return export_cache_dir  # conftest: a temporary export cache
 
 
 def _scipy_sobol(box: np.ndarray, n: int, seed: int) -> np.ndarray:

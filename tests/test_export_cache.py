@@ -29,13 +29,9 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 @pytest.fixture
-def cache(tmp_path, monkeypatch):
-    """An export cache in a temporary directory, switched off again afterwards."""
-    monkeypatch.delenv("ESORL_EXPORT_CACHE", raising=False)
-    monkeypatch.setitem(ec._state, "warned", False)
-    d = ec.set_directory(tmp_path / "export")
-    yield d
-    ec.set_directory(None)
+def cache(export_cache_dir):
+    """An export cache in a temporary directory, switched off again afterwards (conftest)."""
+    return export_cache_dir
 
 
 class Model(eqx.Module):
