@@ -92,6 +92,9 @@ def test_what_the_trace_depends_on_changes_the_key(cache, monkeypatch):
     monkeypatch.setattr(ec, "_versions", lambda: "jax=0.0.1")
     assert key(_model(), x) != base  # another jax version
     monkeypatch.undo()
+    monkeypatch.setattr(ec, "host_cpu", lambda: "another CPU model")
+    assert key(_model(), x) != base  # another CPU: the entry's executable is its machine code
+    monkeypatch.undo()
     monkeypatch.setenv("EQX_ON_ERROR", "off")
     assert key(_model(), x) != base  # another equinox check mode
 

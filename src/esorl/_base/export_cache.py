@@ -176,8 +176,33 @@ def _versions() -> str:
     return ";".join(out)
 
 
+@functools.lru_cache(maxsize=1)
+def host_cpu() -> str:
+    """The host's CPU as XLA compiles for it: the architecture and, on Linux, the model name and
+    the instruction-set flags of ``/proc/cpuinfo`` (hashed). Part of every entry's key, because
+    an entry keeps its compiled executable, machine code for this CPU: a cache folder shared by
+    machines of different CPUs (a home folder on a cluster, Ray's nodes) keeps one entry per CPU
+    model instead of handing one machine another's code (which need not fail cleanly)."""
+    import platform
+
+    parts = [platform.machine(), platform.processor()]
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            seen: set[str] = set()
+            for line in fh:
+                name, _, value = line.partition(":")
+                name = name.strip()
+                if name in ("model name", "flags", "Features", "CPU part") and name not in seen:
+                    seen.add(name)
+                    parts.append(f"{name}={value.strip()}")
+    except OSError:  # not Linux: the architecture and processor name above
+        pass
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
 def _environment() -> str:
-    """The process's settings that change a trace or its compile: backend, devices, flags."""
+    """The process's settings that change a trace or its compile: backend, devices, flags, and
+    the host's CPU (:func:`host_cpu`)."""
     import jax
 
     devs = jax.devices()
@@ -200,6 +225,7 @@ def _environment() -> str:
             _versions(),
             jax.default_backend(),
             f"{len(devs)}x{devs[0].device_kind}",
+            host_cpu(),
             os.environ.get("XLA_FLAGS", ""),
             os.environ.get("EQX_ON_ERROR", "raise"),
             *cfg,
