@@ -94,6 +94,26 @@ def test_the_figure_helper_writes_the_files_this_process_would(example1_run, tmp
         assert png == (tmp_path / "here" / f"{name}.png").read_bytes()
 
 
+def test_the_esorl_command_starts_the_helper_before_it_imports_esorl(
+    example1_run, tmp_path, monkeypatch
+):
+    """``esorl run`` (not with --no-figures, not --help) starts the helper from the file of its
+    module before esorl is imported; the run takes that very process and it draws the files."""
+    import esorl_cli
+
+    monkeypatch.setenv(figure_helper.ENV, "1")
+    for args in (["check", "x.toml"], ["run", "x.toml", "--no-figures"], ["run", "--help"]):
+        esorl_cli.start_figure_helper(args)
+        assert esorl_cli.figure_helper is None
+    esorl_cli.start_figure_helper(["run", "x.toml"])
+    early = esorl_cli.figure_helper
+    assert early is not None and early.poll() is None
+    assert figure_helper.start(2, 3) is early and esorl_cli.figure_helper is None
+    names = figure_helper.write_figures(example1_run, tmp_path)
+    assert early.returncode == 0 and not figure_helper._HELPERS
+    assert all((tmp_path / f"{n}.png").stat().st_size > 5_000 for n in names)
+
+
 def test_a_helper_that_died_leaves_the_figures_to_this_process(example1_run, tmp_path):
     proc = figure_helper.start(only_if_idle=False)
     assert proc is not None

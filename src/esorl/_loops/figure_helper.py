@@ -43,40 +43,66 @@ BOOT = (
     "import sys, types\n"
     "pkg = types.ModuleType('esorl'); pkg.__path__ = [sys.argv[1]]; sys.modules['esorl'] = pkg\n"
     "from esorl._loops.figure_helper import serve\n"
-    "serve(int(sys.argv[2]), int(sys.argv[3]))\n"
+    "serve()\n"
 )
 
 _HELPERS: list[subprocess.Popen[bytes]] = []
 
 
-def start(n: int = 0, l: int = 0, *, only_if_idle: bool = True) -> subprocess.Popen[bytes] | None:
-    """Start the helper process (at most one per process) and return it; None if it cannot
-    start or, with ``only_if_idle``, when no core is free (:func:`core_free`): the figures are
-    then drawn in this process. With the run's number of states ``n`` and of weights ``l``, the
-    helper makes the figures' axes and ticks before the data come
-    (:func:`esorl._loops.plots.frames`)."""
-    if _HELPERS:
-        return _HELPERS[0]
+def spawn(*, only_if_idle: bool = True) -> subprocess.Popen[bytes] | None:
+    """A new helper process, importing matplotlib and warming up until its job comes; None if
+    it cannot start or, with ``only_if_idle``, when no core is free (:func:`core_free`).
+
+    Needs nothing of esorl's package but this file (the ``esorl`` command loads it by path and
+    calls this before it imports esorl and JAX: :func:`esorl_cli.main`), so the helper's start
+    overlaps the command's own imports."""
     wanted = os.environ.get(ENV, "").strip()
     if wanted == "0" or (only_if_idle and wanted != "1" and not core_free()):
         return None
     here = str(Path(__file__).resolve().parent.parent)  # the esorl package folder of this tree
     try:
         proc = subprocess.Popen(
-            [sys.executable, "-P", "-c", BOOT, here, str(int(n)), str(int(l))],
+            [sys.executable, "-P", "-c", BOOT, here],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         )  # fmt: skip
     except OSError:
         return None
-    _HELPERS.append(proc)
     atexit.register(_stop, proc)
     return proc
 
 
+def start(n: int = 0, l: int = 0, *, only_if_idle: bool = True) -> subprocess.Popen[bytes] | None:
+    """The helper process of this run (at most one per process): the one the ``esorl`` command
+    started before it imported esorl (``esorl_cli.figure_helper``), else a new one
+    (:func:`spawn`); None if there is none (the figures are then drawn in this process). With
+    the run's number of states ``n`` and of weights ``l``, the helper makes the figures' axes
+    and ticks before the data come (:func:`esorl._loops.plots.frames`)."""
+    if _HELPERS:
+        return _HELPERS[0]
+    cli = sys.modules.get("esorl_cli")  # the command's entry point, when it is the caller
+    proc = getattr(cli, "figure_helper", None)
+    if proc is not None:
+        cli.figure_helper = None  # type: ignore[union-attr]  # taken: one run, one helper
+    else:
+        proc = spawn(only_if_idle=only_if_idle)
+    if proc is None:
+        return None
+    _HELPERS.append(proc)
+    if n > 0 and l > 0 and proc.stdin is not None:
+        try:
+            proc.stdin.write(json.dumps({"frames": [int(n), int(l)]}).encode() + b"\n")
+            proc.stdin.flush()
+        except OSError:  # the helper died: begin() finds it so and draws here
+            pass
+    return proc
+
+
 def core_free() -> bool:
-    """Whether a core is free for the helper: the load average of the last minute at least one
-    below the cores this process may use. On a machine whose cores are all busy the helper
-    only adds its own start (about 0.6 s of CPU: Python, NumPy, matplotlib) to the work."""
+    """Whether a core is free for the helper: the load average of the last minute at least half
+    a core below the cores this process may use (the command's own previous runs count in it:
+    runs one after the other keep it near 1, and the helper still wins there, 2.45 s against
+    2.67 s on two cores). On a machine whose cores are all busy the helper only adds its own
+    start (about 0.6 s of CPU: Python, NumPy, matplotlib) to the work."""
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
@@ -85,7 +111,7 @@ def core_free() -> bool:
         load = os.getloadavg()[0]
     except OSError:  # no load average: assume a free core where there are two
         return cores > 1
-    return load + 1.0 <= cores
+    return load + 0.5 <= cores
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
@@ -160,16 +186,22 @@ def _ask(proc: subprocess.Popen[bytes], job: bytes, names: list[str]) -> bool:
     return proc.returncode == 0 and answer.get("written") == names
 
 
-def serve(n: int = 0, l: int = 0) -> None:
-    """The helper's side: import matplotlib, lay out a first text, make the figures' frames for
-    n states and l weights (none for 0), then read one job from stdin, draw and save its figures
-    (in the frames that fit), and print ``{"written": [...]}`` (or ``{"error": ...}``)."""
+def serve() -> None:
+    """The helper's side: import matplotlib, lay out a first text; read from stdin the run's
+    size, ``{"frames": [n, l]}``, if it comes first, and make the figures' frames for n states
+    and l weights; then read one job, draw and save its figures (in the frames that fit), and
+    print ``{"written": [...]}`` (or ``{"error": ...}``)."""
     from esorl._loops import drawing, plots
 
     drawing._warm()
-    ready = plots.frames(n, l) if n > 0 and l > 0 else {}
     stdin = sys.stdin.buffer
     line = stdin.readline()
+    ready: dict[str, Any] = {}
+    first = json.loads(line) if line else {}
+    if "frames" in first:
+        n, l = first["frames"]
+        ready = plots.frames(n, l) if n > 0 and l > 0 else {}
+        line = stdin.readline()
     if not line:  # the parent went away (or drew nothing): nothing to do
         return
     head = json.loads(line)
