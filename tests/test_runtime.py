@@ -333,3 +333,25 @@ def test_the_sweep_command_splits_its_members_over_the_cores(tmp_path):
         )  # fmt: skip
         meta = json.loads((out / "sweep.json").read_text())
         assert meta["devices"] == expected, meta
+
+
+def test_blas_runs_on_one_thread_unless_the_user_chose_a_count():
+    """esorl's LAPACK calls are l×l, where OpenBLAS's threads only wait for each other."""
+    env: dict[str, str] = {}
+    assert _runtime.limit_blas_threads(env) and env == {"OPENBLAS_NUM_THREADS": "1"}
+    for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+        env = {key: "4"}
+        assert not _runtime.limit_blas_threads(env) and env == {key: "4"}
+
+
+def test_import_esorl_puts_openblas_on_one_thread_in_a_fresh_process():
+    import os
+    import subprocess
+    import sys
+
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
+    }
+    code = "import os, esorl; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "1", out.stderr

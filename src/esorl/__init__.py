@@ -7,14 +7,18 @@ nominal system online by simulation of experience on a fixed grid of points.
 
 Process-wide settings
 ---------------------
-Importing esorl changes two things for the whole process (``XLA_FLAGS`` also for the processes it
-starts; details in :mod:`esorl._base.runtime`), each with its switch:
+Importing esorl changes three things for the whole process (``XLA_FLAGS`` and
+``OPENBLAS_NUM_THREADS`` also for the processes it starts; details in :mod:`esorl._base.runtime`),
+each with its switch:
 
 * ``jax_enable_x64``: float64 everywhere; the method's gains (ε = 0.01, ς1 = 2000) need it. No
   switch.
 * ``XLA_FLAGS``: four XLA CPU settings that make one closed-loop solve 3-4x faster, added unless
   the user set them; they take effect if no JAX operation has run yet. ``ESORL_XLA_TUNING=0``
   leaves ``XLA_FLAGS`` alone.
+* ``OPENBLAS_NUM_THREADS=1``: LAPACK's small l×l calls inside a solve on one thread (OpenBLAS's
+  threads made a 147×147 solve 100x slower on a busy machine), unless the user set it or
+  ``OMP_NUM_THREADS``; it takes effect if SciPy's linear algebra is not loaded yet.
 The ``esorl`` command (:mod:`esorl_cli`) also sets ``EQX_ON_ERROR=nan`` unless it is set (equinox's
 checks give NaN instead of a host callback, so the compiled solves can be stored in the persistent
 compile cache; same numbers), turns on that cache (``--no-cache`` or ``ESORL_CACHE_DIR=off`` to
@@ -28,9 +32,10 @@ use.
 import importlib.metadata as _metadata
 from typing import TYPE_CHECKING, Any
 
-from esorl._base.runtime import tune_xla
+from esorl._base.runtime import limit_blas_threads, tune_xla
 
 tune_xla()  # before JAX's backend starts (ESORL_XLA_TUNING=0 to skip; see above)
+limit_blas_threads()  # before SciPy's OpenBLAS loads (OPENBLAS_NUM_THREADS set: left alone)
 
 import jax  # noqa: E402
 

@@ -17,6 +17,13 @@ uses only public APIs of JAX and equinox, and each part has its switch:
   ``XLA_FLAGS`` once, when JAX's backend starts (the first JAX operation, not ``import jax``), so
   they take effect when esorl is imported before any JAX operation runs.
   ``ESORL_XLA_TUNING=0`` leaves ``XLA_FLAGS`` alone.
+* :func:`limit_blas_threads` sets ``OPENBLAS_NUM_THREADS=1`` at import, unless the user has set
+  it (or ``OMP_NUM_THREADS``): the LAPACK calls inside a solve (the l×l solve of the law ``"pi"``
+  at every right-hand side, ‖Γ‖'s ``eigvalsh`` for eq. (16)) go to SciPy's OpenBLAS, whose threads
+  wait for each other on a busy machine: one 147×147 ``jnp.linalg.solve`` 62 ms with OpenBLAS's
+  threads against 0.55 ms with one (2 cores, load 3), the l = 147 run of issue 25 2 s of it
+  41.8 -> 3.3 s. OpenBLAS reads the variable when it is loaded (SciPy's when JAX's backend
+  starts), so it takes effect when esorl is imported before SciPy's linear algebra.
 * equinox's check mode: the ``esorl`` command (:mod:`esorl_cli`) sets ``EQX_ON_ERROR=nan`` before
   equinox is imported, unless the user set it; equinox's runtime checks (``error_if``) inside the
   compiled solves then give NaN instead of a host callback that raises, so that the executables
@@ -107,6 +114,22 @@ def tune_xla(environ: Any = None) -> list[str]:
     if added:
         env["XLA_FLAGS"] = " ".join([current, *added]).strip()
     return added
+
+
+def limit_blas_threads(environ: Any = None) -> bool:
+    """Set ``OPENBLAS_NUM_THREADS=1`` unless ``OPENBLAS_NUM_THREADS`` or ``OMP_NUM_THREADS`` is
+    set (the user's count wins). Returns whether it set it.
+
+    The matrices esorl hands to LAPACK are small (l×l: l <= a few hundred), where OpenBLAS's
+    threads cost more than they gain, and on a shared machine much more: they spin and wait for
+    each other while the cores run other work (a 147×147 solve 62 ms against 0.55 ms, load 3 on 2
+    cores; :mod:`esorl._base.runtime`). Only the OpenBLAS libraries loaded after this call read
+    it."""
+    env = os.environ if environ is None else environ
+    if "OPENBLAS_NUM_THREADS" in env or "OMP_NUM_THREADS" in env:
+        return False
+    env["OPENBLAS_NUM_THREADS"] = "1"
+    return True
 
 
 #: The XLA flag that splits the CPU into several host devices.
