@@ -159,3 +159,30 @@ def test_the_product_form_is_a_field_of_the_traced_modules(example1):
         return lowered.as_text().count("dot_general")
 
     assert dots_in_trace(True) > dots_in_trace(False) + 10
+
+
+@pytest.mark.parametrize("on", ["static", "traced"])
+def test_rho_from_the_frozen_gammas_three_numbers_per_point_is_1_plus_gamma_mu_gamma_mu(on):
+    """Once Γ is frozen (eq. (16)), ρ_i = 1 + γ μ_iᵀΓμ_i at the data points comes from
+    a_iᵀΓa_i, a_iᵀΓb_i, b_iᵀΓb_i kept for that Γ (μ_i = a_i + c_i b_i); the value is the
+    quadratic form computed here with NumPy from the learner's own μ_i, whether the flag is a
+    constant or traced (then ``jax.lax.cond`` picks the form; off: the direct one)."""
+    import jax
+
+    lr = learner(grid([[-2, 2], [-2, 2]], 5)).with_grid_cache()
+    rng = np.random.default_rng(5)
+    tc = jnp.asarray(rng.uniform(0, 2, 3))
+    A = rng.normal(size=(3, 3))
+    G = jnp.asarray(50 * np.eye(3) + 20 * A @ A.T)
+    zero = jnp.zeros(3)
+    direct = lr.grid_terms(zero, tc, G)
+    mu = np.asarray(direct.mu)
+    want = 1 + float(lr.gains.gamma) * np.einsum("ni,ij,nj->n", mu, np.asarray(G), mu)
+    if on == "static":
+        got = lr.with_frozen_gamma(G).grid_terms(zero, tc, G)
+        np.testing.assert_allclose(np.asarray(got.rho), want, rtol=1e-13)
+        np.testing.assert_array_equal(np.asarray(got.mu), mu)  # only ρ takes the other road
+        return
+    rho = jax.jit(lambda f: lr.with_frozen_gamma(G, f).grid_terms(zero, tc, G).rho)
+    np.testing.assert_allclose(np.asarray(rho(jnp.asarray(True))), want, rtol=1e-13)
+    np.testing.assert_allclose(np.asarray(rho(jnp.asarray(False))), want, rtol=1e-13)

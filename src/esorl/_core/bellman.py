@@ -89,6 +89,21 @@ class PointData(NamedTuple):
     q: Array  # Q(x)
 
 
+class FrozenGamma(NamedTuple):
+    """μ_iᵀΓμ_i at the data points for a Γ that no longer moves (the second phase of eq. (16)).
+
+    With μ_i = a_i + c_i b_i (:class:`PointData`, c_i = g0 û0 at x^i), μ_iᵀΓμ_i =
+    a_iᵀΓa_i + 2 c_i a_iᵀΓb_i + c_i² b_iᵀΓb_i: three numbers per point, computed once from the
+    frozen Γ (4 N l² flops), then ρ_i costs O(N) per right-hand side instead of 2 N l²
+    (:meth:`LearningData.with_frozen_gamma`).
+    """
+
+    on: Array | bool  # whether Γ is frozen (the numbers below hold); else ρ_i from Γ itself
+    aa: Array  # a_iᵀΓa_i, shape (N,)
+    ab: Array  # (a_iᵀΓb_i + b_iᵀΓa_i) / 2
+    bb: Array  # b_iᵀΓb_i
+
+
 #: From this basis size l on, the grid's products are traced as XLA dots even for one trajectory
 #: (see esorl._base.products), unless XLA compiles the solver's loops whole
 #: (:func:`esorl._base.runtime.loops_compiled_whole`, esorl's default), where multiply-and-sum wins.
@@ -190,6 +205,7 @@ class LearningData(eqx.Module):
     grid_cache: PointData | None
     products: Products
     weights: Array | None
+    frozen: FrozenGamma | None
 
     def __init__(
         self,
@@ -222,6 +238,7 @@ class LearningData(eqx.Module):
         self.grid_cache = None
         self.products = SUMS
         self.weights = None
+        self.frozen = None
 
     @property
     def size(self) -> int:
@@ -244,13 +261,20 @@ class LearningData(eqx.Module):
             self.cost.Q(x),
         )
 
-    def terms_at(self, d: PointData, theta_v: Array, theta_c: Array, Gamma: Array) -> PointTerms:
-        """μ, δ, ρ, Gᵀ Θ_c and û0 from a point's :class:`PointData` (eq. (7), (15)-(17), (26))."""
+    def terms_at(
+        self, d: PointData, theta_v: Array, theta_c: Array, Gamma: Array | None
+    ) -> PointTerms:
+        """μ, δ, ρ, Gᵀ Θ_c and û0 from a point's :class:`PointData` (eq. (7), (15)-(17), (26));
+        ``Gamma=None``: ρ left at 1, for a caller that has it otherwise (:meth:`grid_terms`)."""
         s = self.products.dot(d.b, theta_c)
         u0 = -0.5 / self.cost.R * d.g0 * s
         mu = d.a + (d.g0 * u0) * d.b
         delta = self.products.dot(theta_v, mu) + d.q + self.cost.R * u0 * u0
-        rho = 1.0 + self.gains.gamma * self.products.quad(mu, Gamma)
+        rho = (
+            jnp.ones_like(delta)
+            if Gamma is None
+            else 1.0 + self.gains.gamma * self.products.quad(mu, Gamma)
+        )
         g_theta = (d.g0 * d.g0 / self.cost.R) * s * d.b
         return PointTerms(mu, delta, rho, g_theta, u0)
 
@@ -273,6 +297,21 @@ class LearningData(eqx.Module):
         return eqx.tree_at(
             lambda m: m.grid_cache, self, self.grid_data(), is_leaf=lambda v: v is None
         )
+
+    def with_frozen_gamma(self, Gamma: Array, on: Array | bool = True) -> Self:
+        """This learner with μ_iᵀΓμ_i at the data points kept as three numbers per point for Γ
+        (:class:`FrozenGamma`), used by :meth:`grid_terms` where ``on`` (a traced flag: then
+        ``jax.lax.cond`` picks the form at run time) and Γ is the ``Gamma`` given here; the
+        same ρ_i up to rounding. For a solve's frozen phase of eq. (16), where Γ is constant."""
+        d = self.grid_data()
+        Ga, Gb = d.a @ Gamma, d.b @ Gamma
+        frozen = FrozenGamma(
+            on,
+            jnp.sum(Ga * d.a, axis=-1),
+            0.5 * (jnp.sum(Ga * d.b, axis=-1) + jnp.sum(Gb * d.a, axis=-1)),
+            jnp.sum(Gb * d.b, axis=-1),
+        )
+        return eqx.tree_at(lambda m: m.frozen, self, frozen, is_leaf=lambda v: v is None)
 
     def with_dots(self, on: bool = True) -> Self:
         """This learner (and its cost) with the small products traced as XLA dots (``on``) or as
@@ -316,9 +355,27 @@ class LearningData(eqx.Module):
         """:meth:`terms` at every data point x^i (batched with ``jax.vmap``)."""
         grid_dots = self.size >= GRID_DOTS_FROM_L and not loops_compiled_whole()
         lr = self.with_dots() if grid_dots else self
-        return jax.vmap(lr.terms_at, in_axes=(0, None, None, None))(
-            lr.grid_data(), theta_v, theta_c, Gamma
-        )
+        fz = self.frozen
+
+        def direct() -> PointTerms:
+            return jax.vmap(lr.terms_at, in_axes=(0, None, None, None))(
+                lr.grid_data(), theta_v, theta_c, Gamma
+            )
+
+        if fz is None or fz.on is False:
+            return direct()
+
+        def expanded() -> PointTerms:  # ρ_i from the three numbers of FrozenGamma: O(N)
+            t = jax.vmap(lr.terms_at, in_axes=(0, None, None, None))(
+                lr.grid_data(), theta_v, theta_c, None
+            )
+            c = lr.grid_data().g0 * t.u0
+            q = fz.aa + c * (2.0 * fz.ab + c * fz.bb)
+            return t._replace(rho=1.0 + self.gains.gamma * q)
+
+        if fz.on is True:
+            return expanded()
+        return jax.lax.cond(fz.on, expanded, direct)
 
     # --- update laws ---------------------------------------------------------------------------
     def gamma_law(self, t: PointTerms, Gamma: Array, gamma_active: Array | bool | None) -> Array:

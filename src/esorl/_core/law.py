@@ -47,6 +47,16 @@ class AbstractLaw(eqx.Module):
     name: ClassVar[str]
     #: How many numbers the law adds to the controller state (``ControllerState.alpha``).
     extra_size: ClassVar[int]
+    #: Whether the stored critic Θv only follows the other states (it enters no other
+    #: derivative, nor u): then the closed-loop solve leaves it out of the step-size controller's
+    #: error norm and caps the step inside the solver's stability interval for Θv's rate λ_c1
+    #: (:func:`esorl._loops.simulate.solve`).
+    theta_v_monitor_only: ClassVar[bool] = False
+    #: Whether the solve's frozen phase of eq. (16) computes ρ_i at the data points from three
+    #: numbers per point kept for the frozen Γ (O(N) per right-hand side instead of 2 N l²;
+    #: :class:`~esorl._core.bellman.FrozenGamma`): the same ρ_i up to rounding, so off for the
+    #: paper's law, whose numbers are kept bit for bit.
+    expand_frozen_rho: ClassVar[bool] = False
 
     @abc.abstractmethod
     def derivative(

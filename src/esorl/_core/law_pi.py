@@ -68,6 +68,10 @@ class PiLaw(AbstractLaw):
 
     name: ClassVar[str] = "pi"
     extra_size: ClassVar[int] = 1
+    #: Θv tracks the critic target Θv* at the rate λ_c1 for the monitors; the actor, Γ and α
+    #: read Θv* itself (:meth:`derivative`), so Θv's error sets no step.
+    theta_v_monitor_only: ClassVar[bool] = True
+    expand_frozen_rho: ClassVar[bool] = True
     rate: Array
     discount_rate: Array
 

@@ -112,6 +112,32 @@ def _flat_derivative(
     return ravel_pytree(loop.derivative(t, unravel(s), active))[0]
 
 
+def _monitor_only(learner: Any, y0: Any, solver: str) -> tuple[Array | None, Array | None]:
+    """The error-norm mask and the step cap of :func:`~esorl._loops.solvers.step_control` for a
+    law whose Θv only follows (:attr:`~esorl._core.law.AbstractLaw.theta_v_monitor_only`, the
+    law ``"pi"``): Θv out of the norm, h <= f · s / λ_c1 (s: the solver's real stability
+    interval :data:`~esorl._loops.solvers.REAL_STABILITY`, f =
+    :data:`~esorl._loops.solvers.MONITOR_STEP_FRACTION`; λ_c1 is Θv's own rate, so the solver
+    stays stable on it). ``(None, None)`` for every other law and loop.
+
+    Under law ``"pi"`` Θv tracks the critic target Θv* at λ_c1 = 100 while the actor follows
+    the same target at k = 5: Θv's local error was 79-99.7 % of the squared scaled error of
+    Tsit5's estimate at l = 147 (docs/performance.md), so it set the step of a state nothing
+    reads back.
+    """
+    law = getattr(learner, "law", None)
+    if not (getattr(law, "theta_v_monitor_only", False) and isinstance(y0, LoopState)):
+        return None, None
+    if not isinstance(y0.ctrl, ControllerState):
+        return None, None
+    ones = jax.tree_util.tree_map(lambda a: jnp.ones(jnp.shape(a), dtype=bool), y0)
+    mask = ones._replace(ctrl=ones.ctrl._replace(theta_v=jnp.zeros_like(ones.ctrl.theta_v)))
+    from esorl._loops.solvers import MONITOR_STEP_FRACTION, REAL_STABILITY
+
+    cap = MONITOR_STEP_FRACTION * REAL_STABILITY[solver] / learner.gains.lambda_c1
+    return ravel_pytree(mask)[0], cap
+
+
 def solve(
     loop: AbstractContinuousLoop,
     y0: LoopState,
@@ -145,23 +171,36 @@ def solve(
     from esorl._loops.solvers import SOLVERS, EventBisection, result_code, step_control
 
     solver = SOLVERS[opts.solver]()
-    ctrl, dt0 = step_control(opts)
     bound = opts.divergence_bound
-    gb = loop.controller.learner.gains.gamma_bound
+    learner = loop.controller.learner
+    gb = learner.gains.gamma_bound
     # The solver works on one flat vector: its per-step arithmetic (stages, error norm, step
     # update) is then a few fused operations instead of one per leaf of LoopState (a third less
     # wall time on Example 1). The norm is the same RMS over all components either way.
     flat0, unravel = ravel_pytree(y0)
+    ctrl, dt0 = step_control(opts, *_monitor_only(learner, y0, opts.solver))
     loop = loop.with_grid_cache()
     if batched:
         dotted = loop.controller.learner.with_dots()
         loop = eqx.tree_at(lambda m: m.controller.learner, loop, dotted)
 
-    def rhs(active: Array | bool | None) -> dfx.ODETerm:
+    def rhs(active: Array | bool | None, lp: AbstractContinuousLoop) -> dfx.ODETerm:
         def f(t: Any, s: Array, args: Any) -> Array:
-            return _flat_derivative(loop, t, s, active, unravel)
+            return _flat_derivative(lp, t, s, active, unravel)
 
         return dfx.ODETerm(f)
+
+    expand = bool(getattr(getattr(learner, "law", None), "expand_frozen_rho", False))
+
+    def frozen_loop(active: Array | bool, y: Array) -> AbstractContinuousLoop:
+        """The loop of a phase that starts at ``y``: for a law with ``expand_frozen_rho``,
+        its learner keeps μ_iᵀΓμ_i for Γ(start) (:meth:`~esorl.Learner.with_frozen_gamma`),
+        used while the phase is the frozen one (``active`` false: Γ stays Γ(start))."""
+        if not expand or active is True:
+            return loop
+        on = True if active is False else ~jnp.asarray(active)
+        lr = loop.controller.learner.with_frozen_gamma(unravel(y).ctrl.Gamma, on)
+        return eqx.tree_at(lambda m: m.controller.learner, loop, lr)
 
     def diverge_cond(t, y, args, **kw):
         return divergence_margin(unravel(y), bound)
@@ -191,9 +230,12 @@ def solve(
     # body closure-converted) traces the step three times. Nothing differentiates a solve in
     # reverse mode; the outputs are the same bit for bit (single runs and batches), and the
     # solve's trace is about 0.1-0.3 s shorter.
-    def run(active: Array | bool | None, t0: Any, t1: Any, y: Array, times: Array, cond: Any):
+    def run(
+        active: Array | bool | None, t0: Any, t1: Any, y: Array, times: Array, cond: Any,
+        lp: AbstractContinuousLoop = loop,
+    ) -> Any:  # fmt: skip
         return dfx.diffeqsolve(
-            rhs(active), solver, t0, t1, dt0, y, saveat=saveat(times),
+            rhs(active, lp), solver, t0, t1, dt0, y, saveat=saveat(times),
             stepsize_controller=ctrl, event=dfx.Event(cond, root_finder=root),
             max_steps=max_steps, throw=False, adjoint=dfx.ForwardMode(),
         )  # fmt: skip
@@ -233,7 +275,7 @@ def solve(
             )
             return jnp.minimum(g, margin)
 
-        sol = run(active, t_start, t_stop, y, times, cond)
+        sol = run(active, t_start, t_stop, y, times, cond, frozen_loop(active, y))
         t1, y1 = last(sol)
         s1 = unravel(y1)
         ok = finished(sol)

@@ -30,6 +30,21 @@ SOLVERS: dict[str, type[dfx.AbstractSolver]] = {
 }
 assert tuple(SOLVERS) == SOLVER_NAMES
 
+#: Where each solver's stability function first leaves the unit disc on the negative real axis,
+#: -h λ (|R(-h λ)| > 1 beyond; from diffrax's Butcher tableaus, Euler's is 2): the largest step
+#: at which a component that decays at the rate λ stays stable without its error in the norm.
+REAL_STABILITY = {
+    "tsit5": 3.5, "dopri5": 3.3, "dopri8": 5.1, "bosh3": 2.5,
+    "heun": 2.0, "midpoint": 2.0, "ralston": 2.0, "euler": 2.0,
+}  # fmt: skip
+assert tuple(REAL_STABILITY) == SOLVER_NAMES
+#: The step cap of a component left out of the error norm, as a fraction of
+#: :data:`REAL_STABILITY` / λ: Tsit5 at h λ = 0.85 · 3.5 = 3 damps the homogeneous part of
+#: dy/dt = -λ (y - y*(t)) by |R(-3)| = 0.39 a step (e^{-3} = 0.05) and reproduces its
+#: particular part exactly where y* is linear in t over the step (y = y* - ẏ*/λ is then linear
+#: too).
+MONITOR_STEP_FRACTION = 0.85
+
 
 class EventBisection(optx.Bisection):
     """Bisection that also stops once its bracket is down to two adjacent floats.
@@ -64,9 +79,23 @@ def result_code(result: Any) -> Array:
     return jnp.where(jnp.any(hits), codes[jnp.argmax(hits)], len(SOLVER_RESULTS))
 
 
-def step_control(opts: SolverOptions) -> tuple[Any, float | None]:
+def step_control(
+    opts: SolverOptions, in_norm: Array | None = None, dtmax: Array | None = None
+) -> tuple[Any, float | None]:
     """diffrax's step-size controller of ``opts`` and the first step: a constant step ``dt``, or
-    the PID controller with ``rtol``, ``atol`` (the first step chosen by diffrax)."""
+    the PID controller with ``rtol``, ``atol`` (the first step chosen by diffrax).
+
+    ``in_norm``: a boolean mask of the flat state, the components whose error the controller
+    weighs (the others count as error 0 in diffrax's RMS norm, which still divides by the whole
+    size); ``dtmax``: the largest step. Both ``None``: diffrax's controller as it is."""
     if opts.dt is not None:
         return dfx.ConstantStepSize(), opts.dt
-    return dfx.PIDController(rtol=opts.rtol, atol=opts.atol), None
+    if in_norm is None and dtmax is None:
+        return dfx.PIDController(rtol=opts.rtol, atol=opts.atol), None
+    mask = in_norm
+
+    def norm(e: Any) -> Any:
+        return optx.rms_norm(e if mask is None else jnp.where(mask, e, 0.0))
+
+    ctrl = dfx.PIDController(rtol=opts.rtol, atol=opts.atol, norm=norm, dtmax=dtmax)
+    return ctrl, None
