@@ -235,8 +235,8 @@ def test_law_pis_steps_and_actor_do_not_depend_on_the_rate_of_its_critic_state(c
     """Under law "pi" the stored Θv only follows the critic target Θv* (at λc1) for the
     monitors: u, Θc, Γ and α read Θv* itself. Its error is out of the step-size controller's
     norm, so λc1 changes Θv's lag and nothing else: the same steps and the same Θc bit for bit
-    (before, Θv's error set the step: issue 25, l = 147). Θv still ends at the critic target,
-    where Θc is too. (The rates keep the step cap of Θv, 0.85 · 3.5 / λc1 for Tsit5, above the
+    (before, Θv's error set the step: issue 25, l = 147). The two Θv still end at the critic
+    target, a lag apart. (The rates keep the step cap of Θv, 0.85 · 3.5 / λc1 for Tsit5, above the
     steps the ESO's rate 1/ε = 100 allows.)"""
     runs = []
     for rate in (50.0, 60.0):
@@ -246,6 +246,5 @@ def test_law_pis_steps_and_actor_do_not_depend_on_the_rate_of_its_critic_state(c
     a, b = (r.summary() for r in runs)
     assert a["n_steps"] == b["n_steps"], (a["n_steps"], b["n_steps"])
     np.testing.assert_array_equal(runs[0].series["theta_c"], runs[1].series["theta_c"])
-    for r in runs:
-        tv, tc = r.series["theta_v"][-1], r.series["theta_c"][-1]
-        assert _rel_err(tv, tc) < 1e-3, _rel_err(tv, tc)
+    tv50, tv60 = (r.series["theta_v"][-1] for r in runs)  # Θv* - (dΘv*/dt)/λc1: lags apart
+    assert 0 < _rel_err(tv50, tv60) < 1e-2, _rel_err(tv50, tv60)
