@@ -394,6 +394,8 @@ def large_basis(points_per_l: int = 4, t_final: float = 20.0) -> str:
     max |Θc(T) - Θ*| / max |Θ*| against SciPy's CARE (:func:`chain_theta_star`)."""
     import os
 
+    from esorl._loops.status import status_kind
+
     rows = []
     for degrees in ([2], [2, 4]):
         l = len(basis_family({"kind": "polynomial", "degrees": degrees}, 6)[0])
@@ -419,7 +421,8 @@ def large_basis(points_per_l: int = 4, t_final: float = 20.0) -> str:
         f"Law pi, order-6 chain, {t_final:g} s, N = {points_per_l} l Sobol points, theta0 = lqr; "
         "load = esorl.load_experiment, wall = the whole esorl.run (compile, solve, checks); ratio "
         "against l = 21 in the same process; Θ error = max |Θc(T) - Θ*| / max |Θ*| against "
-        "SciPy's CARE; load avg = the 1-minute load average after the run.",
+        "SciPy's CARE; status = the kinds of failure of the run's status (``esorl._loops.status."
+        "status_kind``); load avg = the 1-minute load average after the run.",
         "",
         "| l | N | load [s] | wall [s] | ratio | steps | per step [ms] | Θ error | status | "
         "load avg |",
@@ -428,7 +431,8 @@ def large_basis(points_per_l: int = 4, t_final: float = 20.0) -> str:
     for l, n_pts, load, wall, steps, err, status, load_avg in rows:
         lines.append(
             f"| {l} | {n_pts} | {load:.1f} | {wall:.1f} | {wall / base:.2f} | {steps} | "
-            f"{wall / max(steps, 1) * 1e3:.2f} | {err:.1e} | {status[:40]} | {load_avg:.1f} |"
+            f"{wall / max(steps, 1) * 1e3:.2f} | {err:.1e} | {status_kind(status)} | "
+            f"{load_avg:.1f} |"
         )
     return "\n".join(lines)
 
