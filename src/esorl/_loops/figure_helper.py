@@ -98,11 +98,14 @@ def start(n: int = 0, l: int = 0, *, only_if_idle: bool = True) -> subprocess.Po
 
 
 def core_free() -> bool:
-    """Whether a core is free for the helper: the load average of the last minute at least half
-    a core below the cores this process may use (the command's own previous runs count in it:
-    runs one after the other keep it near 1, and the helper still wins there, 2.45 s against
-    2.67 s on two cores). On a machine whose cores are all busy the helper only adds its own
-    start (about 0.6 s of CPU: Python, NumPy, matplotlib) to the work."""
+    """Whether a core is free for the helper: the load average of the last minute below the
+    cores this process may use. The command's own previous runs count in it (runs one after the
+    other keep it at 1.1-1.7 on two cores), and the helper wins there: ``esorl run
+    examples/example1.toml`` 2.28 s against 2.63 s without it (farm-bench, 8 pairs, load 1.1-1.5;
+    the earlier rule, half a core below the cores, left it off in such runs). With one core kept
+    busy by another process the two are even (2.78 against 2.88 s, pair ratio 1.03); on a machine
+    whose cores are all busy (load 5.5 on two) the helper only adds its own start (about 0.6 s of
+    CPU: Python, NumPy, matplotlib) to the work (11.3 against 9.4 s)."""
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
@@ -111,7 +114,7 @@ def core_free() -> bool:
         load = os.getloadavg()[0]
     except OSError:  # no load average: assume a free core where there are two
         return cores > 1
-    return load + 0.5 <= cores
+    return load < cores
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
