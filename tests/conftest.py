@@ -41,6 +41,41 @@ def _ray_session_token() -> None:
 _ray_session_token()
 
 
+def _memory_maps() -> tuple[int, int] | None:
+    """(memory mappings of this process, the kernel's limit ``vm.max_map_count``); ``None``
+    where /proc does not tell (not Linux)."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            used = sum(1 for _ in f)
+        with open("/proc/sys/vm/max_map_count") as f:
+            limit = int(f.read())
+    except (OSError, ValueError):
+        return None
+    return used, limit
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """After a test module, drop JAX's compiled programs once the process holds more than half
+    the memory mappings the kernel allows.
+
+    Every XLA CPU executable is three or so mappings of its own (code, constants, data), and
+    JAX's caches keep each one alive for the life of the process: the whole suite in one process
+    compiles thousands of programs (18 000 mappings at a quarter of it, 22 December), and at the
+    default limit of 65 530 an mmap inside XLA fails and the process dies of SIGSEGV (it did at
+    test 831 of 833). ``jax.clear_caches()`` releases them (a 4-run Example 1 script: 1967 ->
+    612 mappings above its start); a later test compiles again what it needs."""
+    yield
+    maps = _memory_maps()
+    if maps is not None and maps[0] > maps[1] // 2:
+        import gc
+
+        import jax
+
+        jax.clear_caches()
+        gc.collect()
+
+
 @pytest.fixture
 def export_cache_dir(tmp_path, monkeypatch):
     """An export cache (esorl._base.export_cache) in a temporary directory, off again after."""
