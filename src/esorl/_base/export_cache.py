@@ -111,8 +111,11 @@ from esorl._base import outputs, signing
 FORMAT = b"ESORL-EXPORT-3\n"  # 2: entries carry an HMAC (esorl._base.signing); 3: the executable
 #: The entries kept in the cache directory (bytes); beyond it the least recently written go.
 MAX_BYTES = 256 * 2**20
-#: Packages whose versions are part of the key.
-_PACKAGES = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax", "numpy", "sympy")
+#: The libraries whose versions are in every key (SciPy: JAX's CPU LAPACK kernels are SciPy's, and
+#: the cached values of :func:`cached_array` and :func:`cached_json` are computed by it).
+_PACKAGES = (
+    "jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax", "numpy", "scipy", "sympy",
+)  # fmt: skip
 
 _state: dict[str, Any] = {"dir": None, "warned": False}
 _lock = threading.Lock()

@@ -28,7 +28,6 @@ segment by :mod:`esorl._loops.segmented`:
 
 from __future__ import annotations
 
-import importlib.metadata
 import itertools
 import warnings
 from dataclasses import dataclass
@@ -92,14 +91,12 @@ def sobol(box: ArrayLike, points: int, seed: int = 0) -> np.ndarray:
 
     The points of [0, 1]ⁿ are SciPy's (``scipy.stats.qmc.Sobol``), kept in the export cache
     where it is on (:func:`esorl._base.export_cache.cached_array`, keyed by n, N, the seed and
-    the versions of SciPy and NumPy): a warm ``esorl check`` does not import ``scipy.stats``
-    (0.5-1 s) for its validation points.
+    the library versions every key of that cache holds, SciPy's and NumPy's among them): a warm
+    ``esorl check`` does not import ``scipy.stats`` (0.5-1 s) for its validation points.
     """
     b, N, s = check_box(box), _count(points), _seed(seed)
     n = b.shape[0]
-    unit = export_cache.cached_array(
-        "sobol", f"d={n};N={N};seed={s};scipy={_version('scipy')}", lambda: _sobol_unit(n, N, s)
-    )
+    unit = export_cache.cached_array("sobol", f"d={n};N={N};seed={s}", lambda: _sobol_unit(n, N, s))
     return _scale(unit, b)
 
 
@@ -110,13 +107,6 @@ def _sobol_unit(n: int, N: int, seed: int) -> np.ndarray:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # "balance properties ... powers of 2"
         return gen.random(N)
-
-
-def _version(package: str) -> str:
-    try:
-        return importlib.metadata.version(package)
-    except importlib.metadata.PackageNotFoundError:
-        return "?"
 
 
 def halton(box: ArrayLike, points: int, seed: int = 0) -> np.ndarray:

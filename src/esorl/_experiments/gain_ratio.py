@@ -10,7 +10,6 @@ with one is no longer evaluated at t = 0 only.
 from __future__ import annotations
 
 import itertools
-from importlib.metadata import version
 from types import SimpleNamespace
 from typing import Any
 
@@ -89,8 +88,9 @@ def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
     The result is kept in the export cache where it is on
     (:func:`esorl._base.export_cache.cached_json`): it depends only on the plant, the nominal
     model, X, ``z_bound`` and ``t_final`` (the computation sees nothing else of ``exp``), the
-    SciPy version and what the compiled programs depend on, so that a warm ``esorl check`` does
-    not import ``scipy.optimize`` (0.4-0.7 s) nor redo the optimisations.
+    library versions of every key (SciPy's included) and what the compiled programs depend on,
+    so that a warm ``esorl check`` does not import ``scipy.optimize`` (0.4-0.7 s) nor redo the
+    optimisations.
 
     Returns
     -------
@@ -107,7 +107,7 @@ def control_gain_ratio(exp: Experiment) -> tuple[float, dict[str, Any]]:
     kg, info = cached_json(
         "control_gain_ratio",
         (exp.plant, nom, box, z_bound, t_final),
-        f"scipy={version('scipy')}",
+        "",
         lambda: list(_gain_ratio(inputs)),
     )
     return kg, info

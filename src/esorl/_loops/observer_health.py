@@ -210,14 +210,16 @@ class Ringing(NamedTuple):
 def window_rates(t: np.ndarray, xe: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
     """The mean rate of x̂_{n+1} (:func:`~esorl._loops.verdicts.swing_rate`) over the window
     (t_i - ``width``, t_i] ending at each saved time, and the window's start (cumulative sums:
-    one pass)."""
+    one pass). ``xe``: one series (T,) or one per member (B, T), on the times ``t`` (T,)."""
     with np.errstate(invalid="ignore"):
-        steps = np.abs(np.diff(xe))
-    cum = np.concatenate([[0.0], np.cumsum(np.where(np.isfinite(steps), steps, np.inf))])
+        steps = np.abs(np.diff(xe, axis=-1))
+    steps = np.where(np.isfinite(steps), steps, np.inf)
+    zero = np.zeros(steps.shape[:-1] + (1,))
+    cum = np.concatenate([zero, np.cumsum(steps, axis=-1)], axis=-1)
     j = np.searchsorted(t, t - width, side="left")
     span = t - t[j]
     with np.errstate(invalid="ignore", divide="ignore"):
-        rate = np.where(span > 0, (cum - cum[j]) / np.where(span > 0, span, 1.0), 0.0)
+        rate = np.where(span > 0, (cum - cum[..., j]) / np.where(span > 0, span, 1.0), 0.0)
     return rate, t[j]
 
 
@@ -280,16 +282,10 @@ def observer_quiet(t: Any, nu: Any, xhat_ext: Any, limits: list[ObserverLimits])
         big = xhat_ext_exceeds(xhat_ext, M_ext[:, None]) & (t[None, :] > t[0] + tpe[:, None])
     quiet = ~np.any((bad | big) & np.isfinite(bound)[:, None], axis=1)
     if t.size >= 3 and np.isfinite(rb).any():  # ringing: no window of x̂_{n+1} too fast
-        w = 0.25 * TAIL * (t[-1] - t[0])
-        j = np.searchsorted(t, t - w, side="left")
-        span = t - t[j]
+        rate, start = window_rates(t, xe, 0.25 * TAIL * (t[-1] - t[0]))
         with np.errstate(invalid="ignore"):
-            steps = np.abs(np.diff(xe, axis=1))
-        cum = np.concatenate([np.zeros((xe.shape[0], 1)), np.cumsum(steps, axis=1)], axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            rate = np.where(span > 0, (cum - cum[:, j]) / np.where(span > 0, span, 1.0), 0.0)
-            fast = rate_exceeds(rate, rb[:, None]) & (t[j][None, :] > t[0] + tpr[:, None])
-        quiet &= ~np.any(fast & (span > 0)[None, :] & np.isfinite(rb)[:, None], axis=1)
+            fast = rate_exceeds(rate, rb[:, None]) & (start[None, :] > t[0] + tpr[:, None])
+        quiet &= ~np.any(fast & (t > start)[None, :] & np.isfinite(rb)[:, None], axis=1)
     return quiet
 
 
