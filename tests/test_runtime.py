@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import esorl
@@ -355,3 +356,33 @@ def test_import_esorl_puts_openblas_on_one_thread_in_a_fresh_process():
     code = "import os, esorl; print(os.environ.get('OPENBLAS_NUM_THREADS'))"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert out.stdout.strip() == "1", out.stderr
+
+
+@pytest.mark.parametrize(
+    "value",
+    [1.5, 2, True, complex(1, 2), np.float64(1.5), np.ones(3), [1.0, 2.0], [[1, 2], [3, 4]],
+     np.zeros((0,)), np.array(3.0), np.arange(6, dtype=np.int32).reshape(2, 3)],
+)  # fmt: skip
+def test_device_array_is_jnp_asarray_in_values_dtype_and_weak_type(value):
+    got, want = _runtime.device_array(value), jnp.asarray(value)
+    assert (got.shape, got.dtype, got.weak_type) == (want.shape, want.dtype, want.weak_type)
+    assert np.array_equal(np.asarray(got), np.asarray(want))
+    if not np.iscomplexobj(value):
+        assert _runtime.device_array(value, float).dtype == jnp.asarray(value, dtype=float).dtype
+
+
+def test_device_array_compiles_no_program_where_jnp_asarray_does(caplog):
+    """A warm ``esorl run`` built its objects with 14 small programs compiled by ``jnp.asarray``
+    and ``jnp.zeros``; the copy to the device compiles none (a shape no other test uses)."""
+    import jax
+
+    host = np.full((13, 11, 1), 0.25)
+    with jax.log_compiles(True), caplog.at_level("WARNING"):
+        caplog.clear()
+        assert float(_runtime.device_array(host).sum()) == pytest.approx(35.75)
+        copied = [r for r in caplog.records if "Compiling jit(stage)" in r.getMessage()]
+        jnp.asarray(host)
+        staged = [r for r in caplog.records if "Compiling jit(stage)" in r.getMessage()]
+    assert not copied and staged  # jnp.asarray compiled lax.stage for this shape: the test bites
+    inside = jax.jit(lambda x: _runtime.device_array(x) * 2.0)(host)  # a tracer: jnp.asarray
+    assert np.array_equal(np.asarray(inside), host * 2.0)

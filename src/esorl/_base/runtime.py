@@ -298,3 +298,24 @@ def compile_while(lowered: Any, work: Callable[[], object]) -> Any:
         compiling = pool.submit(lowered.compile)
         work()
         return compiling.result()
+
+
+def device_array(x: Any, dtype: Any = None) -> Any:
+    """``x`` (a NumPy array, a nested list or a Python number) as a JAX array by a copy to the
+    device (``jax.device_put``), with ``jnp.asarray``'s values, dtype and weak type.
+
+    Outside a trace ``jnp.asarray`` and ``jnp.zeros`` compile and run a small XLA program for
+    each shape and dtype (``lax.stage``, ``broadcast_in_dim``: 5-10 ms each even with the compile
+    cache warm; a warm ``esorl run`` of Example 1 made 14 of them while it built its objects); a
+    copy compiles nothing. A tracer (inside ``jit``/``vmap``) goes to ``jnp.asarray``."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    if isinstance(x, jax.core.Tracer):
+        return jnp.asarray(x, dtype=dtype)
+    if dtype is None and isinstance(x, (int, float, complex)) and not isinstance(x, bool):
+        return jax.device_put(x)  # a Python number: weakly typed, as jnp.asarray gives it
+    if isinstance(x, jax.Array):
+        return x if dtype is None else x.astype(dtype)
+    return jax.device_put(np.asarray(x, dtype=dtype))

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike
 
 from esorl._base import validate as V
 from esorl._base.options import check_count
+from esorl._base.runtime import device_array
 
 
 class Basis(eqx.Module):
@@ -43,7 +44,7 @@ class Basis(eqx.Module):
         self.phi = V.callable_("Basis.phi", phi)
         self.n = int(V.scalar("Basis.n", n, low=1, low_open=False, integer=True))
         try:
-            shape = jax.eval_shape(phi, jnp.zeros(self.n)).shape
+            shape = jax.eval_shape(phi, device_array(np.zeros(self.n))).shape
         except Exception as err:
             raise V.fail(
                 "Basis.phi", phi, f"a JAX function of x (length {self.n}): {err}"

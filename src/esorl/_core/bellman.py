@@ -21,7 +21,7 @@ from esorl._base import validate as V
 from esorl._base.export_cache import cached_jit
 from esorl._base.options import GAIN_KEYS, check
 from esorl._base.products import DOTS, SUMS, Products, is_products
-from esorl._base.runtime import loops_compiled_whole
+from esorl._base.runtime import device_array, loops_compiled_whole
 from esorl._core.basis import Basis
 from esorl._core.plant import Cost, NominalModel
 
@@ -63,7 +63,7 @@ class LearningGains(eqx.Module):
     ):
         given = (lambda_v1, lambda_v2, lambda_c1, lambda_c2, gamma, beta, gamma_bound)
         for key, value in zip(GAIN_KEYS, given, strict=True):  # the rules of esorl._base.options
-            setattr(self, key, jnp.asarray(check(f"learning.{key}", value)))
+            setattr(self, key, device_array(check(f"learning.{key}", value)))
 
 
 class PointTerms(NamedTuple):
@@ -233,7 +233,7 @@ class LearningData(eqx.Module):
         self.nominal = nominal
         self.cost = cost
         self.basis = basis
-        self.points = jnp.asarray(pts)
+        self.points = device_array(pts)
         self.gains = gains
         self.grid_cache = None
         self.products = SUMS

@@ -17,6 +17,7 @@ from jax import Array
 
 from esorl._base import validate as V
 from esorl._base.options import check_gamma0
+from esorl._base.runtime import device_array
 from esorl._core.basis import Basis
 from esorl._core.learning import DEFAULT_LAW, AbstractLaw, Learner, LearningGains
 from esorl._core.observer import ESO, eso_output
@@ -117,7 +118,7 @@ class ControlLaw(eqx.Module):
         else:
             G = V.positive_definite("Gamma0", V.matrix("Gamma0", Gamma, (l, l)))
         check_gamma0(np.linalg.eigvalsh(G)[-1], self.learner.gains.gamma_bound)
-        s = ControllerState(jnp.asarray(xh), jnp.asarray(tv), jnp.asarray(tc), jnp.asarray(G))
+        s = ControllerState(device_array(xh), device_array(tv), device_array(tc), device_array(G))
         lr = self.learner
         if lr.law.extra_size == 0:
             if alpha is not None:
@@ -126,7 +127,7 @@ class ControlLaw(eqx.Module):
         if alpha is None:
             a = lr.law.initial_extra(lr, eso_output(self.eso, s.xhat)[:-1], s.theta_c, s.Gamma)
         else:
-            a = jnp.asarray(V.scalar("alpha", alpha, low=0.0, low_open=False))
+            a = device_array(V.scalar("alpha", alpha, low=0.0, low_open=False))
         return s._replace(alpha=jnp.reshape(a, (lr.law.extra_size,)))
 
     def xbar(self, state: ControllerState) -> Array:

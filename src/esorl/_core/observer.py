@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike
 from esorl._base import validate as V
 from esorl._base.export_cache import cached_jit
 from esorl._base.options import RULES, check, default_sat_eps
+from esorl._base.runtime import device_array
 from esorl._core.saturation import saturate
 
 
@@ -114,10 +115,10 @@ class ESO(eqx.Module):
             else V.vector("ESO.M", M, m, allow_inf=True, what="one bound per x̂_1..x̂_{n+1}")
         )
         RULES["observer.M"].check_rows("ESO.M", Mv)
-        self.L = jnp.asarray(Lv)
-        self.eps = jnp.asarray(e)
-        self.M = jnp.asarray(Mv)
-        self.sat_eps = jnp.asarray(
+        self.L = device_array(Lv)
+        self.eps = device_array(e)
+        self.M = device_array(Mv)
+        self.sat_eps = device_array(
             default_sat_eps(e)
             if sat_eps is None
             else check("observer.sat_eps", sat_eps, "ESO.sat_eps")

@@ -19,6 +19,7 @@ from jax import Array
 from esorl._base import validate as V
 from esorl._base.options import check
 from esorl._base.products import SUMS, Products
+from esorl._base.runtime import device_array
 from esorl._core.saturation import saturate
 
 PlantFn = Callable[[Array, Array, Array, Array], Array]
@@ -169,21 +170,21 @@ class NominalModel(eqx.Module):
         self.n = int(V.scalar("NominalModel.n", n, low=1, low_open=False, integer=True))
         self.f0_raw = V.callable_("NominalModel.f0", f0)
         self.g0_raw = V.callable_("NominalModel.g0", g0)
-        self.Mf = jnp.asarray(np.inf if Mf is None else check("nominal.Mf", Mf, "NominalModel.Mf"))
-        self.Mg = jnp.asarray(np.inf if Mg is None else check("nominal.Mg", Mg, "NominalModel.Mg"))
+        self.Mf = device_array(np.inf if Mf is None else check("nominal.Mf", Mf, "NominalModel.Mf"))
+        self.Mg = device_array(np.inf if Mg is None else check("nominal.Mg", Mg, "NominalModel.Mg"))
         self.sat_eps = (
             None
             if sat_eps is None
-            else jnp.asarray(check("nominal.sat_eps", sat_eps, "NominalModel.sat_eps"))
+            else device_array(check("nominal.sat_eps", sat_eps, "NominalModel.sat_eps"))
         )
-        x = jnp.zeros(self.n)
+        x = device_array(np.zeros(self.n))
         _shape("NominalModel.f0", lambda: self.f0_raw(x), ())
         _shape("NominalModel.g0", lambda: self.g0_raw(x), ())
 
     def with_sat_eps(self, sat_eps: Any) -> NominalModel:
         """This model with the smoothing width ``sat_eps`` (what :class:`~esorl.ControlLaw` does
         to a model built without one: it takes the ESO's)."""
-        width = jnp.asarray(check("nominal.sat_eps", sat_eps, "NominalModel.sat_eps"))
+        width = device_array(check("nominal.sat_eps", sat_eps, "NominalModel.sat_eps"))
         return eqx.tree_at(lambda m: m.sat_eps, self, width, is_leaf=lambda v: v is None)
 
     def _width(self) -> Array:
@@ -234,14 +235,14 @@ class Cost(eqx.Module):
 
     def __init__(self, Q: Any, R: float, n: int | None = None):
         self.products = SUMS
-        self.R = jnp.asarray(check("cost.R", R, "Cost.R"))
+        self.R = device_array(check("cost.R", R, "Cost.R"))
         if callable(Q):
             self.Q_fn = Q
             self.Q_matrix = None
         else:
             size = n if n is not None else int(np.shape(Q)[0]) if np.ndim(Q) == 2 else -1
             qm = V.positive_definite("Cost.Q", V.matrix("Cost.Q", Q, (size, size)))
-            self.Q_matrix = jnp.asarray(qm)
+            self.Q_matrix = device_array(qm)
             self.Q_fn = None
 
     def Q(self, x: Array) -> Array:

@@ -30,6 +30,7 @@ from jax import Array
 from esorl._base.errors import ConfigError
 from esorl._base.export_cache import cached_jit
 from esorl._base.options import RULES
+from esorl._base.runtime import device_array
 from esorl._config.experiment import Experiment
 from esorl._core.basis import Basis
 from esorl._core.bellman import LearningData
@@ -103,7 +104,7 @@ def hjb_residual_rel(lr: LearningData, theta: Any, pts: np.ndarray) -> float | N
     th = np.asarray(theta, dtype=float)
     if not np.isfinite(th).all():
         return None
-    rms_d, rms_q = (float(v) for v in _residuals(lr, jnp.asarray(th), jnp.asarray(pts)))
+    rms_d, rms_q = (float(v) for v in _residuals(lr, device_array(th), device_array(pts)))
     return _ratio(rms_d, rms_q)
 
 

@@ -21,6 +21,7 @@ from jax import Array
 from esorl._base import outputs
 from esorl._base.export_cache import cached_jit
 from esorl._base.options import SolverOptions
+from esorl._base.runtime import device_array
 from esorl._core.basis import points_box
 from esorl._loops.interface import AbstractLoop
 from esorl._loops.status import (
@@ -90,7 +91,7 @@ def loop_series(
     The saved states (``ys``: finite everywhere, see :func:`zero_after_stop`) and the loop's
     monitors (:func:`monitor_series`).
     """
-    tsj = jnp.asarray(ts)  # without us: the very call compile_monitors compiled ahead
+    tsj = device_array(ts)  # without us: the very call compile_monitors compiled ahead
     if us is None:
         mon = monitor_series(loop, tsj, ys)
     else:
@@ -123,7 +124,7 @@ def compile_monitors(loop: AbstractLoop, ts: np.ndarray, y0: LoopState) -> None:
     """
     like = jax.tree_util.tree_map(lambda a: np.zeros((len(ts),) + np.shape(a), a.dtype), y0)
     ys = zero_after_stop(like, np.ones(len(ts), dtype=bool))
-    monitor_series.lower(loop, jnp.asarray(ts), ys).compile()  # type: ignore[attr-defined]
+    monitor_series.lower(loop, device_array(ts), ys).compile()  # type: ignore[attr-defined]
 
 
 def strict_json(value: Any) -> Any:

@@ -24,7 +24,7 @@ from jax.flatten_util import ravel_pytree
 from esorl._base import validate as V
 from esorl._base.export_cache import cached_jit
 from esorl._base.options import SolverOptions
-from esorl._base.runtime import compile_while
+from esorl._base.runtime import compile_while, device_array
 from esorl._core.controller import ControlLaw, ControllerState
 from esorl._core.learning import gamma_norm
 from esorl._core.plant import Plant
@@ -334,7 +334,8 @@ def initial_loop_state(
     z = np.zeros(0) if plant.p == 0 and z0 is None else V.vector("z0", z0, plant.p)
     if plant.n != controller.n:
         raise V.fail("Plant.n", plant.n, f"the controller's n = {controller.n}")
-    return LoopState(jnp.asarray(x), jnp.asarray(z), cstate, jnp.zeros(2))  # [J, J_u0]
+    cost = device_array(np.zeros(2))  # [J, J_u0]
+    return LoopState(device_array(x), device_array(z), cstate, cost)
 
 
 def simulate(
@@ -379,7 +380,7 @@ def simulate(
     ts = save_times(T, opts.save_dt)
     loop = ClosedLoop(plant, controller)
     t0 = time.perf_counter()
-    args = (loop, y0, jnp.asarray(ts), jnp.asarray(T), opts, step_budget(opts, T))
+    args = (loop, y0, device_array(ts), device_array(T), opts, step_budget(opts, T))
     lowered = _solve_cached.lower(*args)
 
     def ahead() -> None:  # while XLA compiles the solve: the monitors and the final checks

@@ -73,6 +73,7 @@ from jax import Array
 
 from esorl._base.export_cache import cached_jit
 from esorl._base.options import SolverOptions
+from esorl._base.runtime import device_array
 from esorl._core.learning import Learner
 from esorl._loops.interface import AbstractLoop
 from esorl._loops.observer_health import observer_health, observer_limits
@@ -515,13 +516,13 @@ def compile_checks(
     ahead of their call (into JAX's cache), and with ``loop`` and the save times ``ts`` that of
     :func:`trajectory_checks`: :func:`esorl.simulate` does it while XLA compiles the solve on
     another thread."""
-    w = jnp.zeros(learner.size)
+    w = device_array(np.zeros(learner.size))
     _policy_terms.lower(learner, w, w).compile()  # type: ignore[attr-defined]
     _mu_eigenvalues.lower(learner, w).compile()  # type: ignore[attr-defined]
     if loop is not None and ts is not None:
         k = len(ts)
-        x, z = jnp.zeros((k, loop.plant.n)), jnp.zeros((k, loop.plant.p))
-        _model_terms.lower(loop, jnp.asarray(ts, dtype=float), x, z).compile()  # type: ignore[attr-defined]
+        x, z = device_array(np.zeros((k, loop.plant.n))), device_array(np.zeros((k, loop.plant.p)))
+        _model_terms.lower(loop, device_array(ts, float), x, z).compile()  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
@@ -550,7 +551,7 @@ def policy_checks(learner: Learner, theta_v: Any, theta_c: Any) -> PolicyChecks:
     tc = np.asarray(theta_c, dtype=float)
     if not (np.isfinite(tv).all() and np.isfinite(tc).all()):
         return PolicyChecks(None, None, None, None)
-    terms = _policy_terms(learner, jnp.asarray(tv), jnp.asarray(tc))
+    terms = _policy_terms(learner, device_array(tv), device_array(tc))
     return policy_from_terms(np.asarray(learner.points), *(np.asarray(a) for a in terms))
 
 
