@@ -7,6 +7,11 @@ observer's start in its own panel), and the check report on what an 80-column te
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -187,3 +192,70 @@ def test_the_check_report_fits_an_80_column_terminal():
     wide = Console(width=160, record=True, color_system=None)
     wide.print(check_report("ex: checks", report, wide.width))
     assert "requirement" in wide.export_text().splitlines()[2]
+
+
+def test_the_helper_splits_the_figures_in_two_halves_of_about_equal_cost():
+    from esorl._loops.drawing import new_figure
+
+    def fig(n_axes):
+        f = new_figure(2.0, 1.0)
+        for i in range(n_axes):
+            f.add_subplot(n_axes, 1, i + 1)
+        return f
+
+    figs = {
+        "states": fig(6),
+        "control": fig(1),
+        "weights": fig(3),
+        "a4": fig(1),
+        "learning": fig(2),
+    }
+    first, second = figure_helper.halves(figs)
+    assert sorted(first + second) == sorted(figs) and not set(first) & set(second)
+    assert (first, second) == (["states", "control"], ["weights", "learning", "a4"])  # 11 vs 12
+    assert figure_helper.halves({"a4": fig(1)}) == (["a4"], [])
+
+
+#: The helper's side of :func:`figure_helper.save_on_two` in a process without JAX (as the
+#: helper runs: a fork is safe there), its ``save_figures`` logging which process saved what;
+#: argv: the esorl package folder, the output folder, "fail" to make the forked copy fail.
+_TWO = """
+import json, os, sys, types
+pkg = types.ModuleType("esorl"); pkg.__path__ = [sys.argv[1]]; sys.modules["esorl"] = pkg
+from esorl._loops import drawing, figure_helper
+real, parent, log = drawing.save_figures, os.getpid(), sys.argv[2] + "/log"
+def logged(figs, directory):
+    with open(log, "a") as f:
+        f.write(json.dumps([os.getpid() == parent, sorted(figs)]) + "\\n")
+    if sys.argv[3] == "fail" and os.getpid() != parent:
+        raise OSError("no space left in the copy")
+    real(figs, directory)
+drawing.save_figures = logged
+figs = {}
+for name, k in (("states", 6), ("control", 1), ("weights", 3), ("a4", 1), ("learning", 2)):
+    figs[name] = drawing.new_figure(2.0, 1.0)
+    for i in range(k):
+        figs[name].add_subplot(k, 1, i + 1).plot([0, 1], [i, -i])
+figure_helper.save_on_two(figs, sys.argv[2])
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the helper forks on Linux")
+@pytest.mark.parametrize("copy", ["works", "fail"])
+def test_the_helper_saves_half_the_figures_in_a_forked_copy_and_redoes_a_failed_half(
+    tmp_path, copy
+):
+    package = Path(figure_helper.__file__).resolve().parents[1]
+    run = subprocess.run([sys.executable, "-P", "-c", _TWO, str(package), str(tmp_path), copy],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    saves = [json.loads(line) for line in (tmp_path / "log").read_text().splitlines()]
+    if len(os.sched_getaffinity(0)) < 2:  # one core: no copy, all saved here
+        assert saves == [[True, ["a4", "control", "learning", "states", "weights"]]]
+    else:
+        second = ["a4", "learning", "weights"]
+        assert [False, second] in saves and [True, ["control", "states"]] in saves
+        assert ([True, second] in saves) == (copy == "fail")  # the parent redid the failed half
+    for name in ("states", "control", "weights", "a4", "learning"):
+        assert (tmp_path / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(tmp_path.glob(".*.tmp"))  # no half-written file of the failed copy

@@ -64,6 +64,7 @@ def spawn(*, only_if_idle: bool = True) -> subprocess.Popen[bytes] | None:
         proc = subprocess.Popen(
             [sys.executable, "-P", "-c", BOOT, here],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},  # one thread: it forks (save_on_two)
         )  # fmt: skip
     except OSError:
         return None
@@ -223,8 +224,49 @@ def serve() -> None:
             frame = ready.get(name)
             fits = frame is not None and plots.fits(frame, name, r)
             figs[name] = plots.FIGURES[name](r, frame=frame if fits else None)
-        drawing.save_figures(figs, head["directory"])
+        save_on_two(figs, head["directory"])
     except Exception as err:  # the parent draws them itself and raises what it meets
         print(json.dumps({"error": f"{type(err).__name__}: {err}"}), flush=True)
         os._exit(1)
     print(json.dumps({"written": list(figs)}), flush=True)
+    os._exit(0)  # the files are closed: no interpreter shutdown (matplotlib's ~0.1 s) to wait for
+
+
+def halves(figs: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """The figures' names in two groups of about equal drawing cost, the larger first: a
+    figure's cost taken as 2 + its number of axes (Example 1's five PNGs: 90, 36, 55, 32 and
+    50 ms for 6, 1, 3, 1 and 2 axes), given out largest first to the cheaper group."""
+    cost = {name: 2 + len(fig.axes) for name, fig in figs.items()}
+    groups: tuple[list[str], list[str]] = ([], [])
+    sums = [0, 0]
+    for name in sorted(cost, key=lambda k: -cost[k]):
+        i = 0 if sums[0] <= sums[1] else 1
+        groups[i].append(name)
+        sums[i] += cost[name]
+    return groups
+
+
+def save_on_two(figs: dict[str, Any], directory: str | Path) -> None:
+    """Save ``figs`` (:func:`esorl._loops.drawing.save_figures`), half of them in a forked copy
+    of this process on the other core, which the waiting parent leaves idle (the PNGs' drawing
+    is most of the figures' cost: Example 1's 0.31 s on one core, 0.16 s on two). The helper is
+    single-threaded, so a fork is safe; used on Linux with two or more cores, else all are
+    saved here. Should the copy fail, its figures are saved here (and raise what they meet)."""
+    from esorl._loops import drawing
+
+    first, second = halves(figs)
+    if not second or not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2:
+        drawing.save_figures(figs, directory)
+        return
+    pid = os.fork()
+    if pid == 0:  # the copy: its half, then out without the parent's exit handlers
+        code = 1
+        try:
+            drawing.save_figures({k: figs[k] for k in second}, directory)
+            code = 0
+        finally:
+            os._exit(code)
+    drawing.save_figures({k: figs[k] for k in first}, directory)
+    _, status = os.waitpid(pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0:
+        drawing.save_figures({k: figs[k] for k in second}, directory)
