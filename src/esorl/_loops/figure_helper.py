@@ -8,7 +8,8 @@ placeholder package object points at this tree, so only the figure modules, NumP
 are imported). When the run's series are ready, :func:`begin` sends them (one JSON line and an
 NPZ) and the helper draws and saves the PNG files with the same code as
 :func:`esorl._loops.plots.run_figures`, each file all-or-nothing, while the parent writes its
-other files. The parent never imports matplotlib: its import (0.3-0.5 s of Python holding the
+other files; half of them in a forked copy of the helper on the core the waiting parent leaves
+idle (:func:`save_on_two`), and the helper leaves at once when its answer is out. The parent never imports matplotlib: its import (0.3-0.5 s of Python holding the
 GIL) no longer competes with the run's tracing. The helper is started only where a core is free
 (:func:`core_free`; ``ESORL_FIGURE_HELPER=0`` or ``1`` decides instead): where every core is
 busy it would only add its start to the work. Should
