@@ -229,6 +229,9 @@ def logged(figs, directory):
         f.write(json.dumps([os.getpid() == parent, sorted(figs)]) + "\\n")
     if sys.argv[3] == "fail" and os.getpid() != parent:
         raise OSError("no space left in the copy")
+    if sys.argv[3] == "hang" and os.getpid() != parent:
+        open(sys.argv[2] + "/copy.pid", "w").write(str(os.getpid()))
+        import time; time.sleep(60)
     real(figs, directory)
 drawing.save_figures = logged
 figs = {}
@@ -259,3 +262,37 @@ def test_the_helper_saves_half_the_figures_in_a_forked_copy_and_redoes_a_failed_
     for name in ("states", "control", "weights", "a4", "learning"):
         assert (tmp_path / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(tmp_path.glob(".*.tmp"))  # no half-written file of the failed copy
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the helper forks on Linux")
+def test_the_forked_copy_dies_with_the_helper(tmp_path):
+    """The run kills a helper that does not answer (or at its own exit): the copy then stops
+    too, and writes nothing more into the run's folder."""
+    import time
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: the helper saves every figure itself")
+    package = Path(figure_helper.__file__).resolve().parents[1]
+    helper = subprocess.Popen(
+        [sys.executable, "-P", "-c", _TWO, str(package), str(tmp_path), "hang"]
+    )
+    pid_file = tmp_path / "copy.pid"
+    for _ in range(600):
+        if pid_file.exists() and pid_file.read_text():
+            break
+        time.sleep(0.05)
+    copy = int(pid_file.read_text())
+    helper.kill()
+    helper.wait()
+    for _ in range(100):
+        if not Path(f"/proc/{copy}").exists() or "Z" in _state(copy):
+            break
+        time.sleep(0.05)
+    assert not Path(f"/proc/{copy}").exists() or "Z" in _state(copy)
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "gone"

@@ -9,12 +9,12 @@ are imported). When the run's series are ready, :func:`begin` sends them (one JS
 NPZ) and the helper draws and saves the PNG files with the same code as
 :func:`esorl._loops.plots.run_figures`, each file all-or-nothing, while the parent writes its
 other files; half of them in a forked copy of the helper on the core the waiting parent leaves
-idle (:func:`save_on_two`), and the helper leaves at once when its answer is out. The parent never imports matplotlib: its import (0.3-0.5 s of Python holding the
-GIL) no longer competes with the run's tracing. The helper is started only where a core is free
-(:func:`core_free`; ``ESORL_FIGURE_HELPER=0`` or ``1`` decides instead): where every core is
-busy it would only add its start to the work. Should
-the helper fail (not started, killed, an error, no answer within :data:`TIMEOUT_S`), the parent
-draws the figures itself: the files are the same either way.
+idle (:func:`save_on_two`), and the helper leaves at once when its answer is out. The parent
+never imports matplotlib: its import (0.3-0.5 s of Python holding the GIL) no longer competes
+with the run's tracing. The helper is started only where a core is free (:func:`core_free`;
+``ESORL_FIGURE_HELPER=0`` or ``1`` decides instead): where every core is busy it would only add
+its start to the work. Should the helper fail (not started, killed, an error, no answer within
+:data:`TIMEOUT_S`), the parent draws the figures itself: the files are the same either way.
 """
 
 from __future__ import annotations
@@ -259,10 +259,12 @@ def save_on_two(figs: dict[str, Any], directory: str | Path) -> None:
     if not second or not sys.platform.startswith("linux") or len(os.sched_getaffinity(0)) < 2:
         drawing.save_figures(figs, directory)
         return
+    helper = os.getpid()
     pid = os.fork()
     if pid == 0:  # the copy: its half, then out without the parent's exit handlers
         code = 1
         try:
+            _die_with(helper)
             drawing.save_figures({k: figs[k] for k in second}, directory)
             code = 0
         finally:
@@ -271,3 +273,14 @@ def save_on_two(figs: dict[str, Any], directory: str | Path) -> None:
     _, status = os.waitpid(pid, 0)
     if os.waitstatus_to_exitcode(status) != 0:
         drawing.save_figures({k: figs[k] for k in second}, directory)
+
+
+def _die_with(parent: int) -> None:
+    """In the forked copy: be killed when the helper is (Linux's ``PR_SET_PDEATHSIG``), so that
+    a helper stopped by the run (its time out, the run interrupted) writes nothing more."""
+    import ctypes
+    import signal
+
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the helper died before the call
+        os._exit(1)
