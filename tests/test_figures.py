@@ -218,7 +218,8 @@ def test_the_helper_splits_the_figures_in_two_halves_of_about_equal_cost():
 
 #: The helper's side of :func:`figure_helper.save_on_two` in a process without JAX (as the
 #: helper runs: a fork is safe there), its ``save_figures`` logging which process saved what;
-#: argv: the esorl package folder, the output folder, "fail" to make the forked copy fail.
+#: argv: the esorl package folder, the output folder, then "works", "fail" (the forked copy
+#: fails) or "hang" (the copy writes its pid to copy.pid and sleeps).
 _TWO = """
 import json, os, sys, types
 pkg = types.ModuleType("esorl"); pkg.__path__ = [sys.argv[1]]; sys.modules["esorl"] = pkg
